@@ -1,0 +1,112 @@
+"""The ``conductor`` command line.
+
+Every measuring command prints a table and, with ``--json FILE``, writes the same
+figures as JSON. Errors the user can fix print one line and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from conductor import __version__
+from conductor.core.errors import ConductorError
+
+
+class CliError(ConductorError):
+    """A bad command-line value."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2, no usage dump
+        sys.stderr.write(f"conductor: error: {message}\n")
+        raise SystemExit(2)
+
+
+def _non_negative(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if value < 0 or value != value:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="conductor", description=__doc__.splitlines()[0] if __doc__ else None)
+    parser.add_argument("--version", action="version", version=f"conductor {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    sim = sub.add_parser("simulate", help="simulate a locale; print stats and/or record frames")
+    sim.add_argument("--preset", default="locale-a", help="locale-a, locale-b or sweep")
+    sim.add_argument("--seconds", type=_non_negative, default=3.0, help="scene seconds to simulate")
+    sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument("--out", type=Path, help="record frames to this folder")
+    sim.add_argument("--stats", action="store_true", help="print connectivity/occlusion stats")
+    sim.add_argument("--json", type=Path, help="write the stats as JSON to this file")
+    sim.add_argument("--locales", type=_positive_int, default=None, help="sweep: locale count")
+    sim.add_argument(
+        "--lidar",
+        default="all",
+        help="'all' scans every cooperating agent; 'rsu' only the RSU (faster stats)",
+    )
+    sim.add_argument("--config", type=Path, help="TOML file overriding the preset's fields")
+
+    view = sub.add_parser("view", help="draw a recorded frame as a bird's-eye-view PNG")
+    view.add_argument("folder", type=Path)
+    view.add_argument("--frame", type=int, default=0)
+    view.add_argument("--out", type=Path, default=Path("bev.png"))
+    view.add_argument("--extent", type=_non_negative, default=80.0, help="half width, metres")
+
+    demo = sub.add_parser("demo", help="the main job on the built-in simulator")
+    demo.add_argument("--out", type=Path, default=Path("demo-out"))
+    demo.add_argument("--seconds", type=_non_negative, default=2.0)
+    demo.add_argument("--seed", type=int, default=0)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from conductor import commands
+
+    handlers = {"simulate": commands.simulate, "view": commands.view, "demo": commands.demo}
+    try:
+        result: Any = handlers[args.command](args)
+    except ConductorError as exc:
+        sys.stderr.write(f"conductor: error: {exc}\n")
+        return 2
+    except OSError as exc:
+        where = f" {exc.filename}" if exc.filename else ""
+        sys.stderr.write(f"conductor: error:{where} {exc.strerror or exc}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write("conductor: interrupted\n")
+        return 130
+    return int(result or 0)
+
+
+def write_json(path: Path, payload: dict[str, Any]) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(payload, indent=2) + "\n")
+    except OSError as exc:
+        raise CliError(f"cannot write {path}: {exc.strerror}") from exc
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""Contracts between stages, geometry, clocks and config loading."""

@@ -1,0 +1,174 @@
+"""Configuration of the locale simulator: geometry, traffic, LiDAR, run.
+
+Frozen dataclasses with defaults in code; presets (``conductor.sim.presets``) are
+values of :class:`SimConfig`; a TOML file can override any field
+(``conductor.core.config.load_toml``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from conductor.core.errors import ConfigError
+
+
+def _require(cond: bool, message: str) -> None:
+    if not cond:
+        raise ConfigError(message)
+
+
+@dataclass(frozen=True)
+class GeometryConfig:
+    """Procedural junction layout.
+
+    Distances in metres, angles in degrees. The RSU pole stands at the curb corner
+    ``rsu_corner`` (0 = between the first and second arm, counter-clockwise).
+    """
+
+    junction: Literal["4way", "T"] = "4way"
+    # Fixed layout (buildings, parking) regardless of the run seed; None = from the seed.
+    layout_seed: int | None = None
+    rotation_deg: float = 0.0
+    lane_width: float = 3.5
+    lanes_per_direction: int = 2
+    arm_length: float = 130.0
+    junction_half: float = 12.0
+    sidewalk: float = 3.0
+    rsu_height: float = 5.0
+    rsu_corner: int = 0
+    locale_radius: float = 70.0
+    # Buildings: one block per corner quadrant, set back from the curb.
+    building_setback: tuple[float, float] = (4.0, 12.0)
+    building_size: tuple[float, float] = (18.0, 40.0)
+    building_height: tuple[float, float] = (8.0, 30.0)
+    buildings_per_corner: int = 2
+    # Curbside parking: share of the parking strip (per arm side) that is occupied.
+    parking_occupancy: float = 0.3
+    parking_start: float = 8.0
+    parking_length: float = 70.0
+    parked_truck_share: float = 0.1
+    parking_lots: int = 0
+    parking_lot_rows: int = 3
+    parking_lot_cols: int = 10
+
+    def __post_init__(self) -> None:
+        _require(self.lanes_per_direction in (1, 2, 3), "lanes_per_direction must be 1..3")
+        _require(self.lane_width > 2.5, "lane_width must exceed 2.5 m")
+        _require(
+            self.junction_half >= self.lanes_per_direction * self.lane_width + 2.0,
+            "junction_half must leave room for the lanes and a corner radius",
+        )
+        _require(self.arm_length > self.junction_half + 40.0, "arm_length too short")
+        _require(4.0 <= self.rsu_height <= 7.0, "rsu_height must lie in [4, 7] m")
+        _require(0.0 <= self.parking_occupancy <= 1.0, "parking_occupancy must be in [0, 1]")
+        _require(self.locale_radius > 0, "locale_radius must be positive")
+        _require(self.parking_lots >= 0, "parking_lots must be >= 0")
+
+
+@dataclass(frozen=True)
+class VehicleType:
+    """Size distribution of one vehicle class (means, metres) and its share."""
+
+    name: Literal["car", "van", "truck"]
+    length: float
+    width: float
+    height: float
+    share: float
+
+
+DEFAULT_FLEET = (
+    VehicleType("car", 4.6, 1.9, 1.55, 0.82),
+    VehicleType("van", 5.3, 2.05, 2.2, 0.12),
+    VehicleType("truck", 8.5, 2.5, 3.6, 0.06),
+)
+
+
+@dataclass(frozen=True)
+class TrafficConfig:
+    """Arrivals, routing, connectivity and IDM car-following parameters."""
+
+    arrival_rate: float = 0.12  # vehicles per second per approach lane (Poisson)
+    turn_share: tuple[float, float] = (0.2, 0.2)  # (left, right) of vehicles that can turn
+    cav_share: float = 0.5
+    fleet: tuple[VehicleType, ...] = DEFAULT_FLEET
+    speed_limit: float = 13.9  # m/s (50 km/h)
+    desired_speed_sd: float = 1.0
+    lateral_accel: float = 2.5  # m/s², sets turning speed
+    idm_accel: float = 1.5
+    idm_decel: float = 2.0
+    idm_headway: float = 1.2
+    idm_min_gap: float = 2.0
+    idm_delta: float = 4.0
+    max_decel_to_stop: float = 4.0  # yellow: stop if possible at this deceleration
+    green_s: float = 20.0
+    yellow_s: float = 3.0
+    all_red_s: float = 2.0
+    left_green_s: float = 8.0
+    permissive_left: bool = True
+    protected_left: bool = True  # 4-way: own phases for left turns (else two phases)
+    gap_acceptance_s: float = 5.0  # permissive left: opposing vehicles this close in time block
+    warmup_s: float = 150.0
+    dt: float = 0.1
+    comm_range: float = 70.0
+    max_cavs: int = 32
+
+    def __post_init__(self) -> None:
+        _require(self.arrival_rate >= 0, "arrival_rate must be >= 0")
+        _require(0.0 <= self.cav_share <= 1.0, "cav_share must be in [0, 1]")
+        _require(all(0 <= s <= 1 for s in self.turn_share), "turn_share values in [0, 1]")
+        _require(self.dt > 0 and self.dt <= 0.2, "dt must lie in (0, 0.2] s")
+        _require(self.max_cavs >= 0, "max_cavs must be >= 0")
+        _require(len(self.fleet) > 0 and sum(v.share for v in self.fleet) > 0, "empty fleet")
+        _require(self.warmup_s >= 0, "warmup_s must be >= 0")
+
+
+@dataclass(frozen=True)
+class LidarConfig:
+    """A spinning LiDAR: uniform channels between ``elev_max`` and ``elev_min`` (deg)."""
+
+    channels: int = 64
+    azimuth_steps: int = 1024
+    elev_max_deg: float = 10.0
+    elev_min_deg: float = -30.0
+    max_range: float = 120.0
+    min_range: float = 0.5
+    range_noise: float = 0.02
+    mount_above_roof: float = 0.3
+
+    def __post_init__(self) -> None:
+        _require(self.channels >= 1, "channels must be >= 1")
+        _require(self.azimuth_steps >= 16, "azimuth_steps must be >= 16")
+        _require(self.elev_max_deg > self.elev_min_deg, "elev_max_deg must exceed elev_min_deg")
+        _require(self.max_range > self.min_range >= 0, "need max_range > min_range >= 0")
+        _require(self.range_noise >= 0, "range_noise must be >= 0")
+
+
+RSU_LIDAR = LidarConfig(elev_max_deg=0.0, elev_min_deg=-40.0)
+CAV_LIDAR = LidarConfig(elev_max_deg=10.0, elev_min_deg=-30.0)
+
+
+@dataclass(frozen=True)
+class GroundTruthConfig:
+    """How the occlusion flags are computed."""
+
+    occluded_min_points: int = 1  # point-count definition: fewer RSU returns than this
+    los_samples_blocked: float = 2.0 / 3.0  # LOS definition: share of sight lines blocked
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything one simulated locale needs."""
+
+    name: str = "custom"
+    geometry: GeometryConfig = field(default_factory=GeometryConfig)
+    traffic: TrafficConfig = field(default_factory=TrafficConfig)
+    rsu_lidar: LidarConfig = RSU_LIDAR
+    cav_lidar: LidarConfig = CAV_LIDAR
+    ground_truth: GroundTruthConfig = field(default_factory=GroundTruthConfig)
+    frame_rate: float = 10.0
+
+    def __post_init__(self) -> None:
+        _require(self.frame_rate > 0, "frame_rate must be positive")
+        steps = 1.0 / (self.frame_rate * self.traffic.dt)
+        _require(abs(steps - round(steps)) < 1e-6, "1/frame_rate must be a multiple of dt")

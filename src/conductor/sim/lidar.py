@@ -1,0 +1,251 @@
+"""Vectorized LiDAR ray casting against oriented boxes and the ground plane.
+
+A sensor is a grid of ``channels`` × ``azimuth_steps`` rays with elevations spread
+uniformly over its vertical field of view. For each box in range, only the rays in
+the box's angular footprint (an azimuth interval and an elevation interval that
+bound the box exactly) are slab-tested, in the box's own frame, so the cost is
+proportional to the rays that can hit something rather than rays × boxes. Every
+return carries the id of what it hit, like CARLA's semantic LiDAR.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from conductor.core.contracts import PointCloud
+from conductor.core.geometry import bev_corners
+from conductor.sim.config import LidarConfig
+from conductor.sim.ids import GROUND_ID
+
+_TWO_PI = 2.0 * np.pi
+
+
+@dataclass(frozen=True)
+class RayHits:
+    """Raw result of one sweep on the ray grid.
+
+    range: (channels, azimuth_steps) float32 metres (noise added), 0 where no return.
+    hit_id: (channels, azimuth_steps) int32, 0 where no return.
+    """
+
+    range: np.ndarray
+    hit_id: np.ndarray
+
+
+class LidarSensor:
+    """A spinning LiDAR. ``scan`` casts from a pose (x, y, z, yaw) in the locale frame."""
+
+    def __init__(self, config: LidarConfig) -> None:
+        self.config = config
+        self.elevations = np.deg2rad(
+            np.linspace(config.elev_max_deg, config.elev_min_deg, config.channels)
+        )
+        self.azimuths = np.arange(config.azimuth_steps) * (_TWO_PI / config.azimuth_steps)
+        ce, se = np.cos(self.elevations), np.sin(self.elevations)
+        ca, sa = np.cos(self.azimuths), np.sin(self.azimuths)
+        # (channels, azimuths, 3) unit directions in the sensor frame.
+        self.directions = np.stack(
+            [
+                ce[:, None] * ca[None, :],
+                ce[:, None] * sa[None, :],
+                np.repeat(se[:, None], len(ca), 1),
+            ],
+            axis=-1,
+        ).astype(np.float32)
+
+    # ------------------------------------------------------------------ casting
+    def cast(
+        self,
+        origin: np.ndarray,
+        yaw: float,
+        boxes: np.ndarray,
+        box_ids: np.ndarray,
+        rng: np.random.Generator,
+    ) -> RayHits:
+        """Cast every ray from ``origin`` (3,) with sensor heading ``yaw``.
+
+        boxes: (B, 7) locale-frame boxes (only yaw rotation); box_ids: (B,) int32.
+        The sensor's own vehicle must not be in ``boxes``.
+        """
+        cfg = self.config
+        n_ch, n_az = cfg.channels, cfg.azimuth_steps
+        t_best = np.full((n_ch, n_az), np.inf, dtype=np.float64)
+        id_best = np.zeros((n_ch, n_az), dtype=np.int32)
+
+        # Ground plane z = 0.
+        sin_e = np.sin(self.elevations)
+        if origin[2] > 0:
+            with np.errstate(divide="ignore"):
+                t_ground = np.where(sin_e < -1e-9, origin[2] / -sin_e, np.inf)
+            ground_rows = np.isfinite(t_ground)
+            t_best[ground_rows] = t_ground[ground_rows, None]
+            id_best[ground_rows] = GROUND_ID
+
+        if len(boxes):
+            self._cast_boxes(origin, yaw, boxes, box_ids, t_best, id_best)
+
+        hit = np.isfinite(t_best) & (t_best >= cfg.min_range)
+        rng_m = (
+            t_best + rng.normal(0.0, cfg.range_noise, size=t_best.shape)
+            if cfg.range_noise
+            else t_best
+        )
+        hit &= rng_m <= cfg.max_range
+        out_range = np.where(hit, rng_m, 0.0).astype(np.float32)
+        out_id = np.where(hit, id_best, 0).astype(np.int32)
+        return RayHits(out_range, out_id)
+
+    def _cast_boxes(
+        self,
+        origin: np.ndarray,
+        yaw: float,
+        boxes: np.ndarray,
+        box_ids: np.ndarray,
+        t_best: np.ndarray,
+        id_best: np.ndarray,
+    ) -> None:
+        cfg = self.config
+        n_az = cfg.azimuth_steps
+        b = boxes.astype(np.float64)
+        rel = b[:, :2] - origin[:2]
+        centre_dist = np.hypot(rel[:, 0], rel[:, 1])
+        radius = 0.5 * np.hypot(b[:, 3], b[:, 4])
+        in_range = centre_dist - radius < cfg.max_range
+        corners = bev_corners(b) - origin[:2]  # (B, 4, 2)
+        z_lo = b[:, 2] - b[:, 5] / 2 - origin[2]
+        z_hi = b[:, 2] + b[:, 5] / 2 - origin[2]
+        # Azimuth interval in the sensor frame, from the corners (exact for convex boxes).
+        az_c = np.arctan2(rel[:, 1], rel[:, 0]) - yaw
+        az_k = np.arctan2(corners[..., 1], corners[..., 0]) - yaw
+        d_az = (az_k - az_c[:, None] + np.pi) % _TWO_PI - np.pi
+        az_lo = az_c + d_az.min(axis=1)
+        az_hi = az_c + d_az.max(axis=1)
+        # Horizontal distance bounds: nearest point of the footprint, farthest corner.
+        rho_max = np.linalg.norm(corners, axis=-1).max(axis=1)
+        rho_min = _distance_to_boxes(origin[:2], b)
+        inside = rho_min <= 1e-9
+        # Elevation is monotonic in both rho and dz: extremes lie at the four combos.
+        with np.errstate(divide="ignore", invalid="ignore"):
+            combos = np.stack(
+                [
+                    np.arctan2(z_lo, rho_min),
+                    np.arctan2(z_lo, rho_max),
+                    np.arctan2(z_hi, rho_min),
+                    np.arctan2(z_hi, rho_max),
+                ],
+                axis=1,
+            )
+        el_lo = combos.min(axis=1)
+        el_hi = combos.max(axis=1)
+        step = _TWO_PI / n_az
+        elev = self.elevations  # descending
+        c_yaw = np.cos(yaw)
+        s_yaw = np.sin(yaw)
+        for k in np.nonzero(in_range)[0]:
+            rows = np.nonzero((elev >= el_lo[k] - 1e-9) & (elev <= el_hi[k] + 1e-9))[0]
+            if rows.size == 0:
+                continue
+            if inside[k]:
+                cols = np.arange(n_az)
+            else:
+                first = int(np.ceil(az_lo[k] / step - 1e-9))
+                last = int(np.floor(az_hi[k] / step + 1e-9))
+                if last < first:
+                    continue
+                cols = np.arange(first, last + 1) % n_az
+            self._slab(origin, c_yaw, s_yaw, b[k], int(box_ids[k]), rows, cols, t_best, id_best)
+
+    def _slab(
+        self,
+        origin: np.ndarray,
+        c_yaw: float,
+        s_yaw: float,
+        box: np.ndarray,
+        box_id: int,
+        rows: np.ndarray,
+        cols: np.ndarray,
+        t_best: np.ndarray,
+        id_best: np.ndarray,
+    ) -> None:
+        """Slab test of the (rows × cols) ray block against one box, in its frame."""
+        d = self.directions[rows[:, None], cols[None, :]].astype(np.float64)  # (R, C, 3)
+        # Sensor frame -> locale frame (yaw only), then locale -> box frame.
+        dx = c_yaw * d[..., 0] - s_yaw * d[..., 1]
+        dy = s_yaw * d[..., 0] + c_yaw * d[..., 1]
+        cb, sb = np.cos(box[6]), np.sin(box[6])
+        bx = cb * dx + sb * dy
+        by = -sb * dx + cb * dy
+        bz = d[..., 2]
+        o = origin - box[:3]
+        ox = cb * o[0] + sb * o[1]
+        oy = -sb * o[0] + cb * o[1]
+        oz = o[2]
+        half = box[3:6] / 2
+        t_near = np.full(bx.shape, -np.inf)
+        t_far = np.full(bx.shape, np.inf)
+        miss = np.zeros(bx.shape, dtype=bool)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            for dirs, org, h in ((bx, ox, half[0]), (by, oy, half[1]), (bz, oz, half[2])):
+                parallel = np.abs(dirs) < 1e-12
+                t1 = (-h - org) / dirs
+                t2 = (h - org) / dirs
+                lo = np.where(parallel, -np.inf, np.minimum(t1, t2))
+                hi = np.where(parallel, np.inf, np.maximum(t1, t2))
+                miss |= parallel & (abs(org) > h)
+                t_near = np.maximum(t_near, lo)
+                t_far = np.minimum(t_far, hi)
+        t_hit = np.where(t_near > 0, t_near, t_far)
+        ok = ~miss & (t_far >= t_near) & (t_hit > 0)
+        cur = t_best[rows[:, None], cols[None, :]]
+        better = ok & (t_hit < cur)
+        if not better.any():
+            return
+        r_idx, c_idx = np.nonzero(better)
+        t_best[rows[r_idx], cols[c_idx]] = t_hit[r_idx, c_idx]
+        id_best[rows[r_idx], cols[c_idx]] = box_id
+
+    # ------------------------------------------------------------------ conversion
+    def to_cloud(self, hits: RayHits, t_sense: float, intensity: np.ndarray) -> PointCloud:
+        """Returns of a sweep as a :class:`PointCloud` in the sensor frame.
+
+        intensity: (channels, azimuth_steps) float32 in [0, 1].
+        """
+        flat_range = hits.range.reshape(-1)
+        ray_index = np.nonzero(flat_range > 0)[0].astype(np.int32)
+        xyz = self.directions.reshape(-1, 3)[ray_index] * flat_range[ray_index][:, None]
+        return PointCloud(
+            xyz=xyz.astype(np.float32),
+            intensity=intensity.reshape(-1)[ray_index].astype(np.float32),
+            hit_id=hits.hit_id.reshape(-1)[ray_index].astype(np.int32),
+            t_sense=float(t_sense),
+            ray_index=ray_index,
+        )
+
+    def from_ranges(
+        self,
+        ray_index: np.ndarray,
+        ranges: np.ndarray,
+        hit_id: np.ndarray,
+        intensity: np.ndarray,
+        t_sense: float,
+    ) -> PointCloud:
+        """Rebuild a sweep from per-return ray indices and ranges (recordings)."""
+        xyz = self.directions.reshape(-1, 3)[ray_index] * ranges[:, None]
+        return PointCloud(
+            xyz=xyz.astype(np.float32),
+            intensity=intensity.astype(np.float32),
+            hit_id=hit_id.astype(np.int32),
+            t_sense=float(t_sense),
+            ray_index=ray_index.astype(np.int32),
+        )
+
+
+def _distance_to_boxes(point: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """(B,) distance in the ground plane from ``point`` to each box footprint."""
+    d = point[None, :] - boxes[:, :2]
+    c, s = np.cos(boxes[:, 6]), np.sin(boxes[:, 6])
+    lx = np.abs(c * d[:, 0] + s * d[:, 1]) - boxes[:, 3] / 2
+    ly = np.abs(-s * d[:, 0] + c * d[:, 1]) - boxes[:, 4] / 2
+    return np.hypot(np.maximum(lx, 0.0), np.maximum(ly, 0.0))

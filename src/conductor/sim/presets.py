@@ -1,0 +1,102 @@
+"""Named simulator presets reproducing the paper's study locales.
+
+* ``locale-a``: dense 4-way junction with low RSU occlusion (paper: Town05,
+  mean N = 23, RSU occlusion 9 %).
+* ``locale-b``: T junction with curbside parking, parking lots and trucks, so the
+  RSU has wide blind spots (paper: Town03, mean N = 12, occlusion 45 %).
+* ``sweep``: a family of seeded locales (geometry, density and connectivity drawn
+  per locale) whose connectivity distribution matches Multi-V2X (mean 11.3,
+  median 10, p95 21, max 33), used for the cross-scale experiments.
+
+Every preset is a :class:`SimConfig` value; the sweep draws one per locale index.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from conductor.core.errors import ConfigError
+from conductor.sim.config import GeometryConfig, SimConfig, TrafficConfig, VehicleType
+
+LOCALE_A = SimConfig(
+    name="locale-a",
+    geometry=GeometryConfig(
+        junction="4way",
+        layout_seed=0,
+        rsu_height=5.0,
+        parking_occupancy=0.15,
+        parked_truck_share=0.0,
+    ),
+    traffic=TrafficConfig(
+        arrival_rate=0.12,
+        cav_share=0.55,
+        protected_left=False,
+        fleet=(
+            VehicleType("car", 4.6, 1.9, 1.55, 0.88),
+            VehicleType("van", 5.3, 2.05, 2.2, 0.1),
+            VehicleType("truck", 8.5, 2.5, 3.6, 0.02),
+        ),
+    ),
+)
+
+LOCALE_B = SimConfig(
+    name="locale-b",
+    geometry=GeometryConfig(
+        junction="T",
+        layout_seed=0,
+        rotation_deg=0.0,
+        rsu_height=4.5,
+        parking_occupancy=0.8,
+        parked_truck_share=0.2,
+        parking_lots=3,
+    ),
+    traffic=TrafficConfig(arrival_rate=0.11, cav_share=0.5),
+)
+
+SWEEP_BASE = SimConfig(name="sweep")
+
+PRESETS: dict[str, SimConfig] = {"locale-a": LOCALE_A, "locale-b": LOCALE_B}
+PRESET_NAMES = ("locale-a", "locale-b", "sweep")
+DEFAULT_SWEEP_LOCALES = 16
+
+
+def preset(name: str) -> SimConfig:
+    """The configuration of a single-locale preset."""
+    if name == "sweep":
+        raise ConfigError("'sweep' is a family of locales: use sweep_locale(index)")
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise ConfigError(
+            f"unknown preset {name!r}; choose one of: {', '.join(PRESET_NAMES)}"
+        ) from None
+
+
+def sweep_locale(index: int, seed: int = 0) -> SimConfig:
+    """The ``index``-th locale of the density sweep (deterministic per seed).
+
+    The density level is drawn from a right-skewed distribution so that, pooled
+    over many locales, the number of cooperating agents per frame follows the
+    Multi-V2X connectivity distribution.
+    """
+    if index < 0:
+        raise ConfigError(f"sweep locale index must be >= 0, got {index}")
+    rng = np.random.default_rng(np.random.SeedSequence([seed, index, 0x5EEE]))
+    junction = "4way" if rng.uniform() < 0.6 else "T"
+    level = float(np.clip(rng.gamma(2.2, 0.45), 0.15, 2.2))  # relative density
+    arrival = 0.06 * level + 0.02
+    cav_share = float(np.clip(rng.normal(0.45, 0.1), 0.2, 0.7))
+    geometry = GeometryConfig(
+        junction=junction,
+        rotation_deg=float(rng.uniform(-45.0, 45.0)),
+        rsu_height=float(rng.uniform(4.0, 6.0)),
+        rsu_corner=int(rng.integers(0, 3)),
+        parking_occupancy=float(rng.uniform(0.1, 0.7)),
+        parked_truck_share=float(rng.uniform(0.0, 0.2)),
+        parking_lots=int(rng.integers(0, 3)),
+        junction_half=float(rng.uniform(11.0, 14.0)),
+    )
+    traffic = TrafficConfig(arrival_rate=arrival, cav_share=cav_share)
+    return replace(SWEEP_BASE, name=f"sweep-{index:03d}", geometry=geometry, traffic=traffic)

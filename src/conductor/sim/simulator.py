@@ -1,0 +1,217 @@
+"""The locale simulator: map + signals + traffic + LiDAR + ground truth, per frame.
+
+``LocaleSimulator(config, seed).frames(seconds)`` yields one :class:`Frame` per
+1/frame_rate seconds (10 Hz by default), after the traffic warm-up. Each frame
+holds the sweep of the RSU and of every cooperating CAV (connected vehicles within
+the communication range of the RSU, nearest first, at most ``max_cavs``), every
+agent's pose, and the exact ground truth with both RSU-occlusion definitions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from conductor.core.contracts import AgentKind, AgentPose, AgentScan, Frame, GroundTruth, PointCloud
+from conductor.core.geometry import pose_matrix
+from conductor.sim.config import SimConfig
+from conductor.sim.ids import (
+    GROUND_ID,
+    MAX_PARKED,
+    MAX_STRUCTURES,
+    PARKED_ID_BASE,
+    RSU_AGENT_ID,
+    STRUCTURE_ID_BASE,
+)
+from conductor.sim.lidar import LidarSensor, RayHits
+from conductor.sim.locale_map import LocaleMap, build_locale
+from conductor.sim.occlusion import line_of_sight_occluded
+from conductor.sim.signals import SignalPlan, build_signal_plan
+from conductor.sim.traffic import Traffic
+
+LidarMode = Literal["all", "rsu"]
+
+_REFLECTIVITY = {"ground": 0.12, "structure": 0.3, "vehicle": 0.55}
+
+
+@dataclass(frozen=True)
+class SceneObjects:
+    """Every object of a frame (parked first, then moving), locale frame."""
+
+    ids: np.ndarray
+    classes: np.ndarray
+    boxes: np.ndarray
+    velocities: np.ndarray
+    parked: np.ndarray
+    is_cav: np.ndarray
+
+
+class LocaleSimulator:
+    """Deterministic per (config, seed): the same seed gives the same frames."""
+
+    def __init__(self, config: SimConfig, seed: int, lidar: LidarMode = "all") -> None:
+        if lidar not in ("all", "rsu"):
+            raise ValueError(f"lidar must be 'all' or 'rsu', got {lidar!r}")
+        self.config = config
+        self.seed = seed
+        self.lidar_mode = lidar
+        map_seq, traffic_seq, lidar_seq = np.random.SeedSequence(seed).spawn(3)
+        if config.geometry.layout_seed is not None:
+            map_seq = np.random.SeedSequence([config.geometry.layout_seed, 0x1A7])
+        self.locale: LocaleMap = build_locale(
+            config.geometry,
+            np.random.default_rng(map_seq),
+            speed_limit=config.traffic.speed_limit,
+            lateral_accel=config.traffic.lateral_accel,
+        )
+        if len(self.locale.structures) > MAX_STRUCTURES or len(self.locale.parked) > MAX_PARKED:
+            raise ValueError("too many buildings or parked vehicles for the id namespaces")
+        self.signals: SignalPlan = build_signal_plan(self.locale, config.traffic)
+        self.traffic = Traffic(
+            self.locale, self.signals, config.traffic, np.random.default_rng(traffic_seq)
+        )
+        self._lidar_rng = np.random.default_rng(lidar_seq)
+        self.rsu_sensor = LidarSensor(config.rsu_lidar)
+        self.cav_sensor = LidarSensor(config.cav_lidar)
+        self.rsu_origin = np.array([0.0, 0.0, self.locale.rsu_height])
+        self._structure_ids = STRUCTURE_ID_BASE + np.arange(len(self.locale.structures))
+        self._parked_ids = PARKED_ID_BASE + np.arange(len(self.locale.parked), dtype=np.int64)
+        self._steps_per_frame = int(round(1.0 / (config.frame_rate * config.traffic.dt)))
+        self._frame_index = 0
+
+    # ------------------------------------------------------------------ frames
+    def frames(self, seconds: float) -> Iterator[Frame]:
+        """Yield the frames of the next ``seconds`` of scene time."""
+        if seconds < 0:
+            raise ValueError(f"seconds must be >= 0, got {seconds}")
+        for _ in range(int(round(seconds * self.config.frame_rate))):
+            yield self.step()
+
+    def step(self) -> Frame:
+        """Produce the frame at the current scene time, then advance one frame."""
+        t = self.traffic.t
+        objects = self.objects()
+        agents = self._cooperating_agents(objects)
+        blockers = np.concatenate([objects.boxes, self.locale.structures], axis=0)
+        blocker_ids = np.concatenate([objects.ids, self._structure_ids]).astype(np.int32)
+        scans: list[AgentScan] = []
+        visible = np.zeros((len(objects.ids), len(agents)), dtype=np.int32)
+        id_to_row = {int(i): r for r, i in enumerate(objects.ids)}
+        for col, (agent, own_row) in enumerate(agents):
+            sensor = self.rsu_sensor if agent.kind == AgentKind.RSU else self.cav_sensor
+            if agent.kind == AgentKind.CAV and self.lidar_mode == "rsu":
+                cloud = _empty_cloud(t)
+            else:
+                keep = np.ones(len(blockers), dtype=bool)
+                if own_row >= 0:
+                    keep[own_row] = False
+                hits = sensor.cast(
+                    agent.pose[:3, 3],
+                    float(np.arctan2(agent.pose[1, 0], agent.pose[0, 0])),
+                    blockers[keep],
+                    blocker_ids[keep],
+                    self._lidar_rng,
+                )
+                cloud = sensor.to_cloud(hits, t, self._intensity(hits, sensor))
+                ids, counts = np.unique(cloud.hit_id, return_counts=True)
+                for hid, cnt in zip(ids, counts, strict=True):
+                    row = id_to_row.get(int(hid))
+                    if row is not None:
+                        visible[row, col] = cnt
+            scans.append(AgentScan(agent, cloud))
+        gt = self._ground_truth(objects, blockers, visible)
+        phase, _ = self.signals.phase_at(t)
+        frame = Frame(self._frame_index, float(t), tuple(scans), gt, phase)
+        self._frame_index += 1
+        for _ in range(self._steps_per_frame):
+            self.traffic.step()
+        return frame
+
+    # ------------------------------------------------------------------ pieces
+    def objects(self) -> SceneObjects:
+        """Parked vehicles, then the moving ones."""
+        state = self.traffic.state()
+        n_parked = len(self.locale.parked)
+        return SceneObjects(
+            ids=np.concatenate([self._parked_ids, state.ids]).astype(np.int64),
+            classes=np.concatenate([self.locale.parked_classes, state.classes]).astype(np.int8),
+            boxes=np.concatenate([self.locale.parked, state.boxes]).astype(np.float32),
+            velocities=np.concatenate(
+                [np.zeros((n_parked, 3), np.float32), state.velocities]
+            ).astype(np.float32),
+            parked=np.concatenate([np.ones(n_parked, bool), np.zeros(len(state.ids), bool)]),
+            is_cav=np.concatenate([np.zeros(n_parked, bool), state.is_cav]),
+        )
+
+    def _cooperating_agents(self, objects: SceneObjects) -> list[tuple[AgentPose, int]]:
+        """The RSU, then CAVs within comm range nearest first; with their object rows."""
+        cfg = self.config
+        agents = [(AgentPose(RSU_AGENT_ID, AgentKind.RSU, pose_matrix(*self.rsu_origin, 0.0)), -1)]
+        rows = np.nonzero(objects.is_cav)[0]
+        dist = np.hypot(objects.boxes[rows, 0], objects.boxes[rows, 1])
+        order = np.argsort(dist, kind="stable")
+        rows = rows[order][dist[order] <= cfg.traffic.comm_range][: cfg.traffic.max_cavs]
+        for r in rows:
+            x, y, _, _, _, h, yaw = (float(v) for v in objects.boxes[r])
+            z = h + cfg.cav_lidar.mount_above_roof
+            agents.append(
+                (AgentPose(int(objects.ids[r]), AgentKind.CAV, pose_matrix(x, y, z, yaw)), int(r))
+            )
+        return agents
+
+    def _intensity(self, hits: RayHits, sensor: LidarSensor) -> np.ndarray:
+        base = np.where(
+            hits.hit_id == GROUND_ID,
+            _REFLECTIVITY["ground"],
+            np.where(
+                hits.hit_id < PARKED_ID_BASE,
+                _REFLECTIVITY["structure"],
+                _REFLECTIVITY["vehicle"],
+            ),
+        )
+        falloff = 1.0 - 0.4 * hits.range / sensor.config.max_range
+        noise = self._lidar_rng.normal(0.0, 0.03, size=hits.range.shape)
+        return np.clip(base * falloff + noise, 0.0, 1.0).astype(np.float32)
+
+    def _ground_truth(
+        self, objects: SceneObjects, blockers: np.ndarray, visible: np.ndarray
+    ) -> GroundTruth:
+        cfg = self.config
+        boxes = objects.boxes
+        n = len(objects.ids)
+        rsu_points = visible[:, 0].astype(np.int32)
+        los = line_of_sight_occluded(
+            self.rsu_origin,
+            boxes,
+            blockers,
+            np.arange(n),
+            cfg.ground_truth.los_samples_blocked,
+        )
+        rel = boxes[:, :3].astype(np.float64) - self.rsu_origin
+        horiz = np.hypot(rel[:, 0], rel[:, 1])
+        elev = np.degrees(np.arctan2(rel[:, 2], horiz))
+        lidar = cfg.rsu_lidar
+        in_fov = (
+            (horiz <= lidar.max_range) & (elev <= lidar.elev_max_deg) & (elev >= lidar.elev_min_deg)
+        )
+        return GroundTruth(
+            ids=objects.ids,
+            classes=objects.classes,
+            boxes=boxes,
+            velocities=objects.velocities,
+            parked=objects.parked,
+            in_locale=horiz <= self.locale.locale_radius,
+            rsu_occluded=los,
+            rsu_points=rsu_points,
+            rsu_occluded_points=in_fov & (rsu_points < cfg.ground_truth.occluded_min_points),
+            visible_points=visible,
+        )
+
+
+def _empty_cloud(t: float) -> PointCloud:
+    return PointCloud(
+        np.zeros((0, 3), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int32), float(t)
+    )

@@ -107,7 +107,7 @@ class TrafficConfig:
     left_green_s: float = 8.0
     permissive_left: bool = True
     protected_left: bool = True  # 4-way: own phases for left turns (else two phases)
-    gap_acceptance_s: float = 5.0  # permissive left: opposing vehicles this close in time block
+    gap_acceptance_s: float = 4.0  # permissive left: opposing vehicles this close in time block
     warmup_s: float = 150.0
     dt: float = 0.1
     comm_range: float = 70.0

@@ -14,6 +14,7 @@ Every preset is a :class:`SimConfig` value; the sweep draws one per locale index
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import Literal
 
 import numpy as np
 
@@ -52,14 +53,20 @@ LOCALE_B = SimConfig(
         parked_truck_share=0.2,
         parking_lots=3,
     ),
-    traffic=TrafficConfig(arrival_rate=0.11, cav_share=0.5),
+    traffic=TrafficConfig(arrival_rate=0.09, cav_share=0.6),
 )
 
 SWEEP_BASE = SimConfig(name="sweep")
 
+# Sweep calibration: 1 + Gamma(shape, scale) cooperating agents per locale (mean
+# 11.3 like Multi-V2X) and the measured vehicles-in-radius per unit arrival rate.
+_SWEEP_GAMMA_SHAPE = 8.0
+_SWEEP_GAMMA_SCALE = (12.5 - 1.0) / 8.0
+_VEHICLES_PER_ARRIVAL = {"4way": 333.0, "T": 215.0}
+
 PRESETS: dict[str, SimConfig] = {"locale-a": LOCALE_A, "locale-b": LOCALE_B}
 PRESET_NAMES = ("locale-a", "locale-b", "sweep")
-DEFAULT_SWEEP_LOCALES = 16
+DEFAULT_SWEEP_LOCALES = 32
 
 
 def preset(name: str) -> SimConfig:
@@ -84,10 +91,18 @@ def sweep_locale(index: int, seed: int = 0) -> SimConfig:
     if index < 0:
         raise ConfigError(f"sweep locale index must be >= 0, got {index}")
     rng = np.random.default_rng(np.random.SeedSequence([seed, index, 0x5EEE]))
-    junction = "4way" if rng.uniform() < 0.6 else "T"
-    level = float(np.clip(rng.gamma(2.2, 0.45), 0.15, 2.2))  # relative density
-    arrival = 0.06 * level + 0.02
-    cav_share = float(np.clip(rng.normal(0.45, 0.1), 0.2, 0.7))
+    junction: Literal["4way", "T"] = "4way" if rng.uniform() < 0.6 else "T"
+    # Target connectivity of this locale, then traffic that produces it: vehicles
+    # within the locale radius grow about linearly with the arrival rate.
+    n_target = float(np.clip(1.0 + rng.gamma(_SWEEP_GAMMA_SHAPE, _SWEEP_GAMMA_SCALE), 4.0, 33.0))
+    per_arrival = _VEHICLES_PER_ARRIVAL[junction]
+    arrival = float(rng.uniform(0.05, 0.12))
+    cav_share = (n_target - 1.0) / (per_arrival * arrival)
+    if cav_share > 0.85:
+        arrival = min((n_target - 1.0) / (per_arrival * 0.85), 0.13)
+    elif cav_share < 0.15:
+        arrival = max((n_target - 1.0) / (per_arrival * 0.15), 0.02)
+    cav_share = float(np.clip((n_target - 1.0) / (per_arrival * arrival), 0.05, 0.95))
     geometry = GeometryConfig(
         junction=junction,
         rotation_deg=float(rng.uniform(-45.0, 45.0)),
@@ -98,5 +113,5 @@ def sweep_locale(index: int, seed: int = 0) -> SimConfig:
         parking_lots=int(rng.integers(0, 3)),
         junction_half=float(rng.uniform(11.0, 14.0)),
     )
-    traffic = TrafficConfig(arrival_rate=arrival, cav_share=cav_share)
+    traffic = TrafficConfig(arrival_rate=arrival, cav_share=cav_share, protected_left=False)
     return replace(SWEEP_BASE, name=f"sweep-{index:03d}", geometry=geometry, traffic=traffic)

@@ -98,9 +98,9 @@ class RecordingWriter:
 
     def write(self, frame: Frame) -> Path:
         arrays: dict[str, np.ndarray] = {
-            "index": np.int64(frame.index),
-            "t": np.float64(frame.t),
-            "signal_phase": np.int64(frame.signal_phase),
+            "index": np.asarray(frame.index, np.int64),
+            "t": np.asarray(frame.t, np.float64),
+            "signal_phase": np.asarray(frame.signal_phase, np.int64),
             "agent_ids": np.array([s.agent.agent_id for s in frame.agents], np.int64),
             "agent_kinds": np.array([int(s.agent.kind) for s in frame.agents], np.int8),
             "poses": np.stack([s.agent.pose for s in frame.agents]).astype(np.float64),
@@ -278,8 +278,8 @@ def _map_arrays(locale: LocaleMap) -> dict[str, np.ndarray]:
         "structures": locale.structures,
         "parked": locale.parked,
         "parked_classes": locale.parked_classes,
-        "rsu_height": np.float64(locale.rsu_height),
-        "locale_radius": np.float64(locale.locale_radius),
+        "rsu_height": np.asarray(locale.rsu_height, np.float64),
+        "locale_radius": np.asarray(locale.locale_radius, np.float64),
     }
 
 

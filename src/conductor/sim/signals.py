@@ -71,7 +71,7 @@ class SignalPlan:
         out = np.full(self.n_movements, Light.RED, dtype=np.int8)
         if light != Light.RED:
             out[list(self.phases[idx].movements)] = light
-        if light == Light.GREEN and self.phases[idx].permissive:
+        if self.phases[idx].permissive:  # through yellow and clearance too ("sneakers")
             out[list(self.phases[idx].permissive)] = Light.PERMISSIVE
         return out
 
@@ -114,9 +114,9 @@ def build_signal_plan(locale: LocaleMap, traffic: TrafficConfig) -> SignalPlan:
         green = traffic.left_green_s if is_left else traffic.green_s
         phases.extend((sub, green) for sub in subsets)
     for sub, _ in phases:
-        for m in locale.movements:
-            if m.id not in sub and not any(conflicts[m.id, o] for o in sub):
-                sub.add(m.id)
+        for mv in locale.movements:
+            if mv.id not in sub and not any(conflicts[mv.id, o] for o in sub):
+                sub.add(mv.id)
     # Left turns yield during the through phase of their own approach.
     permissive: list[frozenset[int]] = []
     for sub, _ in phases:
@@ -125,18 +125,18 @@ def build_signal_plan(locale: LocaleMap, traffic: TrafficConfig) -> SignalPlan:
         }
         permissive.append(
             frozenset(
-                m.id
-                for m in locale.movements
+                mv.id
+                for mv in locale.movements
                 if traffic.permissive_left
-                and m.turn == "left"
-                and m.id not in sub
-                and m.approach_arm in green_arms
+                and mv.turn == "left"
+                and mv.id not in sub
+                and mv.approach_arm in green_arms
             )
         )
     covered = set().union(*(s for s, _ in phases), *permissive)
-    for m in locale.movements:
-        if m.id not in covered:
-            phases.append(({m.id}, traffic.left_green_s))
+    for mv in locale.movements:
+        if mv.id not in covered:
+            phases.append(({mv.id}, traffic.left_green_s))
             permissive.append(frozenset())
     return SignalPlan(
         phases=tuple(

@@ -149,7 +149,16 @@ class LocaleSimulator:
     def _cooperating_agents(self, objects: SceneObjects) -> list[tuple[AgentPose, int]]:
         """The RSU, then CAVs within comm range nearest first; with their object rows."""
         cfg = self.config
-        agents = [(AgentPose(RSU_AGENT_ID, AgentKind.RSU, pose_matrix(*self.rsu_origin, 0.0)), -1)]
+        agents = [
+            (
+                AgentPose(
+                    RSU_AGENT_ID,
+                    AgentKind.RSU,
+                    pose_matrix(0.0, 0.0, float(self.rsu_origin[2]), 0.0),
+                ),
+                -1,
+            )
+        ]
         rows = np.nonzero(objects.is_cav)[0]
         dist = np.hypot(objects.boxes[rows, 0], objects.boxes[rows, 1])
         order = np.argsort(dist, kind="stable")

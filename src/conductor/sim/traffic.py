@@ -231,11 +231,13 @@ class Traffic:
         conflicts = self.locale.conflicts[movement]
         horizon = self.config.gap_acceptance_s
         for other in self.vehicles:
-            if not conflicts[other.movement] or lights[other.movement] == Light.RED:
+            if not conflicts[other.movement]:
+                continue
+            if lights[other.movement] == Light.RED and not other.committed:
                 continue
             p = self._paths[other.movement]
             to_line = p.stop_s - (other.s + other.length / 2)
-            if 0.0 <= to_line < 60.0 and to_line < horizon * max(other.v, 1.0):
+            if 0.0 <= to_line < 60.0 and to_line < horizon * other.v + 3.0:
                 return True
         return False
 

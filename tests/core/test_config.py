@@ -1,0 +1,73 @@
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Literal
+
+import pytest
+
+from conductor.core.config import from_dict, load_toml, to_dict
+from conductor.core.errors import ConfigError
+from conductor.sim.config import SimConfig
+
+
+class Mode(Enum):
+    FAST = "fast"
+    SLOW = "slow"
+
+
+@dataclass(frozen=True)
+class Inner:
+    rate: float = 1.0
+    sizes: tuple[int, ...] = (1, 2)
+
+
+@dataclass(frozen=True)
+class Outer:
+    name: str = "x"
+    kind: Literal["a", "b"] = "a"
+    mode: Mode = Mode.FAST
+    limit: int | None = None
+    inner: Inner = field(default_factory=Inner)
+
+
+def test_defaults_and_overrides():
+    cfg = from_dict(Outer, {"kind": "b", "mode": "slow", "inner": {"rate": 2, "sizes": [3]}})
+    assert cfg == Outer(kind="b", mode=Mode.SLOW, inner=Inner(rate=2.0, sizes=(3,)))
+    assert isinstance(cfg.inner.rate, float)
+
+
+@pytest.mark.parametrize(
+    "data, message",
+    [
+        ({"nme": "x"}, "unknown key"),
+        ({"inner": {"rat": 1}}, r"\[inner\] unknown key"),
+        ({"kind": "c"}, "not one of"),
+        ({"mode": "medium"}, "not one of"),
+        ({"inner": {"rate": "fast"}}, "expected a number"),
+        ({"limit": 1.5}, "expected an integer"),
+        ({"inner": 3}, "expected a table"),
+    ],
+)
+def test_rejects_bad_values(data, message):
+    with pytest.raises(ConfigError, match=message):
+        from_dict(Outer, data)
+
+
+def test_sim_config_round_trip_through_dict():
+    cfg = SimConfig()
+    assert from_dict(SimConfig, to_dict(cfg)) == cfg
+
+
+def test_load_toml(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text('name = "y"\n[inner]\nrate = 3.5\n')
+    assert load_toml(Outer, path) == Outer(name="y", inner=Inner(rate=3.5))
+    path.write_text("name = \n")
+    with pytest.raises(ConfigError, match="invalid TOML"):
+        load_toml(Outer, path)
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_toml(Outer, tmp_path / "missing.toml")
+
+
+def test_invalid_ranges_are_config_errors():
+    with pytest.raises(ConfigError, match="cav_share"):
+        from_dict(SimConfig, {"traffic": {"cav_share": 1.5}})

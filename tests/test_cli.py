@@ -1,0 +1,126 @@
+"""The command line: one-line errors with exit status 2, tables, JSON, pictures."""
+
+import json
+
+import pytest
+
+from conductor.cli import main
+
+SMALL = """
+[traffic]
+warmup_s = 20.0
+[rsu_lidar]
+channels = 16
+azimuth_steps = 256
+[cav_lidar]
+channels = 16
+azimuth_steps = 256
+"""
+
+
+@pytest.fixture
+def small_toml(tmp_path):
+    path = tmp_path / "small.toml"
+    path.write_text(SMALL)
+    return path
+
+
+def _one_line_error(capsys, argv, fragment):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "Traceback" not in err
+    assert fragment in err
+    return err
+
+
+def test_unknown_preset(capsys):
+    _one_line_error(capsys, ["simulate", "--preset", "locale-z", "--stats"], "unknown preset")
+
+
+def test_negative_duration(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["simulate", "--seconds", "-1", "--stats"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert "must be >= 0" in err and "\n" not in err
+
+
+def test_nothing_to_do(capsys):
+    _one_line_error(capsys, ["simulate", "--preset", "locale-a"], "nothing to do")
+
+
+def test_unwritable_output_folder(capsys, tmp_path, small_toml):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    _one_line_error(
+        capsys,
+        ["simulate", "--seconds", "0.1", "--config", str(small_toml), "--out", str(blocker / "x")],
+        "cannot write",
+    )
+    _one_line_error(capsys, ["simulate", "--seconds", "0.1", "--out", str(blocker)], "not a folder")
+
+
+def test_bad_config_override(capsys, tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[traffic]\nspeed = 3\n")
+    _one_line_error(capsys, ["simulate", "--stats", "--config", str(bad)], "unknown key")
+
+
+def test_simulate_record_view_and_json(capsys, tmp_path, small_toml):
+    out = tmp_path / "rec"
+    stats = tmp_path / "stats.json"
+    argv = [
+        "simulate",
+        "--preset",
+        "locale-b",
+        "--seconds",
+        "0.3",
+        "--seed",
+        "2",
+        "--config",
+        str(small_toml),
+        "--out",
+        str(out),
+        "--stats",
+        "--json",
+        str(stats),
+    ]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "cooperating agents N, mean" in printed and "RSU occlusion" in printed
+    payload = json.loads(stats.read_text())
+    assert payload["summary"]["frames"] == 3
+    assert 0 <= payload["summary"]["rsu_occlusion_pct"] <= 100
+    png = tmp_path / "bev.png"
+    assert main(["view", str(out), "--frame", "2", "--out", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # A damaged frame is reported in one line, not a traceback.
+    frame = out / "frames" / "000001.npz"
+    frame.write_bytes(b"not a zip")
+    _one_line_error(capsys, ["view", str(out), "--frame", "1", "--out", str(png)], "corrupt")
+    _one_line_error(capsys, ["view", str(tmp_path), "--frame", "0"], "not a recording")
+
+
+def test_sweep_simulates_several_locales(capsys, tmp_path, small_toml):
+    stats = tmp_path / "sweep.json"
+    argv = [
+        "simulate",
+        "--preset",
+        "sweep",
+        "--locales",
+        "2",
+        "--seconds",
+        "0.2",
+        "--lidar",
+        "rsu",
+        "--config",
+        str(small_toml),
+        "--json",
+        str(stats),
+    ]
+    assert main(argv) == 0
+    payload = json.loads(stats.read_text())
+    assert len(payload["locales"]) == 2 and payload["summary"]["frames"] == 4
+    _one_line_error(
+        capsys, ["simulate", "--preset", "locale-a", "--locales", "2", "--stats"], "only applies"
+    )

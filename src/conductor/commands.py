@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -13,7 +12,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from conductor.core.clock import WallClock
-from conductor.core.config import from_dict, to_dict
+from conductor.core.config import load_toml
 from conductor.core.errors import ConductorError, ConfigError
 from conductor.sim.config import SimConfig
 from conductor.sim.presets import DEFAULT_SWEEP_LOCALES, preset, sweep_locale
@@ -46,28 +45,9 @@ _LABELS = {
 }
 
 
-def _merge(base: dict[str, Any], override: dict[str, Any], where: str = "") -> dict[str, Any]:
-    out = dict(base)
-    for key, value in override.items():
-        if key not in base:
-            raise ConfigError(f"[{where or 'top'}] unknown key: {key}")
-        if isinstance(value, dict) and isinstance(base[key], dict):
-            out[key] = _merge(base[key], value, f"{where}.{key}" if where else key)
-        else:
-            out[key] = value
-    return out
-
-
 def apply_overrides(config: SimConfig, path: Path) -> SimConfig:
     """The preset ``config`` with the fields of a TOML file replaced."""
-    try:
-        with open(path, "rb") as fh:
-            override = tomllib.load(fh)
-    except OSError as exc:
-        raise ConfigError(f"cannot read {path}: {exc.strerror}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: invalid TOML ({exc})") from exc
-    return from_dict(SimConfig, _merge(to_dict(config), override))
+    return load_toml(SimConfig, path, base=config)
 
 
 @dataclass(frozen=True)

@@ -71,3 +71,13 @@ def test_load_toml(tmp_path):
 def test_invalid_ranges_are_config_errors():
     with pytest.raises(ConfigError, match="cav_share"):
         from_dict(SimConfig, {"traffic": {"cav_share": 1.5}})
+
+
+def test_load_toml_over_a_base(tmp_path):
+    path = tmp_path / "o.toml"
+    path.write_text("[inner]\nrate = 9\n")
+    base = Outer(name="base", inner=Inner(rate=1.0, sizes=(7,)))
+    assert load_toml(Outer, path, base=base) == Outer(name="base", inner=Inner(9.0, (7,)))
+    path.write_text("[inner]\nspeed = 9\n")
+    with pytest.raises(ConfigError, match="unknown key"):
+        load_toml(Outer, path, base=base)

@@ -106,15 +106,32 @@ def from_dict(cls: type[T], data: dict[str, Any], where: str = "") -> T:
         raise ConfigError(f"{where or cls.__name__}: {exc}") from exc
 
 
-def load_toml(cls: type[T], path: str | Path) -> T:
-    """Load ``cls`` from a TOML file."""
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """The tables of a TOML file, with one-line errors for unreadable or invalid files."""
     try:
         with open(path, "rb") as fh:
-            data = tomllib.load(fh)
+            return tomllib.load(fh)
     except OSError as exc:
         raise ConfigError(f"cannot read config {path}: {exc.strerror}") from exc
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: invalid TOML: {exc}") from exc
+
+
+def _merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(base.get(key), dict):
+            out[key] = _merge(base[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def load_toml(cls: type[T], path: str | Path, base: T | None = None) -> T:
+    """Load ``cls`` from a TOML file; with ``base``, the file overrides its fields."""
+    data = read_toml(path)
+    if base is not None:
+        data = _merge(to_dict(base), data)
     return from_dict(cls, data)
 
 

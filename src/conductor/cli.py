@@ -73,6 +73,28 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("--out", type=Path, default=Path("bev.png"))
     view.add_argument("--extent", type=_non_negative, default=80.0, help="half width, metres")
 
+    train = sub.add_parser("train", help="train a model on simulator data")
+    train.add_argument("what", help="perception")
+    train.add_argument("--minutes", type=_non_negative, default=60.0, help="time budget")
+    train.add_argument("--steps", type=_positive_int, default=1_000_000)
+    train.add_argument("--data", type=Path, default=Path("data/perception"))
+    train.add_argument("--data-scale", type=_non_negative, default=1.0)
+    train.add_argument("--out", type=Path, help="weights file (default: the shipped one)")
+    train.add_argument("--threads", type=_positive_int, default=2)
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--json", type=Path)
+
+    ev = sub.add_parser("eval", help="evaluate a stage on held-out simulator data")
+    ev.add_argument("what", help="detection")
+    ev.add_argument("--preset", default="locale-b")
+    ev.add_argument("--seeds", help="comma-separated traffic seeds (default: held-out 100,101,102)")
+    ev.add_argument("--seconds", type=_non_negative, default=3.0, help="per seed")
+    ev.add_argument("--k", type=_positive_int, default=4, help="CAVs of the random-K setting")
+    ev.add_argument("--weights", type=Path)
+    ev.add_argument("--threads", type=_positive_int, default=2)
+    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--json", type=Path)
+
     demo = sub.add_parser("demo", help="the main job on the built-in simulator")
     demo.add_argument("--out", type=Path, default=Path("demo-out"))
     demo.add_argument("--seconds", type=_non_negative, default=2.0)
@@ -84,7 +106,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from conductor import commands
 
-    handlers = {"simulate": commands.simulate, "view": commands.view, "demo": commands.demo}
+    handlers = {
+        "simulate": commands.simulate,
+        "view": commands.view,
+        "demo": commands.demo,
+        "train": commands.train,
+        "eval": commands.evaluate,
+    }
     try:
         result: Any = handlers[args.command](args)
     except ConductorError as exc:

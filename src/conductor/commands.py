@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
@@ -215,4 +216,151 @@ def demo(args: argparse.Namespace) -> int:
     picture = render_bev(recording.frame(len(recording) - 1), recording.locale, out / "bev.png")
     write_json(out / "stats.json", {"command": "demo", "preset": "locale-b", "summary": summary})
     console.print(f"wrote {picture}, {out / 'stats.json'} and the recording in {out / 'recording'}")
+    return 0
+
+
+def train(args: argparse.Namespace) -> int:
+    """``conductor train perception``: record the training split, then train."""
+    if args.what != "perception":
+        raise ConfigError(f"cannot train {args.what!r} yet; choose: perception")
+    import json as _json
+
+    import torch
+
+    from conductor.perception.dataset import FramePool, record_runs, training_runs
+    from conductor.perception.model import DEFAULT_WEIGHTS, WorldFusion
+    from conductor.perception.training import TrainConfig
+    from conductor.perception.training import train as run_training
+
+    torch.set_num_threads(args.threads)
+    data = args.data / "train"
+    runs = training_runs(args.data_scale)
+    total = sum(int(round(r.seconds * r.config.frame_rate)) for r in runs)
+    with _progress() as bar:
+        task = bar.add_task("recording training frames", total=total)
+        record_runs(runs, data, on_frame=lambda: bar.advance(task))
+    pool = FramePool([data / r.name for r in runs])
+    model = WorldFusion()
+    cfg = TrainConfig(minutes=args.minutes, max_steps=args.steps, seed=args.seed)
+    out = args.out or DEFAULT_WEIGHTS
+    out.parent.mkdir(parents=True, exist_ok=True)
+    meta = {
+        "frames": len(pool),
+        "runs": [r.name for r in runs],
+        "minutes": args.minutes,
+        "torch_threads": args.threads,
+    }
+
+    def checkpoint(step: int) -> None:
+        model.save(out, {**meta, "steps": step})
+
+    with _progress() as bar:
+        task = bar.add_task("training", total=None)
+
+        def progress(step: int, loss: float, elapsed: float) -> None:
+            bar.update(task, completed=step, description=f"training loss {loss:.3f}")
+
+        losses = run_training(model, pool, len(pool), cfg, progress, checkpoint)
+    checkpoint(len(losses))
+    summary = {
+        "steps": len(losses),
+        "frames": len(pool),
+        "final_loss": float(np.mean(losses[-100:])),
+    }
+    console.print(
+        f"trained {summary['steps']} steps on {summary['frames']} frames, "
+        f"final loss {summary['final_loss']:.3f}; weights in {out}"
+    )
+    if args.json:
+        from conductor.cli import write_json
+
+        write_json(
+            args.json,
+            {
+                "command": "train perception",
+                **summary,
+                "loss_curve": losses[:: max(1, len(losses) // 200)],
+            },
+        )
+    (out.with_suffix(".json")).write_text(_json.dumps({**meta, **summary}, indent=2))
+    return 0
+
+
+def _seed_list(text: str) -> tuple[int, ...]:
+    try:
+        seeds = tuple(int(s) for s in text.split(",") if s.strip())
+    except ValueError:
+        raise ConfigError(f"--seeds must be integers separated by commas, got {text!r}") from None
+    if not seeds:
+        raise ConfigError("--seeds is empty")
+    return seeds
+
+
+def evaluate(args: argparse.Namespace) -> int:
+    """``conductor eval detection``."""
+    if args.what != "detection":
+        raise ConfigError(f"cannot evaluate {args.what!r} yet; choose: detection")
+    import torch
+
+    from conductor.eval.detection_eval import EvalConfig, evaluate_detection
+    from conductor.perception.dataset import HELD_OUT_SEEDS, validation_runs
+    from conductor.perception.model import DEFAULT_WEIGHTS, WorldFusion
+
+    torch.set_num_threads(args.threads)
+    seeds = _seed_list(args.seeds) if args.seeds else HELD_OUT_SEEDS
+    runs = validation_runs(args.preset, seeds, args.seconds)
+    model = WorldFusion.load(args.weights or DEFAULT_WEIGHTS)
+    total = sum(int(round(r.seconds * r.config.frame_rate)) for r in runs)
+
+    def frames():
+        for run in runs:
+            yield from LocaleSimulator(run.config, run.seed).frames(run.seconds)
+
+    with _progress() as bar:
+        task = bar.add_task("evaluating detection", total=total)
+        result = evaluate_detection(
+            model, frames(), EvalConfig(random_k=args.k, seed=args.seed), lambda: bar.advance(task)
+        )
+    table = Table(
+        title=f"eval detection --preset {args.preset} --seeds {','.join(map(str, seeds))}"
+        f" ({result['frames']} frames, global ranking)"
+    )
+    for col in (
+        "setting",
+        "AP@0.3",
+        "AP@0.5",
+        "AP@0.7",
+        "recall@1.5m",
+        "precision@1.5m",
+        "RSU-occluded recall",
+    ):
+        table.add_column(col, justify="right")
+    for name, m in result["settings"].items():  # type: ignore[union-attr]
+        table.add_row(
+            name,
+            *(
+                f"{m[k]:.3f}"
+                for k in (
+                    "ap@0.3",
+                    "ap@0.5",
+                    "ap@0.7",
+                    "recall",
+                    "precision",
+                    "rsu_occluded_recall",
+                )
+            ),
+        )
+    console.print(table)
+    sizes = result["message_bytes"]
+    console.print(
+        f"message bytes: p50 {sizes['p50']:.0f}, p95 {sizes['p95']:.0f}, "  # type: ignore[index]
+        f"max {sizes['max']:.0f}"
+    )  # type: ignore[index]
+    if args.json:
+        from conductor.cli import write_json
+
+        write_json(
+            args.json,
+            {"command": "eval detection", "preset": args.preset, "seeds": list(seeds), **result},
+        )
     return 0

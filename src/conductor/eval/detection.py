@@ -1,0 +1,101 @@
+"""Detection metrics: AP at rotated BEV IoU thresholds, centre-distance recall/precision.
+
+AP ranks all detections of the evaluated set *globally* by score (not per frame),
+matches each greedily to the unmatched ground-truth box of highest IoU in its frame,
+and integrates the all-point (VOC 2010) precision envelope. Recall and precision
+use a 1.5 m centre-distance match (under one car width), as the paper does, which
+also gives RSU-occluded recall on the objects flagged RSU-occluded.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from conductor.core.geometry import bev_iou
+
+IOU_THRESHOLDS = (0.3, 0.5, 0.7)
+
+
+@dataclass
+class DetectionAccumulator:
+    """Collects per-frame detections and ground truth; ``summary()`` gives the metrics."""
+
+    match_distance: float = 1.5
+    _scores: dict[float, list[np.ndarray]] = field(default_factory=dict)
+    _tp: dict[float, list[np.ndarray]] = field(default_factory=dict)
+    n_gt: int = 0
+    n_det: int = 0
+    matched_gt: int = 0
+    matched_det: int = 0
+    n_occluded: int = 0
+    matched_occluded: int = 0
+
+    def add(
+        self,
+        det_boxes: np.ndarray,
+        det_scores: np.ndarray,
+        gt_boxes: np.ndarray,
+        gt_occluded: np.ndarray,
+    ) -> None:
+        self.n_gt += len(gt_boxes)
+        self.n_det += len(det_boxes)
+        self.n_occluded += int(gt_occluded.sum())
+        iou = bev_iou(det_boxes, gt_boxes) if len(det_boxes) and len(gt_boxes) else None
+        order = np.argsort(-det_scores, kind="stable")
+        for thr in IOU_THRESHOLDS:
+            tp = np.zeros(len(det_boxes), dtype=bool)
+            if iou is not None:
+                taken = np.zeros(len(gt_boxes), dtype=bool)
+                for d in order:
+                    cand = np.where(taken, -1.0, iou[d])
+                    g = int(np.argmax(cand))
+                    if cand[g] >= thr:
+                        taken[g] = True
+                        tp[d] = True
+            self._scores.setdefault(thr, []).append(det_scores.astype(np.float64))
+            self._tp.setdefault(thr, []).append(tp)
+        # Centre-distance matching: one-to-one, Hungarian within the gate.
+        if len(det_boxes) and len(gt_boxes):
+            d = np.hypot(
+                det_boxes[:, None, 0] - gt_boxes[None, :, 0],
+                det_boxes[:, None, 1] - gt_boxes[None, :, 1],
+            )
+            cost = np.where(d <= self.match_distance, d, 1e6)
+            rows, cols = linear_sum_assignment(cost)
+            ok = cost[rows, cols] <= self.match_distance
+            self.matched_det += int(ok.sum())
+            self.matched_gt += int(ok.sum())
+            self.matched_occluded += int(gt_occluded[cols[ok]].sum())
+
+    def average_precision(self, thr: float) -> float:
+        if self.n_gt == 0:
+            return float("nan")
+        scores = np.concatenate(self._scores.get(thr, [np.zeros(0)]))
+        tp = np.concatenate(self._tp.get(thr, [np.zeros(0, bool)]))
+        if scores.size == 0:
+            return 0.0
+        order = np.argsort(-scores, kind="stable")
+        tp = tp[order].astype(np.float64)
+        cum_tp = np.cumsum(tp)
+        recall = cum_tp / self.n_gt
+        precision = cum_tp / np.arange(1, len(tp) + 1)
+        mrec = np.concatenate([[0.0], recall, [1.0]])
+        mpre = np.concatenate([[0.0], precision, [0.0]])
+        mpre = np.maximum.accumulate(mpre[::-1])[::-1]
+        idx = np.nonzero(mrec[1:] != mrec[:-1])[0]
+        return float(np.sum((mrec[idx + 1] - mrec[idx]) * mpre[idx + 1]))
+
+    def summary(self) -> dict[str, float]:
+        out = {f"ap@{thr:.1f}": self.average_precision(thr) for thr in IOU_THRESHOLDS}
+        out["recall"] = self.matched_gt / self.n_gt if self.n_gt else float("nan")
+        out["precision"] = self.matched_det / self.n_det if self.n_det else float("nan")
+        out["rsu_occluded_recall"] = (
+            self.matched_occluded / self.n_occluded if self.n_occluded else float("nan")
+        )
+        out["gt"] = float(self.n_gt)
+        out["rsu_occluded_gt"] = float(self.n_occluded)
+        out["detections"] = float(self.n_det)
+        return out

@@ -1,0 +1,136 @@
+"""``conductor eval detection``: fusion settings side by side on held-out frames.
+
+Per frame every cooperating agent encodes its sweep into a message (the real codec);
+the settings then differ only in what the edge fuses:
+
+* ``rsu-only``: the RSU's message alone;
+* ``rsu+all``: the RSU and every cooperating CAV;
+* ``rsu+random-K``: the RSU and K CAVs drawn uniformly (seeded);
+* ``rsu+all (no codec)``: every agent's full compressed map in fp32, no PSM mask
+  (the cost of the message codec);
+* ``late``: each agent detects on its own features, the edge merges the boxes in
+  the locale frame with rotated NMS.
+
+Ground truth: in-locale objects inside the fusion canvas with at least
+``min_points`` returns summed over all cooperating agents (the same set for every
+setting); RSU-occluded = the line-of-sight flag.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from conductor.core.contracts import Detections, Frame
+from conductor.eval.detection import DetectionAccumulator
+from conductor.perception import codec
+from conductor.perception.model import WorldFusion
+from conductor.perception.nms import rotated_nms
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    random_k: int = 4
+    min_points: int = 3
+    seed: int = 0
+
+
+def ground_truth(
+    frame: Frame, model: WorldFusion, min_points: int
+) -> tuple[np.ndarray, np.ndarray]:
+    gt = frame.gt
+    h = model.config.grid.half_extent
+    keep = (
+        gt.in_locale
+        & (gt.visible_points.sum(axis=1) >= min_points)
+        & (np.abs(gt.boxes[:, 0]) < h)
+        & (np.abs(gt.boxes[:, 1]) < h)
+    )
+    return gt.boxes[keep], gt.rsu_occluded[keep]
+
+
+def late_fusion(per_agent: list[Detections], nms_iou: float, t_sense: float) -> Detections:
+    """Object-level merge: all agents' boxes in the locale frame, rotated NMS."""
+    boxes = np.concatenate([d.boxes for d in per_agent])
+    scores = np.concatenate([d.scores for d in per_agent])
+    labels = np.concatenate([d.labels for d in per_agent])
+    keep = rotated_nms(boxes, scores, nms_iou)
+    return Detections(boxes[keep], scores[keep], labels[keep], t_sense)
+
+
+def _fused_detect(
+    model: WorldFusion,
+    decoded: list[codec.Decoded],
+    poses: list[np.ndarray],
+    idx: list[int],
+    t_sense: float,
+) -> Detections:
+    feats = model.fuse_decoded([decoded[i] for i in idx], [poses[i] for i in idx], poses[0])
+    return model.detect(feats, poses[0], t_sense)
+
+
+@torch.no_grad()
+def evaluate_detection(
+    model: WorldFusion,
+    frames: Iterable[Frame],
+    cfg: EvalConfig = EvalConfig(),
+    on_frame: Callable[[], None] | None = None,
+) -> dict[str, object]:
+    """Metrics per setting plus message sizes, over ``frames``."""
+    rng = np.random.default_rng(cfg.seed)
+    settings = ["rsu-only", f"rsu+random-{cfg.random_k}", "rsu+all", "rsu+all (no codec)", "late"]
+    acc = {s: DetectionAccumulator() for s in settings}
+    sizes: list[int] = []
+    n_frames = 0
+    for frame in frames:
+        n_frames += 1
+        messages, outs = [], []
+        for scan in frame.agents:
+            msg, out = model.message(
+                scan.agent.agent_id, scan.agent.kind, scan.cloud, scan.agent.pose
+            )
+            messages.append(msg)
+            outs.append(out)
+            sizes.append(len(msg.payload))
+        rsu_pose = messages[0].pose
+        decoded = [codec.decode(m.payload) for m in messages]
+        poses = [m.pose for m in messages]
+        n_cav = len(messages) - 1
+        pick = [0] + sorted(
+            (1 + rng.choice(n_cav, min(cfg.random_k, n_cav), replace=False)).tolist()
+        )
+
+        results = {
+            name: _fused_detect(model, decoded, poses, idx, frame.t)
+            for name, idx in (
+                ("rsu-only", [0]),
+                (f"rsu+random-{cfg.random_k}", pick),
+                ("rsu+all", list(range(len(messages)))),
+            )
+        }
+        full = torch.stack([o.compressed for o in outs])
+        ones = torch.ones(full.shape[0], *full.shape[2:])
+        fused_full = model.fuse_maps(model.decompressor(full), ones, poses, rsu_pose)
+        results["rsu+all (no codec)"] = model.detect(fused_full, rsu_pose, frame.t)
+        per_agent = [
+            model.decode_heads(o.heads, p, frame.t) for o, p in zip(outs, poses, strict=True)
+        ]
+        results["late"] = late_fusion(per_agent, model.config.nms_iou, frame.t)
+        gt_boxes, gt_occ = ground_truth(frame, model, cfg.min_points)
+        for name, det in results.items():
+            acc[name].add(det.boxes, det.scores, gt_boxes, gt_occ)
+        if on_frame:
+            on_frame()
+    size = np.asarray(sizes, dtype=float)
+    return {
+        "frames": n_frames,
+        "settings": {name: a.summary() for name, a in acc.items()},
+        "message_bytes": {
+            "p50": float(np.percentile(size, 50)) if size.size else float("nan"),
+            "p95": float(np.percentile(size, 95)) if size.size else float("nan"),
+            "max": float(size.max()) if size.size else float("nan"),
+        },
+    }

@@ -1,0 +1,1 @@
+"""Cooperative perception: pillars, PointPillars backbone, PSM head, codec, fusion, detection."""

@@ -1,0 +1,197 @@
+"""WorldFusion: the contributor encoder and the edge fusion + detection, composed.
+
+Contributor side (per agent, own frame): points → pillars → PFN → BEV backbone →
+features; heads on those features give the agent's PSM (and its own detections for
+late fusion); a 1×1 compressor and the codec make the uplink message.
+Edge side: decode → decompress → warp into the RSU grid → attention fusion →
+heads → decode + rotated NMS → boxes in the locale frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from conductor.core.contracts import AgentKind, Detections, FeatureMessage, PointCloud
+from conductor.core.errors import ConductorError
+from conductor.core.geometry import invert_pose, transform_boxes
+from conductor.perception import anchors as anchor_ops
+from conductor.perception import codec
+from conductor.perception.fusion import attention_fuse, pairwise_theta, warp
+from conductor.perception.grid import BevGrid, ground_aligned
+from conductor.perception.networks import (
+    BevBackbone,
+    ChannelCompressor,
+    ChannelDecompressor,
+    DetectionHeads,
+    NetConfig,
+    PillarFeatureNet,
+    scatter,
+)
+from conductor.perception.nms import rotated_nms
+from conductor.perception.pillars import Pillars, pillarize
+
+WEIGHTS_DIR = Path(__file__).parent / "weights"
+DEFAULT_WEIGHTS = WEIGHTS_DIR / "worldfusion.pt"
+
+
+@dataclass(frozen=True)
+class PerceptionConfig:
+    grid: BevGrid = field(default_factory=BevGrid)
+    net: NetConfig = field(default_factory=NetConfig)
+    anchors: anchor_ops.AnchorConfig = field(default_factory=anchor_ops.AnchorConfig)
+    codec: codec.CodecConfig = field(default_factory=codec.CodecConfig)
+    score_threshold: float = 0.2
+    nms_iou: float = 0.15
+    max_detections: int = 200
+
+
+def points_ground_aligned(cloud: PointCloud, pose: np.ndarray) -> np.ndarray:
+    """(N, 3) points of ``cloud`` in the agent's ground-aligned frame."""
+    to_ground = invert_pose(ground_aligned(pose)) @ pose
+    xyz = cloud.xyz.astype(np.float64)
+    return (xyz @ to_ground[:3, :3].T + to_ground[:3, 3]).astype(np.float32)
+
+
+@dataclass
+class AgentOutput:
+    """One contributor's forward pass (tensors keep their graph when training)."""
+
+    features: torch.Tensor  # (C, H, W)
+    heads: dict[str, torch.Tensor]  # single-agent heads, batch dim of 1
+    compressed: torch.Tensor  # (c, H, W)
+
+    def psm(self) -> np.ndarray:
+        """(A, H, W) objectness probabilities."""
+        return torch.sigmoid(self.heads["cls"][0]).detach().cpu().numpy()
+
+
+class WorldFusion(nn.Module):
+    """The whole perception model; ``encode_*`` run on contributors, ``fuse`` on the edge."""
+
+    def __init__(self, config: PerceptionConfig | None = None) -> None:
+        super().__init__()
+        self.config = config or PerceptionConfig()
+        cfg = self.config.net
+        self.pfn = PillarFeatureNet(cfg.pillar_channels)
+        self.backbone = BevBackbone(cfg)
+        self.heads = DetectionHeads(cfg)
+        self.compressor = ChannelCompressor(cfg)
+        self.decompressor = ChannelDecompressor(cfg)
+        self._anchors = anchor_ops.make_anchors(self.config.grid, self.config.anchors)
+
+    @property
+    def anchors(self) -> np.ndarray:
+        return self._anchors
+
+    # ------------------------------------------------------------------ contributor
+    def pillarize(self, cloud: PointCloud, pose: np.ndarray) -> Pillars:
+        return pillarize(points_ground_aligned(cloud, pose), cloud.intensity, self.config.grid)
+
+    def encode_batch(self, pillars: list[Pillars]) -> torch.Tensor:
+        """(K, C, H, W) features of K agents' pillars (one backbone batch)."""
+        grid = self.config.grid
+        feats = torch.from_numpy(np.concatenate([p.features for p in pillars]))
+        counts = torch.from_numpy(np.concatenate([p.counts for p in pillars]))
+        pf = (
+            self.pfn(feats, counts)
+            if len(feats)
+            else feats.new_zeros(0, self.pfn.linear.out_features)
+        )
+        canvases = []
+        start = 0
+        for p in pillars:
+            canvases.append(
+                scatter(pf[start : start + len(p)], torch.from_numpy(p.cells), grid.size)
+            )
+            start += len(p)
+        return self.backbone(torch.stack(canvases))
+
+    def encode_agent(self, cloud: PointCloud, pose: np.ndarray) -> AgentOutput:
+        features = self.encode_batch([self.pillarize(cloud, pose)])[0]
+        return AgentOutput(features, self.heads(features[None]), self.compressor(features[None])[0])
+
+    @torch.no_grad()
+    def message(
+        self, agent_id: int, kind: AgentKind, cloud: PointCloud, pose: np.ndarray
+    ) -> tuple[FeatureMessage, AgentOutput]:
+        """The uplink message of one contributor (and its forward pass, for late fusion)."""
+        out = self.encode_agent(cloud, pose)
+        payload = codec.encode(out.compressed.numpy(), out.psm(), self.config.codec)
+        return FeatureMessage(agent_id, kind, cloud.t_sense, pose, payload), out
+
+    # ------------------------------------------------------------------ edge
+    def fuse_decoded(
+        self, decoded: list[codec.Decoded], poses: list[np.ndarray], rsu_pose: np.ndarray
+    ) -> torch.Tensor:
+        """(C, H, W) fused features in the RSU grid; ``decoded[0]`` must be the RSU."""
+        comp = torch.from_numpy(np.stack([d.features for d in decoded]))
+        mask = torch.from_numpy(np.stack([d.mask for d in decoded])).float()
+        feats = self.decompressor(comp) * mask[:, None]
+        return self.fuse_maps(feats, mask, poses, rsu_pose)
+
+    def fuse_maps(
+        self, feats: torch.Tensor, mask: torch.Tensor, poses: list[np.ndarray], rsu_pose: np.ndarray
+    ) -> torch.Tensor:
+        grid = self.config.grid
+        thetas = torch.from_numpy(np.stack([pairwise_theta(p, rsu_pose, grid) for p in poses]))
+        warped = warp(feats, thetas)
+        valid = warp(mask[:, None], thetas)[:, 0] > 0.5
+        return attention_fuse(warped, valid)
+
+    @torch.no_grad()
+    def fuse(self, messages: list[FeatureMessage]) -> torch.Tensor:
+        """Decode and fuse messages (RSU first); raises CodecError on a bad payload."""
+        if not messages or messages[0].kind != AgentKind.RSU:
+            raise ConductorError("fusion needs the RSU's message first")
+        decoded = [codec.decode(m.payload) for m in messages]
+        expect = (self.config.net.compressed_channels, self.config.grid.out_size)
+        for m, d in zip(messages, decoded, strict=True):
+            if d.features.shape[0] != expect[0] or d.features.shape[1:] != (expect[1],) * 2:
+                raise codec.CodecError(f"agent {m.agent_id}: feature map {d.features.shape}")
+        return self.fuse_decoded(decoded, [m.pose for m in messages], messages[0].pose)
+
+    @torch.no_grad()
+    def detect(self, features: torch.Tensor, frame_pose: np.ndarray, t_sense: float) -> Detections:
+        """Boxes in the locale frame from (C, H, W) features of the grid at ``frame_pose``."""
+        heads = self.heads(features[None])
+        return self.decode_heads(heads, frame_pose, t_sense)
+
+    def decode_heads(
+        self, heads: dict[str, torch.Tensor], frame_pose: np.ndarray, t_sense: float
+    ) -> Detections:
+        cfg = self.config
+        scores = torch.sigmoid(heads["cls"][0]).numpy().reshape(-1)  # (A*H*W,)
+        keep = np.nonzero(scores > cfg.score_threshold)[0]
+        if keep.size > 4 * cfg.max_detections:
+            keep = keep[np.argsort(-scores[keep])[: 4 * cfg.max_detections]]
+        reg = heads["reg"][0].permute(0, 2, 3, 1).numpy().reshape(-1, 7)[keep]
+        direction = heads["dir"][0].argmax(dim=1).numpy().reshape(-1)[keep]
+        kind = heads["kind"][0].argmax(dim=1).numpy().reshape(-1)[keep]
+        boxes = anchor_ops.decode(reg, self._anchors.reshape(-1, 7)[keep], direction)
+        kept = rotated_nms(boxes, scores[keep], cfg.nms_iou)[: cfg.max_detections]
+        boxes = transform_boxes(ground_aligned(frame_pose), boxes[kept]).astype(np.float32)
+        return Detections(
+            boxes, scores[keep][kept].astype(np.float32), kind[kept].astype(np.int8), t_sense
+        )
+
+    # ------------------------------------------------------------------ weights
+    def save(self, path: str | Path, meta: dict | None = None) -> None:
+        torch.save({"state_dict": self.state_dict(), "meta": meta or {}}, path)
+
+    @classmethod
+    def load(cls, path: str | Path = DEFAULT_WEIGHTS) -> WorldFusion:
+        path = Path(path)
+        if not path.exists():
+            raise ConductorError(
+                f"no perception weights at {path}; run 'conductor train perception'"
+            )
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+        model = cls()
+        model.load_state_dict(blob["state_dict"])
+        model.eval()
+        return model

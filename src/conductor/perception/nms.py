@@ -1,0 +1,44 @@
+"""Rotated BEV non-maximum suppression without per-box Python loops.
+
+Cluster-NMS: with boxes sorted by score and B the strictly upper-triangular IoU
+matrix, a box is kept when no *kept* higher-scored box overlaps it above the
+threshold. Iterating "kept = max over kept suppressors < thr" converges to exactly
+the greedy NMS result, in a handful of matrix steps for typical scenes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from conductor.core.geometry import bev_iou
+
+
+def rotated_nms(
+    boxes: np.ndarray, scores: np.ndarray, iou_threshold: float, max_boxes: int = 1000
+) -> np.ndarray:
+    """Indices of the kept boxes, highest score first (identical to greedy NMS)."""
+    if len(boxes) == 0:
+        return np.zeros(0, dtype=np.int64)
+    order = np.argsort(-scores, kind="stable")[:max_boxes]
+    b = boxes[order]
+    upper = np.triu(bev_iou(b, b), k=1)
+    keep = np.ones(len(order), dtype=bool)
+    for _ in range(len(order)):
+        suppressed = (upper * keep[:, None]).max(axis=0, initial=0.0) > iou_threshold
+        new_keep = ~suppressed
+        if np.array_equal(new_keep, keep):
+            break
+        keep = new_keep
+    return order[keep]
+
+
+def greedy_nms_reference(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.ndarray:
+    """The textbook per-box loop, kept to check :func:`rotated_nms` in tests."""
+    order = list(np.argsort(-scores, kind="stable"))
+    iou = bev_iou(boxes, boxes)
+    kept: list[int] = []
+    while order:
+        i = order.pop(0)
+        kept.append(i)
+        order = [j for j in order if iou[i, j] <= iou_threshold]
+    return np.asarray(kept, dtype=np.int64)

@@ -1,0 +1,179 @@
+"""Training WorldFusion on simulator recordings.
+
+Each step takes one recorded frame, the RSU plus a random subset of up to
+``max_cavs`` cooperating CAVs, and sums two losses (as the official Where2comm):
+the fused loss in the RSU frame and every agent's single-agent loss in its own
+frame. Targets are the objects with at least ``min_points`` LiDAR returns from the
+agents concerned. Losses: sigmoid focal (α 0.25, γ 2) on objectness, smooth-L1
+(β 1/9) on residuals with the sin-difference trick for yaw, cross-entropy on the
+direction bin and the class. Half the steps send the full maps (no PSM mask) so the
+fused head learns early, before the PSMs are meaningful.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from conductor.core.contracts import Frame
+from conductor.core.geometry import invert_pose, transform_boxes
+from conductor.perception import anchors as anchor_ops
+from conductor.perception.codec import select_cells
+from conductor.perception.grid import ground_aligned
+from conductor.perception.model import WorldFusion
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    minutes: float = 60.0
+    max_steps: int = 100_000
+    lr: float = 2e-3
+    weight_decay: float = 1e-4
+    max_cavs: int = 4
+    min_points: int = 3
+    reg_weight: float = 2.0
+    dir_weight: float = 0.2
+    class_weight: float = 0.2
+    single_weight: float = 1.0
+    full_map_share: float = 0.5
+    seed: int = 0
+
+
+def frame_targets(
+    model: WorldFusion, frame: Frame, agent_cols: list[int], frame_pose: np.ndarray, min_points: int
+) -> anchor_ops.Targets:
+    """Targets in the ground-aligned grid at ``frame_pose`` for the agents' union."""
+    gt = frame.gt
+    seen = gt.visible_points[:, agent_cols].sum(axis=1) >= min_points
+    boxes = transform_boxes(invert_pose(ground_aligned(frame_pose)), gt.boxes[seen])
+    h = model.config.grid.half_extent
+    inside = (np.abs(boxes[:, 0]) < h) & (np.abs(boxes[:, 1]) < h)
+    return anchor_ops.assign(
+        model.anchors,
+        boxes[inside],
+        gt.classes[seen][inside].astype(np.int64),
+        model.config.anchors,
+    )
+
+
+def _focal(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+    care = labels >= 0
+    target = (labels == 1).float()
+    p = torch.sigmoid(logits)
+    ce = F.binary_cross_entropy_with_logits(logits, target, reduction="none")
+    pt = torch.where(target > 0, p, 1 - p)
+    alpha = torch.where(target > 0, 0.25, 0.75)
+    return (alpha * (1 - pt) ** 2 * ce * care).sum()
+
+
+def detection_loss(
+    heads: dict[str, torch.Tensor], targets: anchor_ops.Targets, cfg: TrainConfig
+) -> torch.Tensor:
+    """Loss of one sample's heads (batch dim 1) against its targets."""
+    labels = torch.from_numpy(targets.labels)
+    pos = labels == 1
+    n_pos = max(int(pos.sum()), 1)
+    loss = _focal(heads["cls"][0], labels) / n_pos
+    if pos.any():
+        reg = heads["reg"][0].permute(0, 2, 3, 1)[pos]  # (P, 7)
+        tgt = torch.from_numpy(targets.reg)[pos]
+        diff_yaw = torch.sin(reg[:, 6] - tgt[:, 6])
+        reg_err = torch.cat([reg[:, :6] - tgt[:, :6], diff_yaw[:, None]], dim=1)
+        loss = (
+            loss
+            + cfg.reg_weight
+            * F.smooth_l1_loss(reg_err, torch.zeros_like(reg_err), beta=1 / 9, reduction="sum")
+            / n_pos
+        )
+        dir_logits = heads["dir"][0].permute(0, 2, 3, 1)[pos]
+        loss = loss + cfg.dir_weight * F.cross_entropy(
+            dir_logits, torch.from_numpy(targets.direction)[pos]
+        )
+        kind_logits = heads["kind"][0].permute(0, 2, 3, 1)[pos]
+        loss = loss + cfg.class_weight * F.cross_entropy(
+            kind_logits, torch.from_numpy(targets.classes)[pos]
+        )
+    return loss
+
+
+def training_step(
+    model: WorldFusion, frame: Frame, rng: np.random.Generator, cfg: TrainConfig
+) -> torch.Tensor:
+    """The summed fused + single-agent loss of one frame."""
+    n_cav = len(frame.agents) - 1
+    k = int(rng.integers(0, min(cfg.max_cavs, n_cav) + 1)) if n_cav else 0
+    cols = [0] + sorted((1 + rng.choice(n_cav, size=k, replace=False)).tolist()) if k else [0]
+    scans = [frame.agents[c] for c in cols]
+    poses = [s.agent.pose for s in scans]
+    pillars = [model.pillarize(s.cloud, s.agent.pose) for s in scans]
+    feats = model.encode_batch(pillars)  # (K, C, H, W)
+    single = model.heads(feats)
+    loss = feats.new_zeros(())
+    for i, (col, pose) in enumerate(zip(cols, poses, strict=True)):
+        t = frame_targets(model, frame, [col], pose, cfg.min_points)
+        heads_i = {key: value[i : i + 1] for key, value in single.items()}
+        loss = loss + cfg.single_weight * detection_loss(heads_i, t, cfg) / len(cols)
+    comp = model.compressor(feats)
+    comp = comp + (comp.half().float() - comp).detach()  # fp16 rounding, straight-through
+    side = model.config.grid.out_size
+    if rng.uniform() < cfg.full_map_share:
+        mask = torch.ones(len(cols), side, side)
+    else:
+        psm = torch.sigmoid(single["cls"]).detach().numpy()
+        mask = torch.zeros(len(cols), side * side)
+        for i in range(len(cols)):
+            mask[i, select_cells(psm[i], model.config.codec)] = 1.0
+        mask = mask.reshape(len(cols), side, side)
+    restored = model.decompressor(comp) * mask[:, None]
+    fused = model.fuse_maps(restored, mask, poses, poses[0])
+    t_fused = frame_targets(model, frame, cols, poses[0], cfg.min_points)
+    return loss + detection_loss(model.heads(fused[None]), t_fused, cfg)
+
+
+def train(
+    model: WorldFusion,
+    frames: Callable[[int], Frame],
+    n_frames: int,
+    cfg: TrainConfig,
+    on_progress: Callable[[int, float, float], None] | None = None,
+    checkpoint: Callable[[int], None] | None = None,
+) -> list[float]:
+    """Train in place for ``cfg.minutes`` (or ``max_steps``); returns the loss curve."""
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    model.train()
+    start = time.perf_counter()
+    budget = cfg.minutes * 60.0
+    losses: list[float] = []
+    step = 0
+    last_ckpt = start
+    while step < cfg.max_steps:
+        elapsed = time.perf_counter() - start
+        if elapsed > budget:
+            break
+        frac = min(elapsed / budget, 1.0)
+        for group in opt.param_groups:  # cosine decay over the time budget, 3% warm-up
+            warm = min(1.0, frac / 0.03)
+            group["lr"] = cfg.lr * warm * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * frac)))
+        frame = frames(int(rng.integers(n_frames)))
+        loss = training_step(model, frame, rng, cfg)
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+        opt.step()
+        losses.append(float(loss.detach()))
+        step += 1
+        if on_progress:
+            on_progress(step, float(np.mean(losses[-50:])), elapsed)
+        if checkpoint and time.perf_counter() - last_ckpt > 300:
+            checkpoint(step)
+            last_ckpt = time.perf_counter()
+    model.eval()
+    return losses

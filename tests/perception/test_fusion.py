@@ -1,0 +1,61 @@
+import numpy as np
+import torch
+
+from conductor.core.contracts import AgentKind, FeatureMessage
+from conductor.core.geometry import pose_matrix
+from conductor.perception import codec
+from conductor.perception.fusion import attention_fuse, pairwise_theta, warp
+from conductor.perception.grid import BevGrid
+from conductor.perception.model import PerceptionConfig, WorldFusion
+
+GRID = BevGrid(half_extent=16.0, voxel=1.0, stride=1)  # 32x32 cells of 1 m
+
+
+def _cell(x, y, grid=GRID):
+    return int((y + grid.half_extent) // grid.out_cell), int(
+        (x + grid.half_extent) // grid.out_cell
+    )
+
+
+def test_warp_moves_a_one_hot_cell_by_the_pose():
+    rsu = pose_matrix(0.0, 0.0, 5.0, 0.0)
+    agent = pose_matrix(6.0, -4.0, 1.8, np.pi / 2)  # 6 m east, 4 m south, facing north
+    # One-hot at agent-frame point (3, 2): forward 3 m, left 2 m -> locale (4, -1).
+    fmap = torch.zeros(1, 1, GRID.out_size, GRID.out_size)
+    r, c = _cell(3.5, 2.5)
+    fmap[0, 0, r, c] = 1.0
+    theta = torch.from_numpy(pairwise_theta(agent, rsu, GRID))[None]
+    out = warp(fmap, theta)[0, 0]
+    # Cell centre (3.5, 2.5) in the agent frame lands on locale (6 - 2.5, -4 + 3.5).
+    assert tuple(np.unravel_index(int(out.argmax()), out.shape)) == _cell(3.5, -0.5)
+    assert float(out.max()) > 0.99
+
+
+def test_attention_of_one_agent_is_that_agent():
+    f = torch.randn(1, 4, 8, 8)
+    valid = torch.ones(1, 8, 8, dtype=torch.bool)
+    assert torch.allclose(attention_fuse(f, valid), f[0])
+
+
+def test_attention_ignores_agents_without_data():
+    f = torch.randn(3, 4, 8, 8)
+    valid = torch.ones(3, 8, 8, dtype=torch.bool)
+    valid[2] = False
+    assert torch.allclose(attention_fuse(f, valid), attention_fuse(f[:2], valid[:2]), atol=1e-6)
+
+
+def test_fusing_only_the_rsu_returns_its_decoded_map():
+    torch.manual_seed(0)
+    model = WorldFusion(PerceptionConfig(grid=BevGrid(half_extent=16.0, voxel=0.5))).eval()
+    side = model.config.grid.out_size
+    c = model.config.net.compressed_channels
+    rng = np.random.default_rng(0)
+    comp = rng.normal(size=(c, side, side)).astype(np.float32)
+    psm = np.full((2, side, side), 0.9, np.float32)
+    pose = pose_matrix(0.0, 0.0, 5.0, 0.0)
+    payload = codec.encode(comp, psm, codec.CodecConfig(max_cells=side * side))
+    msg = FeatureMessage(0, AgentKind.RSU, 0.0, pose, payload)
+    fused = model.fuse([msg])
+    with torch.no_grad():
+        expected = model.decompressor(torch.from_numpy(codec.decode(payload).features)[None])[0]
+    assert torch.allclose(fused, expected, atol=1e-5)

@@ -124,3 +124,14 @@ def test_sweep_simulates_several_locales(capsys, tmp_path, small_toml):
     _one_line_error(
         capsys, ["simulate", "--preset", "locale-a", "--locales", "2", "--stats"], "only applies"
     )
+
+
+def test_eval_tracking_prints_mota_per_sequence(capsys, tmp_path):
+    out = tmp_path / "trk.json"
+    assert main(["eval", "tracking", "--seconds", "1", "--seeds", "3,4", "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "MOTA" in printed and "locale-a-s3" in printed
+    rows = json.loads(out.read_text())["sequences"]
+    assert len(rows) == 2 and all(-1.0 <= r["mota"] <= 1.0 for r in rows)
+    _one_line_error(capsys, ["eval", "tracking", "--seeds", "x"], "--seeds")
+    _one_line_error(capsys, ["eval", "nothing"], "cannot evaluate")

@@ -85,10 +85,10 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--json", type=Path)
 
     ev = sub.add_parser("eval", help="evaluate a stage on held-out simulator data")
-    ev.add_argument("what", help="detection")
-    ev.add_argument("--preset", default="locale-b")
+    ev.add_argument("what", help="detection or tracking")
+    ev.add_argument("--preset", help="detection: locale-b (default); tracking: locale-a")
     ev.add_argument("--seeds", help="comma-separated traffic seeds (default: held-out 100,101,102)")
-    ev.add_argument("--seconds", type=_non_negative, default=3.0, help="per seed")
+    ev.add_argument("--seconds", type=_non_negative, help="per seed (3 detection, 20 tracking)")
     ev.add_argument("--k", type=_positive_int, default=4, help="CAVs of the random-K setting")
     ev.add_argument("--weights", type=Path)
     ev.add_argument("--threads", type=_positive_int, default=2)
@@ -104,6 +104,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command == "eval":  # defaults that depend on what is evaluated
+        if args.preset is None:
+            args.preset = "locale-a" if args.what == "tracking" else "locale-b"
+        if args.seconds is None:
+            args.seconds = 20.0 if args.what == "tracking" else 3.0
     from conductor import commands
 
     handlers = {

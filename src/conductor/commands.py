@@ -297,9 +297,11 @@ def _seed_list(text: str) -> tuple[int, ...]:
 
 
 def evaluate(args: argparse.Namespace) -> int:
-    """``conductor eval detection``."""
+    """``conductor eval detection`` and ``conductor eval tracking``."""
+    if args.what == "tracking":
+        return evaluate_tracking(args)
     if args.what != "detection":
-        raise ConfigError(f"cannot evaluate {args.what!r} yet; choose: detection")
+        raise ConfigError(f"cannot evaluate {args.what!r}; choose: detection, tracking")
     import torch
 
     from conductor.eval.detection_eval import EvalConfig, evaluate_detection
@@ -362,5 +364,59 @@ def evaluate(args: argparse.Namespace) -> int:
         write_json(
             args.json,
             {"command": "eval detection", "preset": args.preset, "seeds": list(seeds), **result},
+        )
+    return 0
+
+
+def evaluate_tracking(args: argparse.Namespace) -> int:
+    """``conductor eval tracking``: MOTA / ID switches per sequence on noisy ground truth."""
+    from conductor.eval.tracking_eval import DetectionNoise, evaluate_sequence
+
+    preset_name = args.preset
+    seeds = _seed_list(args.seeds) if args.seeds else (100, 101, 102)
+    seconds = args.seconds
+    noise = DetectionNoise()
+    rows = []
+    with _progress() as bar:
+        frames_per = int(round(seconds * 10))
+        task = bar.add_task("evaluating tracking", total=frames_per * len(seeds))
+        for seed in seeds:
+            sim = LocaleSimulator(preset(preset_name), seed, lidar="rsu")
+            result = evaluate_sequence(
+                sim.frames(seconds), noise, seed, on_frame=lambda: bar.advance(task)
+            )
+            rows.append({"sequence": f"{preset_name}-s{seed}", **result})
+    table = Table(
+        title=f"eval tracking --preset {preset_name} (noise: pos 0.2 m, yaw 3 deg, "
+        "10% missed, 1 false positive/frame; 2 m gate)"
+    )
+    for col in (
+        "sequence",
+        "frames",
+        "MOTA",
+        "MOTP (m)",
+        "ID switches",
+        "IDF1",
+        "tracks",
+        "update ms",
+    ):
+        table.add_column(col, justify="right")
+    for r in rows:
+        table.add_row(
+            r["sequence"],
+            f"{r['frames']:.0f}",
+            f"{r['mota']:.3f}",
+            f"{r['motp']:.3f}",
+            f"{r['id_switches']:.0f}",
+            f"{r['idf1']:.3f}",
+            f"{r['tracks_mean']:.1f}",
+            f"{r['update_ms_mean']:.2f}",
+        )
+    console.print(table)
+    if args.json:
+        from conductor.cli import write_json
+
+        write_json(
+            args.json, {"command": "eval tracking", "preset": preset_name, "sequences": rows}
         )
     return 0

@@ -59,3 +59,24 @@ def test_fusing_only_the_rsu_returns_its_decoded_map():
     with torch.no_grad():
         expected = model.decompressor(torch.from_numpy(codec.decode(payload).features)[None])[0]
     assert torch.allclose(fused, expected, atol=1e-5)
+
+
+def test_bad_messages_never_reach_fusion():
+    import pytest
+
+    from conductor.core.errors import ConductorError
+
+    model = WorldFusion().eval()
+    side = model.config.grid.out_size
+    pose = pose_matrix(0.0, 0.0, 5.0, 0.0)
+    good = codec.encode(
+        np.zeros((8, side, side), np.float32), np.zeros((2, side, side), np.float32)
+    )
+    wrong_shape = codec.encode(np.zeros((8, 40, 40), np.float32), np.zeros((2, 40, 40), np.float32))
+    rsu = FeatureMessage(0, AgentKind.RSU, 0.0, pose, good)
+    for payload in (wrong_shape, good[:-3], b"\x00" * 10):
+        cav = FeatureMessage(1001, AgentKind.CAV, 0.0, pose, payload)
+        with pytest.raises(codec.CodecError):
+            model.fuse([rsu, cav])
+    with pytest.raises(ConductorError, match="RSU"):
+        model.fuse([FeatureMessage(1001, AgentKind.CAV, 0.0, pose, good)])

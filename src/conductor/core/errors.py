@@ -15,3 +15,7 @@ class ContractError(ConductorError, ValueError):
 
 class RecordingError(ConductorError):
     """A recorded dataset folder or frame is missing, corrupt or of an unknown version."""
+
+
+class TimeOrderError(ConductorError, ValueError):
+    """An input's timestamp is stale, duplicated or out of order."""

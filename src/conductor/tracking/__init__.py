@@ -1,0 +1,1 @@
+"""Locale-level multi-object tracking: a batched, vectorized AB3DMOT."""

@@ -1,0 +1,94 @@
+"""Vectorized association: gated centre distance, BEV GIoU, Hungarian assignment.
+
+Stock AB3DMOT computes a 3D GIoU per (track, detection) pair in Python; here the
+BEV GIoU of every gated pair is one array computation: the intersection from the
+vectorized convex clipping of ``conductor.core.geometry`` and the enclosing convex
+hull of the two boxes' eight corners by a vectorized gift-wrapping walk.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from conductor.core.geometry import bev_corners, convex_intersection_area
+
+_BIG = 1e6
+
+
+def convex_hull_area(points: np.ndarray) -> np.ndarray:
+    """Area of the convex hull of (P, V, 2) point sets, vectorized over P."""
+    p, v, _ = points.shape
+    rows = np.arange(p)
+    # Start at the lowest-x (then lowest-y) point, walk counter-clockwise.
+    key = points[..., 0] * 1e6 + points[..., 1]
+    start = np.argmin(key, axis=1)
+    current = start.copy()
+    area2 = np.zeros(p)
+    done = np.zeros(p, dtype=bool)
+    for _ in range(v):
+        cur_pt = points[rows, current]  # (P, 2)
+        rel = points - cur_pt[:, None, :]  # (P, V, 2)
+        # cross[p, q, r] > 0 when r lies left of cur -> q.
+        cross = rel[:, :, None, 0] * rel[:, None, :, 1] - rel[:, :, None, 1] * rel[:, None, :, 0]
+        dist2 = np.sum(rel**2, axis=-1)
+        is_self = dist2 < 1e-18
+        # q is a hull successor when no point lies to its right (clockwise side).
+        ok = np.all((cross >= -1e-9) | is_self[:, None, :], axis=2) & ~is_self
+        # Among collinear successors take the farthest.
+        score = np.where(ok, dist2, -1.0)
+        nxt = np.argmax(score, axis=1)
+        has = score[rows, nxt] >= 0
+        nxt_pt = points[rows, nxt]
+        step = cur_pt[:, 0] * nxt_pt[:, 1] - nxt_pt[:, 0] * cur_pt[:, 1]
+        active = ~done & has
+        area2 = area2 + np.where(active, step, 0.0)
+        current = np.where(active, nxt, current)
+        done |= ~has | (current == start)
+        if done.all():
+            break
+    return 0.5 * np.abs(area2)
+
+
+def giou_pairs(
+    boxes_a: np.ndarray, boxes_b: np.ndarray, ia: np.ndarray, ib: np.ndarray
+) -> np.ndarray:
+    """BEV GIoU of the pairs (boxes_a[ia], boxes_b[ib])."""
+    if ia.size == 0:
+        return np.zeros(0)
+    ca = bev_corners(boxes_a[ia].astype(np.float64))
+    cb = bev_corners(boxes_b[ib].astype(np.float64))
+    inter = convex_intersection_area(ca, cb)
+    area_a = boxes_a[ia, 3].astype(np.float64) * boxes_a[ia, 4]
+    area_b = boxes_b[ib, 3].astype(np.float64) * boxes_b[ib, 4]
+    union = area_a + area_b - inter
+    hull = convex_hull_area(np.concatenate([ca, cb], axis=1))
+    return inter / np.maximum(union, 1e-12) - (hull - union) / np.maximum(hull, 1e-12)
+
+
+def cost_matrix(track_boxes: np.ndarray, det_boxes: np.ndarray, gate_distance: float) -> np.ndarray:
+    """(M, N) cost 1 − GIoU for pairs within the centre-distance gate, else a huge cost."""
+    m, n = len(track_boxes), len(det_boxes)
+    cost = np.full((m, n), _BIG)
+    if m == 0 or n == 0:
+        return cost
+    d = np.hypot(
+        track_boxes[:, None, 0] - det_boxes[None, :, 0],
+        track_boxes[:, None, 1] - det_boxes[None, :, 1],
+    )
+    ia, ib = np.nonzero(d <= gate_distance)
+    cost[ia, ib] = 1.0 - giou_pairs(track_boxes, det_boxes, ia, ib)
+    return cost
+
+
+def assign(cost: np.ndarray, giou_threshold: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Hungarian matches with GIoU ≥ threshold: (matches (K, 2), unmatched tracks, dets)."""
+    m, n = cost.shape
+    if m == 0 or n == 0:
+        return np.zeros((0, 2), np.int64), np.arange(m), np.arange(n)
+    rows, cols = linear_sum_assignment(cost)
+    ok = cost[rows, cols] <= 1.0 - giou_threshold
+    matches = np.column_stack([rows[ok], cols[ok]]).astype(np.int64)
+    unmatched_t = np.setdiff1d(np.arange(m), matches[:, 0])
+    unmatched_d = np.setdiff1d(np.arange(n), matches[:, 1])
+    return matches, unmatched_t, unmatched_d

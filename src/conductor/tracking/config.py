@@ -1,0 +1,38 @@
+"""Tracker configuration (AB3DMOT defaults where the paper and its code give them)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from conductor.core.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Lifecycle, gating and noise of the constant-velocity Kalman tracker.
+
+    Noise standard deviations are in metres, radians and m/s; process noise scales
+    with the explicit time step.
+    """
+
+    min_hits: int = 3
+    max_age: int = 3
+    gate_distance: float = 4.0  # metres between predicted and detected centres
+    giou_threshold: float = -0.2  # AB3DMOT's threshold for cars
+    meas_pos_sd: float = 0.2
+    meas_yaw_sd: float = 0.06
+    meas_size_sd: float = 0.15
+    init_pos_sd: float = 1.0
+    init_vel_sd: float = 10.0
+    accel_sd: float = 3.0  # white-acceleration process noise, m/s²
+    yaw_rate_sd: float = 0.6  # rad/s
+    size_drift_sd: float = 0.05  # m/s
+    heading_from_velocity_speed: float = 2.0  # m/s; above it heading follows the velocity
+    history_steps: int = 12  # ≥ 1.1 s at 10 Hz
+    output_coasting: int = 2  # also output confirmed tracks missed up to this many updates
+
+    def __post_init__(self) -> None:
+        if self.min_hits < 1 or self.max_age < 0 or self.history_steps < 2:
+            raise ConfigError("min_hits >= 1, max_age >= 0 and history_steps >= 2 required")
+        if self.gate_distance <= 0:
+            raise ConfigError("gate_distance must be positive")

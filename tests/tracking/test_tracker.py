@@ -1,0 +1,157 @@
+import numpy as np
+import pytest
+
+from conductor.core.clock import FakeClock
+from conductor.core.contracts import Detections
+from conductor.core.errors import TimeOrderError
+from conductor.tracking.association import convex_hull_area, giou_pairs
+from conductor.tracking.config import TrackerConfig
+from conductor.tracking.reference import ReferenceTracker, pair_giou
+from conductor.tracking.tracker import BatchedTracker
+
+DT = 0.1
+
+
+def _det(boxes):
+    boxes = np.asarray(boxes, np.float32).reshape(-1, 7)
+    return Detections(boxes, np.ones(len(boxes), np.float32), np.zeros(len(boxes), np.int8), 0.0)
+
+
+def _car(x, y, yaw=0.0):
+    return [x, y, 0.8, 4.5, 1.9, 1.6, yaw]
+
+
+def _run(tracker, frames):
+    return [tracker.update(_det(f), (k + 1) * DT) for k, f in enumerate(frames)]
+
+
+def test_three_tracks_births_and_confirmation():
+    frames = [[_car(10 * i + 1.0 * k, 0.0) for i in range(3)] for k in range(5)]
+    outs = _run(BatchedTracker(TrackerConfig(min_hits=3)), frames)
+    assert [len(o) for o in outs] == [0, 0, 3, 3, 3]
+    assert sorted(outs[-1].ids.tolist()) == [1, 2, 3]
+    np.testing.assert_allclose(outs[-1].velocities[:, 0], 10.0, atol=1.0)  # 1 m per 0.1 s
+
+
+def test_crossing_tracks_keep_their_ids():
+    frames = []
+    for k in range(30):
+        s = -15.0 + 1.0 * k  # two cars cross at the origin at k = 15
+        frames.append([_car(s, 0.0, 0.0), _car(0.0, s + 0.4, np.pi / 2)])
+    outs = _run(BatchedTracker(), frames)
+    first = {int(i): b[:2].copy() for i, b in zip(outs[5].ids, outs[5].boxes, strict=True)}
+    east = next(i for i, xy in first.items() if abs(xy[1]) < 1.0)
+    for out in outs[6:]:
+        row = list(out.ids).index(east)
+        assert abs(out.boxes[row, 1]) < 1.0  # the eastbound id stays on the eastbound car
+    assert set(outs[-1].ids.tolist()) == set(first)
+
+
+def test_missed_detection_coasts_and_reassociates():
+    frames = [[_car(1.0 * k, 0.0)] for k in range(12)]
+    frames[6] = []
+    frames[7] = []
+    tracker = BatchedTracker(TrackerConfig(max_age=3, output_coasting=0))
+    outs = _run(tracker, frames)
+    assert len(outs[6]) == 0 and len(tracker) == 1  # coasting, not output
+    assert outs[-1].ids.tolist() == outs[5].ids.tolist()
+    coasting = _run(BatchedTracker(TrackerConfig(max_age=3, output_coasting=2)), frames)
+    assert len(coasting[6]) == len(coasting[7]) == 1  # predicted through the gap
+    assert coasting[7].last_observed[0] == pytest.approx(0.6)
+
+
+def test_deaths_after_max_age():
+    tracker = BatchedTracker(TrackerConfig(max_age=2))
+    _run(tracker, [[_car(0, 0)]] * 3 + [[]] * 3)
+    assert len(tracker) == 0 and tracker.stats.deaths == 1
+
+
+def test_heading_near_pi_does_not_flip_identity():
+    frames = []
+    for k in range(20):
+        yaw = np.pi - 0.02 if k % 2 else -np.pi + 0.02  # jitter across the ±π seam
+        if k % 5 == 3:
+            yaw -= np.pi  # detector front/back flip
+        frames.append([_car(-1.0 * k, 0.0, yaw)])
+    outs = _run(BatchedTracker(), frames)
+    assert len({int(i) for o in outs for i in o.ids}) == 1
+    assert abs(abs(outs[-1].boxes[0, 6]) - np.pi) < 0.1
+
+
+def test_heading_born_backwards_follows_the_velocity():
+    frames = [[_car(-1.0 * k, 0.0, 0.0)] for k in range(15)]  # drives west, reported east
+    outs = _run(BatchedTracker(), frames)
+    assert abs(abs(outs[-1].boxes[0, 6]) - np.pi) < 0.1
+
+
+def test_empty_frames_and_bad_detections():
+    tracker = BatchedTracker()
+    assert len(tracker.update(np.zeros((0, 7)), 0.1)) == 0
+    bad = np.array([_car(0, 0), [np.nan, 0, 0, 4, 2, 1, 0], _car(10, 0), [1, 1, 1, 4, 0, 1, 0]])
+    tracker.update(bad, 0.2)
+    assert len(tracker) == 2 and tracker.stats.rejected_detections == 2
+    assert np.all(np.isfinite(tracker._s.x))
+    with pytest.raises(TimeOrderError):
+        tracker.update(np.zeros((0, 7)), 0.2)
+
+
+def test_batched_equals_reference():
+    rng = np.random.default_rng(4)
+    n_objects = 25
+    start = rng.uniform(-40, 40, (n_objects, 2))
+    vel = rng.uniform(-10, 10, (n_objects, 2))
+    cfg = TrackerConfig()
+    batched, ref = BatchedTracker(cfg, FakeClock()), ReferenceTracker(cfg)
+    for k in range(40):
+        pos = start + vel * k * DT + rng.normal(0, 0.2, (n_objects, 2))
+        yaw = np.arctan2(vel[:, 1], vel[:, 0]) + rng.normal(0, 0.05, n_objects)
+        keep = rng.uniform(size=n_objects) > 0.1
+        boxes = np.array([_car(x, y, h) for (x, y), h in zip(pos, yaw, strict=True)])[keep]
+        fp = rng.uniform(-40, 40, (int(rng.integers(0, 3)), 2))
+        boxes = np.concatenate([boxes, np.array([_car(x, y) for x, y in fp]).reshape(-1, 7)])
+        a = batched.update(_det(boxes), (k + 1) * DT)
+        b = ref.update(_det(boxes), (k + 1) * DT)
+        np.testing.assert_array_equal(a.ids, b.ids)
+        np.testing.assert_allclose(a.boxes, b.boxes, atol=1e-6)
+        np.testing.assert_allclose(a.velocities, b.velocities, atol=1e-6)
+        np.testing.assert_allclose(a.position_var, b.position_var, rtol=1e-6)
+    assert len(a) > 15
+
+
+def test_history_holds_past_states():
+    tracker = BatchedTracker(TrackerConfig(history_steps=12))
+    _run(tracker, [[_car(1.0 * k, 2.0)] for k in range(15)])
+    h = tracker.history()
+    assert h.valid.shape == (1, 12) and h.valid.all()
+    assert np.all(np.diff(h.t[0]) > 0) and h.t[0, -1] - h.t[0, 0] >= 1.1 - 1e-9
+    assert h.speed[0, -1] == pytest.approx(10.0, abs=1.0)
+
+
+def test_giou_matches_scipy_hull():
+    rng = np.random.default_rng(0)
+    a = np.column_stack(
+        [
+            rng.uniform(-3, 3, (40, 2)),
+            np.zeros(40),
+            rng.uniform(2, 6, (40, 2)),
+            np.ones(40),
+            rng.uniform(-np.pi, np.pi, 40),
+        ]
+    )
+    b = np.column_stack(
+        [
+            rng.uniform(-3, 3, (40, 2)),
+            np.zeros(40),
+            rng.uniform(2, 6, (40, 2)),
+            np.ones(40),
+            rng.uniform(-np.pi, np.pi, 40),
+        ]
+    )
+    idx = np.arange(40)
+    vec = giou_pairs(a, b, idx, idx)
+    ref = [pair_giou(a[i], b[i]) for i in idx]
+    np.testing.assert_allclose(vec, ref, atol=1e-9)
+    square = np.array(
+        [[[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0.5], [1, 0.5], [0, 0], [2, 2]]], float
+    )
+    assert convex_hull_area(square)[0] == pytest.approx(2.0)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,7 +22,8 @@ from conductor.sim.recording import Recording, RecordingWriter
 from conductor.sim.simulator import LocaleSimulator
 from conductor.sim.stats import RunStats
 
-console = Console()
+# Wide enough for every table when output goes to a file or a pipe (no terminal width).
+console = Console(width=None if sys.stdout.isatty() else 160)
 err_console = Console(stderr=True)
 
 # The paper's figures for each preset (Methodology §Dataset), shown beside ours.

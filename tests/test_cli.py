@@ -135,3 +135,15 @@ def test_eval_tracking_prints_mota_per_sequence(capsys, tmp_path):
     assert len(rows) == 2 and all(-1.0 <= r["mota"] <= 1.0 for r in rows)
     _one_line_error(capsys, ["eval", "tracking", "--seeds", "x"], "--seeds")
     _one_line_error(capsys, ["eval", "nothing"], "cannot evaluate")
+
+
+def test_network_table_and_bad_tables(capsys, tmp_path):
+    out = tmp_path / "net.json"
+    assert main(["network", "table", "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "36.50" in printed and "0.372" in printed
+    assert "uplink" in json.loads(out.read_text())
+    bad = tmp_path / "bad.csv"
+    bad.write_text("n,payload_bytes,mean_ms,p95_ms,prr\n4,1000,10,9,0.9\n")
+    _one_line_error(capsys, ["network", "table", "--table", str(bad)], "mean < p95")
+    _one_line_error(capsys, ["network", "calibrate", "--backend", "omnet"], "backend")

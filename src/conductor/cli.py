@@ -95,6 +95,18 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--json", type=Path)
 
+    net = sub.add_parser("network", help="the uplink/downlink model: show or re-calibrate")
+    net.add_argument("action", help="table or calibrate")
+    net.add_argument("--table", type=Path, help="a delay-table CSV to show instead of the default")
+    net.add_argument("--backend", default="ns3", help="calibrate: ns3 (optional extra)")
+    net.add_argument("--n", default="4,8,12,16,20,24,28,32", help="calibrate: uplink counts")
+    net.add_argument("--payload", type=_non_negative, default=16896.0, help="calibrate: bytes")
+    net.add_argument("--rb", type=_positive_int, default=50, help="calibrate: LTE resource blocks")
+    net.add_argument("--sim-seconds", type=_non_negative, default=2.0)
+    net.add_argument("--seed", type=int, default=1)
+    net.add_argument("--out", type=Path, help="calibrate: write the table CSV here")
+    net.add_argument("--json", type=Path)
+
     demo = sub.add_parser("demo", help="the main job on the built-in simulator")
     demo.add_argument("--out", type=Path, default=Path("demo-out"))
     demo.add_argument("--seconds", type=_non_negative, default=2.0)
@@ -117,6 +129,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "demo": commands.demo,
         "train": commands.train,
         "eval": commands.evaluate,
+        "network": commands.network,
     }
     try:
         result: Any = handlers[args.command](args)

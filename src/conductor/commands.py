@@ -422,3 +422,64 @@ def evaluate_tracking(args: argparse.Namespace) -> int:
             args.json, {"command": "eval tracking", "preset": preset_name, "sequences": rows}
         )
     return 0
+
+
+def network(args: argparse.Namespace) -> int:
+    """``conductor network table`` and ``conductor network calibrate``."""
+    from conductor.network.delay_table import format_table, load_table, packaged_table
+
+    if args.action == "table":
+        uplink = load_table(args.table) if args.table else packaged_table("uplink_default")
+        unicast = packaged_table("downlink_unicast")
+        for title, table in (("uplink", uplink), ("downlink unicast (counterfactual)", unicast)):
+            t = Table(title=f"{title}: {table.source}")
+            for col in ("N", "payload B", "mean ms", "p95 ms", "PRR"):
+                t.add_column(col, justify="right")
+            for i, n in enumerate(table.n):
+                for j, p in enumerate(table.payload):
+                    t.add_row(
+                        f"{n:g}",
+                        f"{p:g}",
+                        f"{table.mean[i, j]:.2f}",
+                        f"{table.p95[i, j]:.2f}",
+                        f"{table.prr[i, j]:.3f}",
+                    )
+            console.print(t)
+            console.print(table.provenance, style="dim")
+        console.print(
+            "downlink multicast (NR-MBS, analytical): 9 ms mean, 10.5 ms p95 for any "
+            "number of recipients; pessimistic variants 20 and 40 ms",
+            style="dim",
+        )
+        if args.json:
+            from conductor.cli import write_json
+
+            write_json(
+                args.json,
+                {
+                    "command": "network table",
+                    "uplink": {"source": uplink.source, "csv": format_table(uplink)},
+                    "downlink_unicast": {"source": unicast.source, "csv": format_table(unicast)},
+                    "downlink_multicast_ms": {"mean": 9.0, "p95": 10.5, "variants": [9, 20, 40]},
+                },
+            )
+        return 0
+    if args.action == "calibrate":
+        if args.backend != "ns3":
+            raise ConfigError(f"unknown calibration backend {args.backend!r}; choose: ns3")
+        from conductor.network.ns3_calibration import calibrate
+
+        table = calibrate(
+            n_values=_seed_list(args.n),
+            payload_bytes=args.payload,
+            bandwidth_rb=args.rb,
+            seconds=args.sim_seconds,
+            seed=args.seed,
+        )
+        text = format_table(table)
+        if args.out:
+            args.out.write_text(text)
+            console.print(f"wrote {args.out}")
+        console.print(text)
+        return 0
+    raise ConfigError(f"unknown network action {args.action!r}; choose: table, calibrate")

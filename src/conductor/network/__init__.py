@@ -1,0 +1,1 @@
+"""Network and Age-of-Information model: uplink, downlink and the AoI composer."""

@@ -74,7 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("--extent", type=_non_negative, default=80.0, help="half width, metres")
 
     train = sub.add_parser("train", help="train a model on simulator data")
-    train.add_argument("what", help="perception")
+    train.add_argument("what", help="perception or prediction")
     train.add_argument("--minutes", type=_non_negative, default=60.0, help="time budget")
     train.add_argument("--steps", type=_positive_int, default=1_000_000)
     train.add_argument("--data", type=Path, default=Path("data/perception"))
@@ -85,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--json", type=Path)
 
     ev = sub.add_parser("eval", help="evaluate a stage on held-out simulator data")
-    ev.add_argument("what", help="detection or tracking")
+    ev.add_argument("what", help="detection, tracking or prediction")
     ev.add_argument("--preset", help="detection: locale-b (default); tracking: locale-a")
     ev.add_argument("--seeds", help="comma-separated traffic seeds (default: held-out 100,101,102)")
     ev.add_argument("--seconds", type=_non_negative, help="per seed (3 detection, 20 tracking)")
@@ -120,7 +120,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.preset is None:
             args.preset = "locale-a" if args.what == "tracking" else "locale-b"
         if args.seconds is None:
-            args.seconds = 20.0 if args.what == "tracking" else 3.0
+            args.seconds = {"tracking": 20.0, "prediction": 60.0}.get(args.what, 3.0)
     from conductor import commands
 
     handlers = {

@@ -223,8 +223,10 @@ def demo(args: argparse.Namespace) -> int:
 
 def train(args: argparse.Namespace) -> int:
     """``conductor train perception``: record the training split, then train."""
+    if args.what == "prediction":
+        return train_prediction(args)
     if args.what != "perception":
-        raise ConfigError(f"cannot train {args.what!r} yet; choose: perception")
+        raise ConfigError(f"cannot train {args.what!r}; choose: perception, prediction")
     import json as _json
 
     import torch
@@ -302,8 +304,10 @@ def evaluate(args: argparse.Namespace) -> int:
     """``conductor eval detection`` and ``conductor eval tracking``."""
     if args.what == "tracking":
         return evaluate_tracking(args)
+    if args.what == "prediction":
+        return evaluate_prediction(args)
     if args.what != "detection":
-        raise ConfigError(f"cannot evaluate {args.what!r}; choose: detection, tracking")
+        raise ConfigError(f"cannot evaluate {args.what!r}; choose: detection, tracking, prediction")
     import torch
 
     from conductor.eval.detection_eval import EvalConfig, evaluate_detection
@@ -483,3 +487,124 @@ def network(args: argparse.Namespace) -> int:
         console.print(text)
         return 0
     raise ConfigError(f"unknown network action {args.action!r}; choose: table, calibrate")
+
+
+def train_prediction(args: argparse.Namespace) -> int:
+    """``conductor train prediction``: log simulator traffic, fit intention points, train."""
+    import torch
+
+    from conductor.prediction.data import record_log, training_logs
+    from conductor.prediction.model import MTRConfig, MTRLite
+    from conductor.prediction.predictor import WEIGHTS
+    from conductor.prediction.training import PredTrainConfig, intention_points
+    from conductor.prediction.training import train as run_training
+
+    torch.set_num_threads(args.threads)
+    runs = training_logs()
+    logs = []
+    with _progress() as bar:
+        task = bar.add_task("logging training traffic", total=len(runs))
+        for _, cfg, seed, seconds in runs:
+            logs.append(record_log(cfg, seed, seconds))
+            bar.advance(task)
+    points = intention_points(logs, MTRConfig().intention_points, seed=args.seed)
+    model = MTRLite(points)
+    out = args.out or WEIGHTS
+    out.parent.mkdir(parents=True, exist_ok=True)
+    meta = {"runs": [r[0] for r in runs], "minutes": args.minutes, "torch_threads": args.threads}
+
+    def checkpoint(step: int) -> None:
+        torch.save(
+            {
+                "state_dict": model.state_dict(),
+                "intentions": model.intentions,
+                "meta": {**meta, "steps": step},
+            },
+            out,
+        )
+
+    with _progress() as bar:
+        task = bar.add_task("training", total=None)
+        losses = run_training(
+            model,
+            logs,
+            PredTrainConfig(minutes=args.minutes, max_steps=args.steps, seed=args.seed),
+            lambda step, loss: bar.update(
+                task, completed=step, description=f"training loss {loss:.3f}"
+            ),
+            checkpoint,
+        )
+    checkpoint(len(losses))
+    summary = {"steps": len(losses), "final_loss": float(np.mean(losses[-100:]))}
+    console.print(
+        f"trained {summary['steps']} steps, final loss {summary['final_loss']:.3f}; "
+        f"weights in {out}"
+    )
+    if args.json:
+        from conductor.cli import write_json
+
+        write_json(
+            args.json,
+            {
+                "command": "train prediction",
+                **summary,
+                "loss_curve": losses[:: max(1, len(losses) // 200)],
+            },
+        )
+    return 0
+
+
+def evaluate_prediction(args: argparse.Namespace) -> int:
+    """``conductor eval prediction``."""
+    import torch
+
+    from conductor.eval.prediction_eval import evaluate_ground_truth, evaluate_tracker
+    from conductor.prediction.data import record_log, validation_logs
+    from conductor.prediction.predictor import WEIGHTS, LearnedPredictor
+
+    torch.set_num_threads(args.threads)
+    seeds = _seed_list(args.seeds) if args.seeds else (100, 101, 102)
+    runs = validation_logs(args.preset, seeds, args.seconds)
+    logs = [record_log(cfg, seed, seconds) for _, cfg, seed, seconds in runs]
+    predictor = LearnedPredictor.load(logs[0].lanes, args.weights or WEIGHTS)
+    with _progress() as bar:
+        task = bar.add_task("evaluating prediction", total=None)
+        results = {
+            "ground-truth histories": evaluate_ground_truth(
+                predictor, logs, on_batch=lambda: bar.advance(task)
+            )
+        }
+        results["tracker histories"] = evaluate_tracker(predictor, logs, seed=args.seed)
+    for source, table_rows in results.items():
+        table = Table(title=f"eval prediction --preset {args.preset}: {source} (metres)")
+        for col in (
+            "agents / predictor",
+            "n",
+            "ADE@1s",
+            "FDE@1s",
+            "ADE@3s",
+            "FDE@3s",
+            "ADE@5s",
+            "FDE@5s",
+        ):
+            table.add_column(col, justify="right")
+        for key, m in table_rows.items():
+            table.add_row(
+                key.replace("learned-6", "learned (min of 6)"),
+                f"{m['n']:.0f}",
+                *(f"{m[f'{k}@{s}s']:.2f}" for s in (1, 3, 5) for k in ("ade", "fde")),
+            )
+        console.print(table)
+    if args.json:
+        from conductor.cli import write_json
+
+        write_json(
+            args.json,
+            {
+                "command": "eval prediction",
+                "preset": args.preset,
+                "seeds": list(seeds),
+                "results": results,
+            },
+        )
+    return 0

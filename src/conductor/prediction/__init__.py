@@ -1,0 +1,1 @@
+"""Trajectory prediction: an MTR-style learned predictor, linear and stationary ones."""

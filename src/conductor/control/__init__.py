@@ -1,0 +1,1 @@
+"""Runtime control: cost model, selectors, prediction cache, risk, the controller."""

@@ -1,0 +1,114 @@
+"""The runtime controller: Algorithm 1 of the paper.
+
+Before fusion (``plan``): with ρ̄ the rolling tracks-per-contributor ratio over the
+last 20 updates and M̂(K) = ρ̄K + max(0.1ρ̄K, 2), every candidate K_cav ∈ {0, 2, 4, 8, 12}
+(capped by the CAVs available) gets Ĉ = c_filt + c_fuse(K_cav) + c_det + c_track(M̂);
+candidates with Ĉ + c_oh > D are skipped; the budget B = D − Ĉ − c_oh buys
+n(B) fresh predictions at c_pred(n) ≤ B, and the utility U = min(n(B), expected
+divergent tracks) is maximised, ties going to the larger K_cav.
+After fusion, detection and tracking (``schedule``): divergent tracks are ranked by
+risk and receive fresh predictions greedily within B_res = D − C_measured; the
+rest reuse their cache, or fall back to the linear or stationary predictor.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from conductor.control.cost_model import CostProfile
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    deadline_ms: float = 130.0
+    k_candidates: tuple[int, ...] = (0, 2, 4, 8, 12)
+    rho_window: int = 20
+    initial_rho: float = 4.0
+    initial_divergent_share: float = 0.5
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The pre-fusion decision: K*_cav, the estimated costs and the candidates tried."""
+
+    k_cav: int
+    m_hat: float
+    estimated_ms: float
+    budget_ms: float
+    utility: float
+    candidates: tuple[tuple[int, float, float], ...]  # (K_cav, Ĉ + c_oh, utility)
+
+
+def affordable_predictions(profile: CostProfile, budget_ms: float) -> int:
+    """Largest n with c_pred(n) ≤ budget (0 when even one does not fit)."""
+    a = profile.predict.intercept
+    b = profile.predict.slopes[0] if profile.predict.slopes else 0.0
+    if budget_ms < a + b:
+        return 0
+    return int(1e9) if b <= 0 else int((budget_ms - a) // b)
+
+
+@dataclass
+class Controller:
+    profile: CostProfile
+    config: ControllerConfig = field(default_factory=ControllerConfig)
+    _rho: deque = field(default_factory=deque)
+    _div: deque = field(default_factory=deque)
+    m_prev: float = 0.0
+
+    @property
+    def rho(self) -> float:
+        return float(np.mean(self._rho)) if self._rho else self.config.initial_rho
+
+    @property
+    def divergent_share(self) -> float:
+        return float(np.mean(self._div)) if self._div else self.config.initial_divergent_share
+
+    def m_hat(self, k: int) -> float:
+        """M̂ = ρ̄K + max(0.1ρ̄K, 2), K = K_cav + 1 contributors."""
+        rk = self.rho * k
+        return rk + max(0.1 * rk, 2.0)
+
+    def plan(self, n_agents: int, n_cav_available: int) -> Plan:
+        cfg = self.config
+        p = self.profile
+        best: Plan | None = None
+        tried = []
+        for k_cav in sorted({min(k, n_cav_available) for k in cfg.k_candidates}):
+            m_hat = self.m_hat(k_cav + 1)
+            c_hat = p.pre_prediction(n_agents, self.m_prev, k_cav, m_hat)
+            total = c_hat + p.overhead()
+            if total + p.prediction_reserve_ms > cfg.deadline_ms and k_cav > 0:
+                tried.append((k_cav, total, float("nan")))
+                continue
+            budget = cfg.deadline_ms - total
+            utility = float(min(affordable_predictions(p, budget), self.divergent_share * m_hat))
+            tried.append((k_cav, total, utility))
+            if best is None or utility >= best.utility:  # ties -> larger K_cav
+                best = Plan(k_cav, m_hat, total, budget, utility, ())
+        assert best is not None  # K_cav = 0 is always kept
+        return Plan(best.k_cav, best.m_hat, best.estimated_ms, best.budget_ms, best.utility,
+                    tuple(tried))
+
+    def observe(self, contributors: int, tracks: int, divergent: int) -> None:
+        """Feed back the update's outcome (ρ = tracks per contributor)."""
+        self._rho.append(tracks / max(contributors, 1))
+        self._div.append(divergent / max(tracks, 1) if tracks else self.divergent_share)
+        while len(self._rho) > self.config.rho_window:
+            self._rho.popleft()
+        while len(self._div) > self.config.rho_window:
+            self._div.popleft()
+        self.m_prev = float(tracks)
+
+    def schedule(self, divergent: np.ndarray, risk: np.ndarray, measured_ms: float) -> np.ndarray:
+        """(M,) bool: which tracks get a fresh prediction within B_res = D − C_measured."""
+        budget = self.config.deadline_ms - measured_ms
+        n = affordable_predictions(self.profile, budget)
+        fresh = np.zeros(len(divergent), dtype=bool)
+        cand = np.nonzero(divergent)[0]
+        order = cand[np.argsort(-risk[cand], kind="stable")]
+        fresh[order[:n]] = True
+        return fresh

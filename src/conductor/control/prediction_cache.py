@@ -1,0 +1,83 @@
+"""Mechanism 2: prediction cache per track id and the divergence gate (paper eq. 3).
+
+A cached forecast is *divergent* when its most probable mode, evaluated at the
+current time, is farther from the Kalman-filtered position than max(d_floor, v·τ),
+or its heading differs from the track's by more than θ_thr (wrapped to [−π, π]), or
+it is older than ``max_age`` updates. New tracks have no cache and are divergent.
+Entries of tracks that died are evicted.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from conductor.core.contracts import Tracks
+from conductor.core.geometry import wrap_angle
+
+
+@dataclass(frozen=True)
+class DivergenceConfig:
+    d_floor: float = 0.5
+    tau: float = 0.1
+    heading_threshold: float = np.deg2rad(10.0)
+    max_age: int = 10
+
+
+@dataclass
+class CachedForecast:
+    modes: np.ndarray  # (K, T, 2) locale frame
+    probabilities: np.ndarray  # (K,)
+    t_origin: float
+    dt: float
+    source: int
+    age: int = 0
+
+    def at(self, t: float) -> tuple[np.ndarray, float]:
+        """Position and heading of the most probable mode at time ``t``."""
+        traj = self.modes[int(np.argmax(self.probabilities))]
+        s = (t - self.t_origin) / self.dt - 1.0  # index of waypoint at t
+        i = int(np.clip(np.floor(s), 0, len(traj) - 2))
+        f = float(np.clip(s - i, 0.0, 1.0)) if s >= 0 else 0.0
+        if s < 0:  # before the first waypoint: between the origin estimate and waypoint 0
+            pos = traj[0]
+        else:
+            pos = traj[i] + f * (traj[i + 1] - traj[i])
+        step = traj[i + 1] - traj[i]
+        heading = float(np.arctan2(step[1], step[0])) if np.hypot(*step) > 1e-3 else float("nan")
+        return pos, heading
+
+
+@dataclass
+class PredictionCache:
+    config: DivergenceConfig = field(default_factory=DivergenceConfig)
+    entries: dict[int, CachedForecast] = field(default_factory=dict)
+
+    def divergent(self, tracks: Tracks, t: float) -> np.ndarray:
+        """(M,) bool per track of ``tracks`` at time ``t``."""
+        cfg = self.config
+        out = np.ones(len(tracks), dtype=bool)
+        for k, tid in enumerate(tracks.ids):
+            entry = self.entries.get(int(tid))
+            if entry is None or entry.age >= cfg.max_age:
+                continue
+            pos, heading = entry.at(t)
+            obs = tracks.boxes[k, :2].astype(np.float64)
+            v = float(np.hypot(*tracks.velocities[k, :2]))
+            far = np.hypot(*(pos - obs)) > max(cfg.d_floor, v * cfg.tau)
+            turned = np.isfinite(heading) and abs(
+                float(wrap_angle(heading - tracks.boxes[k, 6]))
+            ) > cfg.heading_threshold
+            out[k] = bool(far or turned)
+        return out
+
+    def store(self, track_id: int, forecast: CachedForecast) -> None:
+        self.entries[int(track_id)] = forecast
+
+    def age_and_evict(self, live_ids: np.ndarray) -> None:
+        """Called once per update: entries age by one, dead tracks leave."""
+        live = {int(i) for i in live_ids}
+        self.entries = {k: v for k, v in self.entries.items() if k in live}
+        for entry in self.entries.values():
+            entry.age += 1

@@ -1,0 +1,1 @@
+"""The edge service: jitter buffer, world-model wire format, the pipeline step."""

@@ -1,0 +1,77 @@
+import numpy as np
+import pytest
+
+from conductor.control.prediction_cache import CachedForecast, PredictionCache
+from conductor.control.risk import closest_approach, risk_scores
+from conductor.control.selection import occlusion_scores, select_top
+from conductor.core.contracts import Tracks
+
+
+def test_cav_that_sees_only_what_the_rsu_sees_scores_zero():
+    rsu = np.zeros((10, 10))
+    rsu[2:5, 2:5] = 1.0
+    same = np.zeros((1, 10, 10))
+    same[0, 2:5, 2:5] = 1.0
+    extra = np.zeros((1, 10, 10))
+    extra[0, 7:9, 7:9] = 0.9
+    s = occlusion_scores(np.concatenate([same, extra]), rsu)
+    assert s[0] == pytest.approx(0.0) and s[1] == pytest.approx(4 * 0.9)
+    assert select_top(s, np.array([True, True]), 1).tolist() == [1]
+    assert select_top(s, np.array([True, False]), 2).tolist() == [0]  # distance gate
+
+
+def _tracks(xy, yaw, v):
+    n = len(xy)
+    boxes = np.zeros((n, 7), np.float32)
+    boxes[:, :2] = xy
+    boxes[:, 3:6] = (4.5, 1.9, 1.6)
+    boxes[:, 6] = yaw
+    vel = np.zeros((n, 3), np.float32)
+    vel[:, :2] = v
+    return Tracks(np.arange(1, n + 1, dtype=np.int64), boxes, vel, np.zeros(n, np.float32),
+                  np.ones(n, np.int32), np.ones(n, np.int32), np.zeros(n))
+
+
+def _straight(x0, y0, heading, speed):
+    k = np.arange(1, 51) * 0.1
+    pts = np.stack([x0 + np.cos(heading) * speed * k, y0 + np.sin(heading) * speed * k], -1)
+    return CachedForecast(pts[None].astype(np.float32), np.ones(1), t_origin=0.0, dt=0.1, source=0)
+
+
+def test_divergence_with_heading_wrap_at_180_degrees():
+    cache = PredictionCache()
+    cache.store(1, _straight(0.0, 0.0, np.pi, 10.0))  # westbound, heading +180°
+    # At t = 0.5 the forecast says (-5, 0). The track is there with heading -179.5°.
+    ok = _tracks([[-5.0, 0.0]], [-np.pi + np.deg2rad(0.5)], [[-10.0, 0.0]])
+    assert not cache.divergent(ok, 0.5)[0]
+    off = _tracks([[-5.0, 1.5]], [np.pi], [[-10.0, 0.0]])  # 1.5 m > max(0.5, 1.0)
+    assert cache.divergent(off, 0.5)[0]
+    turned = _tracks([[-5.0, 0.0]], [np.pi - np.deg2rad(15)], [[-10.0, 0.0]])
+    assert cache.divergent(turned, 0.5)[0]
+    new = _tracks([[0.0, 0.0], [1.0, 1.0]], [0.0, 0.0], [[0, 0], [0, 0]])
+    assert cache.divergent(new, 0.5)[1]  # track 2 has no cache
+
+
+def test_cache_ages_and_evicts():
+    cache = PredictionCache()
+    cache.store(1, _straight(0, 0, 0, 0))
+    cache.store(2, _straight(0, 0, 0, 0))
+    for _ in range(10):
+        cache.age_and_evict(np.array([1]))
+    assert list(cache.entries) == [1]
+    stopped = _tracks([[0.0, 0.0]], [0.0], [[0.0, 0.0]])
+    assert cache.divergent(stopped, 0.3)[0]  # max cache age forces a refresh
+
+
+def test_risk_ordering():
+    cav_p = np.array([[0.0, 0.0]])
+    cav_v = np.array([[10.0, 0.0]])
+    pos = np.array([[30.0, -30.0], [30.0, -30.0], [30.0, 30.0], [200.0, 0.0]])
+    vel = np.array([[0.0, 10.0], [0.0, 10.0], [0.0, 10.0], [-1.0, 0.0]])
+    r = risk_scores(pos, vel, cav_p, cav_v, np.full(4, -1), np.array([True, False, False, False]))
+    # 0 and 1 cross the CAV's path at (30, 0) together with it; 0 is in an RSU blind cell.
+    assert r[0] == pytest.approx(2 * r[1]) and r[1] > 0
+    assert r[2] == 0.0  # moving away: closest approach at t=0 is 42 m
+    assert r[3] == 0.0  # far and slow
+    ca = closest_approach(pos[:1], vel[:1], cav_p, cav_v, 5.0)
+    assert ca[0, 0] == pytest.approx(0.0, abs=1e-9)

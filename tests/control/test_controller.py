@@ -18,8 +18,9 @@ SYNTH = CostProfile(
 
 def test_algorithm_1_by_hand():
     # rho = 2 -> M_hat(K) = 2K + max(0.2K, 2). D = 100.
-    ctl = Controller(SYNTH, ControllerConfig(deadline_ms=100.0, initial_rho=2.0,
-                                             initial_divergent_share=1.0))
+    ctl = Controller(
+        SYNTH, ControllerConfig(deadline_ms=100.0, initial_rho=2.0, initial_divergent_share=1.0)
+    )
     plan = ctl.plan(n_agents=13, n_cav_available=12)
     by_k = {k: (c, u) for k, c, u in plan.candidates}
     # K_cav=2: M_hat(3)=8 -> C = 5 + 30 + 10 + 8 + 5 = 58; B = 42 -> n = 16; U = min(16, 8) = 8
@@ -32,8 +33,16 @@ def test_algorithm_1_by_hand():
 
 
 def test_ties_go_to_the_larger_k():
-    flat = CostProfile("flat", "t", LinearCost(0, (0, 0)), LinearCost(1, (1,)), LinearCost(1),
-                       LinearCost(0, (0,)), LinearCost(0, (0,)), LinearCost(0))
+    flat = CostProfile(
+        "flat",
+        "t",
+        LinearCost(0, (0, 0)),
+        LinearCost(1, (1,)),
+        LinearCost(1),
+        LinearCost(0, (0,)),
+        LinearCost(0, (0,)),
+        LinearCost(0),
+    )
     ctl = Controller(flat, ControllerConfig(deadline_ms=100.0))
     assert ctl.plan(20, 19).k_cav == 12  # unlimited prediction: utility ties everywhere
     assert ctl.plan(4, 3).k_cav == 3  # capped by the CAVs available

@@ -28,8 +28,15 @@ def _tracks(xy, yaw, v):
     boxes[:, 6] = yaw
     vel = np.zeros((n, 3), np.float32)
     vel[:, :2] = v
-    return Tracks(np.arange(1, n + 1, dtype=np.int64), boxes, vel, np.zeros(n, np.float32),
-                  np.ones(n, np.int32), np.ones(n, np.int32), np.zeros(n))
+    return Tracks(
+        np.arange(1, n + 1, dtype=np.int64),
+        boxes,
+        vel,
+        np.zeros(n, np.float32),
+        np.ones(n, np.int32),
+        np.ones(n, np.int32),
+        np.zeros(n),
+    )
 
 
 def _straight(x0, y0, heading, speed):

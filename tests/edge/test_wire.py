@@ -18,9 +18,16 @@ def _world(m=60, seed=0):
     vel = np.zeros((m, 3), np.float32)
     vel[:, 0] = speed * np.cos(boxes[:, 6])
     vel[:, 1] = speed * np.sin(boxes[:, 6])
-    tracks = Tracks(np.arange(1, m + 1, dtype=np.int64), boxes, vel, np.full(m, 0.3, np.float32),
-                    np.full(m, 12, np.int32), np.full(m, 10, np.int32), np.full(m, 4.9),
-                    np.zeros(m, np.int8))
+    tracks = Tracks(
+        np.arange(1, m + 1, dtype=np.int64),
+        boxes,
+        vel,
+        np.full(m, 0.3, np.float32),
+        np.full(m, 12, np.int32),
+        np.full(m, 10, np.int32),
+        np.full(m, 4.9),
+        np.zeros(m, np.int8),
+    )
     t = np.arange(1, 51) * 0.1
     traj = np.zeros((m, 6, 50, 2), np.float32)
     for j in range(6):
@@ -28,7 +35,9 @@ def _world(m=60, seed=0):
         heading = boxes[:, 6, None] + turn * t[None] * 10
         traj[:, j, :, 0] = boxes[:, None, 0] + np.cumsum(speed[:, None] * np.cos(heading) * 0.1, 1)
         traj[:, j, :, 1] = boxes[:, None, 1] + np.cumsum(speed[:, None] * np.sin(heading) * 0.1, 1)
-    source = np.where(speed > 0, PredictionSource.FRESH, PredictionSource.STATIONARY).astype(np.int8)
+    source = np.where(speed > 0, PredictionSource.FRESH, PredictionSource.STATIONARY).astype(
+        np.int8
+    )
     probs = np.full((m, 6), 1 / 6, np.float32)
     forecast = Forecast(tracks.ids.copy(), traj, probs, source, t_origin=5.0)
     return WorldModel(5.0, 5.12, tracks, forecast, 4, np.array([0, 1001, 1002], np.int64))
@@ -43,12 +52,15 @@ def test_round_trip_and_size_at_60_tracks():
     np.testing.assert_array_equal(back.world.selected_ids, world.selected_ids)
     np.testing.assert_allclose(back.world.tracks.boxes, world.tracks.boxes)
     moving = world.forecast.source == PredictionSource.FRESH
-    np.testing.assert_allclose(back.world.forecast.trajectories[moving],
-                               world.forecast.trajectories[moving], atol=0.006)
+    np.testing.assert_allclose(
+        back.world.forecast.trajectories[moving], world.forecast.trajectories[moving], atol=0.006
+    )
     # Stationary objects carry no paths: they come back standing still.
     still = ~moving
-    np.testing.assert_allclose(back.world.forecast.trajectories[still, 0],
-                               np.repeat(world.tracks.boxes[still, None, :2], 50, 1))
+    np.testing.assert_allclose(
+        back.world.forecast.trajectories[still, 0],
+        np.repeat(world.tracks.boxes[still, None, :2], 50, 1),
+    )
 
 
 def test_corrupt_or_foreign_bytes():
@@ -69,6 +81,7 @@ def test_runtime_messages_match_the_proto_file():
     proto = (Path(wire.__file__).parent / "world_model.proto").read_text()
     for name, fields in wire._FIELDS.items():
         body = re.search(rf"message {name} \{{(.*?)\n\}}", proto, re.S).group(1)
-        declared = {m.group(2): int(m.group(3))
-                    for m in re.finditer(r"(\w+)\s+(\w+)\s*=\s*(\d+);", body)}
+        declared = {
+            m.group(2): int(m.group(3)) for m in re.finditer(r"(\w+)\s+(\w+)\s*=\s*(\d+);", body)
+        }
         assert declared == {f[0]: f[1] for f in fields}, name

@@ -90,8 +90,9 @@ class Controller:
             if best is None or utility >= best.utility:  # ties -> larger K_cav
                 best = Plan(k_cav, m_hat, total, budget, utility, ())
         assert best is not None  # K_cav = 0 is always kept
-        return Plan(best.k_cav, best.m_hat, best.estimated_ms, best.budget_ms, best.utility,
-                    tuple(tried))
+        return Plan(
+            best.k_cav, best.m_hat, best.estimated_ms, best.budget_ms, best.utility, tuple(tried)
+        )
 
     def observe(self, contributors: int, tracks: int, divergent: int) -> None:
         """Feed back the update's outcome (ρ = tracks per contributor)."""

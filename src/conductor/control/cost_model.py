@@ -89,7 +89,14 @@ class CostProfile:
                 )
                 for k in ("filter", "fuse", "detect", "track", "predict", "overhead")
             }
-            expected = {"filter": 2, "fuse": 1, "detect": 0, "track": 1, "predict": 1, "overhead": 0}
+            expected = {
+                "filter": 2,
+                "fuse": 1,
+                "detect": 0,
+                "track": 1,
+                "predict": 1,
+                "overhead": 0,
+            }
             for k, n in expected.items():
                 if len(terms[k].slopes) != n:
                     raise ConfigError(f"{where}: {k} needs {n} slopes")

@@ -66,9 +66,10 @@ class PredictionCache:
             obs = tracks.boxes[k, :2].astype(np.float64)
             v = float(np.hypot(*tracks.velocities[k, :2]))
             far = np.hypot(*(pos - obs)) > max(cfg.d_floor, v * cfg.tau)
-            turned = np.isfinite(heading) and abs(
-                float(wrap_angle(heading - tracks.boxes[k, 6]))
-            ) > cfg.heading_threshold
+            turned = (
+                np.isfinite(heading)
+                and abs(float(wrap_angle(heading - tracks.boxes[k, 6]))) > cfg.heading_threshold
+            )
             out[k] = bool(far or turned)
         return out
 

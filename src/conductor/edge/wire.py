@@ -114,8 +114,12 @@ def serialize(world: WorldModel, sequence: int, scores: np.ndarray | None = None
     if not np.array_equal(tracks.ids, forecast.track_ids):
         raise WireError("forecast and tracks must list the same objects in the same order")
     msg = MESSAGES["WorldModel"](
-        version=WIRE_VERSION, sequence=sequence, t_represent=world.t_represent,
-        t_publish=world.t_publish, time_step=forecast.dt, waypoints=forecast.trajectories.shape[2],
+        version=WIRE_VERSION,
+        sequence=sequence,
+        t_represent=world.t_represent,
+        t_publish=world.t_publish,
+        time_step=forecast.dt,
+        waypoints=forecast.trajectories.shape[2],
     )
     msg.decision.k_cav = world.k_cav
     msg.decision.selected_ids.extend(int(i) for i in world.selected_ids)
@@ -187,11 +191,23 @@ def deserialize(data: bytes, max_modes: int = 6) -> Published:
         labels=np.array([o.classification for o in msg.objects], np.int8),
     )
     forecast = Forecast(
-        tracks.ids.copy(), traj, probs,
+        tracks.ids.copy(),
+        traj,
+        probs,
         np.array([o.prediction_source for o in msg.objects], np.int8),
-        t_origin=msg.t_represent, dt=float(msg.time_step) or 0.1,
+        t_origin=msg.t_represent,
+        dt=float(msg.time_step) or 0.1,
     )
-    world = WorldModel(msg.t_represent, msg.t_publish, tracks, forecast, msg.decision.k_cav,
-                       np.array(list(msg.decision.selected_ids), np.int64))
-    return Published(world, int(msg.sequence),
-                     np.array([o.existence_probability for o in msg.objects], np.float32))
+    world = WorldModel(
+        msg.t_represent,
+        msg.t_publish,
+        tracks,
+        forecast,
+        msg.decision.k_cav,
+        np.array(list(msg.decision.selected_ids), np.int64),
+    )
+    return Published(
+        world,
+        int(msg.sequence),
+        np.array([o.existence_probability for o in msg.objects], np.float32),
+    )

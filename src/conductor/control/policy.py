@@ -1,0 +1,55 @@
+"""The seven configurations of the paper's evaluation (§5.4) as values of one config.
+
+| policy | selector | K_cav | prediction |
+| --- | --- | --- | --- |
+| static-all | all CAVs | all | fresh for every track |
+| random | uniform | fixed | fresh for every track |
+| oracle | greedy on ground truth | fixed | fresh for every track |
+| occlusion-aware | eq. 2 scores | fixed | fresh for every track |
+| filter-only | eq. 2 scores | Algorithm 1 | fresh for every track |
+| prediction-only | all CAVs | all | cache + risk-budgeted (Mechanisms 2 + 3) |
+| joint | eq. 2 scores | Algorithm 1 | cache + risk-budgeted |
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Literal
+
+from conductor.core.errors import ConfigError
+
+Selector = Literal["all", "random", "oracle", "occlusion"]
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    name: str
+    selector: Selector
+    adaptive_k: bool
+    adaptive_prediction: bool
+    fixed_k: int = 4
+
+
+POLICIES: dict[str, PolicyConfig] = {
+    "static-all": PolicyConfig("static-all", "all", False, False),
+    "random": PolicyConfig("random", "random", False, False),
+    "oracle": PolicyConfig("oracle", "oracle", False, False),
+    "occlusion-aware": PolicyConfig("occlusion-aware", "occlusion", False, False),
+    "filter-only": PolicyConfig("filter-only", "occlusion", True, False),
+    "prediction-only": PolicyConfig("prediction-only", "all", False, True),
+    "joint": PolicyConfig("joint", "occlusion", True, True),
+}
+
+
+def policy(name: str, fixed_k: int | None = None) -> PolicyConfig:
+    try:
+        p = POLICIES[name]
+    except KeyError:
+        raise ConfigError(
+            f"unknown policy {name!r}; choose one of: {', '.join(POLICIES)}"
+        ) from None
+    if fixed_k is not None:
+        if fixed_k < 0:
+            raise ConfigError(f"K_cav must be >= 0, got {fixed_k}")
+        p = replace(p, fixed_k=fixed_k)
+    return p

@@ -1,0 +1,128 @@
+import numpy as np
+import pytest
+import torch
+
+from conductor.control.cost_model import PAPER_A10
+from conductor.control.policy import POLICIES, policy
+from conductor.core.clock import FakeClock
+from conductor.core.contracts import AgentKind, FeatureMessage, PredictionSource
+from conductor.core.errors import ConfigError, ContractError
+from conductor.edge import wire
+from conductor.edge.pipeline import EdgePipeline
+from conductor.perception.grid import BevGrid
+from conductor.perception.model import PerceptionConfig, WorldFusion
+from conductor.prediction.data import lane_segments
+from conductor.prediction.model import MTRLite
+from conductor.prediction.predictor import LearnedPredictor
+from conductor.sim.simulator import LocaleSimulator
+
+
+@pytest.fixture(scope="module")
+def scene():
+    from dataclasses import replace
+
+    from conductor.sim.config import CAV_LIDAR, RSU_LIDAR
+    from conductor.sim.presets import LOCALE_B
+
+    cfg = replace(
+        LOCALE_B,
+        traffic=replace(LOCALE_B.traffic, warmup_s=30.0),
+        rsu_lidar=replace(RSU_LIDAR, channels=16, azimuth_steps=256),
+        cav_lidar=replace(CAV_LIDAR, channels=16, azimuth_steps=256),
+    )
+    sim = LocaleSimulator(cfg, 2)
+    frames = list(sim.frames(0.4))
+    torch.manual_seed(0)
+    model = WorldFusion(PerceptionConfig(grid=BevGrid(half_extent=32.0, voxel=0.8))).eval()
+    model.config = PerceptionConfig(
+        grid=model.config.grid, score_threshold=0.0, max_detections=30
+    )  # untrained: keep boxes to track
+    messages = [
+        [model.message(s.agent.agent_id, s.agent.kind, s.cloud, s.agent.pose)[0] for s in f.agents]
+        for f in frames
+    ]
+    points = np.random.default_rng(0).uniform(-30, 30, (64, 2)).astype(np.float32)
+    predictor = LearnedPredictor(MTRLite(points), lane_segments(sim.locale))
+    return frames, messages, model, predictor
+
+
+def _pipeline(scene, name, **kw):
+    _, _, model, predictor = scene
+    return EdgePipeline(model, predictor, PAPER_A10, policy(name), clock=FakeClock(), **kw)
+
+
+@pytest.mark.parametrize("name", ["static-all", "joint", "random", "occlusion-aware"])
+def test_steps_end_to_end(scene, name):
+    frames, messages, _, _ = scene
+    pipe = _pipeline(scene, name)
+    for frame, msgs in zip(frames, messages, strict=True):
+        result = pipe.step(msgs, now=frame.t + 0.05)
+        world = result.world
+        assert result.decision.selected_ids[0] == 0  # the RSU first
+        assert world.k_cav == len(result.decision.selected_ids) - 1
+        assert world.t_represent == pytest.approx(frame.t)
+        assert len(world.tracks) == len(world.forecast.track_ids)
+        d = result.decision
+        assert d.fresh + d.cached + d.linear + d.stationary == len(world.tracks)
+        back = wire.deserialize(result.payload)
+        np.testing.assert_array_equal(back.world.tracks.ids, world.tracks.ids)
+    if name == "static-all":
+        assert result.decision.k_cav == len(messages[-1]) - 1
+    if name == "random":
+        assert result.decision.k_cav == min(4, len(messages[-1]) - 1)
+    if name == "occlusion-aware":  # also gated to CAVs within 50 m of the RSU
+        assert result.decision.k_cav <= min(4, len(messages[-1]) - 1)
+
+
+def test_bad_messages_are_rejected_and_the_cycle_still_publishes(scene):
+    frames, messages, _, _ = scene
+    msgs = list(messages[0])
+    cav = msgs[1]
+    bad = [
+        FeatureMessage(cav.agent_id + 5000, AgentKind.CAV, cav.t_sense, cav.pose, b"\x00" * 40),
+        FeatureMessage(cav.agent_id + 6000, AgentKind.CAV, cav.t_sense, cav.pose, cav.payload[:-9]),
+        FeatureMessage(
+            cav.agent_id + 7000, AgentKind.CAV, cav.t_sense, cav.pose, cav.payload + b"\0" * 300_000
+        ),
+    ]
+    known = frozenset(m.agent_id for m in msgs) | {
+        cav.agent_id + 5000,
+        cav.agent_id + 6000,
+        cav.agent_id + 7000,
+    }
+    pipe = _pipeline(scene, "joint", known_agents=known)
+    stranger = FeatureMessage(424242, AgentKind.CAV, cav.t_sense, cav.pose, cav.payload)
+    result = pipe.step(msgs + bad + [stranger], now=frames[0].t)
+    assert result.decision.rejected == 4
+    assert pipe.rejected == {"undecodable": 3, "unknown_agent": 1}
+    assert 424242 not in result.decision.selected_ids
+    with pytest.raises(ContractError):  # a NaN pose never becomes a message
+        bad_pose = cav.pose.copy()
+        bad_pose[0, 3] = np.nan
+        FeatureMessage(cav.agent_id, AgentKind.CAV, cav.t_sense, bad_pose, cav.payload)
+
+
+def test_adaptive_prediction_reuses_cache(scene):
+    frames, messages, _, _ = scene
+    pipe = _pipeline(scene, "joint")
+    sources = []
+    for frame, msgs in zip(frames, messages, strict=True):
+        sources.append(pipe.step(msgs, now=frame.t).world.forecast.source)
+    allowed = {int(s) for s in PredictionSource}
+    assert all(set(np.unique(s).tolist()) <= allowed for s in sources)
+
+
+def test_policies_are_values_of_one_config():
+    assert set(POLICIES) == {
+        "static-all",
+        "random",
+        "oracle",
+        "occlusion-aware",
+        "filter-only",
+        "prediction-only",
+        "joint",
+    }
+    assert policy("joint").adaptive_k and policy("joint").adaptive_prediction
+    assert policy("random", fixed_k=2).fixed_k == 2
+    with pytest.raises(ConfigError):
+        policy("greedy")

@@ -107,10 +107,29 @@ def build_parser() -> argparse.ArgumentParser:
     net.add_argument("--out", type=Path, help="calibrate: write the table CSV here")
     net.add_argument("--json", type=Path)
 
+    runp = sub.add_parser("run", help="run the edge service over a simulated locale")
+    runp.add_argument("--preset", default="locale-a")
+    runp.add_argument("--policy", default="joint")
+    runp.add_argument("--seconds", type=_non_negative, default=10.0)
+    runp.add_argument("--seed", type=int, default=100)
+    runp.add_argument("--profile", default="paper-a10", help="paper-a10 or a profile file")
+    runp.add_argument("--deadline", type=_non_negative, default=130.0, help="D, ms")
+    runp.add_argument("--log", type=Path, help="per-update CSV (default runs/...csv)")
+    runp.add_argument("--threads", type=_positive_int, default=2)
+    runp.add_argument("--json", type=Path)
+
+    prof = sub.add_parser("profile", help="fit the edge cost model on this machine")
+    prof.add_argument("--preset", default="locale-a")
+    prof.add_argument("--frames", type=_positive_int, default=3)
+    prof.add_argument("--seed", type=int, default=100)
+    prof.add_argument("--out", type=Path, help="profile file (default profiles/local.json)")
+    prof.add_argument("--threads", type=_positive_int, default=2)
+    prof.add_argument("--json", type=Path)
+
     demo = sub.add_parser("demo", help="the main job on the built-in simulator")
     demo.add_argument("--out", type=Path, default=Path("demo-out"))
-    demo.add_argument("--seconds", type=_non_negative, default=2.0)
-    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--seconds", type=_non_negative, default=3.0)
+    demo.add_argument("--seed", type=int, default=100)
     return parser
 
 
@@ -130,6 +149,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "train": commands.train,
         "eval": commands.evaluate,
         "network": commands.network,
+        "run": commands.run,
+        "profile": commands.profile_command,
     }
     try:
         result: Any = handlers[args.command](args)

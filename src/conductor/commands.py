@@ -195,29 +195,76 @@ def view(args: argparse.Namespace) -> int:
 
 
 def demo(args: argparse.Namespace) -> int:
-    """Until the edge pipeline lands: simulate locale-b, print stats, draw a frame."""
+    """The main job: locale-b with the shipped weights, Static-all and Joint side by side."""
+    import torch
+
     from conductor.cli import write_json
+    from conductor.control.controller import ControllerConfig
+    from conductor.control.cost_model import PAPER_A10
+    from conductor.control.policy import policy as policy_of
+    from conductor.edge import wire
+    from conductor.edge.pipeline import EdgePipeline
+    from conductor.eval.run_locale import run_frames, summarize, write_log
+    from conductor.network.aoi import AoIModel
     from conductor.sim.bev_view import render_bev
 
+    torch.set_num_threads(2)
     out: Path = args.out
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ConductorError(f"cannot create {out}: {exc.strerror}") from exc
-    run = _Run(preset("locale-b"), args.seed, out / "recording")
-    if (out / "recording" / "index.jsonl").exists():
-        import shutil
-
-        shutil.rmtree(out / "recording")
-    stats, _ = run_simulation([run], args.seconds, "all", "simulating locale-b")
-    summary = stats.summary()
-    print_stats_table(
-        f"demo: locale-b, {args.seconds:g} s, seed {args.seed}", summary, PAPER_TARGETS["locale-b"]
+    cfg = preset("locale-b")
+    model, predictor = _edge_models(cfg, args.seed)
+    summaries: dict[str, dict] = {}
+    captured: dict[str, tuple] = {}
+    n_frames = int(round(args.seconds * cfg.frame_rate))
+    for name in ("static-all", "joint"):
+        pipe = EdgePipeline(
+            model,
+            predictor,
+            PAPER_A10,
+            policy_of(name),
+            ControllerConfig(),
+            rng=np.random.default_rng(args.seed),
+        )
+        sim = LocaleSimulator(cfg, args.seed)
+        with _progress() as bar:
+            task = bar.add_task(f"demo: {name} on locale-b", total=n_frames)
+            rows = run_frames(
+                pipe,
+                model,
+                sim.frames(args.seconds),
+                AoIModel(),
+                np.random.default_rng(args.seed + 1),
+                on_update=lambda _row, bar=bar, task=task: bar.advance(task),
+                on_result=lambda result, frame, name=name, sim=sim: captured.__setitem__(
+                    name, (result, frame, sim.locale)
+                ),
+            )
+        write_log(rows, out / f"{name}.csv")
+        summaries[name] = summarize(rows, ControllerConfig().deadline_ms)
+    _print_runs(
+        f"demo: locale-b, {args.seconds:g} s, seed {args.seed}, profile paper-a10, "
+        "D = 130 ms (edge times measured on this machine)",
+        summaries,
     )
-    recording = Recording(out / "recording")
-    picture = render_bev(recording.frame(len(recording) - 1), recording.locale, out / "bev.png")
-    write_json(out / "stats.json", {"command": "demo", "preset": "locale-b", "summary": summary})
-    console.print(f"wrote {picture}, {out / 'stats.json'} and the recording in {out / 'recording'}")
+    result, frame, locale = captured["joint"]
+    back = wire.deserialize(result.payload).world  # as a vehicle reads it
+    picture = render_bev(
+        frame,
+        locale,
+        out / "bev.png",
+        tracks=back.tracks,
+        forecast=back.forecast,
+        title=f"Joint world model, locale-b t={frame.t:.1f}s: {len(back.tracks)} tracks, "
+        f"K*_cav={back.k_cav} of {len(frame.agents) - 1} CAVs",
+    )
+    write_json(
+        out / "summary.json",
+        {"command": "demo", "preset": "locale-b", "seconds": args.seconds, "policies": summaries},
+    )
+    console.print(f"wrote {picture}, per-update logs and {out / 'summary.json'}")
     return 0
 
 
@@ -607,4 +654,163 @@ def evaluate_prediction(args: argparse.Namespace) -> int:
                 "results": results,
             },
         )
+    return 0
+
+
+def _edge_models(preset_cfg, seed: int):
+    """The shipped perception and prediction models, and the locale's lane segments."""
+    from conductor.perception.model import WorldFusion
+    from conductor.prediction.data import lane_segments
+    from conductor.prediction.predictor import LearnedPredictor
+
+    sim = LocaleSimulator(preset_cfg, seed, lidar="rsu")
+    model = WorldFusion.load()
+    predictor = LearnedPredictor.load(lane_segments(sim.locale))
+    return model, predictor
+
+
+def _run_policy(
+    preset_name: str,
+    policy_name: str,
+    seconds: float,
+    seed: int,
+    profile_name: str,
+    deadline_ms: float,
+    label: str,
+) -> tuple[list, dict]:
+    from conductor.control.controller import ControllerConfig
+    from conductor.control.cost_model import profile as load_profile
+    from conductor.control.policy import policy as policy_of
+    from conductor.edge.pipeline import EdgePipeline
+    from conductor.eval.run_locale import run_frames, summarize
+    from conductor.network.aoi import AoIModel
+
+    cfg = preset(preset_name)
+    model, predictor = _edge_models(cfg, seed)
+    pipe = EdgePipeline(
+        model,
+        predictor,
+        load_profile(profile_name),
+        policy_of(policy_name),
+        ControllerConfig(deadline_ms=deadline_ms),
+        rng=np.random.default_rng(seed),
+    )
+    frames = LocaleSimulator(cfg, seed).frames(seconds)
+    rng = np.random.default_rng(seed + 1)
+    with _progress() as bar:
+        task = bar.add_task(label, total=int(round(seconds * cfg.frame_rate)))
+        rows = run_frames(pipe, model, frames, AoIModel(), rng, lambda _: bar.advance(task))
+    summary = summarize(rows, deadline_ms)
+    summary["rejected_messages"] = float(sum(pipe.rejected.values()))
+    return rows, summary
+
+
+_RUN_LABELS = {
+    "updates": "updates",
+    "n_agents_mean": "cooperating agents N, mean",
+    "k_cav_mean": "K*_cav, mean",
+    "edge_mean_ms": "edge compute, mean ms",
+    "edge_p95_ms": "edge compute, p95 ms",
+    "edge_over_deadline_pct": "edge > D, % of updates",
+    "aoi_mean_ms": "AoI, mean ms",
+    "aoi_p95_ms": "AoI, p95 ms",
+    "compliance_pct": "AoI <= 300 ms, %",
+    "recall": "recall @1.5 m",
+    "rsu_occluded_recall": "RSU-occluded recall @1.5 m",
+    "tracks_mean": "tracks M, mean",
+    "fresh_mean": "fresh predictions, mean",
+    "payload_mean_bytes": "world model, mean bytes",
+}
+
+
+def _print_runs(title: str, summaries: dict[str, dict]) -> None:
+    table = Table(title=title)
+    table.add_column("figure")
+    for name in summaries:
+        table.add_column(name, justify="right")
+    for key, label in _RUN_LABELS.items():
+        table.add_row(label, *(f"{s.get(key, float('nan')):.2f}" for s in summaries.values()))
+    console.print(table)
+
+
+def run(args: argparse.Namespace) -> int:
+    """``conductor run``: the edge service over a simulated locale; CSV log + summary."""
+    import torch
+
+    from conductor.control.policy import policy as policy_of
+    from conductor.eval.run_locale import write_log
+
+    torch.set_num_threads(args.threads)
+    policy_of(args.policy)  # validate early
+    rows, summary = _run_policy(
+        args.preset,
+        args.policy,
+        args.seconds,
+        args.seed,
+        args.profile,
+        args.deadline,
+        f"running {args.policy} on {args.preset}",
+    )
+    log = args.log or Path(f"runs/{args.preset}-{args.policy}-s{args.seed}.csv")
+    write_log(rows, log)
+    _print_runs(
+        f"run --preset {args.preset} --policy {args.policy} --seconds {args.seconds:g} "
+        f"(profile {args.profile}, D = {args.deadline:g} ms)",
+        {args.policy: summary},
+    )
+    console.print(f"per-update log: {log}")
+    if args.json:
+        from conductor.cli import write_json
+
+        write_json(
+            args.json,
+            {
+                "command": "run",
+                "preset": args.preset,
+                "policy": args.policy,
+                "profile": args.profile,
+                "deadline_ms": args.deadline,
+                "summary": summary,
+                "log": str(log),
+            },
+        )
+    return 0
+
+
+def profile_command(args: argparse.Namespace) -> int:
+    """``conductor profile``: fit the cost model on this machine."""
+    import torch
+
+    from conductor.control.profiler import profile_stages
+
+    torch.set_num_threads(args.threads)
+    cfg = preset(args.preset)
+    model, predictor = _edge_models(cfg, args.seed)
+    frames = list(LocaleSimulator(cfg, args.seed).frames(args.frames / cfg.frame_rate))
+    with _progress() as bar:
+        task = bar.add_task("profiling edge stages", total=None)
+        prof = profile_stages(model, predictor, frames, on_step=lambda _: bar.advance(task))
+    out = args.out or Path("profiles/local.json")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    prof.save(out)
+    table = Table(title=f"cost profile on this machine ({prof.hardware})")
+    for col in ("stage", "intercept ms", "slopes ms/unit", "R²", "samples"):
+        table.add_column(col, justify="right")
+    for name in ("filter", "fuse", "detect", "track", "predict", "overhead"):
+        c = getattr(prof, name)
+        table.add_row(
+            name,
+            f"{c.intercept:.2f}",
+            " ".join(f"{s:.3f}" for s in c.slopes),
+            f"{c.r2:.3f}",
+            str(c.samples),
+        )
+    console.print(table)
+    console.print(f"wrote {out}")
+    if args.json:
+        from dataclasses import asdict
+
+        from conductor.cli import write_json
+
+        write_json(args.json, {"command": "profile", "profile": asdict(prof), "file": str(out)})
     return 0

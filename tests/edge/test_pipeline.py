@@ -1,6 +1,5 @@
 import numpy as np
 import pytest
-import torch
 
 from conductor.control.cost_model import PAPER_A10
 from conductor.control.policy import POLICIES, policy
@@ -9,41 +8,6 @@ from conductor.core.contracts import AgentKind, FeatureMessage, PredictionSource
 from conductor.core.errors import ConfigError, ContractError
 from conductor.edge import wire
 from conductor.edge.pipeline import EdgePipeline
-from conductor.perception.grid import BevGrid
-from conductor.perception.model import PerceptionConfig, WorldFusion
-from conductor.prediction.data import lane_segments
-from conductor.prediction.model import MTRLite
-from conductor.prediction.predictor import LearnedPredictor
-from conductor.sim.simulator import LocaleSimulator
-
-
-@pytest.fixture(scope="module")
-def scene():
-    from dataclasses import replace
-
-    from conductor.sim.config import CAV_LIDAR, RSU_LIDAR
-    from conductor.sim.presets import LOCALE_B
-
-    cfg = replace(
-        LOCALE_B,
-        traffic=replace(LOCALE_B.traffic, warmup_s=30.0),
-        rsu_lidar=replace(RSU_LIDAR, channels=16, azimuth_steps=256),
-        cav_lidar=replace(CAV_LIDAR, channels=16, azimuth_steps=256),
-    )
-    sim = LocaleSimulator(cfg, 2)
-    frames = list(sim.frames(0.4))
-    torch.manual_seed(0)
-    model = WorldFusion(PerceptionConfig(grid=BevGrid(half_extent=32.0, voxel=0.8))).eval()
-    model.config = PerceptionConfig(
-        grid=model.config.grid, score_threshold=0.0, max_detections=30
-    )  # untrained: keep boxes to track
-    messages = [
-        [model.message(s.agent.agent_id, s.agent.kind, s.cloud, s.agent.pose)[0] for s in f.agents]
-        for f in frames
-    ]
-    points = np.random.default_rng(0).uniform(-30, 30, (64, 2)).astype(np.float32)
-    predictor = LearnedPredictor(MTRLite(points), lane_segments(sim.locale))
-    return frames, messages, model, predictor
 
 
 def _pipeline(scene, name, **kw):

@@ -11,7 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 
-from conductor.core.contracts import AgentKind, Frame  # noqa: E402
+from conductor.core.contracts import AgentKind, Forecast, Frame, Tracks  # noqa: E402
 from conductor.core.geometry import bev_corners, transform_points  # noqa: E402
 from conductor.sim.ids import GROUND_ID  # noqa: E402
 from conductor.sim.locale_map import LocaleMap  # noqa: E402
@@ -25,6 +25,9 @@ def render_bev(
     max_points_per_agent: int = 6000,
     show_ground: bool = True,
     seed: int = 0,
+    tracks: Tracks | None = None,
+    forecast: Forecast | None = None,
+    title: str | None = None,
 ) -> Path:
     """Draw ``frame`` over ``locale`` and write a PNG to ``out``; returns the path."""
     out = Path(out)
@@ -63,6 +66,27 @@ def render_bev(
         else:
             fc, ec = ("#e6e6e6" if parked else "#ffffff"), "#333333"
         ax.add_patch(Polygon(corners, closed=True, fc=fc, ec=ec, lw=0.9, alpha=0.55, zorder=4))
+    if tracks is not None:
+        for corners in bev_corners(tracks.boxes):
+            ax.add_patch(Polygon(corners, closed=True, fill=False, ec="#7b2cbf", lw=1.4, zorder=7))
+        ax.plot([], [], "s", mfc="none", mec="#7b2cbf", label="track (world model)", ls="none")
+    if forecast is not None:
+        for k in range(len(forecast.track_ids)):
+            for j in np.argsort(-forecast.probabilities[k])[:3]:
+                p = float(forecast.probabilities[k, j])
+                if p <= 0.01:
+                    continue
+                xy = forecast.trajectories[k, j]
+                ax.plot(
+                    xy[:, 0],
+                    xy[:, 1],
+                    "-",
+                    color="#e85d04",
+                    lw=0.6 + 2.0 * p,
+                    alpha=0.35 + 0.6 * p,
+                    zorder=8,
+                )
+        ax.plot([], [], "-", color="#e85d04", label="predicted paths (top 3 modes)")
     ax.plot([0], [0], marker="*", ms=16, color="#1f4e9e", mec="k", zorder=6, label="RSU")
     cav_xy = np.array([s.agent.pose[:2, 3] for s in frame.agents if s.agent.kind == AgentKind.CAV])
     if len(cav_xy):
@@ -89,7 +113,8 @@ def render_bev(
     ax.set_ylabel("y north (m)")
     n_occ = int(np.sum(gt.rsu_occluded & gt.in_locale))
     ax.set_title(
-        f"frame {frame.index}  t={frame.t:.1f}s  N={frame.n_cooperating}  "
+        title
+        or f"frame {frame.index}  t={frame.t:.1f}s  N={frame.n_cooperating}  "
         f"objects in locale={int(gt.in_locale.sum())}  RSU-occluded={n_occ}"
     )
     ax.legend(loc="upper right", fontsize=8)

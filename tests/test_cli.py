@@ -147,3 +147,22 @@ def test_network_table_and_bad_tables(capsys, tmp_path):
     bad.write_text("n,payload_bytes,mean_ms,p95_ms,prr\n4,1000,10,9,0.9\n")
     _one_line_error(capsys, ["network", "table", "--table", str(bad)], "mean < p95")
     _one_line_error(capsys, ["network", "calibrate", "--backend", "omnet"], "backend")
+
+
+@pytest.mark.slow
+def test_demo_runs_with_the_shipped_weights(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path), "--seconds", "1"]) == 0
+    printed = capsys.readouterr().out
+    assert "static-all" in printed and "joint" in printed
+    assert (tmp_path / "bev.png").exists() and (tmp_path / "joint.csv").exists()
+    summary = json.loads((tmp_path / "summary.json").read_text())["policies"]
+    assert summary["joint"]["k_cav_mean"] <= summary["static-all"]["k_cav_mean"]
+
+
+@pytest.mark.slow
+def test_run_writes_a_per_update_log(tmp_path, capsys):
+    log = tmp_path / "run.csv"
+    argv = ["run", "--preset", "locale-b", "--seconds", "0.5", "--log", str(log)]
+    assert main(argv) == 0
+    assert log.read_text().count("\n") >= 3
+    _one_line_error(capsys, ["run", "--policy", "greedy"], "unknown policy")

@@ -308,7 +308,7 @@ def train(args: argparse.Namespace) -> int:
     with _progress() as bar:
         task = bar.add_task("training", total=None)
 
-        def progress(step: int, loss: float, elapsed: float) -> None:
+        def progress(step: int, loss: float) -> None:
             bar.update(task, completed=step, description=f"training loss {loss:.3f}")
 
         losses = run_training(model, pool, len(pool), cfg, progress, checkpoint)

@@ -81,3 +81,25 @@ def test_load_toml_over_a_base(tmp_path):
     path.write_text("[inner]\nspeed = 9\n")
     with pytest.raises(ConfigError, match="unknown key"):
         load_toml(Outer, path, base=base)
+
+
+def test_budgeted_loop_schedule_and_stop():
+    from conductor.core.budget import lr_scale, run_budgeted
+    from conductor.core.clock import FakeClock
+
+    assert lr_scale(0.0) == 0.0 and lr_scale(0.03) > 0.99 > lr_scale(0.5)
+    assert lr_scale(1.0) == pytest.approx(0.02)
+    clock = FakeClock()
+    scales = []
+
+    def step(scale):
+        scales.append(scale)
+        clock.advance(6.0)  # each step takes 6 s of a 1-minute budget
+        return 1.0
+
+    saved = []
+    losses = run_budgeted(
+        step, 1.0, 100, checkpoint=saved.append, checkpoint_every_s=20.0, clock=clock
+    )
+    assert len(losses) == 11 and scales[0] == 0.0 and saved == [4, 8]
+    assert run_budgeted(step, 10.0, 3, clock=clock) == [1.0, 1.0, 1.0]

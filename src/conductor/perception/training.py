@@ -12,8 +12,6 @@ fused head learns early, before the PSMs are meaningful.
 
 from __future__ import annotations
 
-import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -21,6 +19,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from conductor.core.budget import run_budgeted
 from conductor.core.contracts import Frame
 from conductor.core.geometry import invert_pose, transform_boxes
 from conductor.perception import anchors as anchor_ops
@@ -141,7 +140,7 @@ def train(
     frames: Callable[[int], Frame],
     n_frames: int,
     cfg: TrainConfig,
-    on_progress: Callable[[int, float, float], None] | None = None,
+    on_progress: Callable[[int, float], None] | None = None,
     checkpoint: Callable[[int], None] | None = None,
 ) -> list[float]:
     """Train in place for ``cfg.minutes`` (or ``max_steps``); returns the loss curve."""
@@ -149,31 +148,17 @@ def train(
     rng = np.random.default_rng(cfg.seed)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     model.train()
-    start = time.perf_counter()
-    budget = cfg.minutes * 60.0
-    losses: list[float] = []
-    step = 0
-    last_ckpt = start
-    while step < cfg.max_steps:
-        elapsed = time.perf_counter() - start
-        if elapsed > budget:
-            break
-        frac = min(elapsed / budget, 1.0)
-        for group in opt.param_groups:  # cosine decay over the time budget, 3% warm-up
-            warm = min(1.0, frac / 0.03)
-            group["lr"] = cfg.lr * warm * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * frac)))
-        frame = frames(int(rng.integers(n_frames)))
-        loss = training_step(model, frame, rng, cfg)
+
+    def step(scale: float) -> float:
+        for group in opt.param_groups:
+            group["lr"] = cfg.lr * scale
+        loss = training_step(model, frames(int(rng.integers(n_frames))), rng, cfg)
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
         opt.step()
-        losses.append(float(loss.detach()))
-        step += 1
-        if on_progress:
-            on_progress(step, float(np.mean(losses[-50:])), elapsed)
-        if checkpoint and time.perf_counter() - last_ckpt > 300:
-            checkpoint(step)
-            last_ckpt = time.perf_counter()
+        return float(loss.detach())
+
+    losses = run_budgeted(step, cfg.minutes, cfg.max_steps, on_progress, checkpoint)
     model.eval()
     return losses

@@ -9,8 +9,6 @@ the agent frame are not needed (the inputs are agent-centric already).
 
 from __future__ import annotations
 
-import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -18,6 +16,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from conductor.core.budget import run_budgeted
 from conductor.prediction.data import TrajectoryLog, make_batch, sample_index
 from conductor.prediction.model import MTRLite, gmm_nll, to_tensors
 
@@ -93,31 +92,18 @@ def train(
     index = [(i, int(f), int(c)) for i, log in enumerate(logs) for f, c in sample_index(log)]
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     model.train()
-    start = time.perf_counter()
-    last_ckpt = start
-    budget = cfg.minutes * 60
-    losses: list[float] = []
-    step = 0
-    while step < cfg.max_steps:
-        elapsed = time.perf_counter() - start
-        if elapsed > budget:
-            break
-        frac = elapsed / budget
+
+    def step(scale: float) -> float:
         for group in opt.param_groups:
-            warm = min(1.0, frac / 0.03)
-            group["lr"] = cfg.lr * warm * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * frac)))
+            group["lr"] = cfg.lr * scale
         picks = [index[k] for k in rng.choice(len(index), cfg.batch, replace=False)]
         loss = loss_of(model, make_batch(logs, picks), cfg)
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
         opt.step()
-        losses.append(float(loss.detach()))
-        step += 1
-        if on_progress:
-            on_progress(step, float(np.mean(losses[-50:])))
-        if checkpoint and time.perf_counter() - last_ckpt > 300:
-            checkpoint(step)
-            last_ckpt = time.perf_counter()
+        return float(loss.detach())
+
+    losses = run_budgeted(step, cfg.minutes, cfg.max_steps, on_progress, checkpoint)
     model.eval()
     return losses

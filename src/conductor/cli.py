@@ -115,6 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
     runp.add_argument("--profile", default="paper-a10", help="paper-a10 or a profile file")
     runp.add_argument("--deadline", type=_non_negative, default=130.0, help="D, ms")
     runp.add_argument("--log", type=Path, help="per-update CSV (default runs/...csv)")
+    runp.add_argument("--recording", type=Path, help="replay a recorded folder instead")
     runp.add_argument("--threads", type=_positive_int, default=2)
     runp.add_argument("--json", type=Path)
 

@@ -677,6 +677,7 @@ def _run_policy(
     profile_name: str,
     deadline_ms: float,
     label: str,
+    recording: Path | None = None,
 ) -> tuple[list, dict]:
     from conductor.control.controller import ControllerConfig
     from conductor.control.cost_model import profile as load_profile
@@ -685,7 +686,14 @@ def _run_policy(
     from conductor.eval.run_locale import run_frames, summarize
     from conductor.network.aoi import AoIModel
 
-    cfg = preset(preset_name)
+    if recording is not None:
+        rec = Recording(recording)
+        cfg, seed = rec.config, rec.seed
+        frames = iter(rec)
+        seconds = len(rec) / cfg.frame_rate
+    else:
+        cfg = preset(preset_name)
+        frames = LocaleSimulator(cfg, seed).frames(seconds)
     model, predictor = _edge_models(cfg, seed)
     pipe = EdgePipeline(
         model,
@@ -695,7 +703,6 @@ def _run_policy(
         ControllerConfig(deadline_ms=deadline_ms),
         rng=np.random.default_rng(seed),
     )
-    frames = LocaleSimulator(cfg, seed).frames(seconds)
     rng = np.random.default_rng(seed + 1)
     with _progress() as bar:
         task = bar.add_task(label, total=int(round(seconds * cfg.frame_rate)))
@@ -750,6 +757,7 @@ def run(args: argparse.Namespace) -> int:
         args.profile,
         args.deadline,
         f"running {args.policy} on {args.preset}",
+        args.recording,
     )
     log = args.log or Path(f"runs/{args.preset}-{args.policy}-s{args.seed}.csv")
     write_log(rows, log)

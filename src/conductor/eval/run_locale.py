@@ -17,8 +17,9 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
-from conductor.core.contracts import Frame
+from conductor.core.contracts import Detections, Frame
 from conductor.edge.jitter_buffer import JitterBuffer
 from conductor.edge.pipeline import EdgePipeline, StepResult
 from conductor.network.aoi import AOI_BOUND_MS, AoIModel
@@ -79,14 +80,40 @@ def centre_recall(
         return float("nan"), float("nan"), 0, 0
     if len(tb) == 0:
         return 0.0, 0.0 if occ.any() else float("nan"), len(boxes), int(occ.sum())
-    from scipy.optimize import linear_sum_assignment
-
     d = np.hypot(boxes[:, None, 0] - tb[None, :, 0], boxes[:, None, 1] - tb[None, :, 1])
     r, c = linear_sum_assignment(np.where(d <= gate, d, 1e6))
     hit = np.zeros(len(boxes), bool)
     hit[r[d[r, c] <= gate]] = True
     occ_recall = float(hit[occ].mean()) if occ.any() else float("nan")
     return float(hit.mean()), occ_recall, len(boxes), int(occ.sum())
+
+
+def visible_ground_truth(frame: Frame, half_extent: float) -> tuple[np.ndarray, np.ndarray]:
+    """In-locale objects inside the canvas with >= 3 returns from the cooperating agents."""
+    gt = frame.gt
+    keep = (
+        gt.in_locale
+        & (gt.visible_points.sum(axis=1) >= 3)
+        & (np.abs(gt.boxes[:, 0]) < half_extent)
+        & (np.abs(gt.boxes[:, 1]) < half_extent)
+    )
+    return gt.boxes[keep], gt.rsu_occluded[keep]
+
+
+def oracle_scorer(frame: Frame, half_extent: float, gate: float = 1.5):
+    """Correct detections (1.5 m one-to-one) against ground truth: the oracle's objective."""
+    boxes, _ = visible_ground_truth(frame, half_extent)
+
+    def score(det: Detections) -> int:
+        if len(det) == 0 or len(boxes) == 0:
+            return 0
+        d = np.hypot(
+            boxes[:, None, 0] - det.boxes[None, :, 0], boxes[:, None, 1] - det.boxes[None, :, 1]
+        )
+        r, c = linear_sum_assignment(np.where(d <= gate, d, 1e6))
+        return int(np.sum(d[r, c] <= gate))
+
+    return score
 
 
 def run_frames(
@@ -116,7 +143,8 @@ def run_frames(
         messages = buffer.drain(now)
         if not any(m.agent_id == 0 for m in messages):
             continue  # the RSU's message is late this cycle: nothing to anchor
-        result = pipeline.step(messages, now=now)
+        oracle = oracle_scorer(frame, model.config.grid.half_extent)
+        result = pipeline.step(messages, now=now, oracle=oracle)
         d = result.decision
         edge = result.timings.total
         sample = aoi.compose(

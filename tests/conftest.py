@@ -6,13 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-import torch
 
-from conductor.perception.grid import BevGrid
-from conductor.perception.model import PerceptionConfig, WorldFusion
-from conductor.prediction.data import lane_segments
-from conductor.prediction.model import MTRLite
-from conductor.prediction.predictor import LearnedPredictor
 from conductor.sim.config import CAV_LIDAR, RSU_LIDAR, SimConfig, TrafficConfig
 from conductor.sim.presets import LOCALE_B
 from conductor.sim.simulator import LocaleSimulator
@@ -38,6 +32,14 @@ def busy_traffic() -> TrafficConfig:
 @pytest.fixture(scope="session")
 def scene():
     """A few frames of a coarse locale-b, untrained tiny perception and prediction models."""
+    import torch
+
+    from conductor.perception.grid import BevGrid
+    from conductor.perception.model import PerceptionConfig, WorldFusion
+    from conductor.prediction.data import lane_segments
+    from conductor.prediction.model import MTRLite
+    from conductor.prediction.predictor import LearnedPredictor
+
     cfg = replace(
         LOCALE_B,
         traffic=replace(LOCALE_B.traffic, warmup_s=30.0),

@@ -388,6 +388,7 @@ def evaluate(args: argparse.Namespace) -> int:
         "recall@1.5m",
         "precision@1.5m",
         "RSU-occluded recall",
+        "RSU-hidden recall",
     ):
         table.add_column(col, justify="right")
     for name, m in result["settings"].items():  # type: ignore[union-attr]
@@ -402,6 +403,7 @@ def evaluate(args: argparse.Namespace) -> int:
                     "recall",
                     "precision",
                     "rsu_occluded_recall",
+                    "rsu_hidden_recall",
                 )
             ),
         )

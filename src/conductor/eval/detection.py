@@ -4,7 +4,8 @@ AP ranks all detections of the evaluated set *globally* by score (not per frame)
 matches each greedily to the unmatched ground-truth box of highest IoU in its frame,
 and integrates the all-point (VOC 2010) precision envelope. Recall and precision
 use a 1.5 m centre-distance match (under one car width), as the paper does, which
-also gives RSU-occluded recall on the objects flagged RSU-occluded.
+also gives RSU-occluded recall on the objects flagged RSU-occluded (line of sight) and
+RSU-hidden recall on those with no RSU return (the point-count flag).
 """
 
 from __future__ import annotations
@@ -32,6 +33,8 @@ class DetectionAccumulator:
     matched_det: int = 0
     n_occluded: int = 0
     matched_occluded: int = 0
+    n_hidden: int = 0
+    matched_hidden: int = 0
 
     def add(
         self,
@@ -39,10 +42,14 @@ class DetectionAccumulator:
         det_scores: np.ndarray,
         gt_boxes: np.ndarray,
         gt_occluded: np.ndarray,
+        gt_hidden: np.ndarray | None = None,
     ) -> None:
+        """gt_occluded: the line-of-sight flag; gt_hidden: the point-count flag (optional)."""
+        hidden = np.zeros(len(gt_boxes), bool) if gt_hidden is None else gt_hidden
         self.n_gt += len(gt_boxes)
         self.n_det += len(det_boxes)
         self.n_occluded += int(gt_occluded.sum())
+        self.n_hidden += int(hidden.sum())
         iou = bev_iou(det_boxes, gt_boxes) if len(det_boxes) and len(gt_boxes) else None
         order = np.argsort(-det_scores, kind="stable")
         for thr in IOU_THRESHOLDS:
@@ -69,6 +76,7 @@ class DetectionAccumulator:
             self.matched_det += int(ok.sum())
             self.matched_gt += int(ok.sum())
             self.matched_occluded += int(gt_occluded[cols[ok]].sum())
+            self.matched_hidden += int(hidden[cols[ok]].sum())
 
     def average_precision(self, thr: float) -> float:
         if self.n_gt == 0:
@@ -95,7 +103,11 @@ class DetectionAccumulator:
         out["rsu_occluded_recall"] = (
             self.matched_occluded / self.n_occluded if self.n_occluded else float("nan")
         )
+        out["rsu_hidden_recall"] = (
+            self.matched_hidden / self.n_hidden if self.n_hidden else float("nan")
+        )
         out["gt"] = float(self.n_gt)
+        out["rsu_hidden_gt"] = float(self.n_hidden)
         out["rsu_occluded_gt"] = float(self.n_occluded)
         out["detections"] = float(self.n_det)
         return out

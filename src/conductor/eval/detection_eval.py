@@ -40,7 +40,7 @@ class EvalConfig:
 
 def ground_truth(
     frame: Frame, model: WorldFusion, min_points: int
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     gt = frame.gt
     h = model.config.grid.half_extent
     keep = (
@@ -49,7 +49,7 @@ def ground_truth(
         & (np.abs(gt.boxes[:, 0]) < h)
         & (np.abs(gt.boxes[:, 1]) < h)
     )
-    return gt.boxes[keep], gt.rsu_occluded[keep]
+    return gt.boxes[keep], gt.rsu_occluded[keep], gt.rsu_occluded_points[keep]
 
 
 def late_fusion(per_agent: list[Detections], nms_iou: float, t_sense: float) -> Detections:
@@ -119,9 +119,9 @@ def evaluate_detection(
             model.decode_heads(o.heads, p, frame.t) for o, p in zip(outs, poses, strict=True)
         ]
         results["late"] = late_fusion(per_agent, model.config.nms_iou, frame.t)
-        gt_boxes, gt_occ = ground_truth(frame, model, cfg.min_points)
+        gt_boxes, gt_occ, gt_hidden = ground_truth(frame, model, cfg.min_points)
         for name, det in results.items():
-            acc[name].add(det.boxes, det.scores, gt_boxes, gt_occ)
+            acc[name].add(det.boxes, det.scores, gt_boxes, gt_occ, gt_hidden)
         if on_frame:
             on_frame()
     size = np.asarray(sizes, dtype=float)

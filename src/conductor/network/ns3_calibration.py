@@ -63,9 +63,7 @@ def run_uplink(
     sink.Reset()
     ns.RngSeedManager.SetSeed(seed)
     ns.RngSeedManager.SetRun(n)
-    ns.Config.SetDefault(
-        "ns3::LteRlcUm::MaxTxBufferSize", ns.UintegerValue(4 * 1024 * 1024)
-    )
+    ns.Config.SetDefault("ns3::LteRlcUm::MaxTxBufferSize", ns.UintegerValue(4 * 1024 * 1024))
     ns.Config.SetDefault("ns3::LteEnbRrc::SrsPeriodicity", ns.UintegerValue(80))
     lte = ns.CreateObject[ns.LteHelper]()
     epc = ns.CreateObject[ns.PointToPointEpcHelper]()
@@ -89,9 +87,7 @@ def run_uplink(
     remote_addr = ifaces.GetAddress(1)
     routing = ns.Ipv4StaticRoutingHelper()
     remote_routes = routing.GetStaticRouting(remote.GetObject[ns.Ipv4]())
-    remote_routes.AddNetworkRouteTo(
-        ns.Ipv4Address("7.0.0.0"), ns.Ipv4Mask("255.0.0.0"), 1
-    )
+    remote_routes.AddNetworkRouteTo(ns.Ipv4Address("7.0.0.0"), ns.Ipv4Mask("255.0.0.0"), 1)
     enbs = ns.NodeContainer()
     enbs.Create(1)
     ues = ns.NodeContainer()

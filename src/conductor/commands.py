@@ -668,6 +668,8 @@ def _edge_models(preset_cfg, seed: int):
     sim = LocaleSimulator(preset_cfg, seed, lidar="rsu")
     model = WorldFusion.load()
     predictor = LearnedPredictor.load(lane_segments(sim.locale))
+    model.warm_up()
+    predictor.warm_up()
     return model, predictor
 
 

@@ -179,6 +179,14 @@ class WorldFusion(nn.Module):
             boxes, scores[keep][kept].astype(np.float32), kind[kept].astype(np.int8), t_sense
         )
 
+    @torch.no_grad()
+    def warm_up(self) -> None:
+        """One pass through every edge-side module, so first-call costs (lazy kernel
+        selection, allocations) do not land in a measured update."""
+        side = self.config.grid.out_size
+        feats = self.decompressor(torch.zeros(1, self.config.net.compressed_channels, side, side))
+        self.detect(feats[0], np.eye(4), 0.0)
+
     # ------------------------------------------------------------------ weights
     def save(self, path: str | Path, meta: dict | None = None) -> None:
         torch.save({"state_dict": self.state_dict(), "meta": meta or {}}, path)

@@ -107,6 +107,14 @@ class LearnedPredictor:
             current[rows, 3],
         )
 
+    def warm_up(self, agents: int = 8) -> None:
+        """One batched pass on dummy agents (first-call costs stay out of measurements)."""
+        states = np.zeros((agents, HISTORY, 6))
+        states[:, :, 0] = np.arange(agents)[:, None] * 10.0
+        states[:, :, 3] = 5.0
+        states[:, :, 4:6] = (4.5, 1.9)
+        self.predict_batch(self.batch(states, np.ones((agents, HISTORY), bool), np.arange(agents)))
+
     @torch.no_grad()
     def predict_batch(self, batch: Batch) -> tuple[np.ndarray, np.ndarray]:
         """(B, 6, T, 2) agent-frame modes and (B, 6) probabilities."""

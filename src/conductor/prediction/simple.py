@@ -15,6 +15,19 @@ DT = 0.1
 STATIONARY_SPEED = 2.0  # m/s: below it an object is predicted to stay
 
 
+def _single_mode(
+    tracks: Tracks, xy: np.ndarray, source: PredictionSource, t_origin: float, dt: float
+) -> Forecast:
+    return Forecast(
+        track_ids=tracks.ids.copy(),
+        trajectories=xy[:, None].astype(np.float32),
+        probabilities=np.ones((len(tracks), 1), np.float32),
+        source=np.full(len(tracks), source, np.int8),
+        t_origin=t_origin,
+        dt=dt,
+    )
+
+
 def constant_velocity(
     tracks: Tracks, t_origin: float, steps: int = HORIZON_STEPS, dt: float = DT
 ) -> Forecast:
@@ -24,14 +37,7 @@ def constant_velocity(
         tracks.boxes[:, None, :2].astype(np.float64)
         + tracks.velocities[:, None, :2] * k[None, :, None]
     )
-    return Forecast(
-        track_ids=tracks.ids.copy(),
-        trajectories=xy[:, None].astype(np.float32),
-        probabilities=np.ones((len(tracks), 1), np.float32),
-        source=np.full(len(tracks), PredictionSource.LINEAR, np.int8),
-        t_origin=t_origin,
-        dt=dt,
-    )
+    return _single_mode(tracks, xy, PredictionSource.LINEAR, t_origin, dt)
 
 
 def stationary(
@@ -39,14 +45,7 @@ def stationary(
 ) -> Forecast:
     """Every track stays where it is."""
     xy = np.repeat(tracks.boxes[:, None, :2], steps, axis=1)
-    return Forecast(
-        track_ids=tracks.ids.copy(),
-        trajectories=xy[:, None].astype(np.float32),
-        probabilities=np.ones((len(tracks), 1), np.float32),
-        source=np.full(len(tracks), PredictionSource.STATIONARY, np.int8),
-        t_origin=t_origin,
-        dt=dt,
-    )
+    return _single_mode(tracks, xy, PredictionSource.STATIONARY, t_origin, dt)
 
 
 def is_stationary(tracks: Tracks, threshold: float = STATIONARY_SPEED) -> np.ndarray:

@@ -313,28 +313,27 @@ def train(args: argparse.Namespace) -> int:
 
         losses = run_training(model, pool, len(pool), cfg, progress, checkpoint)
     checkpoint(len(losses))
-    summary = {
-        "steps": len(losses),
-        "frames": len(pool),
-        "final_loss": float(np.mean(losses[-100:])),
-    }
-    console.print(
-        f"trained {summary['steps']} steps on {summary['frames']} frames, "
-        f"final loss {summary['final_loss']:.3f}; weights in {out}"
-    )
-    if args.json:
-        from conductor.cli import write_json
-
-        write_json(
-            args.json,
-            {
-                "command": "train perception",
-                **summary,
-                "loss_curve": losses[:: max(1, len(losses) // 200)],
-            },
-        )
+    summary = _report_training("train perception", losses, out, args.json, frames=len(pool))
     (out.with_suffix(".json")).write_text(_json.dumps({**meta, **summary}, indent=2))
     return 0
+
+
+def _report_training(
+    command: str, losses: list[float], out: Path, json_path: Path | None, **extra: int
+) -> dict:
+    """Print and (with --json) write the outcome of a training run."""
+    summary = {"steps": len(losses), **extra, "final_loss": float(np.mean(losses[-100:]))}
+    where = f" on {extra['frames']} frames" if "frames" in extra else ""
+    console.print(
+        f"trained {summary['steps']} steps{where}, final loss {summary['final_loss']:.3f}; "
+        f"weights in {out}"
+    )
+    if json_path:
+        from conductor.cli import write_json
+
+        curve = losses[:: max(1, len(losses) // 200)]
+        write_json(json_path, {"command": command, **summary, "loss_curve": curve})
+    return summary
 
 
 def _seed_list(text: str) -> tuple[int, ...]:
@@ -584,22 +583,7 @@ def train_prediction(args: argparse.Namespace) -> int:
             checkpoint,
         )
     checkpoint(len(losses))
-    summary = {"steps": len(losses), "final_loss": float(np.mean(losses[-100:]))}
-    console.print(
-        f"trained {summary['steps']} steps, final loss {summary['final_loss']:.3f}; "
-        f"weights in {out}"
-    )
-    if args.json:
-        from conductor.cli import write_json
-
-        write_json(
-            args.json,
-            {
-                "command": "train prediction",
-                **summary,
-                "loss_curve": losses[:: max(1, len(losses) // 200)],
-            },
-        )
+    _report_training("train prediction", losses, out, args.json)
     return 0
 
 

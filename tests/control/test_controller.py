@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -55,6 +57,63 @@ def test_paper_a10_starts_at_k4_and_rho_adapts():
         ctl.observe(contributors=5, tracks=50, divergent=20)  # a dense scene
     assert ctl.rho == pytest.approx(10.0)
     assert ctl.plan(24, 23).k_cav == 2  # tracking cost now leaves room for fewer CAVs
+
+
+def test_fusion_refit_follows_the_measured_line():
+    ctl = Controller(SYNTH, ControllerConfig(deadline_ms=100.0))
+    assert ctl.fuse_cost(4) == pytest.approx(50.0)  # the profile until there are 5 pairs
+    for k in (0, 2, 4, 2, 0, 4):
+        ctl.observe_fuse(k, 20.0 + 15.0 * k)  # this hardware: 20 + 15 K_cav
+    assert ctl.fuse_cost(4) == pytest.approx(80.0)
+    assert ctl.fuse_cost(8) == pytest.approx(140.0)
+    ctl.observe_fuse(3, float("nan"))  # ignored
+    assert ctl.fuse_cost(4) == pytest.approx(80.0)
+    plan = ctl.plan(13, 12)
+    by_k = {k: c for k, c, _ in plan.candidates}
+    # K_cav=2 with rho=4: M_hat(3)=14 -> 5 + 50 + 10 + 14 + 5
+    assert by_k[2] == pytest.approx(84.0)
+
+
+def test_fusion_refit_with_one_k_shifts_the_profile_and_keeps_a_floor():
+    ctl = Controller(SYNTH)
+    for ms in (60.0, 62.0, 64.0, 62.0, 62.0, 62.0):
+        ctl.observe_fuse(4, ms)  # the profile says 50: +12 ms on average
+    assert ctl.fuse_cost(8) == pytest.approx(102.0)
+    fast = Controller(SYNTH)
+    for k in (0, 2, 4, 0, 2):
+        fast.observe_fuse(k, 0.1)
+    assert fast.fuse_cost(0) == pytest.approx(5.0)
+    off = Controller(SYNTH, ControllerConfig(fuse_refit=False))
+    for k in (0, 2, 4, 0, 2):
+        off.observe_fuse(k, 500.0)
+    assert off.fuse_cost(4) == pytest.approx(50.0)
+
+
+def test_tail_margins_hold_back_the_recent_overshoot():
+    cfg = ControllerConfig(deadline_ms=100.0, initial_rho=2.0, initial_divergent_share=1.0)
+    ctl = Controller(SYNTH, cfg)
+    assert ctl.plan(13, 12).k_cav == 2  # as in test_algorithm_1_by_hand
+    for over in (0.0, 0.0, 5.0, 10.0, 30.0, 30.0, 30.0, 30.0, 30.0, 30.0):
+        ctl.observe_costs(58.0, 58.0 + over, fresh=4, predict_ms=18.0 + over / 3)
+    assert ctl.plan_margin_ms == pytest.approx(30.0)
+    assert ctl.schedule_margin_ms == pytest.approx(10.0)
+    plan = ctl.plan(13, 12)
+    # K_cav=4 (C = 82) no longer fits; K_cav=2: C = 58, B = 100 - 58 - 30 = 12 -> n = 1;
+    # K_cav=0: M_hat = 4, C = 34, B = 36 -> n = 13, U = min(13, 4) = 4: the best.
+    by_k = {k: u for k, _, u in plan.candidates}
+    assert np.isnan(by_k[4]) and by_k[2] == pytest.approx(1.0)
+    assert plan.k_cav == 0 and plan.budget_ms == pytest.approx(36.0)
+    # B_res = 100 - 60 - 10 = 30 -> 10 fresh predictions instead of 15.
+    fresh = ctl.schedule(np.ones(20, bool), np.arange(20.0), measured_ms=60.0)
+    assert fresh.sum() == 10
+    exact = Controller(SYNTH, cfg)  # an exact or pessimistic model: no margin at all
+    for _ in range(10):
+        exact.observe_costs(58.0, 55.0, fresh=4, predict_ms=18.0)
+    assert exact.plan_margin_ms == 0.0 and exact.schedule_margin_ms == 0.0
+    off = Controller(SYNTH, replace(cfg, tail_quantile=None))
+    for _ in range(10):
+        off.observe_costs(58.0, 158.0, fresh=4, predict_ms=118.0)
+    assert off.plan_margin_ms == 0.0
 
 
 def test_modelled_budget_never_exceeded():

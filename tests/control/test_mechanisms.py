@@ -82,3 +82,16 @@ def test_risk_ordering():
     assert r[3] == 0.0  # far and slow
     ca = closest_approach(pos[:1], vel[:1], cav_p, cav_v, 5.0)
     assert ca[0, 0] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_a_reused_forecast_is_reanchored_at_the_current_time():
+    from conductor.control.prediction_cache import CachedForecast
+
+    steps = np.arange(1, 6, dtype=np.float32)  # x = 1..5 m at t0 + 0.1 .. t0 + 0.5 s
+    modes = np.stack([np.stack([steps, 0 * steps], -1), np.stack([0 * steps, steps], -1)])
+    entry = CachedForecast(modes, np.array([0.7, 0.3], np.float32), t_origin=2.0, dt=0.1, source=1)
+    now = entry.retimed(2.2)  # two steps later: waypoint 0 is now x = 3
+    np.testing.assert_allclose(now[0, :, 0], [3, 4, 5, 6, 7])
+    np.testing.assert_allclose(now[1, :, 1], [3, 4, 5, 6, 7])
+    np.testing.assert_allclose(entry.retimed(2.0), modes)
+    np.testing.assert_allclose(entry.retimed(3.0)[0, :, 0], [11, 12, 13, 14, 15])

@@ -5,7 +5,7 @@ from conductor.control.cost_model import PAPER_A10
 from conductor.control.policy import POLICIES, policy
 from conductor.core.clock import FakeClock
 from conductor.core.contracts import AgentKind, FeatureMessage, PredictionSource
-from conductor.core.errors import ConfigError, ContractError
+from conductor.core.errors import ConductorError, ConfigError, ContractError
 from conductor.edge import wire
 from conductor.edge.pipeline import EdgePipeline
 
@@ -90,3 +90,20 @@ def test_policies_are_values_of_one_config():
     assert policy("random", fixed_k=2).fixed_k == 2
     with pytest.raises(ConfigError):
         policy("greedy")
+
+
+def test_modelled_timing_is_the_profile_at_the_updates_drivers(scene):
+    frames, messages, _, _ = scene
+    pipe = _pipeline(scene, "static-all", timing="modelled")
+    m_prev = 0.0
+    for frame, msgs in zip(frames, messages, strict=True):
+        result = pipe.step(msgs, now=frame.t + 0.05)
+        d, tm = result.decision, result.timings
+        m = len(result.world.tracks)
+        expected = PAPER_A10.stage_timings(len(msgs), m_prev, d.k_cav, m, d.fresh)
+        assert tm == expected
+        assert tm.fuse == pytest.approx(11.0 + 8.0 * d.k_cav)
+        assert tm.predict == (pytest.approx(25.0 + 1.5 * d.fresh) if d.fresh else 0.0)
+        m_prev = m
+    with pytest.raises(ConductorError, match="timing"):
+        _pipeline(scene, "joint", timing="guessed")

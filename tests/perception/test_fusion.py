@@ -4,7 +4,7 @@ import torch
 from conductor.core.contracts import AgentKind, FeatureMessage
 from conductor.core.geometry import pose_matrix
 from conductor.perception import codec
-from conductor.perception.fusion import attention_fuse, pairwise_theta, warp
+from conductor.perception.fusion import OnlineAttention, attention_fuse, pairwise_theta, warp
 from conductor.perception.grid import BevGrid
 from conductor.perception.model import PerceptionConfig, WorldFusion
 
@@ -42,6 +42,49 @@ def test_attention_ignores_agents_without_data():
     valid = torch.ones(3, 8, 8, dtype=torch.bool)
     valid[2] = False
     assert torch.allclose(attention_fuse(f, valid), attention_fuse(f[:2], valid[:2]), atol=1e-6)
+
+
+def test_streaming_attention_equals_the_batched_one_for_any_chunking():
+    torch.manual_seed(1)
+    f = 3.0 * torch.randn(7, 4, 6, 6)
+    valid = torch.rand(7, 6, 6) > 0.4
+    valid[:, 0, 0] = False  # no agent has data here: the RSU's row comes through
+    valid[0, 1, :] = False  # RSU blind, others seeing
+    expected = attention_fuse(f, valid)
+    for chunk in (1, 2, 3, 7):
+        online = OnlineAttention()
+        for start in range(0, 7, chunk):
+            online.add(f[start : start + chunk], valid[start : start + chunk])
+        assert torch.allclose(online.result(), expected, atol=1e-5), chunk
+    assert torch.equal(expected[:, 0, 0], f[0, :, 0, 0])
+
+
+def test_edge_fusion_is_the_same_whatever_the_chunk_size():
+    torch.manual_seed(0)
+    grid = BevGrid(half_extent=16.0, voxel=0.5)
+    rng = np.random.default_rng(3)
+    side = grid.out_size
+    poses = [pose_matrix(0.0, 0.0, 5.0, 0.0)] + [
+        pose_matrix(*rng.uniform(-8, 8, 2), 1.8, rng.uniform(-np.pi, np.pi)) for _ in range(5)
+    ]
+    decoded = []
+    for _ in poses:
+        comp = rng.normal(size=(8, side, side)).astype(np.float32)
+        psm = (rng.uniform(size=(2, side, side)) > 0.5).astype(np.float32)
+        decoded.append(codec.decode(codec.encode(comp, psm, codec.CodecConfig(max_cells=side**2))))
+    reference = WorldFusion(PerceptionConfig(grid=grid)).eval()
+    maps = []
+    with torch.no_grad():
+        for chunk in (1, 4, 32):
+            model = WorldFusion(PerceptionConfig(grid=grid, fusion_chunk=chunk)).eval()
+            model.load_state_dict(reference.state_dict())
+            maps.append(model.fuse_decoded(decoded, poses, poses[0]))
+        comp = torch.from_numpy(np.stack([d.features for d in decoded]))
+        mask = torch.from_numpy(np.stack([d.mask for d in decoded])).float()
+        feats = reference.decompressor(comp) * mask[:, None]
+        batched = reference.fuse_maps(feats, mask, poses, poses[0])
+    for m in maps:
+        assert torch.allclose(m, batched, atol=1e-4)
 
 
 def test_fusing_only_the_rsu_returns_its_decoded_map():

@@ -9,6 +9,19 @@ divergent tracks) is maximised, ties going to the larger K_cav.
 After fusion, detection and tracking (``schedule``): divergent tracks are ranked by
 risk and receive fresh predictions greedily within B_res = D − C_measured; the
 rest reuse their cache, or fall back to the linear or stationary predictor.
+
+Online fusion refit (the authors' controller does the same): every update reports
+its measured (K_cav, fusion ms); once the last 20 pairs hold ≥ 5 with std(K_cav) >
+0.5, c_fuse is the least-squares line through them, otherwise the profile's line
+shifted by the mean recent residual; floored at 5 ms.
+
+Tail margins (this project's addition; ``tail_quantile`` = None turns them off): the
+target is a p95, and on shared hardware some updates stall whatever K is. The
+controller keeps the last 20 residuals of its pre-prediction estimate (measured
+filter..track − Ĉ of the chosen K) and of its prediction cost (measured − c_pred(n));
+their 0.9 quantile, when positive, is held back from D in the K search and in
+B_res. With an exact cost model (modelled stage times) both margins are zero and
+Algorithm 1 is unchanged.
 """
 
 from __future__ import annotations
@@ -28,6 +41,13 @@ class ControllerConfig:
     rho_window: int = 20
     initial_rho: float = 4.0
     initial_divergent_share: float = 0.5
+    fuse_refit: bool = True
+    fuse_window: int = 20
+    fuse_min_pairs: int = 5
+    fuse_floor_ms: float = 5.0
+    tail_quantile: float | None = 0.9  # None: plan with the cost model alone
+    tail_window: int = 20
+    tail_min_samples: int = 5
 
 
 @dataclass(frozen=True)
@@ -58,6 +78,9 @@ class Controller:
     _rho: deque = field(default_factory=deque)
     _div: deque = field(default_factory=deque)
     m_prev: float = 0.0
+    _fuse: deque = field(default_factory=deque)  # (K_cav, measured fusion ms)
+    _pre_residual: deque = field(default_factory=deque)  # measured − Ĉ, ms
+    _pred_residual: deque = field(default_factory=deque)  # measured − c_pred(n), ms
 
     @property
     def rho(self) -> float:
@@ -72,19 +95,72 @@ class Controller:
         rk = self.rho * k
         return rk + max(0.1 * rk, 2.0)
 
+    def fuse_cost(self, k_cav: int) -> float:
+        """c_fuse(K_cav) the controller plans with: the profile's, or the online refit."""
+        base = self.profile.fuse(k_cav)
+        cfg = self.config
+        if not cfg.fuse_refit or len(self._fuse) < cfg.fuse_min_pairs:
+            return base
+        pairs = np.array(self._fuse, dtype=float)
+        k, ms = pairs[:, 0], pairs[:, 1]
+        if k.std() > 0.5:
+            slope, intercept = np.polyfit(k, ms, 1)
+            return max(cfg.fuse_floor_ms, float(intercept + slope * k_cav))
+        line = np.array([self.profile.fuse(int(x)) for x in k])
+        return max(cfg.fuse_floor_ms, base + float(np.mean(ms - line)))
+
+    def _margin(self, residuals: deque) -> float:
+        cfg = self.config
+        if cfg.tail_quantile is None or len(residuals) < cfg.tail_min_samples:
+            return 0.0
+        return max(0.0, float(np.quantile(np.array(residuals), cfg.tail_quantile)))
+
+    @property
+    def plan_margin_ms(self) -> float:
+        """Held back from D in the K search: the tail of the pre-prediction residuals."""
+        return self._margin(self._pre_residual)
+
+    @property
+    def schedule_margin_ms(self) -> float:
+        """Held back from B_res: the tail of the prediction-cost residuals."""
+        return self._margin(self._pred_residual)
+
+    def observe_costs(
+        self, estimated_pre_ms: float, measured_pre_ms: float, fresh: int, predict_ms: float
+    ) -> None:
+        """Feed back one update's estimate and measurement (for the tail margins)."""
+        window = self.config.tail_window
+        if np.isfinite(estimated_pre_ms) and np.isfinite(measured_pre_ms):
+            self._pre_residual.append(float(measured_pre_ms - estimated_pre_ms))
+        if fresh > 0 and np.isfinite(predict_ms):
+            self._pred_residual.append(float(predict_ms - self.profile.predict(fresh)))
+        for q in (self._pre_residual, self._pred_residual):
+            while len(q) > window:
+                q.popleft()
+
+    def observe_fuse(self, k_cav: int, fuse_ms: float) -> None:
+        """Feed back one update's measured fusion time (for the online refit)."""
+        if not np.isfinite(fuse_ms):
+            return
+        self._fuse.append((float(k_cav), float(fuse_ms)))
+        while len(self._fuse) > self.config.fuse_window:
+            self._fuse.popleft()
+
     def plan(self, n_agents: int, n_cav_available: int) -> Plan:
         cfg = self.config
         p = self.profile
         best: Plan | None = None
         tried = []
+        margin = self.plan_margin_ms
         for k_cav in sorted({min(k, n_cav_available) for k in cfg.k_candidates}):
             m_hat = self.m_hat(k_cav + 1)
-            c_hat = p.pre_prediction(n_agents, self.m_prev, k_cav, m_hat)
+            fuse_ms = self.fuse_cost(k_cav)
+            c_hat = p.pre_prediction(n_agents, self.m_prev, k_cav, m_hat, fuse_ms)
             total = c_hat + p.overhead()
-            if total + p.prediction_reserve_ms > cfg.deadline_ms and k_cav > 0:
+            if total + p.prediction_reserve_ms + margin > cfg.deadline_ms and k_cav > 0:
                 tried.append((k_cav, total, float("nan")))
                 continue
-            budget = cfg.deadline_ms - total
+            budget = cfg.deadline_ms - total - margin
             utility = float(min(affordable_predictions(p, budget), self.divergent_share * m_hat))
             tried.append((k_cav, total, utility))
             if best is None or utility >= best.utility:  # ties -> larger K_cav
@@ -106,7 +182,7 @@ class Controller:
 
     def schedule(self, divergent: np.ndarray, risk: np.ndarray, measured_ms: float) -> np.ndarray:
         """(M,) bool: which tracks get a fresh prediction within B_res = D − C_measured."""
-        budget = self.config.deadline_ms - measured_ms
+        budget = self.config.deadline_ms - measured_ms - self.schedule_margin_ms
         n = affordable_predictions(self.profile, budget)
         fresh = np.zeros(len(divergent), dtype=bool)
         cand = np.nonzero(divergent)[0]

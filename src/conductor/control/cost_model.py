@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from conductor.core.contracts import StageTimings
 from conductor.core.errors import ConfigError
 
 
@@ -60,9 +61,32 @@ class CostProfile:
     notes: str = ""
     extra: dict = field(default_factory=dict)
 
-    def pre_prediction(self, n: int, m_prev: float, k_cav: int, m_hat: float) -> float:
-        """Ĉ of Algorithm 1: filter + fuse + detect + track, for a candidate K_cav."""
-        return self.filter(n, m_prev) + self.fuse(k_cav) + self.detect() + self.track(m_hat)
+    def pre_prediction(
+        self, n: int, m_prev: float, k_cav: int, m_hat: float, fuse_ms: float | None = None
+    ) -> float:
+        """Ĉ of Algorithm 1: filter + fuse + detect + track, for a candidate K_cav.
+
+        ``fuse_ms`` replaces this profile's c_fuse(K_cav) (the controller's online refit).
+        """
+        fuse = self.fuse(k_cav) if fuse_ms is None else fuse_ms
+        return self.filter(n, m_prev) + fuse + self.detect() + self.track(m_hat)
+
+    def stage_timings(
+        self, n: int, m_prev: float, k_cav: int, m: int, n_fresh: int
+    ) -> StageTimings:
+        """Modelled per-stage edge compute of one update (the offline-profiler replay).
+
+        The filter term covers decoding and scoring (``conductor profile`` times them
+        together); prediction costs nothing when no track gets a fresh forecast.
+        """
+        return StageTimings(
+            filter=self.filter(n, m_prev),
+            fuse=self.fuse(k_cav),
+            detect=self.detect(),
+            track=self.track(m),
+            predict=self.predict(n_fresh) if n_fresh > 0 else 0.0,
+            overhead=self.overhead(),
+        )
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(json.dumps(asdict(self), indent=2) + "\n")

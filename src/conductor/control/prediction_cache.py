@@ -48,6 +48,25 @@ class CachedForecast:
         heading = float(np.arctan2(step[1], step[0])) if np.hypot(*step) > 1e-3 else float("nan")
         return pos, heading
 
+    def retimed(self, t: float) -> np.ndarray:
+        """(K, T, 2) modes re-anchored at ``t``: waypoint j lies at t + (j + 1)·dt.
+
+        A forecast made at ``t_origin`` is shifted by the whole steps elapsed since;
+        the waypoints past its horizon continue each mode's last step (constant
+        velocity), so a reused forecast keeps the world model's time convention.
+        """
+        shift = int(round((t - self.t_origin) / self.dt))
+        if shift <= 0:
+            return self.modes.copy()
+        steps = self.modes.shape[1]
+        last_step = self.modes[:, -1] - self.modes[:, -2] if steps > 1 else 0.0 * self.modes[:, -1]
+        kept = self.modes[:, min(shift, steps) :]
+        extra = steps - kept.shape[1]
+        first = 1 + max(0, shift - steps)
+        ahead = np.arange(first, first + extra, dtype=self.modes.dtype)[None, :, None]
+        tail = self.modes[:, -1:] + ahead * last_step[:, None, :]
+        return np.concatenate([kept, tail], axis=1).astype(self.modes.dtype)
+
 
 @dataclass
 class PredictionCache:

@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -70,6 +71,7 @@ class StepResult:
     payload: bytes
     timings: StageTimings
     decision: Decision
+    detections: Detections  # the fused detections this update (before tracking)
 
 
 @dataclass
@@ -84,11 +86,17 @@ class EdgePipeline:
     distance_gate_m: float = 50.0
     rsu_blind_threshold: float = 0.1
     known_agents: frozenset[int] | None = None  # None: accept any agent id
+    # "measured": stage times are this machine's clock; "modelled": they are the cost
+    # profile's at the update's actual N, K_cav, M and fresh count (the offline
+    # profiler's replay, used to evaluate another machine's profile such as paper-a10).
+    timing: Literal["measured", "modelled"] = "measured"
 
     def __post_init__(self) -> None:
         self.controller = Controller(self.profile, self.controller_config)
         self.tracker = BatchedTracker(clock=self.clock)
         self.cache = PredictionCache()
+        if self.timing not in ("measured", "modelled"):
+            raise ConductorError(f"timing must be 'measured' or 'modelled', got {self.timing!r}")
         self.rejected: Counter = Counter()
         self.sequence = 0
         self._rsu_conf: np.ndarray | None = None
@@ -112,7 +120,13 @@ class EdgePipeline:
         t_detect = clock.now()
         tracks = self.tracker.update(detections, t_represent)
         t_track = clock.now()
-        measured = (t_track - t0) * 1e3
+        m_prev = self.controller.m_prev
+        k_cav = len(selected) - 1
+        if self.timing == "modelled":
+            pre = self.profile.stage_timings(len(accepted), m_prev, k_cav, len(tracks), 0)
+            measured = pre.total
+        else:
+            measured = (t_track - t0) * 1e3
         forecast, counts = self._predict(tracks, t_represent, measured, accepted, selected)
         t_predict = clock.now()
         world = WorldModel(
@@ -120,22 +134,29 @@ class EdgePipeline:
             max(now, t_represent),
             tracks,
             forecast,
-            len(selected) - 1,
+            k_cav,
             np.array([accepted[i].agent_id for i in selected], np.int64),
         )
         payload = wire.serialize(world, self.sequence, self._track_scores(tracks, detections))
         self.sequence += 1
         t_end = clock.now()
-        timings = StageTimings(
-            filter=(t_filter - t_decode) * 1e3,
-            decode=(t_decode - t0) * 1e3,
-            fuse=(t_fuse - t_filter) * 1e3,
-            detect=(t_detect - t_fuse) * 1e3,
-            track=(t_track - t_detect) * 1e3,
-            predict=(t_predict - t_track) * 1e3,
-            serialize=(t_end - t_predict) * 1e3,
-        )
+        if self.timing == "modelled":
+            timings = self.profile.stage_timings(
+                len(accepted), m_prev, k_cav, len(tracks), counts["fresh"]
+            )
+        else:
+            timings = StageTimings(
+                filter=(t_filter - t_decode) * 1e3,
+                decode=(t_decode - t0) * 1e3,
+                fuse=(t_fuse - t_filter) * 1e3,
+                detect=(t_detect - t_fuse) * 1e3,
+                track=(t_track - t_detect) * 1e3,
+                predict=(t_predict - t_track) * 1e3,
+                serialize=(t_end - t_predict) * 1e3,
+            )
         self.controller.observe(len(selected), len(tracks), counts["divergent"])
+        self.controller.observe_fuse(k_cav, timings.fuse)
+        self.controller.observe_costs(plan_ms, measured, counts["fresh"], timings.predict)
         decision = Decision(
             k_cav=len(selected) - 1,
             selected_ids=tuple(int(accepted[i].agent_id) for i in selected),
@@ -144,7 +165,7 @@ class EdgePipeline:
             rejected=len(messages) - len(accepted),
             **counts,
         )
-        return StepResult(world, payload, timings, decision)
+        return StepResult(world, payload, timings, decision, detections)
 
     # ------------------------------------------------------------------ stages
     def _decode(
@@ -268,8 +289,9 @@ class EdgePipeline:
         for r in rows_cached:
             entry = self.cache.entries[int(tracks.ids[r])]
             k = len(entry.probabilities)
-            traj[r, :k] = entry.modes
-            traj[r, k:] = entry.modes[:1]
+            modes = entry.retimed(t)
+            traj[r, :k] = modes
+            traj[r, k:] = modes[:1]
             probs[r, :k] = entry.probabilities
             source[r] = PredictionSource.CACHED
         rows_fresh = np.nonzero(fresh)[0]

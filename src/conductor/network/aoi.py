@@ -129,29 +129,48 @@ class AoIModel:
             uplink_ms, received = 0.0, contributors
         ser = self.serialize_ms if serialize_ms is None else serialize_ms
         deser = self.deserialize_ms if deserialize_ms is None else deserialize_ms
+        upstream = float(np.max(backbone)) + uplink_ms + edge_ms + ser
+        downlink, consume, drop = self.delivery(upstream, recipients, rng, deser, planner_phase_ms)
+        return AoISample(
+            backbone=float(np.max(backbone)),
+            uplink=uplink_ms,
+            edge=float(edge_ms),
+            serialize=float(ser),
+            downlink=downlink,
+            deserialize=float(deser),
+            consume=consume,
+            drop_penalty=drop,
+            received_contributors=received,
+        )
+
+    def delivery(
+        self,
+        upstream_ms: float,
+        recipients: int,
+        rng: np.random.Generator,
+        deserialize_ms: float | None = None,
+        planner_phase_ms: float | None = None,
+    ) -> tuple[float, float, float]:
+        """(downlink, consume lag, drop penalty) ms of one publish.
+
+        ``upstream_ms``: the AoI accrued before the downlink (backbone + uplink + edge +
+        serialize). A lost publish, and each following one until a publish arrives,
+        costs one planner period. Used by ``compose`` and to recompose a recorded
+        trace under another downlink (the sensitivity studies).
+        """
+        deser = self.deserialize_ms if deserialize_ms is None else deserialize_ms
         down = self.downlink.draw(recipients, self.world_model_bytes, rng)
         prr = getattr(self.downlink, "prr", None)
         misses = 0
         if not down.delivered:  # this publish and the following ones until one arrives
             p = prr if prr is not None else 0.5
             misses = 1 + (int(rng.geometric(p)) - 1 if p > 0 else 0)
-        before_consume = float(np.max(backbone)) + uplink_ms + edge_ms + ser + down.delay_ms + deser
         if planner_phase_ms is None:
             consume = float(rng.uniform(0.0, self.planner_period_ms))
         else:
-            period = self.planner_period_ms
-            consume = float((planner_phase_ms - before_consume) % period)
-        return AoISample(
-            backbone=float(np.max(backbone)),
-            uplink=uplink_ms,
-            edge=float(edge_ms),
-            serialize=float(ser),
-            downlink=down.delay_ms,
-            deserialize=float(deser),
-            consume=consume,
-            drop_penalty=misses * self.planner_period_ms,
-            received_contributors=received,
-        )
+            before_consume = upstream_ms + down.delay_ms + deser
+            consume = float((planner_phase_ms - before_consume) % self.planner_period_ms)
+        return down.delay_ms, consume, misses * self.planner_period_ms
 
 
 def compliance(aoi_ms: np.ndarray, bound_ms: float | np.ndarray = AOI_BOUND_MS) -> float:

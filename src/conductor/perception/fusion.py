@@ -5,6 +5,12 @@
 is Where2comm's parameter-free per-cell attention with the RSU row as the query:
 at each cell, weights softmax(<f_rsu, f_k>/√C) over the agents that have data
 there. One call fuses any K from 1 to 32; the cost is linear in K.
+
+At the edge the same attention runs as a streaming (online-softmax) reduction over
+chunks of agents (``OnlineAttention``): the working set stays a few agents' maps
+whatever K is, so the cost per agent does not jump once K maps outgrow the CPU's
+caches and the allocator's reuse (measured: ``docs/benchmarks.md``). Training keeps
+the batched form, which autograd needs.
 """
 
 from __future__ import annotations
@@ -50,3 +56,46 @@ def attention_fuse(warped: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
     scores = scores.masked_fill(~valid, float("-inf"))
     weights = torch.softmax(scores, dim=0)
     return (weights[:, None] * warped).sum(dim=0)
+
+
+class OnlineAttention:
+    """``attention_fuse`` computed chunk by chunk over agents (equal up to float error).
+
+    Feed the RSU chunk first (its first row is the query), then any further chunks;
+    ``result()`` returns the (C, H, W) fused map. Keeps a running per-cell maximum,
+    softmax denominator and weighted sum (the log-sum-exp trick).
+    """
+
+    def __init__(self) -> None:
+        self.query: torch.Tensor | None = None
+        self._max: torch.Tensor | None = None
+        self._den: torch.Tensor | None = None
+        self._acc: torch.Tensor | None = None
+
+    def add(self, warped: torch.Tensor, valid: torch.Tensor) -> None:
+        """(k, C, H, W) warped features and (k, H, W) validity of the next agents."""
+        if self.query is None:
+            self.query = warped[0].clone()
+            c, h, w = self.query.shape
+            self._max = torch.full((h, w), float("-inf"))
+            self._den = torch.zeros(h, w)
+            self._acc = torch.zeros(c, h, w)
+        assert self._max is not None and self._den is not None and self._acc is not None
+        scale = 1.0 / float(np.sqrt(self.query.shape[0]))
+        scores = (warped * self.query).sum(dim=1) * scale
+        scores = scores.masked_fill(~valid, float("-inf"))
+        new_max = torch.maximum(self._max, scores.max(dim=0).values)
+        seen = torch.isfinite(new_max)
+        ref = torch.where(seen, new_max, torch.zeros_like(new_max))
+        keep = torch.where(seen, torch.exp(self._max - ref), torch.zeros_like(ref))
+        e = torch.exp(scores - ref)  # 0 where invalid
+        self._den = self._den * keep + e.sum(dim=0)
+        self._acc = self._acc * keep + (e[:, None] * warped).sum(dim=0)
+        self._max = new_max
+
+    def result(self) -> torch.Tensor:
+        if self.query is None or self._den is None or self._acc is None:
+            raise ValueError("OnlineAttention.result() before any agent was added")
+        seen = self._den > 0
+        fused = self._acc / torch.where(seen, self._den, torch.ones_like(self._den))
+        return torch.where(seen[None], fused, self.query)

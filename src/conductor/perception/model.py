@@ -21,7 +21,7 @@ from conductor.core.errors import ConductorError
 from conductor.core.geometry import invert_pose, transform_boxes
 from conductor.perception import anchors as anchor_ops
 from conductor.perception import codec
-from conductor.perception.fusion import attention_fuse, pairwise_theta, warp
+from conductor.perception.fusion import OnlineAttention, attention_fuse, pairwise_theta, warp
 from conductor.perception.grid import BevGrid, ground_aligned
 from conductor.perception.networks import (
     BevBackbone,
@@ -48,6 +48,7 @@ class PerceptionConfig:
     score_threshold: float = 0.2
     nms_iou: float = 0.15
     max_detections: int = 200
+    fusion_chunk: int = 3  # agents per streaming-attention chunk at the edge
 
 
 def points_ground_aligned(cloud: PointCloud, pose: np.ndarray) -> np.ndarray:
@@ -128,11 +129,24 @@ class WorldFusion(nn.Module):
     def fuse_decoded(
         self, decoded: list[codec.Decoded], poses: list[np.ndarray], rsu_pose: np.ndarray
     ) -> torch.Tensor:
-        """(C, H, W) fused features in the RSU grid; ``decoded[0]`` must be the RSU."""
-        comp = torch.from_numpy(np.stack([d.features for d in decoded]))
-        mask = torch.from_numpy(np.stack([d.mask for d in decoded])).float()
-        feats = self.decompressor(comp) * mask[:, None]
-        return self.fuse_maps(feats, mask, poses, rsu_pose)
+        """(C, H, W) fused features in the RSU grid; ``decoded[0]`` must be the RSU.
+
+        Streams over chunks of ``config.fusion_chunk`` agents (decompress, warp,
+        online-softmax attention), so memory and per-agent cost stay flat in K.
+        """
+        grid = self.config.grid
+        chunk = max(1, self.config.fusion_chunk)
+        attention = OnlineAttention()
+        for start in range(0, len(decoded), chunk):
+            part = decoded[start : start + chunk]
+            comp = torch.from_numpy(np.stack([d.features for d in part]))
+            mask = torch.from_numpy(np.stack([d.mask for d in part])).float()
+            feats = self.decompressor(comp) * mask[:, None]
+            thetas = torch.from_numpy(
+                np.stack([pairwise_theta(p, rsu_pose, grid) for p in poses[start : start + chunk]])
+            )
+            attention.add(warp(feats, thetas), warp(mask[:, None], thetas)[:, 0] > 0.5)
+        return attention.result()
 
     def fuse_maps(
         self, feats: torch.Tensor, mask: torch.Tensor, poses: list[np.ndarray], rsu_pose: np.ndarray
@@ -184,8 +198,17 @@ class WorldFusion(nn.Module):
         """One pass through every edge-side module, so first-call costs (lazy kernel
         selection, allocations) do not land in a measured update."""
         side = self.config.grid.out_size
-        feats = self.decompressor(torch.zeros(1, self.config.net.compressed_channels, side, side))
-        self.detect(feats[0], np.eye(4), 0.0)
+        c = self.config.net.compressed_channels
+        blank = codec.Decoded(
+            np.zeros((c, side, side), np.float32),
+            np.ones((side, side), bool),
+            np.zeros((len(self.config.anchors.yaws), side, side), np.float32),
+        )
+        agents = 2 * max(1, self.config.fusion_chunk) + 1  # full chunks and a remainder
+        with torch.no_grad():
+            for _ in range(2):
+                fused = self.fuse_decoded([blank] * agents, [np.eye(4)] * agents, np.eye(4))
+                self.detect(fused, np.eye(4), 0.0)
 
     # ------------------------------------------------------------------ weights
     def save(self, path: str | Path, meta: dict | None = None) -> None:

@@ -127,6 +127,20 @@ def build_parser() -> argparse.ArgumentParser:
     prof.add_argument("--threads", type=_positive_int, default=2)
     prof.add_argument("--json", type=Path)
 
+    rep = sub.add_parser("reproduce", help="regenerate the paper's evaluation as a report")
+    rep.add_argument("--quick", action="store_true", help="the quick size (about 20 min)")
+    rep.add_argument(
+        "--profile",
+        default="paper-a10",
+        help="paper-a10, local (profiles/local.json; profiled first if missing) or a file",
+    )
+    rep.add_argument("--out", type=Path, default=Path("report"))
+    rep.add_argument("--only", help="comma-separated experiment names (default: all)")
+    rep.add_argument("--workers", type=_positive_int, default=2, help="worker processes")
+    rep.add_argument("--threads", type=_positive_int, default=1, help="torch threads per worker")
+    rep.add_argument("--cache", type=Path, help="keep encoded scenarios here between runs")
+    rep.add_argument("--json", type=Path)
+
     demo = sub.add_parser("demo", help="the main job on the built-in simulator")
     demo.add_argument("--out", type=Path, default=Path("demo-out"))
     demo.add_argument("--seconds", type=_non_negative, default=3.0)
@@ -152,6 +166,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "network": commands.network,
         "run": commands.run,
         "profile": commands.profile_command,
+        "reproduce": commands.reproduce,
     }
     try:
         result: Any = handlers[args.command](args)

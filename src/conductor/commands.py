@@ -204,6 +204,7 @@ def demo(args: argparse.Namespace) -> int:
     from conductor.control.policy import policy as policy_of
     from conductor.edge import wire
     from conductor.edge.pipeline import EdgePipeline
+    from conductor.eval.encoded import encode_frames
     from conductor.eval.run_locale import run_frames, summarize, write_log
     from conductor.network.aoi import AoIModel
     from conductor.sim.bev_view import render_bev
@@ -233,8 +234,7 @@ def demo(args: argparse.Namespace) -> int:
             task = bar.add_task(f"demo: {name} on locale-b", total=n_frames)
             rows = run_frames(
                 pipe,
-                model,
-                sim.frames(args.seconds),
+                encode_frames(model, sim.frames(args.seconds)),
                 AoIModel(),
                 np.random.default_rng(args.seed + 1),
                 on_update=lambda _row, bar=bar, task=task: bar.advance(task),
@@ -671,6 +671,7 @@ def _run_policy(
     from conductor.control.cost_model import profile as load_profile
     from conductor.control.policy import policy as policy_of
     from conductor.edge.pipeline import EdgePipeline
+    from conductor.eval.encoded import encode_frames
     from conductor.eval.run_locale import run_frames, summarize
     from conductor.network.aoi import AoIModel
 
@@ -694,7 +695,8 @@ def _run_policy(
     rng = np.random.default_rng(seed + 1)
     with _progress() as bar:
         task = bar.add_task(label, total=int(round(seconds * cfg.frame_rate)))
-        rows = run_frames(pipe, model, frames, AoIModel(), rng, lambda _: bar.advance(task))
+        encoded = encode_frames(model, frames)
+        rows = run_frames(pipe, encoded, AoIModel(), rng, lambda _: bar.advance(task))
     summary = summarize(rows, deadline_ms)
     summary["rejected_messages"] = float(sum(pipe.rejected.values()))
     return rows, summary
@@ -773,6 +775,9 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+LOCAL_PROFILE = Path("profiles/local.json")
+
+
 def profile_command(args: argparse.Namespace) -> int:
     """``conductor profile``: fit the cost model on this machine."""
     import torch
@@ -786,7 +791,7 @@ def profile_command(args: argparse.Namespace) -> int:
     with _progress() as bar:
         task = bar.add_task("profiling edge stages", total=None)
         prof = profile_stages(model, predictor, frames, on_step=lambda _: bar.advance(task))
-    out = args.out or Path("profiles/local.json")
+    out = args.out or LOCAL_PROFILE
     out.parent.mkdir(parents=True, exist_ok=True)
     prof.save(out)
     table = Table(title=f"cost profile on this machine ({prof.hardware})")
@@ -809,4 +814,90 @@ def profile_command(args: argparse.Namespace) -> int:
         from conductor.cli import write_json
 
         write_json(args.json, {"command": "profile", "profile": asdict(prof), "file": str(out)})
+    return 0
+
+
+def reproduce(args: argparse.Namespace) -> int:
+    """``conductor reproduce``: every result of the paper's evaluation, as a report."""
+    import platform
+    import time
+
+    import torch
+
+    from conductor.eval.experiments import EXPERIMENTS, experiment
+    from conductor.eval.experiments.report import write_report
+    from conductor.eval.experiments.runner import run_experiments
+    from conductor.eval.experiments.size import FULL, QUICK
+
+    names = [n.strip() for n in args.only.split(",")] if args.only else list(EXPERIMENTS)
+    for n in names:
+        experiment(n)  # validate early
+    profile_name = args.profile
+    if profile_name == "local":
+        profile_name = str(LOCAL_PROFILE)
+        if not LOCAL_PROFILE.exists():
+            console.print(f"no {LOCAL_PROFILE} yet: profiling this machine first")
+            profile_command(
+                argparse.Namespace(
+                    preset="locale-a", frames=3, seed=100, out=LOCAL_PROFILE, threads=2, json=None
+                )
+            )
+    from conductor.control.cost_model import profile as load_profile
+
+    prof = load_profile(profile_name)
+    size = QUICK if args.quick else FULL
+    started = time.perf_counter()
+    with _progress() as bar:
+        tasks: dict[str, Any] = {}
+
+        def on_progress(phase: str, done: int, total: int) -> None:
+            label = {"encode": "simulating + encoding", "cells": "policy runs"}[phase]
+            if phase not in tasks:
+                tasks[phase] = bar.add_task(label, total=total)
+            bar.update(tasks[phase], completed=done)
+
+        results = run_experiments(
+            names,
+            size,
+            profile_name,
+            args.cache,
+            workers=args.workers,
+            threads=args.threads,
+            on_progress=on_progress,
+        )
+    minutes = (time.perf_counter() - started) / 60.0
+    meta = {
+        "command": "reproduce" + (" --quick" if args.quick else ""),
+        "size": size.name,
+        "profile": prof.name,
+        "profile hardware": prof.hardware,
+        "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
+        "workers x torch threads": f"{args.workers} x {args.threads}",
+        "torch": torch.__version__,
+        "date": time.strftime("%Y-%m-%d"),
+        "minutes": round(minutes, 1),
+    }
+    report = write_report(results, args.out, meta)
+    for res in results.values():
+        table = Table(title=res.title)
+        for col in ("figure", "this run", "paper"):
+            table.add_column(col, justify="right" if col != "figure" else "left")
+        for key, value in res.summary.items():
+            paper = res.paper.get(key, float("nan"))
+            table.add_row(key, f"{value:.3f}", "" if paper != paper else f"{paper:.3f}")
+        console.print(table)
+    console.print(f"wrote {report} ({minutes:.1f} min)")
+    if args.json:
+        from conductor.cli import write_json
+
+        write_json(
+            args.json,
+            {
+                "command": "reproduce",
+                "meta": meta,
+                "results": {
+                    n: {"summary": r.summary, "paper": r.paper} for n, r in results.items()
+                },
+            },
+        )
     return 0

@@ -22,9 +22,9 @@ from scipy.optimize import linear_sum_assignment
 from conductor.core.contracts import Detections, Frame
 from conductor.edge.jitter_buffer import JitterBuffer
 from conductor.edge.pipeline import EdgePipeline, StepResult
+from conductor.eval.encoded import EncodedFrame
 from conductor.network.aoi import AOI_BOUND_MS, AoIModel
 from conductor.network.delay_table import lognormal_from_mean_p95
-from conductor.perception.model import WorldFusion
 
 CYCLE_S = 0.1
 
@@ -53,29 +53,29 @@ class UpdateRow:
     payload_bytes: int
     aoi_backbone_ms: float
     aoi_uplink_ms: float
+    aoi_serdes_ms: float
     aoi_downlink_ms: float
     aoi_consume_ms: float
     aoi_drop_ms: float
     aoi_ms: float
-    recall: float
+    recall: float  # of the world model's tracks
     occluded_recall: float
+    det_recall: float  # of this update's detections (the fused perception alone)
+    det_occluded_recall: float
     gt: int
     gt_occluded: int
 
 
 def centre_recall(
-    result: StepResult, frame: Frame, half_extent: float, gate: float = 1.5
+    boxes_found: np.ndarray, frame: Frame, half_extent: float, gate: float = 1.5
 ) -> tuple[float, float, int, int]:
-    """Recall of the world model's tracks against visible in-locale ground truth."""
-    gt = frame.gt
-    keep = (
-        gt.in_locale
-        & (gt.visible_points.sum(axis=1) >= 3)
-        & (np.abs(gt.boxes[:, 0]) < half_extent)
-        & (np.abs(gt.boxes[:, 1]) < half_extent)
-    )
-    boxes, occ = gt.boxes[keep], gt.rsu_occluded[keep]
-    tb = result.world.tracks.boxes
+    """Recall of boxes (tracks or detections) against visible in-locale ground truth.
+
+    One-to-one matching within ``gate`` metres of centre distance; returns total and
+    RSU-occluded recall and the two ground-truth counts.
+    """
+    boxes, occ = visible_ground_truth(frame, half_extent)
+    tb = boxes_found
     if len(boxes) == 0:
         return float("nan"), float("nan"), 0, 0
     if len(tb) == 0:
@@ -118,23 +118,22 @@ def oracle_scorer(frame: Frame, half_extent: float, gate: float = 1.5):
 
 def run_frames(
     pipeline: EdgePipeline,
-    model: WorldFusion,
-    frames: Iterable[Frame],
+    frames: Iterable[EncodedFrame],
     aoi: AoIModel,
     rng: np.random.Generator,
     on_update: Callable[[UpdateRow], None] | None = None,
     on_result: Callable[[StepResult, Frame], None] | None = None,
 ) -> list[UpdateRow]:
+    """Run the edge over encoded frames (see :func:`conductor.eval.encoded.encode_frames`)."""
     buffer = JitterBuffer()
     rows: list[UpdateRow] = []
-    for frame in frames:
+    half_extent = pipeline.perception.config.grid.half_extent
+    for encoded in frames:
+        frame = encoded.frame
         backbone_ms: dict[int, float] = {}
         now = frame.t + CYCLE_S
         n = len(frame.agents)
-        for scan in frame.agents:
-            msg, _ = model.message(
-                scan.agent.agent_id, scan.agent.kind, scan.cloud, scan.agent.pose
-            )
+        for msg in encoded.messages:
             backbone_ms[msg.agent_id] = float(
                 lognormal_from_mean_p95(aoi.backbone_mean_ms, aoi.backbone_p95_ms, rng)
             )
@@ -143,7 +142,7 @@ def run_frames(
         messages = buffer.drain(now)
         if not any(m.agent_id == 0 for m in messages):
             continue  # the RSU's message is late this cycle: nothing to anchor
-        oracle = oracle_scorer(frame, model.config.grid.half_extent)
+        oracle = oracle_scorer(frame, half_extent)
         result = pipeline.step(messages, now=now, oracle=oracle)
         d = result.decision
         edge = result.timings.total
@@ -154,7 +153,10 @@ def run_frames(
             backbone_ms=np.array([backbone_ms.get(i, 0.0) for i in d.selected_ids]),
         )
         recall, occ_recall, n_gt, n_occ = centre_recall(
-            result, frame, model.config.grid.half_extent
+            result.world.tracks.boxes, frame, half_extent
+        )
+        det_recall, det_occ_recall, _, _ = centre_recall(
+            result.detections.boxes, frame, half_extent
         )
         tm = result.timings
         row = UpdateRow(
@@ -180,12 +182,15 @@ def run_frames(
             payload_bytes=len(result.payload),
             aoi_backbone_ms=sample.backbone,
             aoi_uplink_ms=sample.uplink,
+            aoi_serdes_ms=sample.serialize + sample.deserialize,
             aoi_downlink_ms=sample.downlink,
             aoi_consume_ms=sample.consume,
             aoi_drop_ms=sample.drop_penalty,
             aoi_ms=sample.total,
             recall=recall,
             occluded_recall=occ_recall,
+            det_recall=det_recall,
+            det_occluded_recall=det_occ_recall,
             gt=n_gt,
             gt_occluded=n_occ,
         )

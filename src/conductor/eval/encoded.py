@@ -1,0 +1,29 @@
+"""A frame together with every cooperating agent's uplink message.
+
+Encoding is each contributor's own work (on its own hardware, in parallel), so the
+edge replays can encode a scenario once and run any number of policies over it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+
+from conductor.core.contracts import FeatureMessage, Frame
+from conductor.perception.model import WorldFusion
+
+
+@dataclass(frozen=True)
+class EncodedFrame:
+    frame: Frame
+    messages: tuple[FeatureMessage, ...]  # in the order of ``frame.agents``
+
+
+def encode_frames(model: WorldFusion, frames: Iterable[Frame]) -> Iterator[EncodedFrame]:
+    """Encode each agent's sweep of each frame into its message."""
+    for frame in frames:
+        messages = tuple(
+            model.message(s.agent.agent_id, s.agent.kind, s.cloud, s.agent.pose)[0]
+            for s in frame.agents
+        )
+        yield EncodedFrame(frame, messages)

@@ -1,0 +1,58 @@
+"""The paper's evaluation (§5), one module per result; each returns data, not plots.
+
+Every module has ``NAME``, ``cells(size, profile)`` (the policy runs it needs) and
+``build(size, results, profile)`` (an :class:`ExperimentResult` from those runs).
+Cells shared by several results (e.g. Joint on locale-a) run once. ``run`` does one
+experiment serially; :mod:`conductor.eval.experiments.runner` runs many on a pool.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import ModuleType
+
+from conductor.core.errors import ConfigError
+from conductor.eval.experiments import (
+    ablation,
+    aoi,
+    beyond_locale,
+    cliff,
+    compliance,
+    prediction_sources,
+    selector,
+    sensitivity,
+)
+from conductor.eval.experiments.result import ExperimentResult
+from conductor.eval.experiments.size import Size
+
+EXPERIMENTS: dict[str, ModuleType] = {
+    m.NAME: m
+    for m in (
+        cliff,
+        compliance,
+        selector,
+        ablation,
+        prediction_sources,
+        aoi,
+        sensitivity,
+        beyond_locale,
+    )
+}
+
+
+def experiment(name: str) -> ModuleType:
+    try:
+        return EXPERIMENTS[name]
+    except KeyError:
+        raise ConfigError(
+            f"unknown experiment {name!r}; choose from: {', '.join(EXPERIMENTS)}"
+        ) from None
+
+
+def run(
+    name: str, size: Size, profile: str = "paper-a10", cache_dir: Path | None = None
+) -> ExperimentResult:
+    """One experiment, its cells run one after the other in this process."""
+    from conductor.eval.experiments.runner import run_experiments
+
+    return run_experiments([name], size, profile, cache_dir, workers=1)[name]

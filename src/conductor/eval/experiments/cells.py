@@ -1,0 +1,282 @@
+"""The unit of work of every experiment: one policy on one scenario, one *cell*.
+
+A :class:`Scenario` names a locale (a preset, a sweep locale or an explicit config),
+a seed and a number of frames. Its frames are simulated and every cooperating
+agent's message encoded once (:func:`encode_scenario`, cached on disk), then any
+number of cells replay them through ``EdgePipeline`` with a policy, a fixed or
+adaptive K_cav and a cost profile. Stage times are *modelled* from the profile at
+each update's actual N, K_cav, M and fresh-prediction count, as the paper's offline
+profiler does; the detection, tracking and prediction themselves are real. A cell
+returns its per-update rows (and, on request, per-prediction errors against
+ground truth), which the experiments aggregate.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import pickle
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from conductor.control.controller import ControllerConfig
+from conductor.control.cost_model import profile as load_profile
+from conductor.control.policy import policy as policy_of
+from conductor.core.contracts import AgentScan, Frame, PointCloud, PredictionSource
+from conductor.edge.pipeline import EdgePipeline, StepResult
+from conductor.eval.encoded import EncodedFrame, encode_frames
+from conductor.eval.run_locale import UpdateRow, run_frames
+from conductor.network.aoi import AoIModel
+from conductor.sim.config import SimConfig
+from conductor.sim.presets import preset, sweep_locale
+
+HORIZONS_S = (1.0, 3.0, 5.0)
+MOVING_MPS = 2.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """``name``: "locale-a", "locale-b" or "sweep-<i>"; or any name with ``config``."""
+
+    name: str
+    seed: int
+    frames: int
+    config: SimConfig | None = None
+
+    def sim_config(self) -> SimConfig:
+        if self.config is not None:
+            return self.config
+        if self.name.startswith("sweep-"):
+            return sweep_locale(int(self.name.split("-", 1)[1]), self.seed)
+        return preset(self.name)
+
+    @property
+    def sim_seed(self) -> int:
+        """Sweep locales run at ``seed * 1000 + index``, as ``conductor simulate`` does."""
+        if self.config is None and self.name.startswith("sweep-"):
+            return self.seed * 1000 + int(self.name.split("-", 1)[1])
+        return self.seed
+
+    @property
+    def key(self) -> str:
+        digest = hashlib.sha1(repr(self.sim_config()).encode()).hexdigest()[:10]
+        return f"{self.name}-s{self.seed}-f{self.frames}-{digest}"
+
+
+@dataclass(frozen=True)
+class CellSpec:
+    scenario: Scenario
+    policy: str
+    fixed_k: int | None = None
+    profile: str = "paper-a10"
+    deadline_ms: float = 130.0
+    repeat: int = 0  # a different random stream (random selection, network draws)
+    predictions: bool = False  # also score every forecast against ground truth
+
+
+@dataclass(frozen=True)
+class PredictionError:
+    """One track's forecast at one update, scored at 1/3/5 s (NaN past the data)."""
+
+    frame: int
+    source: int
+    moving: bool
+    fde: tuple[float, ...]
+    ade: tuple[float, ...]
+
+
+@dataclass
+class CellResult:
+    spec: CellSpec
+    rows: list[UpdateRow]
+    predictions: list[PredictionError] = field(default_factory=list)
+
+
+# ---------------------------------------------------------------------- encoding
+def _strip(frame: Frame) -> Frame:
+    """The frame without its point clouds (ground truth and poses stay)."""
+    empty = (np.zeros((0, 3), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int32))
+    scans = tuple(AgentScan(s.agent, PointCloud(*empty, s.cloud.t_sense)) for s in frame.agents)
+    return replace(frame, agents=scans)
+
+
+def encode_scenario(
+    scenario: Scenario, cache_dir: Path | None = None, model=None
+) -> list[EncodedFrame]:
+    """Simulate and encode a scenario once; with ``cache_dir``, reuse a previous run."""
+    path = cache_dir / f"{scenario.key}.pkl" if cache_dir is not None else None
+    if path is not None and path.exists():
+        with open(path, "rb") as fh:
+            return pickle.load(fh)
+    from conductor.sim.simulator import LocaleSimulator
+
+    model = model or _models(scenario)[0]
+    sim = LocaleSimulator(scenario.sim_config(), scenario.sim_seed)
+    frames = [
+        EncodedFrame(_strip(e.frame), e.messages)
+        for e in encode_frames(model, sim.frames(scenario.frames / sim.config.frame_rate))
+    ]
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        with open(tmp, "wb") as fh:
+            pickle.dump(frames, fh, protocol=pickle.HIGHEST_PROTOCOL)
+        tmp.replace(path)
+    return frames
+
+
+_MODELS: dict[str, tuple] = {}
+_LOGS: dict[str, object] = {}
+
+
+@lru_cache(maxsize=1)
+def _perception():
+    from conductor.perception.model import WorldFusion
+
+    model = WorldFusion.load()
+    model.warm_up()
+    return model
+
+
+def _models(scenario: Scenario):
+    """The shipped perception model and a predictor with this locale's lanes (memoized)."""
+    key = scenario.key
+    if key not in _MODELS:
+        from conductor.prediction.data import lane_segments
+        from conductor.prediction.predictor import LearnedPredictor
+        from conductor.sim.simulator import LocaleSimulator
+
+        sim = LocaleSimulator(scenario.sim_config(), scenario.sim_seed, lidar="rsu")
+        predictor = LearnedPredictor.load(lane_segments(sim.locale))
+        predictor.warm_up()
+        if len(_MODELS) > 8:
+            _MODELS.clear()
+        _MODELS[key] = (_perception(), predictor)
+    return _MODELS[key]
+
+
+def _future_log(scenario: Scenario, seconds: float):
+    """Every vehicle's logged states over the scenario plus the forecast horizon."""
+    key = f"{scenario.key}-{seconds:.1f}"
+    if key not in _LOGS:
+        from conductor.prediction.data import record_log
+
+        if len(_LOGS) > 4:
+            _LOGS.clear()
+        _LOGS[key] = record_log(scenario.sim_config(), scenario.sim_seed, seconds)
+    return _LOGS[key]
+
+
+# ---------------------------------------------------------------------- one cell
+def run_cell(
+    spec: CellSpec,
+    cache_dir: Path | None = None,
+    frames: list[EncodedFrame] | None = None,
+    aoi: AoIModel | None = None,
+) -> CellResult:
+    """Replay one scenario's encoded frames through one policy (modelled stage times)."""
+    scenario = spec.scenario
+    if frames is None:
+        frames = encode_scenario(scenario, cache_dir)
+    model, predictor = _models(scenario)
+    pol = policy_of(spec.policy, spec.fixed_k)
+    seed = scenario.seed * 7919 + spec.repeat
+    pipe = EdgePipeline(
+        model,
+        predictor,
+        load_profile(spec.profile),
+        pol,
+        ControllerConfig(deadline_ms=spec.deadline_ms),
+        rng=np.random.default_rng(seed),
+        timing="modelled",
+    )
+    scorer: Callable[[StepResult, Frame], None] | None = None
+    errors: list[PredictionError] = []
+    if spec.predictions:
+        cfg = scenario.sim_config()
+        seconds = scenario.frames / cfg.frame_rate + max(HORIZONS_S) + 0.2
+        log = _future_log(scenario, seconds)
+        scorer = _prediction_scorer(log, errors)
+    rows = run_frames(
+        pipe,
+        frames,
+        aoi or AoIModel(),
+        np.random.default_rng(seed + 1),
+        on_result=scorer,
+    )
+    return CellResult(spec, rows, errors)
+
+
+def _prediction_scorer(log, errors: list[PredictionError]):
+    """Score each track's forecast against the matched vehicle's logged future."""
+    col_of = {int(v): c for c, v in enumerate(log.ids)}
+    n_log = log.states.shape[0]
+
+    def score(result: StepResult, frame: Frame) -> None:
+        world = result.world
+        tracks, fc = world.tracks, world.forecast
+        if len(tracks) == 0:
+            return
+        gt = frame.gt
+        if len(gt.ids) == 0:
+            return
+        d = np.hypot(
+            tracks.boxes[:, None, 0] - gt.boxes[None, :, 0],
+            tracks.boxes[:, None, 1] - gt.boxes[None, :, 1],
+        )
+        nearest = d.argmin(axis=1)
+        f0 = frame.index
+        steps = fc.trajectories.shape[2]
+        for r in range(len(tracks)):
+            if d[r, nearest[r]] > 1.5:
+                continue  # a false track: nothing to score against
+            gid = int(gt.ids[nearest[r]])
+            if gt.parked[nearest[r]]:
+                future = np.repeat(gt.boxes[nearest[r], None, :2], steps, axis=0).astype(float)
+                valid = np.ones(steps, bool)
+            elif gid in col_of:
+                c = col_of[gid]
+                idx = f0 + 1 + np.arange(steps)
+                inside = idx < n_log
+                future = np.zeros((steps, 2))
+                valid = np.zeros(steps, bool)
+                future[inside] = log.states[idx[inside], c, :2]
+                valid[inside] = log.valid[idx[inside], c]
+            else:
+                continue
+            speed = float(np.hypot(*gt.velocities[nearest[r], :2]))
+            modes = fc.trajectories[r]
+            probs = fc.probabilities[r]
+            use = modes[probs > 0] if (probs > 0).any() else modes[:1]
+            disp = np.hypot(*(use - future[None]).transpose(2, 0, 1))  # (K, T)
+            fde, ade = [], []
+            for h in HORIZONS_S:
+                k = int(round(h * 10))
+                if k > steps or not valid[:k].all():
+                    fde.append(float("nan"))
+                    ade.append(float("nan"))
+                    continue
+                fde.append(float(disp[:, k - 1].min()))
+                ade.append(float(disp[:, :k].mean(axis=1).min()))
+            errors.append(
+                PredictionError(
+                    frame.index, int(fc.source[r]), speed >= MOVING_MPS, tuple(fde), tuple(ade)
+                )
+            )
+
+    return score
+
+
+SOURCE_NAMES = {
+    int(PredictionSource.FRESH): "fresh",
+    int(PredictionSource.CACHED): "cached",
+    int(PredictionSource.LINEAR): "linear",
+    int(PredictionSource.STATIONARY): "stationary",
+}
+
+
+def row_dicts(rows: list[UpdateRow]) -> list[dict]:
+    return [asdict(r) for r in rows]

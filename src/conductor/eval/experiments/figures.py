@@ -1,0 +1,117 @@
+"""One PNG per experiment result (matplotlib, headless). Plotting only: no numbers made here."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from conductor.eval.experiments.result import ExperimentResult  # noqa: E402
+from conductor.network.aoi import AOI_BOUND_MS  # noqa: E402
+
+
+def _by(rows, key, value):
+    return [r for r in rows if r.get(key) == value]
+
+
+def _cliff(res: ExperimentResult, ax) -> None:
+    rows = res.rows
+    k = np.array([r["k_cav"] for r in rows])
+    bottom = np.zeros(len(rows))
+    for stage in ("filter", "fuse", "detect", "track", "predict", "serialize"):
+        v = np.array(
+            [r[f"{stage}_ms"] + (r["decode_ms"] if stage == "filter" else 0.0) for r in rows]
+        )
+        ax.bar(k, v, bottom=bottom, width=0.8, label=stage)
+        bottom += v
+    ax.plot(k, [r["aoi_p95_ms"] for r in rows], "k-o", label="AoI p95")
+    ax.axhline(AOI_BOUND_MS, color="r", ls="--", lw=1, label="300 ms bound")
+    ax.set_xlabel("K_cav")
+    ax.set_ylabel("ms")
+    ax.legend(fontsize=7)
+
+
+def _lines(ax, rows, group, x, y, xlabel, ylabel) -> None:
+    for g in dict.fromkeys(r[group] for r in rows):
+        sel = _by(rows, group, g)
+        ax.plot([r[x] for r in sel], [r[y] for r in sel], "-o", label=g)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=7)
+
+
+def plot(res: ExperimentResult, path: Path) -> Path | None:
+    """Draw ``res`` to ``path``; None when it has no rows to draw."""
+    if not res.rows:
+        return None
+    two = res.name in ("selector_quality", "aoi")
+    fig, axes = plt.subplots(1, 2 if two else 1, figsize=(10 if two else 6, 4))
+    ax0 = axes[0] if two else axes
+    name = res.name
+    if name == "deadline_cliff":
+        _cliff(res, ax0)
+    elif name == "cross_scale_compliance":
+        _lines(ax0, res.rows, "policy", "n_mean", "compliance", "N (bin mean)", "compliance")
+        ax0.set_ylim(-0.05, 1.05)
+    elif name == "selector_quality":
+        rows = [r for r in res.rows if r["selector"] != "static-all"]
+        static = _by(res.rows, "selector", "static-all")
+        for ax, key in zip(axes, ("recall", "rsu_occluded_recall"), strict=True):
+            _lines(ax, rows, "selector", "k_cav", key, "K_cav", key)
+            if static:
+                ax.axhline(static[0][key], color="gray", ls=":", label="static-all")
+    elif name == "mechanism_ablation":
+        x = np.arange(len(res.rows))
+        ax0.bar(x - 0.2, [r["edge_mean_ms"] for r in res.rows], 0.4, label="edge mean")
+        ax0.bar(x + 0.2, [r["edge_p95_ms"] for r in res.rows], 0.4, label="edge p95")
+        ax0.set_xticks(x, [r["policy"] for r in res.rows], rotation=30, fontsize=7)
+        ax0.set_ylabel("ms")
+        ax0.legend(fontsize=7)
+    elif name == "prediction_by_source":
+        x = np.arange(3)
+        for i, r in enumerate(res.rows):
+            ax0.bar(
+                x + 0.2 * (i - 1.5),
+                [r["fde_1s"], r["fde_3s"], r["fde_5s"]],
+                0.2,
+                label=f"{r['source']} (n={r['n']})",
+            )
+        ax0.set_xticks(x, ["1 s", "3 s", "5 s"])
+        ax0.set_ylabel("FDE (m)")
+        ax0.legend(fontsize=7)
+    elif name == "aoi":
+        p95 = _by(res.rows, "part", "p95_vs_n")
+        _lines(axes[0], p95, "policy", "n_mean", "aoi_p95_ms", "N (bin mean)", "AoI p95 (ms)")
+        axes[0].axhline(AOI_BOUND_MS, color="r", ls="--", lw=1)
+        dec = _by(res.rows, "part", "decomposition")
+        bottom = np.zeros(len(dec))
+        for t in ("backbone", "uplink", "edge", "serdes", "downlink", "consume", "drop"):
+            v = np.array([r[f"{t}_ms"] for r in dec])
+            axes[1].bar([r["policy"] for r in dec], v, bottom=bottom, label=t)
+            bottom += v
+        axes[1].axhline(AOI_BOUND_MS, color="r", ls="--", lw=1)
+        axes[1].set_ylabel("mean AoI (ms)")
+        axes[1].legend(fontsize=7)
+    elif name == "network_sensitivity":
+        ax0.bar([r["variant"] for r in res.rows], [r["aoi_p95_ms"] for r in res.rows])
+        ax0.axhline(AOI_BOUND_MS, color="r", ls="--", lw=1)
+        ax0.set_ylabel("AoI p95 (ms)")
+        ax0.tick_params(axis="x", rotation=30, labelsize=7)
+    elif name == "selection_beyond_one_locale":
+        for k in sorted({r["k_cav"] for r in res.rows}):
+            v = [r["gap_closed"] for r in res.rows if r["k_cav"] == k and r["stable"]]
+            ax0.hist(np.clip(v, -1, 2), bins=12, alpha=0.5, label=f"K_cav={k} (n={len(v)})")
+        ax0.set_xlabel("share of random→oracle gap closed")
+        ax0.legend(fontsize=7)
+    else:
+        plt.close(fig)
+        return None
+    fig.suptitle(res.title, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

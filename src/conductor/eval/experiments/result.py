@@ -1,0 +1,89 @@
+"""What an experiment returns, and the aggregations every experiment shares."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from conductor.eval.run_locale import UpdateRow
+from conductor.network.aoi import AOI_BOUND_MS
+
+
+@dataclass
+class ExperimentResult:
+    """rows: the figure's or table's data (one dict per point, written as CSV);
+    summary: headline figures; paper: the paper's value for a summary key, where
+    the paper gives one; notes: how to read it, what differs."""
+
+    name: str
+    title: str
+    rows: list[dict[str, Any]]
+    summary: dict[str, float]
+    paper: dict[str, float] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+
+def steady(rows: list[UpdateRow], warmup: int) -> list[UpdateRow]:
+    """The updates after the first ``warmup`` of a cell (tracker warm-up left out)."""
+    return rows[warmup:]
+
+
+def recall(rows: list[UpdateRow], detections: bool = True) -> tuple[float, float]:
+    """Pooled total and RSU-occluded recall (weighted by ground-truth counts).
+
+    ``detections``: of each update's fused detections (the perception result the
+    paper's recall figures report); otherwise of the published tracks.
+    """
+    gt = np.array([r.gt for r in rows], float)
+    occ = np.array([r.gt_occluded for r in rows], float)
+    if detections:
+        rec = np.array([r.det_recall for r in rows], float)
+        orec = np.array([r.det_occluded_recall for r in rows], float)
+    else:
+        rec = np.array([r.recall for r in rows], float)
+        orec = np.array([r.occluded_recall for r in rows], float)
+    total = float(np.nansum(rec * gt) / gt[np.isfinite(rec)].sum()) if gt.sum() else float("nan")
+    hidden = float(np.nansum(np.nan_to_num(orec) * occ) / occ.sum()) if occ.sum() else float("nan")
+    return total, hidden
+
+
+def timing(rows: list[UpdateRow], bound_ms: float = AOI_BOUND_MS) -> dict[str, float]:
+    """Edge mean/p95, AoI mean/p95 and envelope compliance of a set of updates."""
+    if not rows:
+        nan = float("nan")
+        return {
+            "edge_mean_ms": nan,
+            "edge_p95_ms": nan,
+            "aoi_mean_ms": nan,
+            "aoi_p95_ms": nan,
+            "compliance": nan,
+            "updates": 0.0,
+        }
+    edge = np.array([r.edge_ms for r in rows])
+    aoi = np.array([r.aoi_ms for r in rows])
+    return {
+        "edge_mean_ms": float(edge.mean()),
+        "edge_p95_ms": float(np.percentile(edge, 95)),
+        "aoi_mean_ms": float(aoi.mean()),
+        "aoi_p95_ms": float(np.percentile(aoi, 95)),
+        "compliance": float(np.mean(aoi <= bound_ms)),
+        "updates": float(len(rows)),
+    }
+
+
+def gap_closure(selector: float, random: float, oracle: float) -> float:
+    """Share of the random→oracle gap the selector closes (NaN when there is no gap)."""
+    gap = oracle - random
+    return float((selector - random) / gap) if abs(gap) > 1e-12 else float("nan")
+
+
+N_BINS: tuple[tuple[int, int], ...] = ((4, 7), (8, 11), (12, 15), (16, 19), (20, 23), (24, 33))
+
+
+def n_bin(n: int) -> str:
+    for lo, hi in N_BINS:
+        if lo <= n <= hi:
+            return f"{lo}-{hi}"
+    return f"<{N_BINS[0][0]}" if n < N_BINS[0][0] else f">{N_BINS[-1][1]}"

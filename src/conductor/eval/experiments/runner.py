@@ -1,0 +1,91 @@
+"""Run several experiments: encode their scenarios, then their cells, on a process pool.
+
+Phase 1 simulates and encodes every distinct scenario once (cached on disk under
+``cache_dir``); phase 2 replays every distinct cell (an oracle cell first: they are
+the slowest). With ``workers`` = 1 everything runs in this process. Each worker
+uses ``threads`` torch threads, so workers × threads should not exceed the cores.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import tempfile
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+from conductor.eval.experiments.cells import CellResult, CellSpec, encode_scenario, run_cell
+from conductor.eval.experiments.result import ExperimentResult
+from conductor.eval.experiments.size import Size
+
+Progress = Callable[[str, int, int], None]  # (phase, done, total)
+
+_COST = {"oracle": 0, "static-all": 1, "prediction-only": 1}
+
+
+def _init_worker(threads: int) -> None:
+    import torch
+
+    torch.set_num_threads(threads)
+
+
+def _encode(scenario, cache_dir: Path) -> str:
+    encode_scenario(scenario, cache_dir)
+    return scenario.key
+
+
+def _run(spec: CellSpec, cache_dir: Path) -> CellResult:
+    return run_cell(spec, cache_dir)
+
+
+def run_experiments(
+    names: list[str],
+    size: Size,
+    profile: str = "paper-a10",
+    cache_dir: Path | None = None,
+    workers: int = 1,
+    threads: int = 1,
+    on_progress: Progress | None = None,
+) -> dict[str, ExperimentResult]:
+    from conductor.eval.experiments import experiment
+
+    modules = [experiment(n) for n in names]
+    specs: list[CellSpec] = []
+    for m in modules:
+        for spec in m.cells(size, profile):
+            if spec not in specs:
+                specs.append(spec)
+    specs.sort(key=lambda s: _COST.get(s.policy, 2))
+    scenarios = list(dict.fromkeys(s.scenario for s in specs))
+    with tempfile.TemporaryDirectory(prefix="conductor-cells-") as tmp:
+        cache = cache_dir or Path(tmp)
+        results = _execute(scenarios, specs, cache, workers, threads, on_progress)
+    return {m.NAME: m.build(size, results, profile) for m in modules}
+
+
+def _execute(scenarios, specs, cache: Path, workers: int, threads: int, on_progress):
+    def tick(phase: str, done: int, total: int) -> None:
+        if on_progress:
+            on_progress(phase, done, total)
+
+    results: dict[CellSpec, CellResult] = {}
+    if workers <= 1:
+        _init_worker(threads)
+        for i, scenario in enumerate(scenarios):
+            encode_scenario(scenario, cache)
+            tick("encode", i + 1, len(scenarios))
+        for i, spec in enumerate(specs):
+            results[spec] = run_cell(spec, cache)
+            tick("cells", i + 1, len(specs))
+        return results
+    ctx = multiprocessing.get_context("spawn")  # no forked torch thread pools
+    with ProcessPoolExecutor(workers, ctx, initializer=_init_worker, initargs=(threads,)) as pool:
+        jobs = [pool.submit(_encode, s, cache) for s in scenarios]
+        for i, job in enumerate(as_completed(jobs)):
+            job.result()
+            tick("encode", i + 1, len(scenarios))
+        futures = {pool.submit(_run, spec, cache): spec for spec in specs}
+        for i, job in enumerate(as_completed(futures)):
+            results[futures[job]] = job.result()
+            tick("cells", i + 1, len(specs))
+    return results

@@ -1,0 +1,55 @@
+"""How big an experiment run is: frames per locale, sweep locales, repeats.
+
+``QUICK`` fits ``conductor reproduce --quick`` in about 20 minutes on a 2-core CPU;
+``FULL`` follows the paper's protocol more closely (50 steady-state updates per
+configuration after a 5-frame tracker warm-up, 32 sweep locales). Tests build a
+tiny size with explicit small configurations.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from conductor.eval.experiments.cells import Scenario
+from conductor.sim.config import SimConfig
+
+
+@dataclass(frozen=True)
+class Size:
+    name: str
+    frames_a: int  # locale-a: deadline cliff, ablation, prediction by source, AoI at N≈24
+    frames_b: int  # locale-b: selector quality
+    sweep_locales: int  # density sweep: compliance, AoI vs N, selection beyond one locale
+    sweep_frames: int
+    random_repeats: int  # independent draws of the random selector
+    warmup: int = 5  # first updates of every cell left out (tracker warm-up)
+    seed: int = 100  # held-out seeds: the models never trained on them
+    cliff_k: tuple[int, ...] = (0, 2, 4, 8, 12, 16, 20)
+    selector_k: tuple[int, ...] = (0, 1, 2, 4, 8)
+    ablation_k: int = 4
+    beyond_k: tuple[int, ...] = (2, 4)
+    # Tests replace the locales with tiny hand-built ones.
+    config_a: SimConfig | None = None
+    config_b: SimConfig | None = None
+    sweep_config: SimConfig | None = None
+
+    def locale_a(self) -> Scenario:
+        return Scenario("locale-a", self.seed, self.frames_a, self.config_a)
+
+    def locale_b(self) -> Scenario:
+        return Scenario("locale-b", self.seed, self.frames_b, self.config_b)
+
+    def sweep(self) -> list[Scenario]:
+        if self.sweep_config is not None:
+            return [
+                Scenario(f"tiny-sweep-{i}", self.seed + i, self.sweep_frames, self.sweep_config)
+                for i in range(self.sweep_locales)
+            ]
+        return [
+            Scenario(f"sweep-{i}", self.seed, self.sweep_frames) for i in range(self.sweep_locales)
+        ]
+
+
+QUICK = Size("quick", frames_a=20, frames_b=20, sweep_locales=16, sweep_frames=8, random_repeats=2)
+FULL = Size("full", frames_a=55, frames_b=55, sweep_locales=32, sweep_frames=25, random_repeats=3)
+SIZES = {"quick": QUICK, "full": FULL}

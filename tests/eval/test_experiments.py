@@ -1,0 +1,145 @@
+"""Every experiment of the reproduction at a tiny size: shapes and invariants."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from conductor.eval.experiments import EXPERIMENTS, experiment
+from conductor.eval.experiments.cliff import crossing
+from conductor.eval.experiments.report import write_report
+from conductor.eval.experiments.result import gap_closure
+from conductor.eval.experiments.runner import run_experiments
+from conductor.eval.experiments.size import Size
+from conductor.sim.config import CAV_LIDAR, RSU_LIDAR
+from conductor.sim.presets import LOCALE_A, LOCALE_B
+
+
+def _coarse(cfg, max_cavs):
+    return replace(
+        cfg,
+        traffic=replace(cfg.traffic, warmup_s=30.0, max_cavs=max_cavs),
+        rsu_lidar=replace(RSU_LIDAR, channels=16, azimuth_steps=384),
+        cav_lidar=replace(CAV_LIDAR, channels=16, azimuth_steps=384),
+    )
+
+
+TINY = Size(
+    "tiny",
+    frames_a=4,
+    frames_b=4,
+    sweep_locales=2,
+    sweep_frames=3,
+    random_repeats=1,
+    warmup=1,
+    cliff_k=(0, 2, 4),
+    selector_k=(0, 1, 4),
+    ablation_k=4,
+    beyond_k=(1,),
+    config_a=_coarse(LOCALE_A, 6),
+    config_b=_coarse(LOCALE_B, 5),
+    sweep_config=_coarse(LOCALE_B, 3),
+)
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    cache = tmp_path_factory.mktemp("cells")
+    return run_experiments(list(EXPERIMENTS), TINY, "paper-a10", cache, workers=1)
+
+
+def test_every_experiment_returns_rows_and_a_summary(results):
+    assert set(results) == set(EXPERIMENTS)
+    for name, res in results.items():
+        assert res.name == name and res.rows, name
+        assert all(isinstance(v, float) for v in res.summary.values()), name
+        assert set(res.paper) <= set(res.summary), name
+
+
+def test_compliance_and_recall_lie_in_the_unit_interval(results):
+    for row in results["cross_scale_compliance"].rows:
+        assert 0.0 <= row["compliance"] <= 1.0
+    for row in results["mechanism_ablation"].rows:
+        assert 0.0 <= row["envelope"] <= 1.0
+        assert 0.0 <= row["recall"] <= 1.0
+    for row in results["network_sensitivity"].rows:
+        assert 0.0 <= row["compliance"] <= 1.0
+
+
+def test_oracle_recalls_at_least_as_much_as_random_on_the_same_frames(results):
+    rows = results["selector_quality"].rows
+    by = {(r["selector"], r["k_cav"]): r["recall"] for r in rows}
+    for k in TINY.selector_k:
+        assert by[("oracle", k)] >= by[("random", k)] - 1e-9
+    # With no CAV every selector fuses the RSU alone: one and the same result.
+    assert by[("oracle", 0)] == pytest.approx(by[("random", 0)])
+    assert by[("occlusion-aware", 0)] == pytest.approx(by[("random", 0)])
+
+
+def test_aoi_decomposition_sums_to_the_total(results):
+    dec = [r for r in results["aoi"].rows if r["part"] == "decomposition"]
+    assert {r["policy"] for r in dec} == {"static-all", "prediction-only", "joint"}
+    for r in dec:
+        terms = sum(r[f"{t}_ms"] for t in experiment("aoi").TERMS)
+        assert terms == pytest.approx(r["aoi_mean_ms"], rel=1e-9)
+
+
+def test_cliff_grows_with_k_and_its_fusion_follows_the_profile(results):
+    rows = results["deadline_cliff"].rows
+    ks = [r["k_cav"] for r in rows]
+    assert ks == sorted(ks) and len(ks) >= 2
+    for r in rows:  # paper-a10: fusion is 11 + 8 K_cav for every update
+        assert r["fuse_ms"] == pytest.approx(11.0 + 8.0 * r["k_cav"])
+    fuse = [r["fuse_ms"] for r in rows]
+    assert fuse == sorted(fuse)
+
+
+def test_prediction_sources_partition_the_scored_forecasts(results):
+    rows = results["prediction_by_source"].rows
+    assert [r["source"] for r in rows] == ["fresh", "cached", "linear", "stationary"]
+    for r in rows:
+        for h in ("1s", "3s", "5s"):
+            assert r[f"n_{h}"] <= r["n"]
+            if r[f"n_{h}"]:
+                assert r[f"fde_{h}"] >= 0.0 and r[f"ade_{h}"] >= 0.0
+
+
+def test_loss_only_lengthens_the_aoi_tail(results):
+    rows = {r["variant"]: r for r in results["network_sensitivity"].rows}
+    assert rows["prr=0.85"]["aoi_p95_ms"] >= rows["prr=1.00"]["aoi_p95_ms"] - 1e-9
+    assert rows["mbs-40"]["aoi_p95_ms"] > rows["mbs-9"]["aoi_p95_ms"]
+
+
+def test_beyond_one_locale_reports_every_sweep_locale(results):
+    res = results["selection_beyond_one_locale"]
+    assert {r["locale"] for r in res.rows} == {s.name for s in TINY.sweep()}
+    k = TINY.beyond_k[0]
+    assert res.summary[f"stable_locales_k{k}"] + res.summary[f"unstable_locales_k{k}"] == len(
+        res.rows
+    )
+
+
+def test_report_writes_markdown_csv_png_and_json(results, tmp_path):
+    path = write_report(results, tmp_path, {"size": "tiny"})
+    text = path.read_text()
+    for res in results.values():
+        assert res.title in text
+        assert (tmp_path / f"{res.name}.csv").exists()
+        assert (tmp_path / f"{res.name}.png").exists()
+    assert (tmp_path / "results.json").exists()
+
+
+def test_crossing_and_gap_closure_by_hand():
+    assert crossing(np.array([0, 10, 20]), np.array([200.0, 280.0, 320.0])) == pytest.approx(15.0)
+    assert np.isnan(crossing(np.array([0, 10]), np.array([100.0, 200.0])))
+    assert gap_closure(0.354, 0.283, 0.365) == pytest.approx(0.8659, abs=1e-3)
+    assert np.isnan(gap_closure(0.3, 0.3, 0.3))
+
+
+def test_unknown_experiment_is_a_clear_error():
+    from conductor.core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="unknown experiment"):
+        experiment("figure-99")

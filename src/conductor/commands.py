@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -671,7 +672,7 @@ def _run_policy(
     from conductor.control.cost_model import profile as load_profile
     from conductor.control.policy import policy as policy_of
     from conductor.edge.pipeline import EdgePipeline
-    from conductor.eval.encoded import encode_frames
+    from conductor.eval.encoded import EncodedFrame, encode_frames, without_clouds
     from conductor.eval.run_locale import run_frames, summarize
     from conductor.network.aoi import AoIModel
 
@@ -693,9 +694,18 @@ def _run_policy(
         rng=np.random.default_rng(seed),
     )
     rng = np.random.default_rng(seed + 1)
+    total = int(round(seconds * cfg.frame_rate))
     with _progress() as bar:
-        task = bar.add_task(label, total=int(round(seconds * cfg.frame_rate)))
-        encoded = encode_frames(model, frames)
+        # Contributors encode on their own hardware: do all of it first, so the timed
+        # edge updates run back to back as on an edge server (not interleaved with the
+        # vehicles' encoders and the simulator on this CPU).
+        task = bar.add_task("simulating + encoding contributors", total=total)
+        encoded = []
+        for e in encode_frames(model, frames):
+            encoded.append(EncodedFrame(without_clouds(e.frame), e.messages))
+            bar.advance(task)
+        gc.collect()
+        task = bar.add_task(label, total=len(encoded))
         rows = run_frames(pipe, encoded, AoIModel(), rng, lambda _: bar.advance(task))
     summary = summarize(rows, deadline_ms)
     summary["rejected_messages"] = float(sum(pipe.rejected.values()))

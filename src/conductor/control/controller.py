@@ -19,9 +19,9 @@ Tail margins (this project's addition; ``tail_quantile`` = None turns them off):
 target is a p95, and on shared hardware some updates stall whatever K is. The
 controller keeps the last 20 residuals of its pre-prediction estimate (measured
 filter..track − Ĉ of the chosen K) and of its prediction cost (measured − c_pred(n));
-their 0.9 quantile, when positive, is held back from D in the K search and in
-B_res. With an exact cost model (modelled stage times) both margins are zero and
-Algorithm 1 is unchanged.
+their 0.95 quantile (the p95 the deadline is held to), when positive, is held
+back from D in the K search and in B_res. With an exact cost model (modelled stage
+times) both margins are zero and Algorithm 1 is unchanged.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ class ControllerConfig:
     fuse_window: int = 20
     fuse_min_pairs: int = 5
     fuse_floor_ms: float = 5.0
-    tail_quantile: float | None = 0.9  # None: plan with the cost model alone
+    tail_quantile: float | None = 0.95  # None: plan with the cost model alone
     tail_window: int = 20
     tail_min_samples: int = 5
 

@@ -7,9 +7,11 @@ edge replays can encode a scenario once and run any number of policies over it.
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
-from conductor.core.contracts import FeatureMessage, Frame
+import numpy as np
+
+from conductor.core.contracts import AgentScan, FeatureMessage, Frame, PointCloud
 from conductor.perception.model import WorldFusion
 
 
@@ -27,3 +29,10 @@ def encode_frames(model: WorldFusion, frames: Iterable[Frame]) -> Iterator[Encod
             for s in frame.agents
         )
         yield EncodedFrame(frame, messages)
+
+
+def without_clouds(frame: Frame) -> Frame:
+    """The frame with empty point clouds (ground truth, poses and times stay)."""
+    empty = (np.zeros((0, 3), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int32))
+    scans = tuple(AgentScan(s.agent, PointCloud(*empty, s.cloud.t_sense)) for s in frame.agents)
+    return replace(frame, agents=scans)

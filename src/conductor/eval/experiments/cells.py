@@ -16,7 +16,7 @@ from __future__ import annotations
 import hashlib
 import pickle
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from functools import lru_cache
 from pathlib import Path
 
@@ -25,9 +25,9 @@ import numpy as np
 from conductor.control.controller import ControllerConfig
 from conductor.control.cost_model import profile as load_profile
 from conductor.control.policy import policy as policy_of
-from conductor.core.contracts import AgentScan, Frame, PointCloud, PredictionSource
+from conductor.core.contracts import Frame, PredictionSource
 from conductor.edge.pipeline import EdgePipeline, StepResult
-from conductor.eval.encoded import EncodedFrame, encode_frames
+from conductor.eval.encoded import EncodedFrame, encode_frames, without_clouds
 from conductor.eval.run_locale import UpdateRow, run_frames
 from conductor.network.aoi import AoIModel
 from conductor.sim.config import SimConfig
@@ -96,13 +96,6 @@ class CellResult:
 
 
 # ---------------------------------------------------------------------- encoding
-def _strip(frame: Frame) -> Frame:
-    """The frame without its point clouds (ground truth and poses stay)."""
-    empty = (np.zeros((0, 3), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int32))
-    scans = tuple(AgentScan(s.agent, PointCloud(*empty, s.cloud.t_sense)) for s in frame.agents)
-    return replace(frame, agents=scans)
-
-
 def encode_scenario(
     scenario: Scenario, cache_dir: Path | None = None, model=None
 ) -> list[EncodedFrame]:
@@ -116,7 +109,7 @@ def encode_scenario(
     model = model or _models(scenario)[0]
     sim = LocaleSimulator(scenario.sim_config(), scenario.sim_seed)
     frames = [
-        EncodedFrame(_strip(e.frame), e.messages)
+        EncodedFrame(without_clouds(e.frame), e.messages)
         for e in encode_frames(model, sim.frames(scenario.frames / sim.config.frame_rate))
     ]
     if path is not None:

@@ -3,7 +3,8 @@
 Prints, from one run:
 * contributor encoder latency per agent (pillars → backbone → heads → compressor → codec);
 * edge fusion latency (decode → decompress → warp → attention) for K = 1 … 32 agents,
-  with a least-squares line ms = a + b·K and its R²;
+  with a least-squares line ms = a + b·K and its R², streaming (the edge's, chunks of
+  3 agents) and batched (all K maps at once, as in training) side by side;
 * detection-head latency (heads → decode → rotated NMS) on the fused map;
 * message bytes p50 / p95 / max on locale-a and locale-b frames.
 
@@ -23,6 +24,7 @@ from datetime import date
 import numpy as np
 import torch
 
+from conductor.perception import codec
 from conductor.perception.model import WorldFusion
 from conductor.sim.presets import LOCALE_A, LOCALE_B
 from conductor.sim.simulator import LocaleSimulator
@@ -65,10 +67,19 @@ def main() -> None:
                     messages.append(msg)
     rsu = messages[0]
     cavs = [m for m in messages if m.kind != rsu.kind]
-    fusion = {}
+
+    def batched(chosen) -> torch.Tensor:
+        dec = [codec.decode(m.payload) for m in chosen]
+        comp = torch.from_numpy(np.stack([d.features for d in dec]))
+        mask = torch.from_numpy(np.stack([d.mask for d in dec])).float()
+        feats = model.decompressor(comp) * mask[:, None]
+        return model.fuse_maps(feats, mask, [m.pose for m in chosen], chosen[0].pose)
+
+    fusion, fusion_batched = {}, {}
     for k in KS:
         chosen = [rsu] + [cavs[i % len(cavs)] for i in range(k - 1)]
         fusion[k] = _ms(lambda chosen=chosen: model.fuse(chosen))
+        fusion_batched[k] = _ms(lambda chosen=chosen: batched(chosen))
     ks = np.array(KS, float)
     ms = np.array([fusion[k] for k in KS])
     slope, intercept = np.polyfit(ks, ms, 1)
@@ -85,6 +96,7 @@ def main() -> None:
         "encoder_ms_median": statistics.median(encode_ms),
         "encoder_ms_p95": float(np.percentile(encode_ms, 95)),
         "fusion_ms": {str(k): fusion[k] for k in KS},
+        "fusion_batched_ms": {str(k): fusion_batched[k] for k in KS},
         "fusion_fit_ms": {"intercept": float(intercept), "per_agent": float(slope), "r2": r2},
         "detect_ms": detect_ms,
         "message_bytes": {
@@ -102,7 +114,11 @@ def main() -> None:
     )
     print("edge fusion (decode+decompress+warp+attention):")
     for k in KS:
-        print(f"  K={k:2d}: {fusion[k]:7.1f} ms   ({fusion[k] / fusion[1]:.1f}x K=1)")
+        print(
+            f"  K={k:2d}: streaming {fusion[k]:7.1f} ms ({fusion[k] / fusion[1]:.1f}x K=1)"
+            f"   batched {fusion_batched[k]:7.1f} ms"
+            f"   batched/streaming {fusion_batched[k] / fusion[k]:.2f}x"
+        )
     print(f"  fit: {intercept:.1f} ms + {slope:.2f} ms x K, R^2 = {r2:.4f}")
     print(f"detection head + decode + NMS: {detect_ms:.1f} ms")
     for name, s in figures["message_bytes"].items():

@@ -20,6 +20,18 @@ def test_cav_that_sees_only_what_the_rsu_sees_scores_zero():
     assert select_top(s, np.array([True, False]), 2).tolist() == [0]  # distance gate
 
 
+def test_background_confidence_does_not_outweigh_objects():
+    rsu = np.full((100, 100), 0.01)
+    rsu[10:13, 10:13] = 0.95
+    wide = np.full((1, 100, 100), 0.01)  # overlaps the whole grid, sees nothing new
+    wide[0, 10:13, 10:13] = 0.95
+    narrow = np.zeros((1, 100, 100))  # covers a corner only, with one hidden object
+    narrow[0, 80:83, 80:83] = 0.9
+    both = np.concatenate([wide, narrow])
+    assert np.argmax(occlusion_scores(both, rsu)) == 1
+    assert np.argmax(occlusion_scores(both, rsu, confident=0.0)) == 0  # raw eq. 2
+
+
 def _tracks(xy, yaw, v):
     n = len(xy)
     boxes = np.zeros((n, 7), np.float32)
@@ -95,3 +107,22 @@ def test_a_reused_forecast_is_reanchored_at_the_current_time():
     np.testing.assert_allclose(now[1, :, 1], [3, 4, 5, 6, 7])
     np.testing.assert_allclose(entry.retimed(2.0), modes)
     np.testing.assert_allclose(entry.retimed(3.0)[0, :, 0], [11, 12, 13, 14, 15])
+
+
+def test_shadow_selector_prefers_the_cav_that_sees_behind_the_blocker():
+    from conductor.control.selection import select_shadow_greedy, shadow_cells, shadow_visibility
+
+    cells = shadow_cells(20.0)
+    blocker = np.array([[10.0, 0.0]])  # a vehicle 10 m east of the RSU
+    rsu = shadow_visibility(np.zeros(2), blocker, cells)
+    behind = np.array([[16.0, 0.0]])  # on the same ray, beyond the blocker
+    assert not rsu[np.argmin(np.hypot(*(cells - behind).T))]
+    assert rsu[np.argmin(np.hypot(*(cells - np.array([[-16.0, 0.0]])).T))]
+    cavs = np.array([[-15.0, 5.0], [15.0, 8.0], [14.0, -8.0]])  # west, and two east
+    ok = np.array([True, True, True])
+    first = select_shadow_greedy(cavs, blocker, ok, 1, 20.0)
+    assert first.tolist() in ([1], [2])  # an eastern CAV sees into the shadow
+    two = select_shadow_greedy(cavs, blocker, ok, 2, 20.0)
+    assert len(set(two.tolist())) == 2
+    gated = select_shadow_greedy(cavs, blocker, np.array([True, False, False]), 2, 20.0)
+    assert gated.tolist() == [0]  # only eligible CAVs, at most as many as there are

@@ -15,7 +15,9 @@ def _pipeline(scene, name, **kw):
     return EdgePipeline(model, predictor, PAPER_A10, policy(name), clock=FakeClock(), **kw)
 
 
-@pytest.mark.parametrize("name", ["static-all", "joint", "random", "occlusion-aware"])
+@pytest.mark.parametrize(
+    "name", ["static-all", "joint", "random", "occlusion-aware", "shadow-aware"]
+)
 def test_steps_end_to_end(scene, name):
     frames, messages, _, _ = scene
     pipe = _pipeline(scene, name)
@@ -85,6 +87,7 @@ def test_policies_are_values_of_one_config():
         "filter-only",
         "prediction-only",
         "joint",
+        "shadow-aware",
     }
     assert policy("joint").adaptive_k and policy("joint").adaptive_prediction
     assert policy("random", fixed_k=2).fixed_k == 2

@@ -9,6 +9,10 @@
 | filter-only | eq. 2 scores | Algorithm 1 | fresh for every track |
 | prediction-only | all CAVs | all | cache + risk-budgeted (Mechanisms 2 + 3) |
 | joint | eq. 2 scores | Algorithm 1 | cache + risk-budgeted |
+
+Beyond the paper's seven: ``shadow-aware`` (fixed K) selects greedily by the RSU
+shadow cells each CAV sees (geometric, from the previous update's tracks; the authors'
+deployed selector is of this kind).
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ from typing import Literal
 
 from conductor.core.errors import ConfigError
 
-Selector = Literal["all", "random", "oracle", "occlusion"]
+Selector = Literal["all", "random", "oracle", "occlusion", "shadow"]
 
 
 @dataclass(frozen=True)
@@ -38,6 +42,7 @@ POLICIES: dict[str, PolicyConfig] = {
     "filter-only": PolicyConfig("filter-only", "occlusion", True, False),
     "prediction-only": PolicyConfig("prediction-only", "all", False, True),
     "joint": PolicyConfig("joint", "occlusion", True, True),
+    "shadow-aware": PolicyConfig("shadow-aware", "shadow", False, False),
 }
 
 

@@ -25,6 +25,7 @@ from conductor.control.selection import (
     eligible,
     occlusion_scores,
     select_random,
+    select_shadow_greedy,
     select_top,
     warped_confidence,
 )
@@ -85,6 +86,7 @@ class EdgePipeline:
     rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
     distance_gate_m: float = 50.0
     rsu_blind_threshold: float = 0.1
+    selection_confidence: float = 0.5  # ψ counted in the occlusion-aware scores
     known_agents: frozenset[int] | None = None  # None: accept any agent id
     # "measured": stage times are this machine's clock; "modelled": they are the cost
     # profile's at the update's actual N, K_cav, M and fresh count (the offline
@@ -100,6 +102,7 @@ class EdgePipeline:
         self.rejected: Counter = Counter()
         self.sequence = 0
         self._rsu_conf: np.ndarray | None = None
+        self._prev_track_xy = np.zeros((0, 2))  # blockers for the shadow selector
 
     # ------------------------------------------------------------------ the update
     def step(
@@ -120,6 +123,7 @@ class EdgePipeline:
         t_detect = clock.now()
         tracks = self.tracker.update(detections, t_represent)
         t_track = clock.now()
+        self._prev_track_xy = tracks.boxes[:, :2].astype(np.float64)
         m_prev = self.controller.m_prev
         k_cav = len(selected) - 1
         if self.timing == "modelled":
@@ -231,8 +235,17 @@ class EdgePipeline:
             chosen = cav[select_random(n_cav, np.ones(n_cav, bool), k, self.rng)]
         elif policy.selector == "occlusion":
             xy = np.array([m.pose[:2, 3] - accepted[0].pose[:2, 3] for m in accepted[1:]])
-            scores = occlusion_scores(conf[1:], conf[0])
+            scores = occlusion_scores(conf[1:], conf[0], self.selection_confidence)
             chosen = cav[select_top(scores, eligible(xy, self.distance_gate_m), k)]
+        elif policy.selector == "shadow":
+            xy = np.array([m.pose[:2, 3] - accepted[0].pose[:2, 3] for m in accepted[1:]])
+            rsu_xy = accepted[0].pose[:2, 3]
+            blockers = self._prev_track_xy - rsu_xy
+            chosen = cav[
+                select_shadow_greedy(
+                    xy, blockers, eligible(xy, self.distance_gate_m), k, grid.half_extent
+                )
+            ]
         else:  # oracle: greedy forward selection by marginal correct detections
             if oracle is None:
                 raise ConductorError("the oracle selector needs ground truth for every step")

@@ -30,6 +30,7 @@ def cells(size: Size, profile: str) -> list[CellSpec]:
         for k in size.beyond_k:
             out += [CellSpec(s, "random", k, profile, repeat=r) for r in range(size.random_repeats)]
             out += [CellSpec(s, "oracle", k, profile), CellSpec(s, "occlusion-aware", k, profile)]
+            out.append(CellSpec(s, "shadow-aware", k, profile))
     return out
 
 
@@ -43,10 +44,11 @@ def build(size: Size, results: dict[CellSpec, CellResult], profile: str) -> Expe
             ]
             orc = steady(results[CellSpec(s, "oracle", k, profile)].rows, size.warmup)
             occ = steady(results[CellSpec(s, "occlusion-aware", k, profile)].rows, size.warmup)
+            shd = steady(results[CellSpec(s, "shadow-aware", k, profile)].rows, size.warmup)
             if not orc:
                 continue
             r_rand = float(np.nanmean([recall(r)[1] for r in rand]))
-            r_orc, r_occ = recall(orc)[1], recall(occ)[1]
+            r_orc, r_occ, r_shd = recall(orc)[1], recall(occ)[1], recall(shd)[1]
             n_occ = int(sum(u.gt_occluded for u in orc))
             median_cavs = float(np.median([u.n_agents - 1 for u in orc]))
             stable = (r_orc - r_rand) >= MIN_GAP and n_occ >= MIN_OCCLUDED
@@ -61,6 +63,8 @@ def build(size: Size, results: dict[CellSpec, CellResult], profile: str) -> Expe
                     "oracle": r_orc,
                     "occlusion_aware": r_occ,
                     "gap_closed": gap_closure(r_occ, r_rand, r_orc),
+                    "shadow_aware": r_shd,
+                    "shadow_gap_closed": gap_closure(r_shd, r_rand, r_orc),
                     "stable": stable,
                 }
             )
@@ -70,6 +74,10 @@ def build(size: Size, results: dict[CellSpec, CellResult], profile: str) -> Expe
         stable = [r["gap_closed"] for r in sel if r["stable"]]
         summary[f"median_gap_closed_k{k}"] = float(np.median(stable)) if stable else float("nan")
         summary[f"stable_locales_k{k}"] = float(len(stable))
+        shadow = [r["shadow_gap_closed"] for r in sel if r["stable"]]
+        summary[f"shadow_median_gap_closed_k{k}"] = (
+            float(np.median(shadow)) if shadow else float("nan")
+        )
         summary[f"unstable_locales_k{k}"] = float(len(sel) - len(stable))
         part = [r["gap_closed"] for r in sel if r["stable"] and r["participating"]]
         summary[f"median_gap_closed_participating_k{k}"] = (

@@ -14,7 +14,7 @@ from conductor.eval.experiments.result import ExperimentResult, gap_closure, rec
 from conductor.eval.experiments.size import Size
 
 NAME = "selector_quality"
-SELECTORS = ("random", "oracle", "occlusion-aware")
+SELECTORS = ("random", "oracle", "occlusion-aware", "shadow-aware")
 
 
 def cells(size: Size, profile: str) -> list[CellSpec]:
@@ -25,6 +25,7 @@ def cells(size: Size, profile: str) -> list[CellSpec]:
             out.append(CellSpec(scenario, "random", k, profile, repeat=rep))
         out.append(CellSpec(scenario, "oracle", k, profile))
         out.append(CellSpec(scenario, "occlusion-aware", k, profile))
+        out.append(CellSpec(scenario, "shadow-aware", k, profile))
     return out + [CellSpec(scenario, "static-all", None, profile)]
 
 
@@ -74,6 +75,9 @@ def build(size: Size, results: dict[CellSpec, CellResult], profile: str) -> Expe
     summary[f"gap_closed_k{k4}"] = gap_closure(
         by[("occlusion-aware", k4)][1], by[("random", k4)][1], by[("oracle", k4)][1]
     )
+    summary[f"shadow_gap_closed_k{k4}"] = gap_closure(
+        by[("shadow-aware", k4)][1], by[("random", k4)][1], by[("oracle", k4)][1]
+    )
     summary["rsu_only_rsu_occluded_recall"] = by[("occlusion-aware", min(size.selector_k))][1]
     return ExperimentResult(
         NAME,
@@ -91,5 +95,7 @@ def build(size: Size, results: dict[CellSpec, CellResult], profile: str) -> Expe
             "Recall at a 1.5 m centre distance against in-locale objects with >= 3 returns "
             "on any cooperating agent; RSU-occluded = 3D line of sight from the RSU blocked.",
             f"Random is the mean of {size.random_repeats} independent draws.",
+            "shadow-aware (not in the paper's figure): greedy coverage of the RSU's "
+            "geometric shadow, the kind of selector the authors' code deploys.",
         ],
     )

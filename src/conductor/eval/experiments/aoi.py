@@ -56,7 +56,8 @@ def build(size: Size, results: dict[CellSpec, CellResult], profile: str) -> Expe
                 )
         dense = steady(results[ablation.spec_of(size, p, profile)].rows, size.warmup)
         if dense:
-            mean_terms = {t: float(np.mean([term_values(u)[t] for u in dense])) for t in TERMS}
+            values = [term_values(u) for u in dense]
+            mean_terms = {t: float(np.mean([v[t] for v in values])) for t in TERMS}
             total = float(np.mean([u.aoi_ms for u in dense]))
             rows.append(
                 {

@@ -16,7 +16,7 @@ from __future__ import annotations
 import hashlib
 import pickle
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 
@@ -25,7 +25,7 @@ import numpy as np
 from conductor.control.controller import ControllerConfig
 from conductor.control.cost_model import profile as load_profile
 from conductor.control.policy import policy as policy_of
-from conductor.core.contracts import Frame, PredictionSource
+from conductor.core.contracts import Frame
 from conductor.edge.pipeline import EdgePipeline, StepResult
 from conductor.eval.encoded import EncodedFrame, encode_frames, without_clouds
 from conductor.eval.run_locale import UpdateRow, run_frames
@@ -261,15 +261,3 @@ def _prediction_scorer(log, errors: list[PredictionError]):
             )
 
     return score
-
-
-SOURCE_NAMES = {
-    int(PredictionSource.FRESH): "fresh",
-    int(PredictionSource.CACHED): "cached",
-    int(PredictionSource.LINEAR): "linear",
-    int(PredictionSource.STATIONARY): "stationary",
-}
-
-
-def row_dicts(rows: list[UpdateRow]) -> list[dict]:
-    return [asdict(r) for r in rows]

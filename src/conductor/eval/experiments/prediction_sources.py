@@ -13,11 +13,17 @@ import numpy as np
 
 from conductor.core.contracts import PredictionSource
 from conductor.eval.experiments import ablation
-from conductor.eval.experiments.cells import HORIZONS_S, SOURCE_NAMES, CellResult, CellSpec
+from conductor.eval.experiments.cells import HORIZONS_S, CellResult, CellSpec
 from conductor.eval.experiments.result import ExperimentResult, steady
 from conductor.eval.experiments.size import Size
 
 NAME = "prediction_by_source"
+SOURCE_NAMES = {
+    int(PredictionSource.FRESH): "fresh",
+    int(PredictionSource.CACHED): "cached",
+    int(PredictionSource.LINEAR): "linear",
+    int(PredictionSource.STATIONARY): "stationary",
+}
 
 
 def cells(size: Size, profile: str) -> list[CellSpec]:

@@ -72,8 +72,9 @@ def main() -> None:
         dec = [codec.decode(m.payload) for m in chosen]
         comp = torch.from_numpy(np.stack([d.features for d in dec]))
         mask = torch.from_numpy(np.stack([d.mask for d in dec])).float()
+        psm = torch.from_numpy(np.stack([d.psm.max(axis=0) for d in dec]))
         feats = model.decompressor(comp) * mask[:, None]
-        return model.fuse_maps(feats, mask, [m.pose for m in chosen], chosen[0].pose)
+        return model.fuse_maps(feats, mask, psm, [m.pose for m in chosen], chosen[0].pose)
 
     fusion, fusion_batched = {}, {}
     for k in KS:

@@ -37,6 +37,13 @@ def _non_negative(text: str) -> float:
     return value
 
 
+def _unit_interval(text: str) -> float:
+    value = _non_negative(text)
+    if value > 1:
+        raise argparse.ArgumentTypeError(f"must be within [0, 1], got {text}")
+    return value
+
+
 def _positive_int(text: str) -> int:
     try:
         value = int(text)
@@ -90,6 +97,12 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seeds", help="comma-separated traffic seeds (default: held-out 100,101,102)")
     ev.add_argument("--seconds", type=_non_negative, help="per seed (3 detection, 20 tracking)")
     ev.add_argument("--k", type=_positive_int, default=4, help="CAVs of the random-K setting")
+    ev.add_argument(
+        "--precision",
+        type=_unit_interval,
+        default=0.9,
+        help="detection: the precision at which recalls are also compared (default 0.9)",
+    )
     ev.add_argument("--weights", type=Path)
     ev.add_argument("--threads", type=_positive_int, default=2)
     ev.add_argument("--seed", type=int, default=0)

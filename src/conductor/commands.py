@@ -374,7 +374,10 @@ def evaluate(args: argparse.Namespace) -> int:
     with _progress() as bar:
         task = bar.add_task("evaluating detection", total=total)
         result = evaluate_detection(
-            model, frames(), EvalConfig(random_k=args.k, seed=args.seed), lambda: bar.advance(task)
+            model,
+            frames(),
+            EvalConfig(random_k=args.k, seed=args.seed, matched_precision=args.precision),
+            lambda: bar.advance(task),
         )
     table = Table(
         title=f"eval detection --preset {args.preset} --seeds {','.join(map(str, seeds))}"
@@ -389,6 +392,9 @@ def evaluate(args: argparse.Namespace) -> int:
         "precision@1.5m",
         "RSU-occluded recall",
         "RSU-hidden recall",
+        f"recall @P≥{args.precision:g}",
+        f"RSU-occluded @P≥{args.precision:g}",
+        f"RSU-hidden @P≥{args.precision:g}",
     ):
         table.add_column(col, justify="right")
     for name, m in result["settings"].items():  # type: ignore[union-attr]
@@ -404,6 +410,9 @@ def evaluate(args: argparse.Namespace) -> int:
                     "precision",
                     "rsu_occluded_recall",
                     "rsu_hidden_recall",
+                    "recall_at_precision",
+                    "rsu_occluded_recall_at_precision",
+                    "rsu_hidden_recall_at_precision",
                 )
             ),
         )

@@ -4,7 +4,13 @@ import torch
 from conductor.core.contracts import AgentKind, FeatureMessage
 from conductor.core.geometry import pose_matrix
 from conductor.perception import codec
-from conductor.perception.fusion import OnlineAttention, attention_fuse, pairwise_theta, warp
+from conductor.perception.fusion import (
+    OnlineAttention,
+    attention_fuse,
+    confidence_logit,
+    pairwise_theta,
+    warp,
+)
 from conductor.perception.grid import BevGrid
 from conductor.perception.model import PerceptionConfig, WorldFusion
 
@@ -81,8 +87,9 @@ def test_edge_fusion_is_the_same_whatever_the_chunk_size():
             maps.append(model.fuse_decoded(decoded, poses, poses[0]))
         comp = torch.from_numpy(np.stack([d.features for d in decoded]))
         mask = torch.from_numpy(np.stack([d.mask for d in decoded])).float()
+        psm = torch.from_numpy(np.stack([d.psm.max(axis=0) for d in decoded]))
         feats = reference.decompressor(comp) * mask[:, None]
-        batched = reference.fuse_maps(feats, mask, poses, poses[0])
+        batched = reference.fuse_maps(feats, mask, psm, poses, poses[0])
     for m in maps:
         assert torch.allclose(m, batched, atol=1e-4)
 
@@ -123,3 +130,29 @@ def test_bad_messages_never_reach_fusion():
             model.fuse([rsu, cav])
     with pytest.raises(ConductorError, match="RSU"):
         model.fuse([FeatureMessage(1001, AgentKind.CAV, 0.0, pose, good)])
+
+
+def test_confidence_term_routes_a_cell_to_the_agent_that_sees_it():
+    # RSU empty at the cell (zero features), two CAVs there: one confident, one not
+    f = torch.zeros(3, 4, 1, 1)
+    f[1, :, 0, 0] = 1.0
+    f[2, :, 0, 0] = -1.0
+    valid = torch.ones(3, 1, 1, dtype=torch.bool)
+    plain = attention_fuse(f, valid)
+    assert torch.allclose(plain, torch.zeros(4, 1, 1), atol=1e-6)  # the two cancel out
+    psm = torch.tensor([0.01, 0.99, 0.01]).reshape(3, 1, 1)
+    routed = attention_fuse(f, valid, 3.0 * confidence_logit(psm))
+    assert (routed[:, 0, 0] > 0.99).all()
+    online = OnlineAttention()
+    online.add(f[:1], valid[:1], 3.0 * confidence_logit(psm[:1]))
+    online.add(f[1:], valid[1:], 3.0 * confidence_logit(psm[1:]))
+    assert torch.allclose(online.result(), routed, atol=1e-6)
+
+
+def test_old_checkpoints_load_with_plain_attention(tmp_path):
+    model = WorldFusion()
+    state = {k: v for k, v in model.state_dict().items() if k != "confidence_weight"}
+    torch.save({"state_dict": state, "meta": {}}, tmp_path / "old.pt")
+    loaded = WorldFusion.load(tmp_path / "old.pt")
+    assert float(loaded.confidence_weight) == 0.0
+    assert torch.equal(loaded.heads.cls.weight, model.heads.cls.weight)

@@ -6,6 +6,13 @@ and integrates the all-point (VOC 2010) precision envelope. Recall and precision
 use a 1.5 m centre-distance match (under one car width), as the paper does, which
 also gives RSU-occluded recall on the objects flagged RSU-occluded (line of sight) and
 RSU-hidden recall on those with no RSU return (the point-count flag).
+
+Settings differ in how many low-score boxes they keep (late fusion unions every
+agent's boxes), so recall at each setting's own score threshold compares different
+operating points. ``summary()`` therefore also reports recall, RSU-occluded and
+RSU-hidden recall *at matched precision*: detections ranked globally by score,
+matched greedily to the nearest free ground truth within 1.5 m, cut at the lowest
+score that keeps precision ≥ ``matched_precision``.
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ class DetectionAccumulator:
     """Collects per-frame detections and ground truth; ``summary()`` gives the metrics."""
 
     match_distance: float = 1.5
+    matched_precision: float = 0.9
     _scores: dict[float, list[np.ndarray]] = field(default_factory=dict)
     _tp: dict[float, list[np.ndarray]] = field(default_factory=dict)
     n_gt: int = 0
@@ -35,6 +43,7 @@ class DetectionAccumulator:
     matched_occluded: int = 0
     n_hidden: int = 0
     matched_hidden: int = 0
+    _ranked: list[np.ndarray] = field(default_factory=list)  # (D, 4): score, tp, occ, hidden
 
     def add(
         self,
@@ -77,6 +86,62 @@ class DetectionAccumulator:
             self.matched_gt += int(ok.sum())
             self.matched_occluded += int(gt_occluded[cols[ok]].sum())
             self.matched_hidden += int(hidden[cols[ok]].sum())
+        self._ranked.append(
+            self._greedy_centre_match(det_boxes, det_scores, gt_boxes, gt_occluded, hidden)
+        )
+
+    def _greedy_centre_match(
+        self,
+        det_boxes: np.ndarray,
+        det_scores: np.ndarray,
+        gt_boxes: np.ndarray,
+        gt_occluded: np.ndarray,
+        hidden: np.ndarray,
+    ) -> np.ndarray:
+        """(D, 4) score, tp, tp on an occluded object, tp on a hidden one (score order)."""
+        out = np.zeros((len(det_boxes), 4))
+        out[:, 0] = det_scores
+        if not len(det_boxes) or not len(gt_boxes):
+            return out
+        d = np.hypot(
+            det_boxes[:, None, 0] - gt_boxes[None, :, 0],
+            det_boxes[:, None, 1] - gt_boxes[None, :, 1],
+        )
+        taken = np.zeros(len(gt_boxes), dtype=bool)
+        for i in np.argsort(-det_scores, kind="stable"):
+            cand = np.where(taken | (d[i] > self.match_distance), np.inf, d[i])
+            g = int(np.argmin(cand))
+            if np.isfinite(cand[g]):
+                taken[g] = True
+                out[i, 1:] = (1.0, float(gt_occluded[g]), float(hidden[g]))
+        return out
+
+    def at_precision(self, precision: float) -> dict[str, float]:
+        """Recall, RSU-occluded and RSU-hidden recall at the lowest score cut whose
+        precision is ≥ ``precision`` (NaN recall terms where no cut reaches it)."""
+        ranked = np.concatenate(self._ranked) if self._ranked else np.zeros((0, 4))
+        ranked = ranked[np.argsort(-ranked[:, 0], kind="stable")]
+        cum = np.cumsum(ranked[:, 1:], axis=0)
+        prec = cum[:, 0] / np.arange(1, len(ranked) + 1) if len(ranked) else np.zeros(0)
+        ok = np.nonzero(prec >= precision - 1e-12)[0]
+        if ok.size == 0 or self.n_gt == 0:
+            nan = float("nan")
+            return {
+                "recall": nan,
+                "rsu_occluded_recall": nan,
+                "rsu_hidden_recall": nan,
+                "score": nan,
+            }
+        last = int(ok[-1])
+        tp, occ, hid = cum[last]
+        return {
+            "recall": float(tp / self.n_gt),
+            "rsu_occluded_recall": float(occ / self.n_occluded)
+            if self.n_occluded
+            else float("nan"),
+            "rsu_hidden_recall": float(hid / self.n_hidden) if self.n_hidden else float("nan"),
+            "score": float(ranked[last, 0]),
+        }
 
     def average_precision(self, thr: float) -> float:
         if self.n_gt == 0:
@@ -110,4 +175,8 @@ class DetectionAccumulator:
         out["rsu_hidden_gt"] = float(self.n_hidden)
         out["rsu_occluded_gt"] = float(self.n_occluded)
         out["detections"] = float(self.n_det)
+        matched = self.at_precision(self.matched_precision)
+        out["matched_precision"] = self.matched_precision
+        for key, value in matched.items():
+            out[f"{key}_at_precision"] = value
         return out

@@ -36,6 +36,7 @@ class EvalConfig:
     random_k: int = 4
     min_points: int = 3
     seed: int = 0
+    matched_precision: float = 0.9
 
 
 def ground_truth(
@@ -82,7 +83,7 @@ def evaluate_detection(
     """Metrics per setting plus message sizes, over ``frames``."""
     rng = np.random.default_rng(cfg.seed)
     settings = ["rsu-only", f"rsu+random-{cfg.random_k}", "rsu+all", "rsu+all (no codec)", "late"]
-    acc = {s: DetectionAccumulator() for s in settings}
+    acc = {s: DetectionAccumulator(matched_precision=cfg.matched_precision) for s in settings}
     sizes: list[int] = []
     n_frames = 0
     for frame in frames:
@@ -113,7 +114,8 @@ def evaluate_detection(
         }
         full = torch.stack([o.compressed for o in outs])
         ones = torch.ones(full.shape[0], *full.shape[2:])
-        fused_full = model.fuse_maps(model.decompressor(full), ones, poses, rsu_pose)
+        psm = torch.from_numpy(np.stack([o.psm().max(axis=0) for o in outs]))
+        fused_full = model.fuse_maps(model.decompressor(full), ones, psm, poses, rsu_pose)
         results["rsu+all (no codec)"] = model.detect(fused_full, rsu_pose, frame.t)
         per_agent = [
             model.decode_heads(o.heads, p, frame.t) for o, p in zip(outs, poses, strict=True)

@@ -2,9 +2,13 @@
 
 ``warp`` moves (K, C, H, W) agent maps into the RSU grid with ``affine_grid`` +
 ``grid_sample`` from the pairwise pose (bilinear, zeros outside). ``attention_fuse``
-is Where2comm's parameter-free per-cell attention with the RSU row as the query:
-at each cell, weights softmax(<f_rsu, f_k>/√C) over the agents that have data
-there. One call fuses any K from 1 to 32; the cost is linear in K.
+is Where2comm's per-cell attention with the RSU row as the query, made
+confidence-aware: at each cell, weights softmax(<f_rsu, f_k>/√C + β·logit ψ_k) over
+the agents that have data there, where ψ_k is agent k's own (transmitted) PSM and β
+one learned scalar. Without the confidence term an object that one CAV sees and the
+RSU does not is averaged with every other contributor's empty features there and
+fades (measured: ``docs/decisions/2026-12-12-confidence-attention.md``). One call
+fuses any K from 1 to 32; the cost is linear in K.
 
 At the edge the same attention runs as a streaming (online-softmax) reduction over
 chunks of agents (``OnlineAttention``): the working set stays a few agents' maps
@@ -42,15 +46,28 @@ def warp(maps: torch.Tensor, thetas: torch.Tensor) -> torch.Tensor:
     return F.grid_sample(maps, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
 
 
-def attention_fuse(warped: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+PSM_FLOOR = 1.0 / 255.0  # the codec's PSM quantum: logits stay within ±5.5
+
+
+def confidence_logit(psm: torch.Tensor) -> torch.Tensor:
+    """logit ψ of (K, H, W) PSM probabilities (max over anchors), clamped to the quantum."""
+    return torch.logit(psm.clamp(PSM_FLOOR, 1.0 - PSM_FLOOR))
+
+
+def attention_fuse(
+    warped: torch.Tensor, valid: torch.Tensor, bias: torch.Tensor | None = None
+) -> torch.Tensor:
     """(K, C, H, W) warped features, (K, H, W) bool validity -> (C, H, W).
 
-    Row 0 is the RSU (the query). Agents without data at a cell take no part there;
-    where no agent has data the output is the RSU's (zero) features.
+    Row 0 is the RSU (the query). ``bias`` (K, H, W) is added to the attention
+    logits (β·logit ψ_k). Agents without data at a cell take no part there; where no
+    agent has data the output is the RSU's (zero) features.
     """
     k, c, _, _ = warped.shape
     query = warped[0:1]
     scores = (warped * query).sum(dim=1) / float(np.sqrt(c))  # (K, H, W)
+    if bias is not None:
+        scores = scores + bias
     valid = valid.clone()
     valid[0] |= ~valid.any(dim=0)
     scores = scores.masked_fill(~valid, float("-inf"))
@@ -72,8 +89,11 @@ class OnlineAttention:
         self._den: torch.Tensor | None = None
         self._acc: torch.Tensor | None = None
 
-    def add(self, warped: torch.Tensor, valid: torch.Tensor) -> None:
-        """(k, C, H, W) warped features and (k, H, W) validity of the next agents."""
+    def add(
+        self, warped: torch.Tensor, valid: torch.Tensor, bias: torch.Tensor | None = None
+    ) -> None:
+        """(k, C, H, W) warped features, (k, H, W) validity and optional logit bias of
+        the next agents."""
         if self.query is None:
             self.query = warped[0].clone()
             c, h, w = self.query.shape
@@ -83,6 +103,8 @@ class OnlineAttention:
         assert self._max is not None and self._den is not None and self._acc is not None
         scale = 1.0 / float(np.sqrt(self.query.shape[0]))
         scores = (warped * self.query).sum(dim=1) * scale
+        if bias is not None:
+            scores = scores + bias
         scores = scores.masked_fill(~valid, float("-inf"))
         new_max = torch.maximum(self._max, scores.max(dim=0).values)
         seen = torch.isfinite(new_max)

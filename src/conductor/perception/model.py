@@ -3,8 +3,9 @@
 Contributor side (per agent, own frame): points → pillars → PFN → BEV backbone →
 features; heads on those features give the agent's PSM (and its own detections for
 late fusion); a 1×1 compressor and the codec make the uplink message.
-Edge side: decode → decompress → warp into the RSU grid → attention fusion →
-heads → decode + rotated NMS → boxes in the locale frame.
+Edge side: decode → decompress → warp into the RSU grid (features, PSM and mask in
+one resampling) → confidence-aware attention fusion → heads → decode + rotated NMS
+→ boxes in the locale frame.
 """
 
 from __future__ import annotations
@@ -21,7 +22,13 @@ from conductor.core.errors import ConductorError
 from conductor.core.geometry import invert_pose, transform_boxes
 from conductor.perception import anchors as anchor_ops
 from conductor.perception import codec
-from conductor.perception.fusion import OnlineAttention, attention_fuse, pairwise_theta, warp
+from conductor.perception.fusion import (
+    OnlineAttention,
+    attention_fuse,
+    confidence_logit,
+    pairwise_theta,
+    warp,
+)
 from conductor.perception.grid import BevGrid, ground_aligned
 from conductor.perception.networks import (
     BevBackbone,
@@ -83,6 +90,8 @@ class WorldFusion(nn.Module):
         self.heads = DetectionHeads(cfg)
         self.compressor = ChannelCompressor(cfg)
         self.decompressor = ChannelDecompressor(cfg)
+        # β of the fusion's confidence term: logits <f_rsu, f_k>/√C + β·logit ψ_k
+        self.confidence_weight = nn.Parameter(torch.tensor(1.0))
         self._anchors = anchor_ops.make_anchors(self.config.grid, self.config.anchors)
 
     @property
@@ -134,28 +143,46 @@ class WorldFusion(nn.Module):
         Streams over chunks of ``config.fusion_chunk`` agents (decompress, warp,
         online-softmax attention), so memory and per-agent cost stay flat in K.
         """
-        grid = self.config.grid
         chunk = max(1, self.config.fusion_chunk)
         attention = OnlineAttention()
         for start in range(0, len(decoded), chunk):
             part = decoded[start : start + chunk]
             comp = torch.from_numpy(np.stack([d.features for d in part]))
             mask = torch.from_numpy(np.stack([d.mask for d in part])).float()
+            psm = torch.from_numpy(np.stack([d.psm.max(axis=0) for d in part]))
             feats = self.decompressor(comp) * mask[:, None]
-            thetas = torch.from_numpy(
-                np.stack([pairwise_theta(p, rsu_pose, grid) for p in poses[start : start + chunk]])
+            attention.add(
+                *self._warp_agents(feats, mask, psm, poses[start : start + chunk], rsu_pose)
             )
-            attention.add(warp(feats, thetas), warp(mask[:, None], thetas)[:, 0] > 0.5)
         return attention.result()
 
     def fuse_maps(
-        self, feats: torch.Tensor, mask: torch.Tensor, poses: list[np.ndarray], rsu_pose: np.ndarray
+        self,
+        feats: torch.Tensor,
+        mask: torch.Tensor,
+        psm: torch.Tensor,
+        poses: list[np.ndarray],
+        rsu_pose: np.ndarray,
     ) -> torch.Tensor:
+        """Batched fusion (training): (K, C, H, W) maps, (K, H, W) masks and PSMs
+        (max over anchors) -> (C, H, W)."""
+        return attention_fuse(*self._warp_agents(feats, mask, psm, poses, rsu_pose))
+
+    def _warp_agents(
+        self,
+        feats: torch.Tensor,
+        mask: torch.Tensor,
+        psm: torch.Tensor,
+        poses: list[np.ndarray],
+        rsu_pose: np.ndarray,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Warped features, validity and confidence bias on the RSU grid (one resampling)."""
         grid = self.config.grid
         thetas = torch.from_numpy(np.stack([pairwise_theta(p, rsu_pose, grid) for p in poses]))
-        warped = warp(feats, thetas)
-        valid = warp(mask[:, None], thetas)[:, 0] > 0.5
-        return attention_fuse(warped, valid)
+        stacked = warp(torch.cat([feats, psm[:, None], mask[:, None]], dim=1), thetas)
+        c = feats.shape[1]
+        bias = self.confidence_weight * confidence_logit(stacked[:, c])
+        return stacked[:, :c], stacked[:, c + 1] > 0.5, bias
 
     @torch.no_grad()
     def fuse(self, messages: list[FeatureMessage]) -> torch.Tensor:
@@ -223,6 +250,9 @@ class WorldFusion(nn.Module):
             )
         blob = torch.load(path, map_location="cpu", weights_only=True)
         model = cls()
-        model.load_state_dict(blob["state_dict"])
+        state = dict(blob["state_dict"])
+        # Checkpoints from before the confidence term fuse with plain attention (β = 0).
+        state.setdefault("confidence_weight", torch.tensor(0.0))
+        model.load_state_dict(state)
         model.eval()
         return model

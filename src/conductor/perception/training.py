@@ -121,16 +121,17 @@ def training_step(
     comp = model.compressor(feats)
     comp = comp + (comp.half().float() - comp).detach()  # fp16 rounding, straight-through
     side = model.config.grid.out_size
+    psm = torch.sigmoid(single["cls"]).detach()
     if rng.uniform() < cfg.full_map_share:
         mask = torch.ones(len(cols), side, side)
     else:
-        psm = torch.sigmoid(single["cls"]).detach().numpy()
         mask = torch.zeros(len(cols), side * side)
         for i in range(len(cols)):
-            mask[i, select_cells(psm[i], model.config.codec)] = 1.0
+            mask[i, select_cells(psm[i].numpy(), model.config.codec)] = 1.0
         mask = mask.reshape(len(cols), side, side)
     restored = model.decompressor(comp) * mask[:, None]
-    fused = model.fuse_maps(restored, mask, poses, poses[0])
+    sent_psm = torch.round(psm.max(dim=1).values * 255.0) / 255.0  # the codec's uint8 PSM
+    fused = model.fuse_maps(restored, mask, sent_psm, poses, poses[0])
     t_fused = frame_targets(model, frame, cols, poses[0], cfg.min_points)
     return loss + detection_loss(model.heads(fused[None]), t_fused, cfg)
 

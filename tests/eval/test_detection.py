@@ -1,0 +1,65 @@
+import numpy as np
+import pytest
+
+from conductor.eval.detection import DetectionAccumulator
+
+
+def _boxes(xy):
+    b = np.zeros((len(xy), 7), np.float32)
+    b[:, :2] = xy
+    b[:, 3:6] = (4.5, 1.9, 1.6)
+    return b
+
+
+GT = _boxes([(0.0, 0.0), (10.0, 0.0), (20.0, 0.0), (30.0, 0.0)])
+OCCLUDED = np.array([False, False, True, True])
+HIDDEN = np.array([False, False, False, True])
+
+
+def test_perfect_detections_score_one_everywhere():
+    acc = DetectionAccumulator()
+    acc.add(GT.copy(), np.array([0.9, 0.8, 0.7, 0.6]), GT, OCCLUDED, HIDDEN)
+    s = acc.summary()
+    for key in ("ap@0.3", "ap@0.5", "ap@0.7", "recall", "precision", "rsu_occluded_recall"):
+        assert s[key] == pytest.approx(1.0)
+    assert s["rsu_hidden_recall"] == pytest.approx(1.0)
+
+
+def test_ap_ranks_detections_across_frames():
+    acc = DetectionAccumulator()
+    acc.add(_boxes([(50.0, 50.0)]), np.array([0.9]), GT[:1], OCCLUDED[:1])
+    acc.add(GT[:1].copy(), np.array([0.5]), GT[:1], OCCLUDED[:1])  # another frame
+    s = acc.summary()
+    # ranked globally the FP of frame 1 comes first: recall 1/2 reached at precision 1/2
+    assert s["ap@0.5"] == pytest.approx(0.25)
+    assert s["recall"] == pytest.approx(0.5)  # one of two ground-truth objects
+    assert s["precision"] == pytest.approx(0.5)
+
+
+def test_recall_at_matched_precision_cuts_the_ranked_list():
+    acc = DetectionAccumulator(matched_precision=0.75)
+    det = _boxes([(0.3, 0), (10.2, 0), (60, 0), (20.5, 0), (70, 0), (30.4, 0)])
+    scores = np.array([0.9, 0.8, 0.7, 0.6, 0.5, 0.4])
+    acc.add(det, scores, GT, OCCLUDED, HIDDEN)
+    # cumulative precision: 1, 1, 2/3, 3/4, 3/5, 2/3 -> the cut keeps the first four
+    at = acc.at_precision(0.75)
+    assert at["recall"] == pytest.approx(0.75)
+    assert at["rsu_occluded_recall"] == pytest.approx(0.5)
+    assert at["rsu_hidden_recall"] == pytest.approx(0.0)
+    assert at["score"] == pytest.approx(0.6)
+    low = acc.at_precision(0.5)
+    assert low["recall"] == pytest.approx(1.0) and low["rsu_hidden_recall"] == pytest.approx(1.0)
+    assert acc.summary()["rsu_occluded_recall_at_precision"] == pytest.approx(0.5)
+    assert np.isnan(acc.at_precision(1.01)["recall"])
+
+
+def test_centre_matching_is_one_to_one_within_the_gate():
+    acc = DetectionAccumulator()
+    # two detections on one object, one 1.6 m off another: one match only
+    acc.add(
+        _boxes([(0.1, 0), (0.2, 0), (11.6, 0)]), np.array([0.9, 0.8, 0.7]), GT[:2], OCCLUDED[:2]
+    )
+    s = acc.summary()
+    assert s["recall"] == pytest.approx(0.5)
+    assert s["precision"] == pytest.approx(1 / 3)
+    assert acc.at_precision(0.0)["recall"] == pytest.approx(0.5)

@@ -84,6 +84,12 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("what", help="perception or prediction")
     train.add_argument("--minutes", type=_non_negative, default=60.0, help="time budget")
     train.add_argument("--steps", type=_positive_int, default=1_000_000)
+    train.add_argument(
+        "--calibrate-only",
+        action="store_true",
+        help="perception: only choose the fusion's confidence weight β of --out (or the "
+        "shipped weights) on the calibration seeds",
+    )
     train.add_argument("--data", type=Path, default=Path("data/perception"))
     train.add_argument("--data-scale", type=_non_negative, default=1.0)
     train.add_argument("--out", type=Path, help="weights file (default: the shipped one)")

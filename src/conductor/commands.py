@@ -270,7 +270,7 @@ def demo(args: argparse.Namespace) -> int:
 
 
 def train(args: argparse.Namespace) -> int:
-    """``conductor train perception``: record the training split, then train."""
+    """``conductor train perception``: record the training split, train, calibrate β."""
     if args.what == "prediction":
         return train_prediction(args)
     if args.what != "perception":
@@ -285,6 +285,17 @@ def train(args: argparse.Namespace) -> int:
     from conductor.perception.training import train as run_training
 
     torch.set_num_threads(args.threads)
+    out = args.out or DEFAULT_WEIGHTS
+    if args.calibrate_only:
+        model = WorldFusion.load(out)
+        blob = torch.load(out, map_location="cpu", weights_only=True)
+        meta = dict(blob.get("meta", {}))
+        meta["fusion_calibration"] = _calibrate_fusion(model)
+        model.save(out, meta)
+        sidecar = out.with_suffix(".json")
+        extra = _json.loads(sidecar.read_text()) if sidecar.exists() else {}
+        sidecar.write_text(_json.dumps({**extra, **meta}, indent=2))
+        return 0
     data = args.data / "train"
     runs = training_runs(args.data_scale)
     total = sum(int(round(r.seconds * r.config.frame_rate)) for r in runs)
@@ -294,7 +305,6 @@ def train(args: argparse.Namespace) -> int:
     pool = FramePool([data / r.name for r in runs])
     model = WorldFusion()
     cfg = TrainConfig(minutes=args.minutes, max_steps=args.steps, seed=args.seed)
-    out = args.out or DEFAULT_WEIGHTS
     out.parent.mkdir(parents=True, exist_ok=True)
     meta = {
         "frames": len(pool),
@@ -313,10 +323,44 @@ def train(args: argparse.Namespace) -> int:
             bar.update(task, completed=step, description=f"training loss {loss:.3f}")
 
         losses = run_training(model, pool, len(pool), cfg, progress, checkpoint)
-    checkpoint(len(losses))
+    meta["steps"] = len(losses)
+    meta["fusion_calibration"] = _calibrate_fusion(model)
+    model.save(out, meta)
     summary = _report_training("train perception", losses, out, args.json, frames=len(pool))
     (out.with_suffix(".json")).write_text(_json.dumps({**meta, **summary}, indent=2))
     return 0
+
+
+def _calibrate_fusion(model) -> dict:
+    """Choose the fusion's confidence weight β on the calibration seeds; print the table."""
+    from conductor.perception.calibration import CALIBRATION_SEEDS, calibrate_confidence_weight
+    from conductor.perception.dataset import validation_runs
+
+    runs = validation_runs("locale-b", CALIBRATION_SEEDS, 3.0)
+    total = sum(int(round(r.seconds * r.config.frame_rate)) for r in runs)
+
+    def frames():
+        for run in runs:
+            yield from LocaleSimulator(run.config, run.seed).frames(run.seconds)
+
+    with _progress() as bar:
+        task = bar.add_task("calibrating the fusion's confidence weight", total=total)
+        cal = calibrate_confidence_weight(model, frames(), on_frame=lambda: bar.advance(task))
+    table = Table(title=f"fusion confidence weight β (locale-b seeds {CALIBRATION_SEEDS})")
+    table.add_column("β", justify="right")
+    table.add_column("AP@0.5, RSU + all CAVs", justify="right")
+    for beta, ap in cal.ap50.items():
+        mark = " (learned)" if abs(beta - round(cal.learned, 4)) < 1e-9 else ""
+        mark += " ← chosen" if beta == cal.chosen else ""
+        table.add_row(f"{beta:g}{mark}", f"{ap:.3f}")
+    console.print(table)
+    return {
+        "chosen": cal.chosen,
+        "learned": cal.learned,
+        "ap50": {f"{b:g}": ap for b, ap in cal.ap50.items()},
+        "frames": cal.frames,
+        "seeds": list(CALIBRATION_SEEDS),
+    }
 
 
 def _report_training(

@@ -154,5 +154,5 @@ def test_old_checkpoints_load_with_plain_attention(tmp_path):
     state = {k: v for k, v in model.state_dict().items() if k != "confidence_weight"}
     torch.save({"state_dict": state, "meta": {}}, tmp_path / "old.pt")
     loaded = WorldFusion.load(tmp_path / "old.pt")
-    assert float(loaded.confidence_weight) == 0.0
+    assert float(loaded.confidence_weight.detach()) == 0.0
     assert torch.equal(loaded.heads.cls.weight, model.heads.cls.weight)

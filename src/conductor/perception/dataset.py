@@ -1,8 +1,9 @@
 """Simulator data for perception: which locales and seeds train, which validate.
 
 Training uses traffic seeds 1–49 of the study locales and sweep locales 0–31;
-validation uses traffic seeds ≥ 100 (held-out seeds) and sweep locales ≥ 100
-(held-out geometries). Frames are recorded in the simulator's own format
+locale-b seeds 50–51 choose the fusion's confidence weight after training
+(``perception.calibration``); validation uses traffic seeds ≥ 100 (held-out seeds)
+and sweep locales ≥ 100 (held-out geometries). Frames are recorded in the simulator's own format
 (docs/data-format.md) under one folder per run.
 """
 

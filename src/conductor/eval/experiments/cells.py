@@ -99,8 +99,12 @@ class CellResult:
 def encode_scenario(
     scenario: Scenario, cache_dir: Path | None = None, model=None
 ) -> list[EncodedFrame]:
-    """Simulate and encode a scenario once; with ``cache_dir``, reuse a previous run."""
-    path = cache_dir / f"{scenario.key}.pkl" if cache_dir is not None else None
+    """Simulate and encode a scenario once; with ``cache_dir``, reuse a previous run.
+
+    Cache entries are keyed by the scenario and the shipped perception weights (the
+    messages are their encoder's output), so retrained weights never reuse them.
+    """
+    path = cache_dir / f"{scenario.key}-w{_weights_tag()}.pkl" if cache_dir is not None else None
     if path is not None and path.exists():
         with open(path, "rb") as fh:
             return pickle.load(fh)
@@ -123,6 +127,13 @@ def encode_scenario(
 
 _MODELS: dict[str, tuple] = {}
 _LOGS: dict[str, object] = {}
+
+
+@lru_cache(maxsize=1)
+def _weights_tag() -> str:
+    from conductor.perception.model import DEFAULT_WEIGHTS
+
+    return hashlib.sha1(DEFAULT_WEIGHTS.read_bytes()).hexdigest()[:8]
 
 
 @lru_cache(maxsize=1)

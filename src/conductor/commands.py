@@ -331,21 +331,26 @@ def train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _calibrate_fusion(model) -> dict:
-    """Choose the fusion's confidence weight β on the calibration seeds; print the table."""
-    from conductor.perception.calibration import CALIBRATION_SEEDS, calibrate_confidence_weight
-    from conductor.perception.dataset import validation_runs
-
-    runs = validation_runs("locale-b", CALIBRATION_SEEDS, 3.0)
+def _simulated_frames(runs) -> tuple[int, Any]:
+    """The frame count of ``runs`` and a generator simulating them one after another."""
     total = sum(int(round(r.seconds * r.config.frame_rate)) for r in runs)
 
     def frames():
         for run in runs:
             yield from LocaleSimulator(run.config, run.seed).frames(run.seconds)
 
+    return total, frames()
+
+
+def _calibrate_fusion(model) -> dict:
+    """Choose the fusion's confidence weight β on the calibration seeds; print the table."""
+    from conductor.perception.calibration import CALIBRATION_SEEDS, calibrate_confidence_weight
+    from conductor.perception.dataset import validation_runs
+
+    total, frames = _simulated_frames(validation_runs("locale-b", CALIBRATION_SEEDS, 3.0))
     with _progress() as bar:
         task = bar.add_task("calibrating the fusion's confidence weight", total=total)
-        cal = calibrate_confidence_weight(model, frames(), on_frame=lambda: bar.advance(task))
+        cal = calibrate_confidence_weight(model, frames, on_frame=lambda: bar.advance(task))
     table = Table(title=f"fusion confidence weight β (locale-b seeds {CALIBRATION_SEEDS})")
     table.add_column("β", justify="right")
     table.add_column("AP@0.5, RSU + all CAVs", justify="right")
@@ -407,19 +412,13 @@ def evaluate(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(args.threads)
     seeds = _seed_list(args.seeds) if args.seeds else HELD_OUT_SEEDS
-    runs = validation_runs(args.preset, seeds, args.seconds)
     model = WorldFusion.load(args.weights or DEFAULT_WEIGHTS)
-    total = sum(int(round(r.seconds * r.config.frame_rate)) for r in runs)
-
-    def frames():
-        for run in runs:
-            yield from LocaleSimulator(run.config, run.seed).frames(run.seconds)
-
+    total, frames = _simulated_frames(validation_runs(args.preset, seeds, args.seconds))
     with _progress() as bar:
         task = bar.add_task("evaluating detection", total=total)
         result = evaluate_detection(
             model,
-            frames(),
+            frames,
             EvalConfig(random_k=args.k, seed=args.seed, matched_precision=args.precision),
             lambda: bar.advance(task),
         )

@@ -14,11 +14,11 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 
 from conductor.core.contracts import Frame
 from conductor.eval.detection import DetectionAccumulator
+from conductor.eval.detection_eval import ground_truth
 from conductor.perception import codec
 from conductor.perception.model import WorldFusion
 
@@ -32,18 +32,6 @@ class Calibration:
     learned: float
     ap50: dict[float, float]  # candidate β -> AP@0.5 of RSU + all CAVs
     frames: int
-
-
-def _visible_gt(frame: Frame, model: WorldFusion, min_points: int) -> np.ndarray:
-    gt = frame.gt
-    h = model.config.grid.half_extent
-    keep = (
-        gt.in_locale
-        & (gt.visible_points.sum(axis=1) >= min_points)
-        & (np.abs(gt.boxes[:, 0]) < h)
-        & (np.abs(gt.boxes[:, 1]) < h)
-    )
-    return gt.boxes[keep]
 
 
 @torch.no_grad()
@@ -71,12 +59,11 @@ def calibrate_confidence_weight(
             ]
             decoded = [codec.decode(m.payload) for m in messages]
             poses = [m.pose for m in messages]
-            gt = _visible_gt(frame, model, min_points)
-            none = np.zeros(len(gt), bool)
+            gt = ground_truth(frame, model, min_points)
             for b in betas:
                 model.confidence_weight.fill_(b)
                 det = model.detect(model.fuse_decoded(decoded, poses, poses[0]), poses[0], frame.t)
-                acc[b].add(det.boxes, det.scores, gt, none)
+                acc[b].add(det.boxes, det.scores, *gt)
             if on_frame:
                 on_frame()
     finally:

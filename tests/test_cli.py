@@ -45,6 +45,14 @@ def test_negative_duration(capsys):
     assert "must be >= 0" in err and "\n" not in err
 
 
+def test_precision_outside_the_unit_interval(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["eval", "detection", "--precision", "1.5"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert "within [0, 1]" in err and "\n" not in err
+
+
 def test_nothing_to_do(capsys):
     _one_line_error(capsys, ["simulate", "--preset", "locale-a"], "nothing to do")
 

@@ -122,25 +122,17 @@ class DetectionAccumulator:
         ranked = np.concatenate(self._ranked) if self._ranked else np.zeros((0, 4))
         ranked = ranked[np.argsort(-ranked[:, 0], kind="stable")]
         cum = np.cumsum(ranked[:, 1:], axis=0)
-        prec = cum[:, 0] / np.arange(1, len(ranked) + 1) if len(ranked) else np.zeros(0)
-        ok = np.nonzero(prec >= precision - 1e-12)[0]
-        if ok.size == 0 or self.n_gt == 0:
-            nan = float("nan")
-            return {
-                "recall": nan,
-                "rsu_occluded_recall": nan,
-                "rsu_hidden_recall": nan,
-                "score": nan,
-            }
-        last = int(ok[-1])
-        tp, occ, hid = cum[last]
+        ok = np.nonzero(cum[:, 0] / np.arange(1, len(ranked) + 1) >= precision - 1e-12)[0]
+        tp, occ, hid, score = (*cum[ok[-1]], ranked[ok[-1], 0]) if ok.size else (np.nan,) * 4
+
+        def share(n: float, of: int) -> float:
+            return float(n / of) if of else float("nan")
+
         return {
-            "recall": float(tp / self.n_gt),
-            "rsu_occluded_recall": float(occ / self.n_occluded)
-            if self.n_occluded
-            else float("nan"),
-            "rsu_hidden_recall": float(hid / self.n_hidden) if self.n_hidden else float("nan"),
-            "score": float(ranked[last, 0]),
+            "recall": share(tp, self.n_gt),
+            "rsu_occluded_recall": share(occ, self.n_occluded),
+            "rsu_hidden_recall": share(hid, self.n_hidden),
+            "score": float(score),
         }
 
     def average_precision(self, thr: float) -> float:

@@ -96,13 +96,12 @@ class CellResult:
 
 
 # ---------------------------------------------------------------------- encoding
-def encode_scenario(
-    scenario: Scenario, cache_dir: Path | None = None, model=None
-) -> list[EncodedFrame]:
-    """Simulate and encode a scenario once; with ``cache_dir``, reuse a previous run.
+def encode_scenario(scenario: Scenario, cache_dir: Path | None = None) -> list[EncodedFrame]:
+    """Simulate and encode a scenario once with the shipped perception weights; with
+    ``cache_dir``, reuse a previous run.
 
-    Cache entries are keyed by the scenario and the shipped perception weights (the
-    messages are their encoder's output), so retrained weights never reuse them.
+    Cache entries are keyed by the scenario and those weights (the messages are their
+    encoder's output), so retrained weights never reuse them.
     """
     path = cache_dir / f"{scenario.key}-w{_weights_tag()}.pkl" if cache_dir is not None else None
     if path is not None and path.exists():
@@ -110,7 +109,7 @@ def encode_scenario(
             return pickle.load(fh)
     from conductor.sim.simulator import LocaleSimulator
 
-    model = model or _models(scenario)[0]
+    model = _perception()  # the encoder only: no predictor to load for encoding
     sim = LocaleSimulator(scenario.sim_config(), scenario.sim_seed)
     frames = [
         EncodedFrame(without_clouds(e.frame), e.messages)

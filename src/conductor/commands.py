@@ -288,8 +288,7 @@ def train(args: argparse.Namespace) -> int:
     out = args.out or DEFAULT_WEIGHTS
     if args.calibrate_only:
         model = WorldFusion.load(out)
-        blob = torch.load(out, map_location="cpu", weights_only=True)
-        meta = dict(blob.get("meta", {}))
+        meta = dict(model.meta)
         meta["fusion_calibration"] = _calibrate_fusion(model)
         model.save(out, meta)
         sidecar = out.with_suffix(".json")
@@ -311,6 +310,7 @@ def train(args: argparse.Namespace) -> int:
         "runs": [r.name for r in runs],
         "minutes": args.minutes,
         "torch_threads": args.threads,
+        "yaw_aug_share": cfg.yaw_aug_share,
     }
 
     def checkpoint(step: int) -> None:

@@ -1,9 +1,11 @@
 import numpy as np
+import pytest
 import torch
 
+from conductor.core.errors import ConfigError
 from conductor.perception.grid import BevGrid
 from conductor.perception.model import PerceptionConfig, WorldFusion
-from conductor.perception.training import TrainConfig, frame_targets, train
+from conductor.perception.training import TrainConfig, frame_targets, train, turn_sensor
 from conductor.sim.simulator import LocaleSimulator
 
 
@@ -23,5 +25,27 @@ def test_weights_round_trip(tmp_path):
     path = tmp_path / "w.pt"
     model.save(path, {"note": "test"})
     loaded = WorldFusion.load(path)
+    assert loaded.meta == {"note": "test"}
     for a, b in zip(model.state_dict().values(), loaded.state_dict().values(), strict=True):
         assert torch.equal(a, b)
+
+
+def test_turning_a_sensor_keeps_the_scene_in_the_locale_frame(tiny_config):
+    frame = next(LocaleSimulator(tiny_config, 0).frames(0.1))
+    scan = frame.agents[0]
+    cloud, pose = turn_sensor(scan.cloud, scan.agent.pose, 0.7)
+    before = scan.cloud.xyz @ scan.agent.pose[:3, :3].T + scan.agent.pose[:3, 3]
+    after = cloud.xyz @ pose[:3, :3].T + pose[:3, 3]
+    assert np.allclose(before, after, atol=1e-4)
+    assert not np.allclose(cloud.xyz, scan.cloud.xyz)
+    # the targets follow: the same objects, seen in the turned grid
+    model = WorldFusion(PerceptionConfig(grid=BevGrid(half_extent=25.6, voxel=0.8)))
+    plain = frame_targets(model, frame, [0], scan.agent.pose, 1)
+    turned = frame_targets(model, frame, [0], pose, 1)
+    assert (turned.labels == 1).any()
+    assert not np.array_equal(plain.labels, turned.labels)
+
+
+def test_augmentation_shares_are_checked():
+    with pytest.raises(ConfigError, match="yaw_aug_share"):
+        TrainConfig(yaw_aug_share=1.5)

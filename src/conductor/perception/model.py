@@ -84,6 +84,7 @@ class WorldFusion(nn.Module):
     def __init__(self, config: PerceptionConfig | None = None) -> None:
         super().__init__()
         self.config = config or PerceptionConfig()
+        self.meta: dict = {}  # the checkpoint's training record, after ``load``
         cfg = self.config.net
         self.pfn = PillarFeatureNet(cfg.pillar_channels)
         self.backbone = BevBackbone(cfg)
@@ -254,5 +255,6 @@ class WorldFusion(nn.Module):
         # Checkpoints from before the confidence term fuse with plain attention (β = 0).
         state.setdefault("confidence_weight", torch.tensor(0.0))
         model.load_state_dict(state)
+        model.meta = dict(blob.get("meta", {}))
         model.eval()
         return model

@@ -8,20 +8,28 @@ agents concerned. Losses: sigmoid focal (α 0.25, γ 2) on objectness, smooth-L1
 (β 1/9) on residuals with the sin-difference trick for yaw, cross-entropy on the
 direction bin and the class. Half the steps send the full maps (no PSM mask) so the
 fused head learns early, before the PSMs are meaningful.
+
+Sensor-yaw augmentation: in a share of the steps every agent's sweep is rotated
+about its sensor's vertical axis by its own random yaw, and its pose turned back by
+the same yaw, so the scene in the locale frame is unchanged while the grid each
+agent (and the RSU-frame fusion canvas) sees it in is rotated. Without it the RSU
+detector only ever sees the training layouts at one orientation and localises
+poorly on intersections at other angles.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
 from conductor.core.budget import run_budgeted
-from conductor.core.contracts import Frame
-from conductor.core.geometry import invert_pose, transform_boxes
+from conductor.core.contracts import Frame, PointCloud
+from conductor.core.errors import ConfigError
+from conductor.core.geometry import invert_pose, rot_z, transform_boxes
 from conductor.perception import anchors as anchor_ops
 from conductor.perception.codec import select_cells
 from conductor.perception.grid import ground_aligned
@@ -41,7 +49,26 @@ class TrainConfig:
     class_weight: float = 0.2
     single_weight: float = 1.0
     full_map_share: float = 0.5
+    yaw_aug_share: float = 0.5  # steps whose sensors are turned by a random yaw
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("full_map_share", "yaw_aug_share"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(f"{name} must be in [0, 1]")
+
+
+def turn_sensor(cloud: PointCloud, pose: np.ndarray, yaw: float) -> tuple[PointCloud, np.ndarray]:
+    """The sweep as seen by the same sensor turned by ``yaw`` about its z axis.
+
+    Points are rotated by ``yaw`` and the pose by ``-yaw``, so ``pose @ p`` (the
+    locale-frame points) is unchanged.
+    """
+    rot = rot_z(yaw)
+    xyz = (cloud.xyz.astype(np.float64) @ rot.T).astype(np.float32)
+    back = np.eye(4)
+    back[:3, :3] = rot.T
+    return replace(cloud, xyz=xyz), pose @ back
 
 
 def frame_targets(
@@ -109,8 +136,15 @@ def training_step(
     k = int(rng.integers(0, min(cfg.max_cavs, n_cav) + 1)) if n_cav else 0
     cols = [0] + sorted((1 + rng.choice(n_cav, size=k, replace=False)).tolist()) if k else [0]
     scans = [frame.agents[c] for c in cols]
+    clouds = [s.cloud for s in scans]
     poses = [s.agent.pose for s in scans]
-    pillars = [model.pillarize(s.cloud, s.agent.pose) for s in scans]
+    if rng.uniform() < cfg.yaw_aug_share:
+        turned = [
+            turn_sensor(c, p, float(y))
+            for c, p, y in zip(clouds, poses, rng.uniform(-np.pi, np.pi, len(cols)), strict=True)
+        ]
+        clouds, poses = [c for c, _ in turned], [p for _, p in turned]
+    pillars = [model.pillarize(c, p) for c, p in zip(clouds, poses, strict=True)]
     feats = model.encode_batch(pillars)  # (K, C, H, W)
     single = model.heads(feats)
     loss = feats.new_zeros(())

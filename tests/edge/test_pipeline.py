@@ -34,10 +34,19 @@ def test_steps_end_to_end(scene, name):
         np.testing.assert_array_equal(back.world.tracks.ids, world.tracks.ids)
     if name == "static-all":
         assert result.decision.k_cav == len(messages[-1]) - 1
-    if name == "random":
-        assert result.decision.k_cav == min(4, len(messages[-1]) - 1)
-    if name == "occlusion-aware":  # also gated to CAVs within 50 m of the RSU
+    if name in ("random", "occlusion-aware", "shadow-aware"):  # CAVs within 50 m only
         assert result.decision.k_cav <= min(4, len(messages[-1]) - 1)
+
+
+@pytest.mark.parametrize("name", ["random", "occlusion-aware", "shadow-aware"])
+def test_every_subset_selector_picks_within_the_distance_gate(scene, name):
+    frames, messages, _, _ = scene
+    n_cav = len(messages[0]) - 1
+    assert n_cav >= 1
+    closed = _pipeline(scene, name, distance_gate_m=0.0).step(messages[0], now=frames[0].t)
+    assert closed.decision.k_cav == 0
+    wide = _pipeline(scene, name, distance_gate_m=1e4).step(messages[0], now=frames[0].t)
+    assert wide.decision.k_cav == min(4, n_cav)
 
 
 def test_bad_messages_are_rejected_and_the_cycle_still_publishes(scene):

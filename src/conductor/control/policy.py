@@ -13,6 +13,9 @@
 Beyond the paper's seven: ``shadow-aware`` (fixed K) selects greedily by the RSU
 shadow cells each CAV sees (geometric, from the previous update's tracks; the authors'
 deployed selector is of this kind).
+
+Every selector but ``all`` chooses among the CAVs within the pipeline's distance gate
+(50 m), so random, oracle and the scored selectors compare at the same effective K.
 """
 
 from __future__ import annotations

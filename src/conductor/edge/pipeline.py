@@ -230,29 +230,27 @@ class EdgePipeline:
         if k == 0 or n_cav == 0:
             return [0], plan_ms, budget_ms
         if policy.selector == "all":
-            chosen = cav
-        elif policy.selector == "random":
-            chosen = cav[select_random(n_cav, np.ones(n_cav, bool), k, self.rng)]
+            return [0, *(int(c) for c in cav)], plan_ms, budget_ms
+        # Every selector that picks a subset picks among the same candidates: the CAVs
+        # within the distance gate. Random and the oracle differ from eq. 2 only in
+        # how they choose, so all compare at the same effective K_cav.
+        xy = np.array([m.pose[:2, 3] - accepted[0].pose[:2, 3] for m in accepted[1:]])
+        ok = eligible(xy, self.distance_gate_m)
+        if policy.selector == "random":
+            chosen = cav[select_random(n_cav, ok, k, self.rng)]
         elif policy.selector == "occlusion":
-            xy = np.array([m.pose[:2, 3] - accepted[0].pose[:2, 3] for m in accepted[1:]])
             scores = occlusion_scores(conf[1:], conf[0], self.selection_confidence)
-            chosen = cav[select_top(scores, eligible(xy, self.distance_gate_m), k)]
+            chosen = cav[select_top(scores, ok, k)]
         elif policy.selector == "shadow":
-            xy = np.array([m.pose[:2, 3] - accepted[0].pose[:2, 3] for m in accepted[1:]])
-            rsu_xy = accepted[0].pose[:2, 3]
-            blockers = self._prev_track_xy - rsu_xy
-            chosen = cav[
-                select_shadow_greedy(
-                    xy, blockers, eligible(xy, self.distance_gate_m), k, grid.half_extent
-                )
-            ]
+            blockers = self._prev_track_xy - accepted[0].pose[:2, 3]
+            chosen = cav[select_shadow_greedy(xy, blockers, ok, k, grid.half_extent)]
         else:  # oracle: greedy forward selection by marginal correct detections
             if oracle is None:
                 raise ConductorError("the oracle selector needs ground truth for every step")
             chosen_list: list[int] = []
-            for _ in range(k):
-                best, best_score = None, -1
-                for c in cav:
+            for _ in range(min(k, int(ok.sum()))):
+                best, best_score = -1, -1
+                for c in cav[ok]:
                     if c in chosen_list:
                         continue
                     idx = [0, *chosen_list, int(c)]
@@ -264,8 +262,8 @@ class EdgePipeline:
                     score = oracle(self.perception.detect(feats, accepted[0].pose, 0.0))
                     if score > best_score:
                         best, best_score = int(c), score
-                chosen_list.append(int(best))  # type: ignore[arg-type]
-            chosen = np.array(chosen_list)
+                chosen_list.append(best)
+            chosen = np.array(chosen_list, dtype=int)
         return [0, *sorted(int(c) for c in chosen)], plan_ms, budget_ms
 
     def _predict(

@@ -33,6 +33,7 @@ TINY = Size(
     sweep_locales=2,
     sweep_frames=3,
     random_repeats=1,
+    selector_seeds=2,
     warmup=1,
     cliff_k=(0, 2, 4),
     selector_k=(0, 1, 4),
@@ -76,6 +77,14 @@ def test_oracle_recalls_at_least_as_much_as_random_on_the_same_frames(results):
     # With no CAV every selector fuses the RSU alone: one and the same result.
     assert by[("oracle", 0)] == pytest.approx(by[("random", 0)])
     assert by[("occlusion-aware", 0)] == pytest.approx(by[("random", 0)])
+
+
+def test_selector_quality_pools_the_locale_b_seeds(results):
+    summary = results["selector_quality"].summary
+    assert summary["locale_b_seeds"] == TINY.selector_seeds
+    for key in ("gap_closed_k4", "shadow_gap_closed_k4"):
+        low, high = summary[f"{key}_seed_min"], summary[f"{key}_seed_max"]
+        assert not (np.isfinite(low) and np.isfinite(high)) or low <= high
 
 
 def test_aoi_decomposition_sums_to_the_total(results):

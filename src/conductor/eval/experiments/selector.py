@@ -3,13 +3,18 @@
 Random (averaged over independent draws), oracle (greedy forward selection on ground
 truth), occlusion-aware (eq. 2) at each fixed K_cav, and static-all; the share of the
 random→oracle RSU-occluded-recall gap the occlusion-aware selector closes at K_cav = 4.
+
+Recalls are pooled over ``size.selector_seeds`` traffic seeds of locale-b: one seed
+is one set of parked and moving vehicles, so its frames are strongly correlated and a
+single seed's gap closure says little (the per-seed closures are reported beside the
+pooled one).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from conductor.eval.experiments.cells import CellResult, CellSpec
+from conductor.eval.experiments.cells import CellResult, CellSpec, Scenario
 from conductor.eval.experiments.result import ExperimentResult, gap_closure, recall, steady
 from conductor.eval.experiments.size import Size
 
@@ -18,47 +23,63 @@ SELECTORS = ("random", "oracle", "occlusion-aware", "shadow-aware")
 
 
 def cells(size: Size, profile: str) -> list[CellSpec]:
-    scenario = size.locale_b()
     out = []
-    for k in size.selector_k:
-        for rep in range(size.random_repeats):
-            out.append(CellSpec(scenario, "random", k, profile, repeat=rep))
-        out.append(CellSpec(scenario, "oracle", k, profile))
-        out.append(CellSpec(scenario, "occlusion-aware", k, profile))
-        out.append(CellSpec(scenario, "shadow-aware", k, profile))
-    return out + [CellSpec(scenario, "static-all", None, profile)]
+    for scenario in size.locale_b():
+        for k in size.selector_k:
+            for rep in range(size.random_repeats):
+                out.append(CellSpec(scenario, "random", k, profile, repeat=rep))
+            out.append(CellSpec(scenario, "oracle", k, profile))
+            out.append(CellSpec(scenario, "occlusion-aware", k, profile))
+            out.append(CellSpec(scenario, "shadow-aware", k, profile))
+        out.append(CellSpec(scenario, "static-all", None, profile))
+    return out
+
+
+def _pooled(
+    size: Size,
+    results: dict[CellSpec, CellResult],
+    scenarios: list[Scenario],
+    sel: str,
+    k: int | None,
+    profile: str,
+) -> tuple[float, float, float]:
+    """Recall, RSU-occluded recall (each the mean over random draws) and mean K_cav."""
+    reps = range(size.random_repeats) if sel == "random" else (0,)
+    per_rep = [
+        [
+            row
+            for sc in scenarios
+            for row in steady(results[CellSpec(sc, sel, k, profile, repeat=r)].rows, size.warmup)
+        ]
+        for r in reps
+    ]
+    vals = [recall(rows) for rows in per_rep]
+    k_eff = float(np.mean([r.k_cav for r in per_rep[0]])) if per_rep[0] else float("nan")
+    return (
+        float(np.nanmean([v[0] for v in vals])),
+        float(np.nanmean([v[1] for v in vals])),
+        k_eff,
+    )
 
 
 def build(size: Size, results: dict[CellSpec, CellResult], profile: str) -> ExperimentResult:
-    scenario = size.locale_b()
+    scenarios = size.locale_b()
     rows = []
     by: dict[tuple[str, int], tuple[float, float]] = {}
     for k in size.selector_k:
         for sel in SELECTORS:
-            reps = range(size.random_repeats) if sel == "random" else (0,)
-            vals = [
-                recall(
-                    steady(results[CellSpec(scenario, sel, k, profile, repeat=r)].rows, size.warmup)
-                )
-                for r in reps
-            ]
-            total = float(np.nanmean([v[0] for v in vals]))
-            hidden = float(np.nanmean([v[1] for v in vals]))
-            ks = results[CellSpec(scenario, sel, k, profile)].rows
-            k_eff = float(np.mean([r.k_cav for r in steady(ks, size.warmup)])) if ks else k
+            total, hidden, k_eff = _pooled(size, results, scenarios, sel, k, profile)
             by[(sel, k)] = (total, hidden)
             rows.append(
                 {
                     "selector": sel,
                     "k_cav": k,
-                    "k_cav_effective": k_eff,
+                    "k_cav_effective": k_eff if np.isfinite(k_eff) else float(k),
                     "recall": total,
                     "rsu_occluded_recall": hidden,
                 }
             )
-    static_rows = steady(results[CellSpec(scenario, "static-all", None, profile)].rows, size.warmup)
-    s_total, s_hidden = recall(static_rows)
-    k_all = float(np.mean([r.k_cav for r in static_rows])) if static_rows else float("nan")
+    s_total, s_hidden, k_all = _pooled(size, results, scenarios, "static-all", None, profile)
     rows.append(
         {
             "selector": "static-all",
@@ -68,16 +89,29 @@ def build(size: Size, results: dict[CellSpec, CellResult], profile: str) -> Expe
             "rsu_occluded_recall": s_hidden,
         }
     )
-    summary: dict[str, float] = {"static_all_rsu_occluded_recall": s_hidden}
+    summary: dict[str, float] = {
+        "static_all_rsu_occluded_recall": s_hidden,
+        "locale_b_seeds": float(len(scenarios)),
+    }
     k4 = size.ablation_k if size.ablation_k in size.selector_k else max(size.selector_k)
     for sel in SELECTORS:
         summary[f"{sel}_rsu_occluded_recall_k{k4}"] = by[(sel, k4)][1]
-    summary[f"gap_closed_k{k4}"] = gap_closure(
-        by[("occlusion-aware", k4)][1], by[("random", k4)][1], by[("oracle", k4)][1]
-    )
-    summary[f"shadow_gap_closed_k{k4}"] = gap_closure(
-        by[("shadow-aware", k4)][1], by[("random", k4)][1], by[("oracle", k4)][1]
-    )
+    for key, sel in (("gap_closed", "occlusion-aware"), ("shadow_gap_closed", "shadow-aware")):
+        summary[f"{key}_k{k4}"] = gap_closure(
+            by[(sel, k4)][1], by[("random", k4)][1], by[("oracle", k4)][1]
+        )
+        per_seed = [
+            gap_closure(
+                *(
+                    _pooled(size, results, [sc], s, k4, profile)[1]
+                    for s in (sel, "random", "oracle")
+                )
+            )
+            for sc in scenarios
+        ]
+        finite = [g for g in per_seed if np.isfinite(g)]
+        summary[f"{key}_k{k4}_seed_min"] = float(min(finite)) if finite else float("nan")
+        summary[f"{key}_k{k4}_seed_max"] = float(max(finite)) if finite else float("nan")
     summary["rsu_only_rsu_occluded_recall"] = by[("occlusion-aware", min(size.selector_k))][1]
     return ExperimentResult(
         NAME,
@@ -95,6 +129,8 @@ def build(size: Size, results: dict[CellSpec, CellResult], profile: str) -> Expe
             "Recall at a 1.5 m centre distance against in-locale objects with >= 3 returns "
             "on any cooperating agent; RSU-occluded = 3D line of sight from the RSU blocked.",
             f"Random is the mean of {size.random_repeats} independent draws.",
+            f"Pooled over locale-b traffic seeds {scenarios[0].seed}-{scenarios[-1].seed}; "
+            "*_seed_min/max: the range of the per-seed gap closures.",
             "shadow-aware (not in the paper's figure): greedy coverage of the RSU's "
             "geometric shadow, the kind of selector the authors' code deploys.",
         ],

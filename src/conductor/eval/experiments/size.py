@@ -18,10 +18,11 @@ from conductor.sim.config import SimConfig
 class Size:
     name: str
     frames_a: int  # locale-a: deadline cliff, ablation, prediction by source, AoI at N≈24
-    frames_b: int  # locale-b: selector quality
+    frames_b: int  # locale-b: selector quality, per traffic seed
     sweep_locales: int  # density sweep: compliance, AoI vs N, selection beyond one locale
     sweep_frames: int
     random_repeats: int  # independent draws of the random selector
+    selector_seeds: int = 1  # locale-b traffic seeds pooled in the selector figure
     warmup: int = 5  # first updates of every cell left out (tracker warm-up)
     seed: int = 100  # held-out seeds: the models never trained on them
     cliff_k: tuple[int, ...] = (0, 2, 4, 8, 12, 16, 20)
@@ -36,8 +37,13 @@ class Size:
     def locale_a(self) -> Scenario:
         return Scenario("locale-a", self.seed, self.frames_a, self.config_a)
 
-    def locale_b(self) -> Scenario:
-        return Scenario("locale-b", self.seed, self.frames_b, self.config_b)
+    def locale_b(self) -> list[Scenario]:
+        """Locale-b at ``selector_seeds`` consecutive held-out traffic seeds (each seed
+        parks and routes a different set of vehicles behind the same buildings)."""
+        return [
+            Scenario("locale-b", self.seed + i, self.frames_b, self.config_b)
+            for i in range(self.selector_seeds)
+        ]
 
     def sweep(self) -> list[Scenario]:
         if self.sweep_config is not None:
@@ -50,6 +56,22 @@ class Size:
         ]
 
 
-QUICK = Size("quick", frames_a=20, frames_b=20, sweep_locales=16, sweep_frames=8, random_repeats=2)
-FULL = Size("full", frames_a=55, frames_b=55, sweep_locales=32, sweep_frames=25, random_repeats=3)
+QUICK = Size(
+    "quick",
+    frames_a=20,
+    frames_b=20,
+    sweep_locales=16,
+    sweep_frames=8,
+    random_repeats=2,
+    selector_seeds=3,
+)
+FULL = Size(
+    "full",
+    frames_a=55,
+    frames_b=55,
+    sweep_locales=32,
+    sweep_frames=25,
+    random_repeats=3,
+    selector_seeds=5,
+)
 SIZES = {"quick": QUICK, "full": FULL}

@@ -29,7 +29,7 @@ import torch.nn.functional as F
 from conductor.core.budget import run_budgeted
 from conductor.core.contracts import Frame, PointCloud
 from conductor.core.errors import ConfigError
-from conductor.core.geometry import invert_pose, rot_z, transform_boxes
+from conductor.core.geometry import invert_pose, pose_matrix, rot_z, transform_boxes
 from conductor.perception import anchors as anchor_ops
 from conductor.perception.codec import select_cells
 from conductor.perception.grid import ground_aligned
@@ -64,11 +64,8 @@ def turn_sensor(cloud: PointCloud, pose: np.ndarray, yaw: float) -> tuple[PointC
     Points are rotated by ``yaw`` and the pose by ``-yaw``, so ``pose @ p`` (the
     locale-frame points) is unchanged.
     """
-    rot = rot_z(yaw)
-    xyz = (cloud.xyz.astype(np.float64) @ rot.T).astype(np.float32)
-    back = np.eye(4)
-    back[:3, :3] = rot.T
-    return replace(cloud, xyz=xyz), pose @ back
+    xyz = (cloud.xyz.astype(np.float64) @ rot_z(yaw).T).astype(np.float32)
+    return replace(cloud, xyz=xyz), pose @ pose_matrix(0.0, 0.0, 0.0, -yaw)
 
 
 def frame_targets(

@@ -96,20 +96,20 @@ def build(size: Size, results: dict[CellSpec, CellResult], profile: str) -> Expe
     k4 = size.ablation_k if size.ablation_k in size.selector_k else max(size.selector_k)
     for sel in SELECTORS:
         summary[f"{sel}_rsu_occluded_recall_k{k4}"] = by[(sel, k4)][1]
+    per_seed = {  # RSU-occluded recall at K_cav = k4 of each selector on each seed
+        (sel, sc): _pooled(size, results, [sc], sel, k4, profile)[1]
+        for sel in SELECTORS
+        for sc in scenarios
+    }
     for key, sel in (("gap_closed", "occlusion-aware"), ("shadow_gap_closed", "shadow-aware")):
         summary[f"{key}_k{k4}"] = gap_closure(
             by[(sel, k4)][1], by[("random", k4)][1], by[("oracle", k4)][1]
         )
-        per_seed = [
-            gap_closure(
-                *(
-                    _pooled(size, results, [sc], s, k4, profile)[1]
-                    for s in (sel, "random", "oracle")
-                )
-            )
+        gaps = [
+            gap_closure(per_seed[(sel, sc)], per_seed[("random", sc)], per_seed[("oracle", sc)])
             for sc in scenarios
         ]
-        finite = [g for g in per_seed if np.isfinite(g)]
+        finite = [g for g in gaps if np.isfinite(g)]
         summary[f"{key}_k{k4}_seed_min"] = float(min(finite)) if finite else float("nan")
         summary[f"{key}_k{k4}_seed_max"] = float(max(finite)) if finite else float("nan")
     summary["rsu_only_rsu_occluded_recall"] = by[("occlusion-aware", min(size.selector_k))][1]

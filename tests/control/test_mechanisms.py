@@ -3,7 +3,12 @@ import pytest
 
 from conductor.control.prediction_cache import CachedForecast, PredictionCache
 from conductor.control.risk import closest_approach, risk_scores
-from conductor.control.selection import occlusion_scores, select_top
+from conductor.control.selection import (
+    occlusion_scores,
+    rsu_blind_cells,
+    select_blind_greedy,
+    select_top,
+)
 from conductor.core.contracts import Tracks
 
 
@@ -30,6 +35,34 @@ def test_background_confidence_does_not_outweigh_objects():
     both = np.concatenate([wide, narrow])
     assert np.argmax(occlusion_scores(both, rsu)) == 1
     assert np.argmax(occlusion_scores(both, rsu, confident=0.0)) == 0  # raw eq. 2
+
+
+def test_rsu_blind_cells_exclude_the_rsus_evidence_and_its_neighbours():
+    rsu = np.zeros((8, 8))
+    rsu[3, 3] = 0.2  # weak, but the RSU sees something there
+    blind = rsu_blind_cells(rsu, threshold=0.1, reach=1)
+    assert not blind[2:5, 2:5].any() and blind[0, 0] and blind[5, 5]
+    assert rsu_blind_cells(rsu, reach=0).sum() == 63
+
+
+def test_blind_greedy_prefers_complementary_cavs_over_duplicates():
+    blind = np.ones((12, 12), bool)
+    blind[:, :2] = False  # the RSU sees the two left columns
+    conf = np.zeros((4, 12, 12))
+    conf[0, 2:6, 2:6] = 0.95  # sees a hidden row: 16 cells
+    conf[1, 2:6, 2:6] = 0.8  # the same row again, less sure
+    conf[1, 2:3, 6:8] = 0.8  # ... and two cells more
+    conf[2, 8:11, 8:11] = 0.4  # another hidden row: 9 cells
+    conf[3, :, :2] = 0.95  # only what the RSU already sees
+    ok = np.ones(4, bool)
+    assert select_blind_greedy(conf, blind, ok, 2).tolist() == [0, 2]
+    # Top-K by eq. 2's independent scores takes the duplicate instead.
+    top2 = select_top(occlusion_scores(conf, np.where(blind, 0.0, 1.0), 0.3), ok, 2)
+    assert sorted(top2.tolist()) == [0, 1]
+    # Below the confidence floor evidence does not count; the distance gate holds.
+    assert select_blind_greedy(conf, blind, ok, 1, confident=0.5).tolist() == [0]
+    gated = np.array([False, True, True, True])
+    assert select_blind_greedy(conf, blind, gated, 4).tolist() == [1, 2, 3]
 
 
 def _tracks(xy, yaw, v):

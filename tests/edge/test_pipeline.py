@@ -16,7 +16,7 @@ def _pipeline(scene, name, **kw):
 
 
 @pytest.mark.parametrize(
-    "name", ["static-all", "joint", "random", "occlusion-aware", "shadow-aware"]
+    "name", ["static-all", "joint", "random", "occlusion-aware", "eq2-top-k", "shadow-aware"]
 )
 def test_steps_end_to_end(scene, name):
     frames, messages, _, _ = scene
@@ -34,11 +34,11 @@ def test_steps_end_to_end(scene, name):
         np.testing.assert_array_equal(back.world.tracks.ids, world.tracks.ids)
     if name == "static-all":
         assert result.decision.k_cav == len(messages[-1]) - 1
-    if name in ("random", "occlusion-aware", "shadow-aware"):  # CAVs within 50 m only
+    if name in ("random", "occlusion-aware", "eq2-top-k", "shadow-aware"):  # within 50 m
         assert result.decision.k_cav <= min(4, len(messages[-1]) - 1)
 
 
-@pytest.mark.parametrize("name", ["random", "occlusion-aware", "shadow-aware"])
+@pytest.mark.parametrize("name", ["random", "occlusion-aware", "eq2-top-k", "shadow-aware"])
 def test_every_subset_selector_picks_within_the_distance_gate(scene, name):
     frames, messages, _, _ = scene
     n_cav = len(messages[0]) - 1
@@ -96,6 +96,7 @@ def test_policies_are_values_of_one_config():
         "filter-only",
         "prediction-only",
         "joint",
+        "eq2-top-k",
         "shadow-aware",
     }
     assert policy("joint").adaptive_k and policy("joint").adaptive_prediction

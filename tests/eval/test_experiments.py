@@ -82,9 +82,13 @@ def test_oracle_recalls_at_least_as_much_as_random_on_the_same_frames(results):
 def test_selector_quality_pools_the_locale_b_seeds(results):
     summary = results["selector_quality"].summary
     assert summary["locale_b_seeds"] == TINY.selector_seeds
-    for key in ("gap_closed_k4", "shadow_gap_closed_k4"):
+    for key in ("gap_closed_k4", "eq2_gap_closed_k4", "shadow_gap_closed_k4"):
         low, high = summary[f"{key}_seed_min"], summary[f"{key}_seed_max"]
         assert not (np.isfinite(low) and np.isfinite(high)) or low <= high
+        assert key.replace("_k4", "_hidden_k4") in summary  # the point-count flag too
+    for row in results["selector_quality"].rows:  # no RSU return: a subset's recall
+        h = row["rsu_hidden_recall"]
+        assert np.isnan(h) or 0.0 <= h <= 1.0
 
 
 def test_aoi_decomposition_sums_to_the_total(results):

@@ -5,12 +5,15 @@
 | static-all | all CAVs | all | fresh for every track |
 | random | uniform | fixed | fresh for every track |
 | oracle | greedy on ground truth | fixed | fresh for every track |
-| occlusion-aware | eq. 2 scores | fixed | fresh for every track |
-| filter-only | eq. 2 scores | Algorithm 1 | fresh for every track |
+| occlusion-aware | PSM evidence in RSU blind cells, greedy | fixed | fresh for every track |
+| filter-only | as occlusion-aware | Algorithm 1 | fresh for every track |
 | prediction-only | all CAVs | all | cache + risk-budgeted (Mechanisms 2 + 3) |
-| joint | eq. 2 scores | Algorithm 1 | cache + risk-budgeted |
+| joint | as occlusion-aware | Algorithm 1 | cache + risk-budgeted |
 
-Beyond the paper's seven: ``shadow-aware`` (fixed K) selects greedily by the RSU
+The occlusion-aware selector is eq. 2's PSM reduction restricted to the RSU's blind
+cells and made set-aware (``control.selection.select_blind_greedy``). Beyond the
+paper's seven: ``eq2-top-k`` (fixed K) is the paper's eq. 2 as written, the top K
+CAVs by Σ ψ_j (1 − ψ_rsu); ``shadow-aware`` (fixed K) selects greedily by the RSU
 shadow cells each CAV sees (geometric, from the previous update's tracks; the authors'
 deployed selector is of this kind).
 
@@ -25,7 +28,7 @@ from typing import Literal
 
 from conductor.core.errors import ConfigError
 
-Selector = Literal["all", "random", "oracle", "occlusion", "shadow"]
+Selector = Literal["all", "random", "oracle", "occlusion", "eq2", "shadow"]
 
 
 @dataclass(frozen=True)
@@ -45,6 +48,7 @@ POLICIES: dict[str, PolicyConfig] = {
     "filter-only": PolicyConfig("filter-only", "occlusion", True, False),
     "prediction-only": PolicyConfig("prediction-only", "all", False, True),
     "joint": PolicyConfig("joint", "occlusion", True, True),
+    "eq2-top-k": PolicyConfig("eq2-top-k", "eq2", False, False),
     "shadow-aware": PolicyConfig("shadow-aware", "shadow", False, False),
 }
 

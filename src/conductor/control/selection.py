@@ -1,11 +1,19 @@
-"""Mechanism 1: occlusion-aware contributor scores (paper eq. 2) and the other selectors.
+"""Mechanism 1: occlusion-aware contributor selection (paper eq. 2) and the other selectors.
 
-s_j = Σ_(u,v) ψ_j(u, v) · (1 − ψ_rsu(u, v)) on the RSU grid, with ψ_j a CAV's PSM
-(max over anchors) warped into the RSU frame. ψ counts only where it is confident
-(≥ ``confident``, 0.5 by default; 0 turns it off): a focal-loss PSM sits near 0.01 on
+Eq. 2, s_j = Σ_(u,v) ψ_j(u, v) · (1 − ψ_rsu(u, v)) on the RSU grid, with ψ_j a CAV's
+PSM (max over anchors) warped into the RSU frame, is kept as ``occlusion_scores`` +
+``select_top`` (the paper's top-K). ψ counts only where it is confident (≥
+``confident``, 0.5 by default; 0 turns it off): a focal-loss PSM sits near 0.01 on
 empty ground, and summed over the ~10⁴ cells an agent covers that background
 outweighs the few cells of its objects, ranking CAVs by how much of the RSU's grid
-they overlap (the nearest first) rather than by what they add. CAVs beyond the
+they overlap (the nearest first) rather than by what they add.
+
+``select_blind_greedy`` is the occlusion-aware selector the edge runs: the same
+reduction of the CAV's PSM against the RSU's, restricted to the RSU's *blind cells*
+(no RSU evidence ≥ 0.1 within one cell, the test the risk score's occlusion weight
+uses) and made set-aware: each pick takes the CAV with the most confident evidence
+(ψ_j ≥ 0.3) on blind cells that no earlier pick covers
+(``docs/decisions/2026-12-12-blind-cell-selector.md`` says why). CAVs beyond the
 distance gate (50 m from the RSU) are not eligible.
 
 ``shadow_visibility`` / ``select_shadow_greedy`` are the geometric alternative of the
@@ -21,6 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from scipy.ndimage import maximum_filter
 
 from conductor.perception.fusion import pairwise_theta, warp
 from conductor.perception.grid import BevGrid
@@ -56,6 +65,44 @@ def select_top(scores: np.ndarray, ok: np.ndarray, k: int) -> np.ndarray:
     idx = np.nonzero(ok)[0]
     order = idx[np.argsort(-scores[idx], kind="stable")]
     return order[:k]
+
+
+def rsu_blind_cells(rsu_conf: np.ndarray, threshold: float = 0.1, reach: int = 1) -> np.ndarray:
+    """(H, W) bool: cells with no RSU confidence ≥ ``threshold`` within ``reach`` cells.
+
+    The reach absorbs the one-cell offsets between the RSU's PSM peak on an object and
+    a CAV's warped one, so an object the RSU sees is not counted as blind at its edge.
+    """
+    near = maximum_filter(rsu_conf, size=2 * reach + 1) if reach > 0 else rsu_conf
+    return near < threshold
+
+
+def select_blind_greedy(
+    cav_conf: np.ndarray,
+    blind: np.ndarray,
+    ok: np.ndarray,
+    k: int,
+    confident: float = 0.3,
+) -> np.ndarray:
+    """Up to k eligible CAVs (indices), each adding the most uncovered blind evidence.
+
+    cav_conf (J, H, W): the CAVs' PSMs on the RSU grid; blind (H, W): the RSU's blind
+    cells. A pick's gain is Σ ψ_j over blind cells where ψ_j ≥ ``confident`` and no
+    earlier pick is confident; it then covers its confident cells. Ties (no evidence
+    left) keep candidate order.
+    """
+    evidence = np.where(cav_conf >= confident, cav_conf, 0.0) * blind[None]
+    seen = evidence > 0
+    open_cells = np.ones(blind.shape, bool)
+    chosen: list[int] = []
+    for _ in range(min(k, int(ok.sum()))):
+        gain = np.einsum("jhw,hw->j", evidence, open_cells.astype(evidence.dtype))
+        gain[~ok] = -1.0
+        gain[chosen] = -1.0
+        j = int(np.argmax(gain))
+        chosen.append(j)
+        open_cells &= ~seen[j]
+    return np.array(chosen, dtype=np.int64)
 
 
 def select_random(n: int, ok: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:

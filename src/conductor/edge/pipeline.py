@@ -24,6 +24,8 @@ from conductor.control.risk import risk_scores
 from conductor.control.selection import (
     eligible,
     occlusion_scores,
+    rsu_blind_cells,
+    select_blind_greedy,
     select_random,
     select_shadow_greedy,
     select_top,
@@ -86,7 +88,9 @@ class EdgePipeline:
     rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
     distance_gate_m: float = 50.0
     rsu_blind_threshold: float = 0.1
-    selection_confidence: float = 0.5  # ψ counted in the occlusion-aware scores
+    selection_confidence: float = 0.3  # CAV ψ counted by the blind-cell selector
+    blind_reach_cells: int = 1  # RSU evidence this many cells away still covers a cell
+    eq2_confidence: float = 0.5  # ψ counted by the paper's top-K eq. 2 ("eq2-top-k")
     known_agents: frozenset[int] | None = None  # None: accept any agent id
     # "measured": stage times are this machine's clock; "modelled": they are the cost
     # profile's at the update's actual N, K_cav, M and fresh count (the offline
@@ -239,7 +243,10 @@ class EdgePipeline:
         if policy.selector == "random":
             chosen = cav[select_random(n_cav, ok, k, self.rng)]
         elif policy.selector == "occlusion":
-            scores = occlusion_scores(conf[1:], conf[0], self.selection_confidence)
+            blind = rsu_blind_cells(conf[0], self.rsu_blind_threshold, self.blind_reach_cells)
+            chosen = cav[select_blind_greedy(conf[1:], blind, ok, k, self.selection_confidence)]
+        elif policy.selector == "eq2":
+            scores = occlusion_scores(conf[1:], conf[0], self.eq2_confidence)
             chosen = cav[select_top(scores, ok, k)]
         elif policy.selector == "shadow":
             blockers = self._prev_track_xy - accepted[0].pose[:2, 3]

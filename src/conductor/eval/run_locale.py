@@ -62,34 +62,47 @@ class UpdateRow:
     occluded_recall: float
     det_recall: float  # of this update's detections (the fused perception alone)
     det_occluded_recall: float
+    det_hidden_recall: float  # RSU-hidden: no RSU return (the point-count flag)
     gt: int
     gt_occluded: int
+    gt_hidden: int
 
 
 def centre_recall(
     boxes_found: np.ndarray, frame: Frame, half_extent: float, gate: float = 1.5
-) -> tuple[float, float, int, int]:
+) -> tuple[float, float, float, int, int, int]:
     """Recall of boxes (tracks or detections) against visible in-locale ground truth.
 
-    One-to-one matching within ``gate`` metres of centre distance; returns total and
-    RSU-occluded recall and the two ground-truth counts.
+    One-to-one matching within ``gate`` metres of centre distance; returns total,
+    RSU-occluded (line-of-sight flag) and RSU-hidden (point-count flag) recall, then the
+    three ground-truth counts. A recall with no ground truth to find is NaN.
     """
-    boxes, occ = visible_ground_truth(frame, half_extent)
-    tb = boxes_found
-    if len(boxes) == 0:
-        return float("nan"), float("nan"), 0, 0
-    if len(tb) == 0:
-        return 0.0, 0.0 if occ.any() else float("nan"), len(boxes), int(occ.sum())
-    d = np.hypot(boxes[:, None, 0] - tb[None, :, 0], boxes[:, None, 1] - tb[None, :, 1])
-    r, c = linear_sum_assignment(np.where(d <= gate, d, 1e6))
+    boxes, occ, hidden = visible_ground_truth(frame, half_extent)
     hit = np.zeros(len(boxes), bool)
-    hit[r[d[r, c] <= gate]] = True
-    occ_recall = float(hit[occ].mean()) if occ.any() else float("nan")
-    return float(hit.mean()), occ_recall, len(boxes), int(occ.sum())
+    if len(boxes) and len(boxes_found):
+        tb = boxes_found
+        d = np.hypot(boxes[:, None, 0] - tb[None, :, 0], boxes[:, None, 1] - tb[None, :, 1])
+        r, c = linear_sum_assignment(np.where(d <= gate, d, 1e6))
+        hit[r[d[r, c] <= gate]] = True
+
+    def share(mask: np.ndarray) -> float:
+        return float(hit[mask].mean()) if mask.any() else float("nan")
+
+    return (
+        share(np.ones(len(boxes), bool)),
+        share(occ),
+        share(hidden),
+        len(boxes),
+        int(occ.sum()),
+        int(hidden.sum()),
+    )
 
 
-def visible_ground_truth(frame: Frame, half_extent: float) -> tuple[np.ndarray, np.ndarray]:
-    """In-locale objects inside the canvas with >= 3 returns from the cooperating agents."""
+def visible_ground_truth(
+    frame: Frame, half_extent: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """In-locale objects inside the canvas with >= 3 returns from the cooperating agents:
+    their boxes, line-of-sight RSU-occlusion flags and point-count (hidden) flags."""
     gt = frame.gt
     keep = (
         gt.in_locale
@@ -97,12 +110,12 @@ def visible_ground_truth(frame: Frame, half_extent: float) -> tuple[np.ndarray, 
         & (np.abs(gt.boxes[:, 0]) < half_extent)
         & (np.abs(gt.boxes[:, 1]) < half_extent)
     )
-    return gt.boxes[keep], gt.rsu_occluded[keep]
+    return gt.boxes[keep], gt.rsu_occluded[keep], gt.rsu_occluded_points[keep]
 
 
 def oracle_scorer(frame: Frame, half_extent: float, gate: float = 1.5):
     """Correct detections (1.5 m one-to-one) against ground truth: the oracle's objective."""
-    boxes, _ = visible_ground_truth(frame, half_extent)
+    boxes, _, _ = visible_ground_truth(frame, half_extent)
 
     def score(det: Detections) -> int:
         if len(det) == 0 or len(boxes) == 0:
@@ -152,10 +165,10 @@ def run_frames(
             rng,
             backbone_ms=np.array([backbone_ms.get(i, 0.0) for i in d.selected_ids]),
         )
-        recall, occ_recall, n_gt, n_occ = centre_recall(
+        recall, occ_recall, _, n_gt, n_occ, n_hidden = centre_recall(
             result.world.tracks.boxes, frame, half_extent
         )
-        det_recall, det_occ_recall, _, _ = centre_recall(
+        det_recall, det_occ_recall, det_hidden_recall, _, _, _ = centre_recall(
             result.detections.boxes, frame, half_extent
         )
         tm = result.timings
@@ -191,8 +204,10 @@ def run_frames(
             occluded_recall=occ_recall,
             det_recall=det_recall,
             det_occluded_recall=det_occ_recall,
+            det_hidden_recall=det_hidden_recall,
             gt=n_gt,
             gt_occluded=n_occ,
+            gt_hidden=n_hidden,
         )
         rows.append(row)
         if on_update:

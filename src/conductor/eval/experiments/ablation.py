@@ -14,7 +14,7 @@ from conductor.eval.experiments.result import ExperimentResult, recall, steady, 
 from conductor.eval.experiments.size import Size
 
 NAME = "mechanism_ablation"
-FIXED_K = ("random", "oracle", "occlusion-aware", "shadow-aware")
+FIXED_K = ("random", "oracle", "occlusion-aware", "eq2-top-k", "shadow-aware")
 
 
 def spec_of(size: Size, policy: str, profile: str) -> CellSpec:

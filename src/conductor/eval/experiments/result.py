@@ -73,6 +73,14 @@ def timing(rows: list[UpdateRow], bound_ms: float = AOI_BOUND_MS) -> dict[str, f
     }
 
 
+def hidden_recall(rows: list[UpdateRow]) -> float:
+    """Pooled detection recall of the RSU-hidden objects (no RSU return: the
+    point-count flag, kept beside the line-of-sight one)."""
+    n = np.array([r.gt_hidden for r in rows], float)
+    rec = np.nan_to_num(np.array([r.det_hidden_recall for r in rows], float))
+    return float(np.sum(rec * n) / n.sum()) if n.sum() else float("nan")
+
+
 def gap_closure(selector: float, random: float, oracle: float) -> float:
     """Share of the random→oracle gap the selector closes (NaN when there is no gap)."""
     gap = oracle - random

@@ -91,17 +91,30 @@ def select_blind_greedy(
     earlier pick is confident; it then covers its confident cells. Ties (no evidence
     left) keep candidate order.
     """
-    evidence = np.where(cav_conf >= confident, cav_conf, 0.0) * blind[None]
-    seen = evidence > 0
-    open_cells = np.ones(blind.shape, bool)
+    evidence = (np.where(cav_conf >= confident, cav_conf, 0.0) * blind[None]).reshape(
+        len(cav_conf), -1
+    )
+    return greedy_cover(evidence, evidence > 0, np.ones(evidence.shape[1], bool), ok, k)
+
+
+def greedy_cover(
+    weight: np.ndarray, covers: np.ndarray, open_cells: np.ndarray, ok: np.ndarray, k: int
+) -> np.ndarray:
+    """Greedy maximum coverage: up to k eligible candidates (indices), each with the
+    largest Σ weight over cells still open; a pick closes the cells it ``covers``.
+
+    weight (J, C) float, covers (J, C) bool, open_cells (C,) bool. Ties keep
+    candidate order.
+    """
+    open_cells = open_cells.copy()
     chosen: list[int] = []
     for _ in range(min(k, int(ok.sum()))):
-        gain = np.einsum("jhw,hw->j", evidence, open_cells.astype(evidence.dtype))
+        gain = weight @ open_cells.astype(weight.dtype)
         gain[~ok] = -1.0
         gain[chosen] = -1.0
         j = int(np.argmax(gain))
         chosen.append(j)
-        open_cells &= ~seen[j]
+        open_cells &= ~covers[j]
     return np.array(chosen, dtype=np.int64)
 
 
@@ -166,12 +179,4 @@ def select_shadow_greedy(
     unseen = inside & ~rsu_sees
     vis = np.array([shadow_visibility(xy, blockers, cells) for xy in np.asarray(cav_xy)])
     vis = vis.reshape(len(cav_xy), len(cells))
-    chosen: list[int] = []
-    for _ in range(min(k, int(ok.sum()))):
-        gain = (vis & unseen[None, :]).sum(axis=1).astype(float)
-        gain[~ok] = -1.0
-        gain[chosen] = -1.0
-        j = int(np.argmax(gain))
-        chosen.append(j)
-        unseen &= ~vis[j]
-    return np.array(chosen, dtype=np.int64)
+    return greedy_cover(vis.astype(float), vis, unseen, ok, k)

@@ -48,9 +48,9 @@ def plot(res: ExperimentResult, path: Path) -> Path | None:
     """Draw ``res`` to ``path``; None when it has no rows to draw."""
     if not res.rows:
         return None
-    two = res.name in ("selector_quality", "aoi")
-    fig, axes = plt.subplots(1, 2 if two else 1, figsize=(10 if two else 6, 4))
-    ax0 = axes[0] if two else axes
+    panels = {"selector_quality": 3, "aoi": 2}.get(res.name, 1)
+    fig, axes = plt.subplots(1, panels, figsize=(5 * panels if panels > 1 else 6, 4))
+    ax0 = axes[0] if panels > 1 else axes
     name = res.name
     if name == "deadline_cliff":
         _cliff(res, ax0)
@@ -60,7 +60,8 @@ def plot(res: ExperimentResult, path: Path) -> Path | None:
     elif name == "selector_quality":
         rows = [r for r in res.rows if r["selector"] != "static-all"]
         static = _by(res.rows, "selector", "static-all")
-        for ax, key in zip(axes, ("recall", "rsu_occluded_recall"), strict=True):
+        keys = ("recall", "rsu_occluded_recall", "rsu_hidden_recall")
+        for ax, key in zip(axes, keys, strict=True):
             _lines(ax, rows, "selector", "k_cav", key, "K_cav", key)
             if static:
                 ax.axhline(static[0][key], color="gray", ls=":", label="static-all")

@@ -139,7 +139,7 @@ def build(size: Size, results: dict[CellSpec, CellResult], profile: str) -> Expe
     summary["rsu_only_rsu_hidden_recall"] = by[("occlusion-aware", k0)][2]
     return ExperimentResult(
         NAME,
-        "Selector quality (Fig. 4): recall and RSU-occluded recall vs K_cav, locale-b",
+        "Selector quality (Fig. 4): recall, RSU-occluded and RSU-hidden recall vs K_cav, locale-b",
         rows,
         summary,
         paper={

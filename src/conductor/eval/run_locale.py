@@ -78,12 +78,7 @@ def centre_recall(
     three ground-truth counts. A recall with no ground truth to find is NaN.
     """
     boxes, occ, hidden = visible_ground_truth(frame, half_extent)
-    hit = np.zeros(len(boxes), bool)
-    if len(boxes) and len(boxes_found):
-        tb = boxes_found
-        d = np.hypot(boxes[:, None, 0] - tb[None, :, 0], boxes[:, None, 1] - tb[None, :, 1])
-        r, c = linear_sum_assignment(np.where(d <= gate, d, 1e6))
-        hit[r[d[r, c] <= gate]] = True
+    hit = centre_hits(boxes, boxes_found, gate)
 
     def share(mask: np.ndarray) -> float:
         return float(hit[mask].mean()) if mask.any() else float("nan")
@@ -96,6 +91,19 @@ def centre_recall(
         int(occ.sum()),
         int(hidden.sum()),
     )
+
+
+def centre_hits(gt_boxes: np.ndarray, found: np.ndarray, gate: float = 1.5) -> np.ndarray:
+    """(M,) bool: ground-truth boxes matched one-to-one (Hungarian on centre distance)
+    by a found box within ``gate`` metres."""
+    hit = np.zeros(len(gt_boxes), bool)
+    if len(gt_boxes) and len(found):
+        d = np.hypot(
+            gt_boxes[:, None, 0] - found[None, :, 0], gt_boxes[:, None, 1] - found[None, :, 1]
+        )
+        r, c = linear_sum_assignment(np.where(d <= gate, d, 1e6))
+        hit[r[d[r, c] <= gate]] = True
+    return hit
 
 
 def visible_ground_truth(
@@ -118,13 +126,7 @@ def oracle_scorer(frame: Frame, half_extent: float, gate: float = 1.5):
     boxes, _, _ = visible_ground_truth(frame, half_extent)
 
     def score(det: Detections) -> int:
-        if len(det) == 0 or len(boxes) == 0:
-            return 0
-        d = np.hypot(
-            boxes[:, None, 0] - det.boxes[None, :, 0], boxes[:, None, 1] - det.boxes[None, :, 1]
-        )
-        r, c = linear_sum_assignment(np.where(d <= gate, d, 1e6))
-        return int(np.sum(d[r, c] <= gate))
+        return int(centre_hits(boxes, det.boxes, gate).sum())
 
     return score
 

@@ -15,15 +15,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import statistics
 import time
-from datetime import date
 
 import numpy as np
 import torch
 
+from conductor.core.provenance import provenance
 from conductor.perception import codec
 from conductor.perception.model import WorldFusion
 from conductor.sim.presets import LOCALE_A, LOCALE_B
@@ -90,10 +88,7 @@ def main() -> None:
     detect_ms = _ms(lambda: model.detect(fused, rsu.pose, rsu.t_sense))
 
     figures = {
-        "date": date.today().isoformat(),
-        "machine": platform.machine(),
-        "cpus": os.cpu_count(),
-        "torch_threads": torch.get_num_threads(),
+        **provenance(),
         "encoder_ms_median": statistics.median(encode_ms),
         "encoder_ms_p95": float(np.percentile(encode_ms, 95)),
         "fusion_ms": {str(k): fusion[k] for k in KS},

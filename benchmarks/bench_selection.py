@@ -12,14 +12,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import statistics
 import time
-from datetime import date
 
 import numpy as np
-import torch
 
 from conductor.control.selection import (
     occlusion_scores,
@@ -27,6 +23,7 @@ from conductor.control.selection import (
     select_blind_greedy,
     select_top,
 )
+from conductor.core.provenance import provenance
 
 CAVS = (4, 8, 16, 31)
 K = 12
@@ -80,10 +77,7 @@ def main() -> None:
             f"eq. 2 top-K {eq2:6.3f} ms  ratio {blind / eq2:4.2f}x"
         )
     figures = {
-        "date": date.today().isoformat(),
-        "machine": platform.machine(),
-        "cpus": os.cpu_count(),
-        "torch_threads": torch.get_num_threads(),
+        **provenance(),
         "rows": rows,
     }
     if args.json:

@@ -13,15 +13,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import statistics
 import time
-from datetime import date
 
 import numpy as np
 import torch
 
+from conductor.core.provenance import provenance
 from conductor.sim.ids import GROUND_ID
 from conductor.sim.lidar import LidarSensor
 from conductor.sim.presets import LOCALE_A
@@ -97,10 +95,7 @@ def main() -> None:
     agree = float(np.mean(hits.hit_id == ref))
     culled, dense = statistics.median(culled_s), statistics.median(dense_s)
     figures = {
-        "date": date.today().isoformat(),
-        "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
-        "cpus": os.cpu_count(),
-        "torch_threads": torch.get_num_threads(),
+        **provenance(),
         "frame_s_mean": statistics.mean(frame_s),
         "frame_s_max": max(frame_s),
         "n_cooperating_mean": statistics.mean(n_agents),

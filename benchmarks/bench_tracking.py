@@ -11,15 +11,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import statistics
 import time
-from datetime import date
 
 import numpy as np
-import torch
 
+from conductor.core.provenance import provenance
 from conductor.tracking.reference import ReferenceTracker
 from conductor.tracking.tracker import BatchedTracker
 
@@ -86,10 +83,7 @@ def main() -> None:
             f"speed-up {r / b:5.1f}x  identical tracks: {same}"
         )
     figures = {
-        "date": date.today().isoformat(),
-        "machine": platform.machine(),
-        "cpus": os.cpu_count(),
-        "torch_threads": torch.get_num_threads(),
+        **provenance(),
         "rows": rows,
     }
     if args.json:

@@ -10,7 +10,7 @@ import pytest
 from conductor.eval.experiments import EXPERIMENTS, experiment
 from conductor.eval.experiments.cliff import crossing
 from conductor.eval.experiments.report import write_report
-from conductor.eval.experiments.result import gap_closure
+from conductor.eval.experiments.result import gap_closure, seed_bootstrap_gap_closure
 from conductor.eval.experiments.runner import run_experiments
 from conductor.eval.experiments.size import Size
 from conductor.sim.config import CAV_LIDAR, RSU_LIDAR
@@ -85,6 +85,8 @@ def test_selector_quality_pools_the_locale_b_seeds(results):
     for key in ("gap_closed_k4", "eq2_gap_closed_k4", "shadow_gap_closed_k4"):
         low, high = summary[f"{key}_seed_min"], summary[f"{key}_seed_max"]
         assert not (np.isfinite(low) and np.isfinite(high)) or low <= high
+        low, high = summary[f"{key}_ci_lo"], summary[f"{key}_ci_hi"]
+        assert not (np.isfinite(low) and np.isfinite(high)) or low <= high
         assert key.replace("_k4", "_hidden_k4") in summary  # the point-count flag too
     for row in results["selector_quality"].rows:  # no RSU return: a subset's recall
         h = row["rsu_hidden_recall"]
@@ -149,6 +151,27 @@ def test_crossing_and_gap_closure_by_hand():
     assert np.isnan(crossing(np.array([0, 10]), np.array([100.0, 200.0])))
     assert gap_closure(0.354, 0.283, 0.365) == pytest.approx(0.8659, abs=1e-3)
     assert np.isnan(gap_closure(0.3, 0.3, 0.3))
+
+
+def test_seed_bootstrap_interval_by_hand():
+    rng = np.random.default_rng(0)
+    same = np.array([0.5, 0.5, 0.5])
+    # Seeds that all close the same share: every resample closes it, whatever the weights.
+    lo, hi = seed_bootstrap_gap_closure(
+        np.full(3, 0.75), same, np.ones(3), np.array([1.0, 5.0, 2.0]), rng
+    )
+    assert lo == pytest.approx(0.5) and hi == pytest.approx(0.5)
+    # One seed closes all of its gap, the other none: the interval spans both ends,
+    # and the pooled closure (weights 1 : 1) lies inside it.
+    sel, rnd, orc = np.array([1.0, 0.5]), np.array([0.5, 0.5]), np.array([1.0, 1.0])
+    lo, hi = seed_bootstrap_gap_closure(sel, rnd, orc, np.ones(2), rng, level=0.99)
+    assert lo == pytest.approx(0.0) and hi == pytest.approx(1.0)
+    assert lo <= gap_closure(0.75, 0.5, 1.0) <= hi
+    # A seed without ground truth weighs nothing; no gap anywhere gives NaN.
+    lo, hi = seed_bootstrap_gap_closure(same, same, same, np.ones(3), rng)
+    assert np.isnan(lo) and np.isnan(hi)
+    lo, hi = seed_bootstrap_gap_closure(same, same, same, np.zeros(3), rng)
+    assert np.isnan(lo) and np.isnan(hi)
 
 
 def test_unknown_experiment_is_a_clear_error():

@@ -87,6 +87,39 @@ def gap_closure(selector: float, random: float, oracle: float) -> float:
     return float((selector - random) / gap) if abs(gap) > 1e-12 else float("nan")
 
 
+def seed_bootstrap_gap_closure(
+    selector: np.ndarray,
+    random: np.ndarray,
+    oracle: np.ndarray,
+    weight: np.ndarray,
+    rng: np.random.Generator,
+    draws: int = 2000,
+    level: float = 0.90,
+) -> tuple[float, float]:
+    """Percentile interval of the pooled gap closure when the seeds are resampled.
+
+    Each argument is per seed: the three recalls and the ground-truth count they are
+    pooled with (a seed's frames share one parking layout, so the seed, not the
+    frame, is the independent unit). Draws with no gap are left out; NaN when none
+    is left.
+    """
+    w = np.asarray(weight, float)
+    recalls = np.nan_to_num(np.stack([selector, random, oracle]).astype(float)) * w
+    if len(w) == 0 or w.sum() <= 0:
+        return float("nan"), float("nan")
+    idx = rng.integers(0, len(w), size=(draws, len(w)))
+    tot = w[idx].sum(axis=1)
+    pooled = recalls[:, idx].sum(axis=2) / np.where(tot > 0, tot, np.nan)
+    gap = pooled[2] - pooled[1]
+    ok = np.isfinite(gap) & (np.abs(gap) > 1e-12)
+    if not ok.any():
+        return float("nan"), float("nan")
+    closed = (pooled[0, ok] - pooled[1, ok]) / gap[ok]
+    tail = 100.0 * (1.0 - level) / 2.0
+    lo, hi = np.percentile(closed, [tail, 100.0 - tail])
+    return float(lo), float(hi)
+
+
 N_BINS: tuple[tuple[int, int], ...] = ((4, 7), (8, 11), (12, 15), (16, 19), (20, 23), (24, 33))
 
 

@@ -10,8 +10,9 @@ none of those objects.
 
 Recalls are pooled over ``size.selector_seeds`` traffic seeds of locale-b: one seed
 is one set of parked and moving vehicles, so its frames are strongly correlated and a
-single seed's gap closure says little (the per-seed closures are reported beside the
-pooled one).
+single seed's gap closure says little. Many seeds of a few frames each therefore
+measure more than a few long ones (``decisions/2026-12-12-selector-sampling.md``); the
+per-seed range and a seed-bootstrap interval are reported beside the pooled closure.
 """
 
 from __future__ import annotations
@@ -24,12 +25,14 @@ from conductor.eval.experiments.result import (
     gap_closure,
     hidden_recall,
     recall,
+    seed_bootstrap_gap_closure,
     steady,
 )
 from conductor.eval.experiments.size import Size
 
 NAME = "selector_quality"
 SELECTORS = ("random", "oracle", "occlusion-aware", "eq2-top-k", "shadow-aware")
+BOOTSTRAP_SEED = 0  # the seed resampling behind the 90 % intervals: fixed, so reports repeat
 SCORED = {
     "gap_closed": "occlusion-aware",
     "eq2_gap_closed": "eq2-top-k",
@@ -120,6 +123,17 @@ def build(size: Size, results: dict[CellSpec, CellResult], profile: str) -> Expe
         for sel in SELECTORS
         for sc in scenarios
     }
+    occluded_per_seed = np.array(  # the weights of the pooled RSU-occluded recall
+        [
+            sum(
+                r.gt_occluded
+                for r in steady(results[CellSpec(sc, "oracle", k4, profile)].rows, size.warmup)
+            )
+            for sc in scenarios
+        ],
+        float,
+    )
+    rng = np.random.default_rng(BOOTSTRAP_SEED)
     for key, sel in SCORED.items():
         summary[f"{key}_k{k4}"] = gap_closure(
             by[(sel, k4)][1], by[("random", k4)][1], by[("oracle", k4)][1]
@@ -131,6 +145,12 @@ def build(size: Size, results: dict[CellSpec, CellResult], profile: str) -> Expe
             gap_closure(per_seed[(sel, sc)], per_seed[("random", sc)], per_seed[("oracle", sc)])
             for sc in scenarios
         ]
+        lo, hi = seed_bootstrap_gap_closure(
+            *(np.array([per_seed[(s, sc)] for sc in scenarios]) for s in (sel, "random", "oracle")),
+            occluded_per_seed,
+            rng,
+        )
+        summary[f"{key}_k{k4}_ci_lo"], summary[f"{key}_k{k4}_ci_hi"] = lo, hi
         finite = [g for g in gaps if np.isfinite(g)]
         summary[f"{key}_k{k4}_seed_min"] = float(min(finite)) if finite else float("nan")
         summary[f"{key}_k{k4}_seed_max"] = float(max(finite)) if finite else float("nan")
@@ -158,7 +178,9 @@ def build(size: Size, results: dict[CellSpec, CellResult], profile: str) -> Expe
             "selector); eq2-top-k: the paper's eq. 2 as written (top K by score).",
             f"Random is the mean of {size.random_repeats} independent draws.",
             f"Pooled over locale-b traffic seeds {scenarios[0].seed}-{scenarios[-1].seed}; "
-            "*_seed_min/max: the range of the per-seed gap closures.",
+            "*_seed_min/max: the range of the per-seed gap closures; *_ci_lo/hi: a 90 % "
+            "percentile interval of the pooled closure with the seeds resampled (the seed, "
+            "one parking layout, is the independent unit).",
             "shadow-aware (not in the paper's figure): greedy coverage of the RSU's "
             "geometric shadow, the kind of selector the authors' code deploys.",
         ],

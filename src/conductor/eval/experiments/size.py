@@ -2,7 +2,9 @@
 
 ``QUICK`` fits ``conductor reproduce --quick`` in about 20 minutes on a 2-core CPU;
 ``FULL`` follows the paper's protocol more closely (50 steady-state updates per
-configuration after a 5-frame tracker warm-up, 32 sweep locales). Tests build a
+locale-a configuration after a 5-frame tracker warm-up, 32 sweep locales). The
+selector figure samples locale-b as many short seeds, because a seed's frames share
+one parking layout (``decisions/2026-12-12-selector-sampling.md``). Tests build a
 tiny size with explicit small configurations.
 """
 
@@ -23,6 +25,8 @@ class Size:
     sweep_frames: int
     random_repeats: int  # independent draws of the random selector
     selector_seeds: int = 1  # locale-b traffic seeds pooled in the selector figure
+    # First of them: a block no selector was developed on (dev seeds 103, 105-110).
+    selector_seed: int = 200
     warmup: int = 5  # first updates of every cell left out (tracker warm-up)
     seed: int = 100  # held-out seeds: the models never trained on them
     cliff_k: tuple[int, ...] = (0, 2, 4, 8, 12, 16, 20)
@@ -38,10 +42,11 @@ class Size:
         return Scenario("locale-a", self.seed, self.frames_a, self.config_a)
 
     def locale_b(self) -> list[Scenario]:
-        """Locale-b at ``selector_seeds`` consecutive held-out traffic seeds (each seed
-        parks and routes a different set of vehicles behind the same buildings)."""
+        """Locale-b at ``selector_seeds`` consecutive held-out traffic seeds from
+        ``selector_seed`` (each seed parks and routes a different set of vehicles
+        behind the same buildings)."""
         return [
-            Scenario("locale-b", self.seed + i, self.frames_b, self.config_b)
+            Scenario("locale-b", self.selector_seed + i, self.frames_b, self.config_b)
             for i in range(self.selector_seeds)
         ]
 
@@ -59,19 +64,19 @@ class Size:
 QUICK = Size(
     "quick",
     frames_a=20,
-    frames_b=20,
+    frames_b=10,
     sweep_locales=16,
     sweep_frames=8,
     random_repeats=2,
-    selector_seeds=3,
+    selector_seeds=10,
 )
 FULL = Size(
     "full",
     frames_a=55,
-    frames_b=55,
+    frames_b=15,
     sweep_locales=32,
     sweep_frames=25,
     random_repeats=3,
-    selector_seeds=5,
+    selector_seeds=20,
 )
 SIZES = {"quick": QUICK, "full": FULL}

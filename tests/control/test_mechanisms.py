@@ -65,6 +65,18 @@ def test_blind_greedy_prefers_complementary_cavs_over_duplicates():
     assert select_blind_greedy(conf, blind, gated, 4).tolist() == [1, 2, 3]
 
 
+def test_blind_greedy_counts_a_one_cell_offset_view_as_covered():
+    blind = np.ones((12, 12), bool)
+    conf = np.zeros((3, 12, 12))
+    conf[0, 2:6, 2:6] = 0.9  # a hidden row
+    conf[1, 3:7, 3:7] = 0.9  # the same row, warped one cell off: 7 cells outside the first
+    conf[2, 9:11, 9:11] = 0.5  # a different object: 4 cells
+    ok = np.ones(3, bool)
+    assert select_blind_greedy(conf, blind, ok, 2).tolist() == [0, 2]
+    # Without the reach, the offset fringe (7 × 0.9) outweighs the new object (4 × 0.5).
+    assert select_blind_greedy(conf, blind, ok, 2, cover_reach=0).tolist() == [0, 1]
+
+
 def _tracks(xy, yaw, v):
     n = len(xy)
     boxes = np.zeros((n, 7), np.float32)

@@ -12,8 +12,9 @@ they overlap (the nearest first) rather than by what they add.
 reduction of the CAV's PSM against the RSU's, restricted to the RSU's *blind cells*
 (no RSU evidence ≥ 0.1 within one cell, the test the risk score's occlusion weight
 uses) and made set-aware: each pick takes the CAV with the most confident evidence
-(ψ_j ≥ 0.3) on blind cells that no earlier pick covers
-(``docs/decisions/2026-12-12-blind-cell-selector.md`` says why). CAVs beyond the
+(ψ_j ≥ 0.3) on blind cells that no earlier pick covers, a pick covering its confident
+cells and their neighbours (``docs/decisions/2026-12-12-blind-cell-selector.md`` says
+why). CAVs beyond the
 distance gate (50 m from the RSU) are not eligible.
 
 ``shadow_visibility`` / ``select_shadow_greedy`` are the geometric alternative of the
@@ -83,18 +84,29 @@ def select_blind_greedy(
     ok: np.ndarray,
     k: int,
     confident: float = 0.3,
+    cover_reach: int = 1,
 ) -> np.ndarray:
     """Up to k eligible CAVs (indices), each adding the most uncovered blind evidence.
 
     cav_conf (J, H, W): the CAVs' PSMs on the RSU grid; blind (H, W): the RSU's blind
-    cells. A pick's gain is Σ ψ_j over blind cells where ψ_j ≥ ``confident`` and no
-    earlier pick is confident; it then covers its confident cells. Ties (no evidence
-    left) keep candidate order.
+    cells. A pick's gain is Σ ψ_j over blind cells where ψ_j ≥ ``confident`` that no
+    earlier pick covers; it then covers its confident blind cells and those within
+    ``cover_reach`` 4-neighbour steps of them, so that another CAV's view of the same object, warped
+    one cell off, is not counted as new. Ties (no evidence left) keep candidate order.
     """
-    evidence = (np.where(cav_conf >= confident, cav_conf, 0.0) * blind[None]).reshape(
-        len(cav_conf), -1
+    evidence = np.where(cav_conf >= confident, cav_conf, 0.0) * blind[None]
+    covers = evidence > 0
+    for _ in range(cover_reach):  # one 4-neighbour step per CAV map
+        grown = covers.copy()
+        grown[:, 1:] |= covers[:, :-1]
+        grown[:, :-1] |= covers[:, 1:]
+        grown[:, :, 1:] |= covers[:, :, :-1]
+        grown[:, :, :-1] |= covers[:, :, 1:]
+        covers = grown
+    j = len(cav_conf)
+    return greedy_cover(
+        evidence.reshape(j, -1), covers.reshape(j, -1), np.ones(evidence[0].size, bool), ok, k
     )
-    return greedy_cover(evidence, evidence > 0, np.ones(evidence.shape[1], bool), ok, k)
 
 
 def greedy_cover(

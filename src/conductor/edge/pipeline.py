@@ -90,6 +90,7 @@ class EdgePipeline:
     rsu_blind_threshold: float = 0.1
     selection_confidence: float = 0.3  # CAV ψ counted by the blind-cell selector
     blind_reach_cells: int = 1  # RSU evidence this many cells away still covers a cell
+    cover_reach_cells: int = 1  # a selected CAV's evidence covers this many cells around it
     eq2_confidence: float = 0.5  # ψ counted by the paper's top-K eq. 2 ("eq2-top-k")
     known_agents: frozenset[int] | None = None  # None: accept any agent id
     # "measured": stage times are this machine's clock; "modelled": they are the cost
@@ -244,7 +245,11 @@ class EdgePipeline:
             chosen = cav[select_random(n_cav, ok, k, self.rng)]
         elif policy.selector == "occlusion":
             blind = rsu_blind_cells(conf[0], self.rsu_blind_threshold, self.blind_reach_cells)
-            chosen = cav[select_blind_greedy(conf[1:], blind, ok, k, self.selection_confidence)]
+            chosen = cav[
+                select_blind_greedy(
+                    conf[1:], blind, ok, k, self.selection_confidence, self.cover_reach_cells
+                )
+            ]
         elif policy.selector == "eq2":
             scores = occlusion_scores(conf[1:], conf[0], self.eq2_confidence)
             chosen = cav[select_top(scores, ok, k)]

@@ -65,6 +65,15 @@ def plot(res: ExperimentResult, path: Path) -> Path | None:
             _lines(ax, rows, "selector", "k_cav", key, "K_cav", key)
             if static:
                 ax.axhline(static[0][key], color="gray", ls=":", label="static-all")
+        lows = [k for k in res.summary if k.startswith("gap_closed_k") and k.endswith("_ci_lo")]
+        if lows:  # the headline figure, with its seed-bootstrap interval, on the occluded panel
+            key = lows[0].removesuffix("_ci_lo")
+            axes[1].set_title(
+                f"occlusion-aware closes {res.summary[key]:.2f} of the gap at "
+                f"K_cav={key.removeprefix('gap_closed_k')} "
+                f"[{res.summary[lows[0]]:.2f}, {res.summary[key + '_ci_hi']:.2f}]",
+                fontsize=8,
+            )
     elif name == "mechanism_ablation":
         x = np.arange(len(res.rows))
         ax0.bar(x - 0.2, [r["edge_mean_ms"] for r in res.rows], 0.4, label="edge mean")

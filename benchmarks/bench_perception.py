@@ -14,14 +14,13 @@ Usage: python benchmarks/bench_perception.py [--frames N] [--json FILE]
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
 
 import numpy as np
 import torch
 
-from conductor.core.provenance import provenance
+from conductor.core.provenance import write_figures
 from conductor.perception import codec
 from conductor.perception.model import WorldFusion
 from conductor.sim.presets import LOCALE_A, LOCALE_B
@@ -88,7 +87,6 @@ def main() -> None:
     detect_ms = _ms(lambda: model.detect(fused, rsu.pose, rsu.t_sense))
 
     figures = {
-        **provenance(),
         "encoder_ms_median": statistics.median(encode_ms),
         "encoder_ms_p95": float(np.percentile(encode_ms, 95)),
         "fusion_ms": {str(k): fusion[k] for k in KS},
@@ -119,9 +117,7 @@ def main() -> None:
     print(f"detection head + decode + NMS: {detect_ms:.1f} ms")
     for name, s in figures["message_bytes"].items():
         print(f"message bytes {name}: p50 {s['p50']:.0f}, p95 {s['p95']:.0f}, max {s['max']:.0f}")
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(figures, fh, indent=2)
+    write_figures(args.json, figures)
 
 
 if __name__ == "__main__":

@@ -11,7 +11,6 @@ Usage: python benchmarks/bench_selection.py [--repeats N] [--json FILE]
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
 
@@ -23,7 +22,7 @@ from conductor.control.selection import (
     select_blind_greedy,
     select_top,
 )
-from conductor.core.provenance import provenance
+from conductor.core.provenance import write_figures
 
 CAVS = (4, 8, 16, 31)
 K = 12
@@ -76,13 +75,8 @@ def main() -> None:
             f"{j:3d} CAVs, K {k:2d}: blind-cell greedy {blind:6.3f} ms  "
             f"eq. 2 top-K {eq2:6.3f} ms  ratio {blind / eq2:4.2f}x"
         )
-    figures = {
-        **provenance(),
-        "rows": rows,
-    }
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(figures, fh, indent=2)
+    figures = {"rows": rows}
+    write_figures(args.json, figures)
 
 
 if __name__ == "__main__":

@@ -12,14 +12,13 @@ Usage: python benchmarks/bench_sim.py [--frames N] [--json FILE]
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
 
 import numpy as np
 import torch
 
-from conductor.core.provenance import provenance
+from conductor.core.provenance import write_figures
 from conductor.sim.ids import GROUND_ID
 from conductor.sim.lidar import LidarSensor
 from conductor.sim.presets import LOCALE_A
@@ -95,7 +94,6 @@ def main() -> None:
     agree = float(np.mean(hits.hit_id == ref))
     culled, dense = statistics.median(culled_s), statistics.median(dense_s)
     figures = {
-        **provenance(),
         "frame_s_mean": statistics.mean(frame_s),
         "frame_s_max": max(frame_s),
         "n_cooperating_mean": statistics.mean(n_agents),
@@ -115,9 +113,7 @@ def main() -> None:
         f"culled {culled * 1e3:.1f} ms, dense {dense * 1e3:.1f} ms, "
         f"speed-up {figures['speedup']:.1f}x, hit ids agree on {100 * agree:.3f}% of rays"
     )
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(figures, fh, indent=2)
+    write_figures(args.json, figures)
 
 
 if __name__ == "__main__":

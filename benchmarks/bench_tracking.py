@@ -10,13 +10,12 @@ Usage: python benchmarks/bench_tracking.py [--frames N] [--json FILE]
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
 
 import numpy as np
 
-from conductor.core.provenance import provenance
+from conductor.core.provenance import write_figures
 from conductor.tracking.reference import ReferenceTracker
 from conductor.tracking.tracker import BatchedTracker
 
@@ -82,13 +81,8 @@ def main() -> None:
             f"{n:4d} objects: batched {b:7.2f} ms  per-track {r:8.2f} ms  "
             f"speed-up {r / b:5.1f}x  identical tracks: {same}"
         )
-    figures = {
-        **provenance(),
-        "rows": rows,
-    }
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(figures, fh, indent=2)
+    figures = {"rows": rows}
+    write_figures(args.json, figures)
 
 
 if __name__ == "__main__":

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 from datetime import date
+from pathlib import Path
 
 
 def provenance() -> dict[str, object]:
@@ -17,3 +19,13 @@ def provenance() -> dict[str, object]:
         "cpus": os.cpu_count(),
         "torch_threads": torch.get_num_threads(),
     }
+
+
+def write_figures(path: str | Path | None, figures: dict[str, object]) -> dict[str, object]:
+    """A benchmark's figures with its provenance first; written as JSON when ``path``
+    is given. Returns what was (or would have been) written."""
+    out = {**provenance(), **figures}
+    if path is not None:
+        with open(path, "w") as fh:
+            json.dump(out, fh, indent=2)
+    return out

@@ -43,6 +43,7 @@ _LABELS = {
     "objects_in_locale_mean": "objects in locale, mean",
     "rsu_occlusion_pct": "RSU occlusion % (line of sight)",
     "rsu_occlusion_points_pct": "RSU occlusion % (point count)",
+    "rsu_occluded_seen_pct": "line-of-sight occluded with RSU returns, %",
     "points_per_agent_mean": "points per scanned agent, mean",
     "seconds_per_frame_mean": "simulation s/frame, mean",
     "seconds_per_frame_max": "simulation s/frame, max",
@@ -460,6 +461,21 @@ def evaluate(args: argparse.Namespace) -> int:
             ),
         )
     console.print(table)
+    gain = Table(title="RSU-occluded recall, RSU + all CAVs over RSU only")
+    for col in ("flag", "operating point", "RSU only", "RSU + all", "ratio", "largest possible"):
+        gain.add_column(col, justify="right")
+    for row in result["occlusion_gain"]:  # type: ignore[union-attr]
+        gain.add_row(
+            row["flag"],
+            row["operating_point"]
+            if row["operating_point"] != "matched precision"
+            else f"P≥{args.precision:g}",
+            f"{row['rsu-only']:.3f}",
+            f"{row['rsu+all']:.3f}",
+            "unbounded" if row["ratio"] is None else f"{row['ratio']:.2f}×",
+            "unbounded" if row["ceiling"] is None else f"{row['ceiling']:.2f}×",
+        )
+    console.print(gain)
     sizes = result["message_bytes"]
     console.print(
         f"message bytes: p50 {sizes['p50']:.0f}, p95 {sizes['p95']:.0f}, "  # type: ignore[index]

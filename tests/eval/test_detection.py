@@ -63,3 +63,28 @@ def test_centre_matching_is_one_to_one_within_the_gate():
     assert s["recall"] == pytest.approx(0.5)
     assert s["precision"] == pytest.approx(1 / 3)
     assert acc.at_precision(0.0)["recall"] == pytest.approx(0.5)
+
+
+def test_occlusion_gain_sets_fusion_against_rsu_only_with_its_ceiling():
+    from conductor.eval.detection_eval import occlusion_gain
+
+    def summary(occ, hid):
+        return {
+            "rsu_occluded_recall": occ,
+            "rsu_occluded_recall_at_precision": occ,
+            "rsu_hidden_recall": hid,
+            "rsu_hidden_recall_at_precision": hid,
+        }
+
+    rows = occlusion_gain({"rsu-only": summary(0.8, 0.0), "rsu+all": summary(0.9, 0.6)})
+    assert [(r["flag"], r["operating_point"]) for r in rows] == [
+        ("line of sight", "own threshold"),
+        ("line of sight", "matched precision"),
+        ("point count", "own threshold"),
+        ("point count", "matched precision"),
+    ]
+    assert rows[0]["ratio"] == pytest.approx(0.9 / 0.8)
+    # recall cannot pass 1, so no fusion reaches more than 1 / 0.8 on this flag
+    assert rows[0]["ceiling"] == pytest.approx(1.25)
+    assert rows[2]["ratio"] is None and rows[2]["ceiling"] is None
+    assert rows[2]["rsu+all"] == pytest.approx(0.6)

@@ -13,7 +13,9 @@ the settings then differ only in what the edge fuses:
 
 Ground truth: in-locale objects inside the fusion canvas with at least
 ``min_points`` returns summed over all cooperating agents (the same set for every
-setting); RSU-occluded = the line-of-sight flag.
+setting); RSU-occluded = the line-of-sight flag, RSU-hidden = the point-count flag.
+``occlusion_gain`` sets RSU + all against RSU only on both flags, with the largest
+ratio any fusion could reach on each (1 / RSU-only recall).
 """
 
 from __future__ import annotations
@@ -51,6 +53,38 @@ def ground_truth(
         & (np.abs(gt.boxes[:, 1]) < h)
     )
     return gt.boxes[keep], gt.rsu_occluded[keep], gt.rsu_occluded_points[keep]
+
+
+# Occlusion flags as ``DetectionAccumulator.summary`` names their recalls.
+OCCLUSION_FLAGS = {"line of sight": "rsu_occluded_recall", "point count": "rsu_hidden_recall"}
+
+
+def occlusion_gain(
+    settings: dict[str, dict[str, float]], base: str = "rsu-only", fused: str = "rsu+all"
+) -> list[dict[str, object]]:
+    """Recall of ``fused`` over ``base`` on each occlusion flag and operating point.
+
+    One row per flag and operating point (each setting's own score threshold, and the
+    matched-precision cut). ``ceiling`` is 1 / base recall: the largest ratio any
+    fusion can reach, since recall is at most 1. ``ratio`` and ``ceiling`` are None
+    where the base recall is 0 (the ratio is unbounded).
+    """
+    rows: list[dict[str, object]] = []
+    for flag, key in OCCLUSION_FLAGS.items():
+        for point, suffix in (("own threshold", ""), ("matched precision", "_at_precision")):
+            lo, hi = settings[base][key + suffix], settings[fused][key + suffix]
+            defined = bool(np.isfinite(lo) and lo > 0)
+            rows.append(
+                {
+                    "flag": flag,
+                    "operating_point": point,
+                    base: lo,
+                    fused: hi,
+                    "ratio": float(hi / lo) if defined else None,
+                    "ceiling": float(1.0 / lo) if defined else None,
+                }
+            )
+    return rows
 
 
 def late_fusion(per_agent: list[Detections], nms_iou: float, t_sense: float) -> Detections:
@@ -127,9 +161,11 @@ def evaluate_detection(
         if on_frame:
             on_frame()
     size = np.asarray(sizes, dtype=float)
+    summaries = {name: a.summary() for name, a in acc.items()}
     return {
         "frames": n_frames,
-        "settings": {name: a.summary() for name, a in acc.items()},
+        "settings": summaries,
+        "occlusion_gain": occlusion_gain(summaries),
         "message_bytes": {
             "p50": float(np.percentile(size, 50)) if size.size else float("nan"),
             "p95": float(np.percentile(size, 95)) if size.size else float("nan"),

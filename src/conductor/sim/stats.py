@@ -17,6 +17,7 @@ class RunStats:
     objects_in_locale: list[int] = field(default_factory=list)
     occluded_los: list[int] = field(default_factory=list)
     occluded_points: list[int] = field(default_factory=list)
+    occluded_los_seen: list[int] = field(default_factory=list)
     points_per_agent: list[float] = field(default_factory=list)
     seconds_per_frame: list[float] = field(default_factory=list)
 
@@ -27,6 +28,7 @@ class RunStats:
         self.objects_in_locale.append(int(m.sum()))
         self.occluded_los.append(int((gt.rsu_occluded & m).sum()))
         self.occluded_points.append(int((gt.rsu_occluded_points & m).sum()))
+        self.occluded_los_seen.append(int((gt.rsu_occluded & m & (gt.rsu_points > 0)).sum()))
         counts = [len(s.cloud) for s in frame.agents if len(s.cloud) > 0]
         self.points_per_agent.append(float(np.mean(counts)) if counts else 0.0)
         self.seconds_per_frame.append(float(seconds))
@@ -40,7 +42,12 @@ class RunStats:
         return len(self.n_cooperating)
 
     def summary(self) -> dict[str, float]:
-        """Figures pooled over all frames (occlusion = occluded / in-locale objects)."""
+        """Figures pooled over all frames (occlusion = occluded / in-locale objects).
+
+        ``rsu_occluded_seen_pct`` is the share of line-of-sight-occluded objects that
+        still give the RSU at least one return: how far "mostly hidden" is from
+        "hidden" for this RSU (an elevated sensor sees roofs over parked rows).
+        """
         if not self.frames:
             raise ValueError("no frames were simulated")
         n = np.asarray(self.n_cooperating, dtype=float)
@@ -55,6 +62,9 @@ class RunStats:
             "objects_in_locale_mean": float(np.mean(self.objects_in_locale)),
             "rsu_occlusion_pct": 100.0 * float(np.sum(self.occluded_los)) / objects,
             "rsu_occlusion_points_pct": 100.0 * float(np.sum(self.occluded_points)) / objects,
+            "rsu_occluded_seen_pct": 100.0
+            * float(np.sum(self.occluded_los_seen))
+            / max(int(np.sum(self.occluded_los)), 1),
             "points_per_agent_mean": float(np.mean(self.points_per_agent)),
             "seconds_per_frame_mean": float(np.mean(self.seconds_per_frame)),
             "seconds_per_frame_max": float(np.max(self.seconds_per_frame)),

@@ -147,7 +147,11 @@ def build_parser() -> argparse.ArgumentParser:
     prof.add_argument("--json", type=Path)
 
     rep = sub.add_parser("reproduce", help="regenerate the paper's evaluation as a report")
-    rep.add_argument("--quick", action="store_true", help="the quick size (about 14 min from scratch on 2 cores)")
+    rep.add_argument(
+        "--quick",
+        action="store_true",
+        help="the quick size (about 14 min from scratch on 2 cores)",
+    )
     rep.add_argument(
         "--profile",
         default="paper-a10",

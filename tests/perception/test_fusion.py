@@ -111,6 +111,43 @@ def test_fusing_only_the_rsu_returns_its_decoded_map():
     assert torch.allclose(fused, expected, atol=1e-5)
 
 
+def test_a_lone_cav_fuses_to_its_decoded_map_moved_into_the_rsu_frame():
+    # The RSU sends nothing confident (an empty message); one CAV, 4 m east and 3 m
+    # south of it and turned a quarter, sees everything. Whole-cell offsets and a
+    # quarter turn map cell centres onto cell centres, so the warp is exact.
+    torch.manual_seed(0)
+    grid = BevGrid(half_extent=16.0, voxel=0.5)  # 32x32 output cells of 1 m
+    model = WorldFusion(PerceptionConfig(grid=grid)).eval()
+    side, c = grid.out_size, model.config.net.compressed_channels
+    cfg = codec.CodecConfig(max_cells=side * side)
+    rng = np.random.default_rng(1)
+    rsu_pose = pose_matrix(0.0, 0.0, 5.0, 0.0)
+    cav_pose = pose_matrix(4.0, -3.0, 1.8, np.pi / 2)
+    blank = codec.encode(np.zeros((c, side, side), np.float32), np.zeros((2, side, side)), cfg)
+    comp = rng.normal(size=(c, side, side)).astype(np.float32)
+    cav = codec.encode(comp, np.full((2, side, side), 0.9, np.float32), cfg)
+    fused = model.fuse(
+        [
+            FeatureMessage(0, AgentKind.RSU, 0.0, rsu_pose, blank),
+            FeatureMessage(1001, AgentKind.CAV, 0.0, cav_pose, cav),
+        ]
+    )
+    with torch.no_grad():
+        own = model.decompressor(torch.from_numpy(codec.decode(cav).features)[None])[0]
+    xs, ys = grid.out_centres()
+    # RSU-frame point p is CAV-frame point R^T (p - t); R turns by a quarter.
+    qx, qy = ys - (-3.0), -(xs - 4.0)
+    inside = (np.abs(qx) < grid.half_extent) & (np.abs(qy) < grid.half_extent)
+    rows = ((qy + grid.half_extent) // grid.out_cell).astype(int)
+    cols = ((qx + grid.half_extent) // grid.out_cell).astype(int)
+    r, cc = np.nonzero(inside)
+    assert r.size == 28 * 29  # the overlap of the two 32 m squares
+    expected = own[:, rows[r, cc], cols[r, cc]]
+    assert torch.allclose(fused[:, r, cc], expected, atol=1e-5)
+    # Where the CAV has no data either, the RSU's (empty) row comes through.
+    assert torch.allclose(fused[:, ~torch.from_numpy(inside)], torch.zeros(1), atol=1e-6)
+
+
 def test_bad_messages_never_reach_fusion():
     import pytest
 

@@ -1,8 +1,9 @@
 """How big an experiment run is: frames per locale, sweep locales, repeats.
 
 ``QUICK`` fits ``conductor reproduce --quick`` in about 14 minutes on a 2-core CPU;
-``FULL`` follows the paper's protocol more closely (50 steady-state updates per
-locale-a configuration after a 5-frame tracker warm-up, 32 sweep locales). The
+``FULL`` (58 minutes from scratch, 40 with cached encodings) follows the paper's
+protocol more closely (50 steady-state updates per locale-a configuration after a
+5-frame tracker warm-up, 32 sweep locales). The
 selector figure samples locale-b as many short seeds, because a seed's frames share
 one parking layout (``decisions/2026-12-12-selector-sampling.md``). Tests build a
 tiny size with explicit small configurations.

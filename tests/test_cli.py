@@ -1,6 +1,9 @@
 """The command line: one-line errors with exit status 2, tables, JSON, pictures."""
 
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -26,7 +29,11 @@ def small_toml(tmp_path):
 
 
 def _one_line_error(capsys, argv, fragment):
-    assert main(argv) == 2
+    try:
+        code = main(argv)
+    except SystemExit as exc:  # argparse's own checks (choices, types)
+        code = exc.code
+    assert code == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "Traceback" not in err
     assert fragment in err
@@ -34,7 +41,8 @@ def _one_line_error(capsys, argv, fragment):
 
 
 def test_unknown_preset(capsys):
-    _one_line_error(capsys, ["simulate", "--preset", "locale-z", "--stats"], "unknown preset")
+    err = _one_line_error(capsys, ["simulate", "--preset", "locale-z", "--stats"], "locale-z")
+    assert "choose from 'locale-a', 'locale-b', 'sweep'" in err
 
 
 def test_negative_duration(capsys):
@@ -42,7 +50,7 @@ def test_negative_duration(capsys):
         main(["simulate", "--seconds", "-1", "--stats"])
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip()
-    assert "must be >= 0" in err and "\n" not in err
+    assert "number >= 0" in err and "\n" not in err
 
 
 def test_precision_outside_the_unit_interval(capsys):
@@ -142,7 +150,7 @@ def test_eval_tracking_prints_mota_per_sequence(capsys, tmp_path):
     rows = json.loads(out.read_text())["sequences"]
     assert len(rows) == 2 and all(-1.0 <= r["mota"] <= 1.0 for r in rows)
     _one_line_error(capsys, ["eval", "tracking", "--seeds", "x"], "--seeds")
-    _one_line_error(capsys, ["eval", "nothing"], "cannot evaluate")
+    _one_line_error(capsys, ["eval", "nothing"], "invalid choice: 'nothing'")
 
 
 def test_network_table_and_bad_tables(capsys, tmp_path):
@@ -154,17 +162,36 @@ def test_network_table_and_bad_tables(capsys, tmp_path):
     bad = tmp_path / "bad.csv"
     bad.write_text("n,payload_bytes,mean_ms,p95_ms,prr\n4,1000,10,9,0.9\n")
     _one_line_error(capsys, ["network", "table", "--table", str(bad)], "mean < p95")
-    _one_line_error(capsys, ["network", "calibrate", "--backend", "omnet"], "backend")
+    _one_line_error(capsys, ["network", "calibrate", "--backend", "omnet"], "--backend")
+    _one_line_error(capsys, ["network", "calibrate", "--n", "4,x"], "--n must be integers")
 
 
-@pytest.mark.slow
-def test_demo_runs_with_the_shipped_weights(tmp_path, capsys):
-    assert main(["demo", "--out", str(tmp_path), "--seconds", "1"]) == 0
-    printed = capsys.readouterr().out
-    assert "static-all" in printed and "joint" in printed
-    assert (tmp_path / "bev.png").exists() and (tmp_path / "joint.csv").exists()
-    summary = json.loads((tmp_path / "summary.json").read_text())["policies"]
-    assert summary["joint"]["k_cav_mean"] <= summary["static-all"]["k_cav_mean"]
+def test_the_readme_demo_runs_through_the_installed_command(tmp_path):
+    """What ``make demo`` runs, a second long, through the installed entry point."""
+    exe = Path(sys.executable).parent / "conductor"
+    out = tmp_path / "demo"
+    summary_json = tmp_path / "demo.json"
+    argv = [str(exe), "demo", "--out", str(out), "--seconds", "1", "--json", str(summary_json)]
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "static-all" in done.stdout and "joint" in done.stdout
+    assert (out / "bev.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (out / "joint.csv").read_text().count("\n") >= 2
+    summary = json.loads(summary_json.read_text())
+    assert summary == json.loads((out / "summary.json").read_text())
+    joint, static = summary["policies"]["joint"], summary["policies"]["static-all"]
+    assert joint["updates"] >= 5 and static["updates"] >= 5
+    assert joint["k_cav_mean"] < static["k_cav_mean"]  # Joint filters, Static-all fuses all
+    assert summary["threads"] == 2 and summary["timing"] == "measured"
+
+
+def test_help_names_every_choice_and_default(capsys):
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "{static-all,random,oracle," in text and "{measured,modelled}" in text
+    assert "(default: joint)" in text and "(default: 130.0)" in text
+    assert "`" not in text
 
 
 @pytest.mark.slow
@@ -173,4 +200,4 @@ def test_run_writes_a_per_update_log(tmp_path, capsys):
     argv = ["run", "--preset", "locale-b", "--seconds", "0.5", "--log", str(log)]
     assert main(argv) == 0
     assert log.read_text().count("\n") >= 3
-    _one_line_error(capsys, ["run", "--policy", "greedy"], "unknown policy")
+    _one_line_error(capsys, ["run", "--policy", "greedy"], "invalid choice: 'greedy'")

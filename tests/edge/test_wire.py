@@ -3,6 +3,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from grpc_tools import protoc
 
 from conductor.core.contracts import Forecast, PredictionSource, Tracks, WorldModel
 from conductor.edge import wire
@@ -77,11 +78,17 @@ def test_corrupt_or_foreign_bytes():
         wire.deserialize(msg.SerializeToString())
 
 
-def test_runtime_messages_match_the_proto_file():
-    proto = (Path(wire.__file__).parent / "world_model.proto").read_text()
-    for name, fields in wire._FIELDS.items():
-        body = re.search(rf"message {name} \{{(.*?)\n\}}", proto, re.S).group(1)
-        declared = {
-            m.group(2): int(m.group(3)) for m in re.finditer(r"(\w+)\s+(\w+)\s*=\s*(\d+);", body)
-        }
-        assert declared == {f[0]: f[1] for f in fields}, name
+def test_the_checked_in_module_is_what_protoc_makes_of_the_proto_file(tmp_path):
+    """world_model_pb2.py(i) regenerated from world_model.proto are byte-identical."""
+    src = Path(wire.__file__).parents[2]
+    proto = "conductor/edge/world_model.proto"
+    args = ["protoc", f"-I{src}", f"--python_out={tmp_path}", f"--pyi_out={tmp_path}", proto]
+    assert protoc.main(args) == 0
+    for suffix in (".py", ".pyi"):
+        name = f"conductor/edge/world_model_pb2{suffix}"
+        assert (tmp_path / name).read_bytes() == (src / name).read_bytes(), name
+    # And the wire layer uses those classes: every declared field is on the message.
+    fields = {f.name for f in wire.MESSAGES["WorldModel"].DESCRIPTOR.fields}
+    text = (src / proto).read_text()
+    body = re.search(r"message WorldModel \{(.*?)\n\}", text, re.S).group(1)
+    assert fields == set(re.findall(r"(\w+)\s*=\s*\d+;", body))

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from conductor.control.cost_model import CostProfile
+from conductor.core.contracts import StageTimings
 
 
 @dataclass(frozen=True)
@@ -179,6 +180,20 @@ class Controller:
         while len(self._div) > self.config.rho_window:
             self._div.popleft()
         self.m_prev = float(tracks)
+
+    def observe_update(
+        self,
+        k_cav: int,
+        tracks: int,
+        counts: dict[str, int],
+        timings: StageTimings,
+        estimated_pre_ms: float,
+        measured_pre_ms: float,
+    ) -> None:
+        """All of one update's feedback: ρ and divergence, the fusion time, the residuals."""
+        self.observe(k_cav + 1, tracks, counts["divergent"])
+        self.observe_fuse(k_cav, timings.fuse)
+        self.observe_costs(estimated_pre_ms, measured_pre_ms, counts["fresh"], timings.predict)
 
     def schedule(self, divergent: np.ndarray, risk: np.ndarray, measured_ms: float) -> np.ndarray:
         """(M,) bool: which tracks get a fresh prediction within B_res = D − C_measured."""

@@ -95,9 +95,15 @@ class PredictionCache:
     def store(self, track_id: int, forecast: CachedForecast) -> None:
         self.entries[int(track_id)] = forecast
 
-    def age_and_evict(self, live_ids: np.ndarray) -> None:
-        """Called once per update: entries age by one, dead tracks leave."""
+    def get(self, track_id: int) -> CachedForecast:
+        """The cached forecast of a track (KeyError if it has none)."""
+        return self.entries[int(track_id)]
+
+    def age_and_evict(self, live_ids: np.ndarray, refreshed: np.ndarray | None = None) -> None:
+        """Called once per update: dead tracks leave, the other entries age by one but
+        those ``refreshed`` (stored this update), which stay at age 0."""
         live = {int(i) for i in live_ids}
+        fresh = set() if refreshed is None else {int(i) for i in refreshed}
         self.entries = {k: v for k, v in self.entries.items() if k in live}
-        for entry in self.entries.values():
-            entry.age += 1
+        for tid, entry in self.entries.items():
+            entry.age = 0 if tid in fresh else entry.age + 1

@@ -63,7 +63,8 @@ class JitterBuffer:
 
     def drain(self, now: float) -> list[FeatureMessage]:
         """Every message arrived by ``now`` (source-time order), newest per agent kept."""
-        ready, waiting = [], []
+        ready: list[tuple[float, int, float, FeatureMessage]] = []
+        waiting: list[tuple[float, int, float, FeatureMessage]] = []
         for entry in self._heap:
             (ready if entry[2] <= now else waiting).append(entry)
         stale_cut = now - self.config.max_age_s

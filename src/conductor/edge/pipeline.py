@@ -10,9 +10,8 @@ per-stage timings and the controller's decision.
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import Literal
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -21,16 +20,8 @@ from conductor.control.cost_model import CostProfile
 from conductor.control.policy import PolicyConfig
 from conductor.control.prediction_cache import CachedForecast, PredictionCache
 from conductor.control.risk import risk_scores
-from conductor.control.selection import (
-    eligible,
-    occlusion_scores,
-    rsu_blind_cells,
-    select_blind_greedy,
-    select_random,
-    select_shadow_greedy,
-    select_top,
-    warped_confidence,
-)
+from conductor.control.selection import eligible, warped_confidence
+from conductor.control.selectors import SelectionContext, Selector, SelectorParams, make_selector
 from conductor.core.clock import Clock, WallClock
 from conductor.core.contracts import (
     AgentKind,
@@ -44,6 +35,7 @@ from conductor.core.contracts import (
 )
 from conductor.core.errors import ConductorError
 from conductor.edge import wire
+from conductor.edge.timer import Load, StageTimer, Timing, make_timer
 from conductor.perception import codec
 from conductor.perception.model import WorldFusion
 from conductor.prediction import simple
@@ -51,7 +43,6 @@ from conductor.prediction.predictor import LearnedPredictor, history_states
 from conductor.tracking.tracker import BatchedTracker
 
 MODES = 6
-OracleScore = Callable[[Detections], int]
 
 
 @dataclass(frozen=True)
@@ -79,6 +70,11 @@ class StepResult:
 
 @dataclass
 class EdgePipeline:
+    """One edge service. ``selector`` replaces the policy's built-in selector (the
+    evaluation injects the ground-truth oracle this way); ``timing`` picks the stage
+    timer: "measured" reads ``clock``, "modelled" evaluates ``profile`` at each
+    update's actual N, K_cav, M and fresh count (the offline profiler's replay)."""
+
     perception: WorldFusion
     predictor: LearnedPredictor | None
     profile: CostProfile
@@ -87,93 +83,54 @@ class EdgePipeline:
     clock: Clock = field(default_factory=WallClock)
     rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
     distance_gate_m: float = 50.0
-    rsu_blind_threshold: float = 0.1
-    selection_confidence: float = 0.3  # CAV ψ counted by the blind-cell selector
-    blind_reach_cells: int = 1  # RSU evidence this many cells away still covers a cell
-    cover_reach_cells: int = 1  # a selected CAV's evidence covers this many cells around it
-    eq2_confidence: float = 0.5  # ψ counted by the paper's top-K eq. 2 ("eq2-top-k")
+    selector_params: SelectorParams = field(default_factory=SelectorParams)
+    selector: Selector | None = None
     known_agents: frozenset[int] | None = None  # None: accept any agent id
-    # "measured": stage times are this machine's clock; "modelled": they are the cost
-    # profile's at the update's actual N, K_cav, M and fresh count (the offline
-    # profiler's replay, used to evaluate another machine's profile such as paper-a10).
-    timing: Literal["measured", "modelled"] = "measured"
+    timing: Timing = "measured"
 
     def __post_init__(self) -> None:
         self.controller = Controller(self.profile, self.controller_config)
         self.tracker = BatchedTracker(clock=self.clock)
         self.cache = PredictionCache()
-        if self.timing not in ("measured", "modelled"):
-            raise ConductorError(f"timing must be 'measured' or 'modelled', got {self.timing!r}")
+        self.timer: StageTimer = make_timer(self.timing, self.profile, self.clock)
+        if self.selector is None:
+            self.selector = make_selector(self.policy.selector, self.selector_params)
         self.rejected: Counter = Counter()
         self.sequence = 0
         self._rsu_conf: np.ndarray | None = None
         self._prev_track_xy = np.zeros((0, 2))  # blockers for the shadow selector
 
     # ------------------------------------------------------------------ the update
-    def step(
-        self, messages: list[FeatureMessage], now: float, oracle: OracleScore | None = None
-    ) -> StepResult:
-        clock = self.clock
-        t0 = clock.now()
+    def step(self, messages: list[FeatureMessage], now: float) -> StepResult:
+        timer = self.timer
+        timer.begin()
         decoded, accepted = self._decode(messages)
-        t_decode = clock.now()
-        selected, plan_ms, budget_ms = self._filter(decoded, accepted, oracle)
-        t_filter = clock.now()
-        fused = self.perception.fuse_decoded(
-            [decoded[i] for i in selected], [accepted[i].pose for i in selected], accepted[0].pose
-        )
-        t_fuse = clock.now()
+        timer.lap("decode")
+        selected, plan_ms, budget_ms = self._filter(decoded, accepted)
+        timer.lap("filter")
+        fused = self._fuse(decoded, accepted, selected)
+        timer.lap("fuse")
         t_represent = min(accepted[i].t_sense for i in selected)
         detections = self.perception.detect(fused, accepted[0].pose, t_represent)
-        t_detect = clock.now()
+        timer.lap("detect")
         tracks = self.tracker.update(detections, t_represent)
-        t_track = clock.now()
+        timer.lap("track")
         self._prev_track_xy = tracks.boxes[:, :2].astype(np.float64)
-        m_prev = self.controller.m_prev
-        k_cav = len(selected) - 1
-        if self.timing == "modelled":
-            pre = self.profile.stage_timings(len(accepted), m_prev, k_cav, len(tracks), 0)
-            measured = pre.total
-        else:
-            measured = (t_track - t0) * 1e3
-        forecast, counts = self._predict(tracks, t_represent, measured, accepted, selected)
-        t_predict = clock.now()
-        world = WorldModel(
-            t_represent,
-            max(now, t_represent),
-            tracks,
-            forecast,
-            k_cav,
-            np.array([accepted[i].agent_id for i in selected], np.int64),
-        )
+        load = Load(len(accepted), self.controller.m_prev, len(selected) - 1, len(tracks))
+        pre_ms = timer.pre_prediction_ms(load)
+        forecast, counts = self._predict(tracks, t_represent, pre_ms, accepted)
+        timer.lap("predict")
+        ids = tuple(int(accepted[i].agent_id) for i in selected)
+        t_publish = max(now, t_represent)
+        fused_ids = np.array(ids, np.int64)
+        world = WorldModel(t_represent, t_publish, tracks, forecast, load.k_cav, fused_ids)
         payload = wire.serialize(world, self.sequence, self._track_scores(tracks, detections))
+        timer.lap("serialize")
         self.sequence += 1
-        t_end = clock.now()
-        if self.timing == "modelled":
-            timings = self.profile.stage_timings(
-                len(accepted), m_prev, k_cav, len(tracks), counts["fresh"]
-            )
-        else:
-            timings = StageTimings(
-                filter=(t_filter - t_decode) * 1e3,
-                decode=(t_decode - t0) * 1e3,
-                fuse=(t_fuse - t_filter) * 1e3,
-                detect=(t_detect - t_fuse) * 1e3,
-                track=(t_track - t_detect) * 1e3,
-                predict=(t_predict - t_track) * 1e3,
-                serialize=(t_end - t_predict) * 1e3,
-            )
-        self.controller.observe(len(selected), len(tracks), counts["divergent"])
-        self.controller.observe_fuse(k_cav, timings.fuse)
-        self.controller.observe_costs(plan_ms, measured, counts["fresh"], timings.predict)
-        decision = Decision(
-            k_cav=len(selected) - 1,
-            selected_ids=tuple(int(accepted[i].agent_id) for i in selected),
-            estimated_ms=plan_ms,
-            budget_ms=budget_ms,
-            rejected=len(messages) - len(accepted),
-            **counts,
-        )
+        timings = timer.timings(replace(load, fresh=counts["fresh"]))
+        self.controller.observe_update(load.k_cav, len(tracks), counts, timings, plan_ms, pre_ms)
+        rejected = len(messages) - len(accepted)
+        decision = Decision(load.k_cav, ids, plan_ms, budget_ms, **counts, rejected=rejected)
         return StepResult(world, payload, timings, decision, detections)
 
     # ------------------------------------------------------------------ stages
@@ -209,10 +166,7 @@ class EdgePipeline:
         return decoded, accepted
 
     def _filter(
-        self,
-        decoded: list[codec.Decoded],
-        accepted: list[FeatureMessage],
-        oracle: OracleScore | None,
+        self, decoded: list[codec.Decoded], accepted: list[FeatureMessage]
     ) -> tuple[list[int], float, float]:
         """Indices into ``accepted`` to fuse (RSU first), the estimated cost and budget."""
         n_cav = len(accepted) - 1
@@ -226,57 +180,40 @@ class EdgePipeline:
             k = n_cav
         else:
             k = min(policy.fixed_k, n_cav)
-        cav = np.arange(1, len(accepted))
+        rsu_pose = accepted[0].pose
         grid = self.perception.config.grid
         conf = warped_confidence(
-            [d.psm for d in decoded], [m.pose for m in accepted], accepted[0].pose, grid
+            [d.psm for d in decoded], [m.pose for m in accepted], rsu_pose, grid
         )
         self._rsu_conf = conf[0]
         if k == 0 or n_cav == 0:
             return [0], plan_ms, budget_ms
-        if policy.selector == "all":
-            return [0, *(int(c) for c in cav)], plan_ms, budget_ms
-        # Every selector that picks a subset picks among the same candidates: the CAVs
-        # within the distance gate. Random and the oracle differ from eq. 2 only in
-        # how they choose, so all compare at the same effective K_cav.
-        xy = np.array([m.pose[:2, 3] - accepted[0].pose[:2, 3] for m in accepted[1:]])
-        ok = eligible(xy, self.distance_gate_m)
-        if policy.selector == "random":
-            chosen = cav[select_random(n_cav, ok, k, self.rng)]
-        elif policy.selector == "occlusion":
-            blind = rsu_blind_cells(conf[0], self.rsu_blind_threshold, self.blind_reach_cells)
-            chosen = cav[
-                select_blind_greedy(
-                    conf[1:], blind, ok, k, self.selection_confidence, self.cover_reach_cells
-                )
-            ]
-        elif policy.selector == "eq2":
-            scores = occlusion_scores(conf[1:], conf[0], self.eq2_confidence)
-            chosen = cav[select_top(scores, ok, k)]
-        elif policy.selector == "shadow":
-            blockers = self._prev_track_xy - accepted[0].pose[:2, 3]
-            chosen = cav[select_shadow_greedy(xy, blockers, ok, k, grid.half_extent)]
-        else:  # oracle: greedy forward selection by marginal correct detections
-            if oracle is None:
-                raise ConductorError("the oracle selector needs ground truth for every step")
-            chosen_list: list[int] = []
-            for _ in range(min(k, int(ok.sum()))):
-                best, best_score = -1, -1
-                for c in cav[ok]:
-                    if c in chosen_list:
-                        continue
-                    idx = [0, *chosen_list, int(c)]
-                    feats = self.perception.fuse_decoded(
-                        [decoded[i] for i in idx],
-                        [accepted[i].pose for i in idx],
-                        accepted[0].pose,
-                    )
-                    score = oracle(self.perception.detect(feats, accepted[0].pose, 0.0))
-                    if score > best_score:
-                        best, best_score = int(c), score
-                chosen_list.append(best)
-            chosen = np.array(chosen_list, dtype=int)
-        return [0, *sorted(int(c) for c in chosen)], plan_ms, budget_ms
+        # Every selector but "all" picks among the same candidates, the CAVs within the
+        # distance gate, so random, the oracle and the scored ones compare at one K_cav.
+        xy = np.array([m.pose[:2, 3] - rsu_pose[:2, 3] for m in accepted[1:]])
+
+        def detect(cavs: Sequence[int]) -> Detections:
+            idx = [0, *(int(c) + 1 for c in cavs)]
+            return self.perception.detect(self._fuse(decoded, accepted, idx), rsu_pose, 0.0)
+
+        ctx = SelectionContext(
+            conf,
+            xy,
+            eligible(xy, self.distance_gate_m),
+            self._prev_track_xy - rsu_pose[:2, 3],
+            grid.half_extent,
+            self.rng,
+            detect,
+        )
+        chosen = self.selector(ctx, k)  # type: ignore[misc]
+        return [0, *sorted(int(c) + 1 for c in chosen)], plan_ms, budget_ms
+
+    def _fuse(
+        self, decoded: list[codec.Decoded], accepted: list[FeatureMessage], idx: Sequence[int]
+    ):
+        return self.perception.fuse_decoded(
+            [decoded[i] for i in idx], [accepted[i].pose for i in idx], accepted[0].pose
+        )
 
     def _predict(
         self,
@@ -284,7 +221,6 @@ class EdgePipeline:
         t: float,
         measured_ms: float,
         accepted: list[FeatureMessage],
-        selected: list[int],
     ) -> tuple[Forecast, dict[str, int]]:
         m = len(tracks)
         steps = simple.HORIZON_STEPS
@@ -310,7 +246,7 @@ class EdgePipeline:
         source[still] = PredictionSource.STATIONARY
         rows_cached = np.nonzero(cached)[0]
         for r in rows_cached:
-            entry = self.cache.entries[int(tracks.ids[r])]
+            entry = self.cache.get(int(tracks.ids[r]))
             k = len(entry.probabilities)
             modes = entry.retimed(t)
             traj[r, :k] = modes
@@ -334,9 +270,7 @@ class EdgePipeline:
                         out.trajectories[k], out.probabilities[k], t, out.dt, PredictionSource.FRESH
                     ),
                 )
-        self.cache.age_and_evict(tracks.ids)
-        for r in rows_fresh:
-            self.cache.entries[int(tracks.ids[r])].age = 0
+        self.cache.age_and_evict(tracks.ids, refreshed=tracks.ids[rows_fresh])
         counts = {
             "fresh": int(fresh.sum()),
             "cached": int(cached.sum()),
@@ -367,7 +301,7 @@ class EdgePipeline:
             col = np.floor((pos[:, 0] + grid.half_extent) / grid.out_cell).astype(int)
             row = np.floor((pos[:, 1] + grid.half_extent) / grid.out_cell).astype(int)
             ok = (col >= 0) & (col < grid.out_size) & (row >= 0) & (row < grid.out_size)
-            blind[ok] = self._rsu_conf[row[ok], col[ok]] < self.rsu_blind_threshold
+            blind[ok] = self._rsu_conf[row[ok], col[ok]] < self.selector_params.rsu_blind_threshold
         return risk_scores(pos, vel, cav_xy, cav_vel, self_cav, blind)
 
     def _track_scores(self, tracks: Tracks, detections: Detections) -> np.ndarray:

@@ -1,5 +1,6 @@
-"""World-model wire format: protobuf messages built at run time from ``world_model.proto``'s
-definition (no code-generation step), and quantized waypoints.
+"""World-model wire format: the protobuf messages of ``world_model.proto`` (the one
+schema; ``world_model_pb2.py`` is generated from it by ``make proto`` and checked in,
+and a test regenerates it and compares bytes), and quantized waypoints.
 
 Waypoints travel as centimetres relative to the object's position, second-differenced
 along each path (smooth trajectories give small numbers), as int16 and
@@ -13,70 +14,21 @@ import zlib
 from dataclasses import dataclass
 
 import numpy as np
-from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from google.protobuf.message import DecodeError, Message
 
 from conductor.core.contracts import Forecast, PredictionSource, Tracks, WorldModel
 from conductor.core.errors import ConductorError
+from conductor.edge import world_model_pb2
 
 WIRE_VERSION = 1
-_T = descriptor_pb2.FieldDescriptorProto
-_FIELDS = {
-    "PredictedPath": [("confidence", 1, _T.TYPE_FLOAT, False, None)],
-    "PredictedObject": [
-        ("object_id", 1, _T.TYPE_INT64, False, None),
-        ("classification", 2, _T.TYPE_INT32, False, None),
-        ("existence_probability", 3, _T.TYPE_FLOAT, False, None),
-        ("box", 4, _T.TYPE_FLOAT, True, None),
-        ("velocity", 5, _T.TYPE_FLOAT, True, None),
-        ("position_variance", 6, _T.TYPE_FLOAT, False, None),
-        ("age", 7, _T.TYPE_INT32, False, None),
-        ("hits", 8, _T.TYPE_INT32, False, None),
-        ("last_observed", 9, _T.TYPE_DOUBLE, False, None),
-        ("prediction_source", 10, _T.TYPE_INT32, False, None),
-        ("predicted_paths", 11, _T.TYPE_MESSAGE, True, ".conductor.v1.PredictedPath"),
-    ],
-    "Decision": [
-        ("k_cav", 1, _T.TYPE_INT32, False, None),
-        ("selected_ids", 2, _T.TYPE_INT64, True, None),
-    ],
-    "WorldModel": [
-        ("version", 1, _T.TYPE_UINT32, False, None),
-        ("sequence", 2, _T.TYPE_UINT64, False, None),
-        ("t_represent", 3, _T.TYPE_DOUBLE, False, None),
-        ("t_publish", 4, _T.TYPE_DOUBLE, False, None),
-        ("time_step", 5, _T.TYPE_FLOAT, False, None),
-        ("waypoints", 6, _T.TYPE_UINT32, False, None),
-        ("objects", 7, _T.TYPE_MESSAGE, True, ".conductor.v1.PredictedObject"),
-        ("decision", 8, _T.TYPE_MESSAGE, False, ".conductor.v1.Decision"),
-        ("paths_cm", 9, _T.TYPE_BYTES, False, None),
-    ],
+MESSAGES: dict[str, type[Message]] = {
+    name: getattr(world_model_pb2, name)
+    for name in ("PredictedPath", "PredictedObject", "Decision", "WorldModel")
 }
 
 
 class WireError(ConductorError, ValueError):
     """A world-model message could not be decoded."""
-
-
-def _build_classes() -> dict[str, type]:
-    fdp = descriptor_pb2.FileDescriptorProto(
-        name="conductor/world_model.proto", package="conductor.v1", syntax="proto3"
-    )
-    for name, fields in _FIELDS.items():
-        msg = fdp.message_type.add(name=name)
-        for fname, number, ftype, repeated, type_name in fields:
-            f = msg.field.add(name=fname, number=number, type=ftype)
-            f.label = _T.LABEL_REPEATED if repeated else _T.LABEL_OPTIONAL
-            if type_name:
-                f.type_name = type_name
-    pool = descriptor_pool.DescriptorPool()
-    pool.Add(fdp)
-    return {
-        name: message_factory.GetMessageClass(pool.FindMessageTypeByName(f"conductor.v1.{name}"))
-        for name in _FIELDS
-    }
-
-
-MESSAGES = _build_classes()
 
 
 def _encode_paths(paths: np.ndarray) -> bytes:
@@ -154,8 +106,8 @@ def deserialize(data: bytes, max_modes: int = 6) -> Published:
     msg = MESSAGES["WorldModel"]()
     try:
         msg.ParseFromString(data)
-    except Exception as exc:  # protobuf raises DecodeError and friends
-        raise WireError(f"not a world model ({type(exc).__name__})") from None
+    except DecodeError as exc:
+        raise WireError(f"not a world model ({exc})") from None
     if msg.version != WIRE_VERSION:
         raise WireError(f"unsupported world-model version {msg.version}")
     m, steps = len(msg.objects), int(msg.waypoints)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -61,7 +62,7 @@ OCCLUSION_FLAGS = {"line of sight": "rsu_occluded_recall", "point count": "rsu_h
 
 def occlusion_gain(
     settings: dict[str, dict[str, float]], base: str = "rsu-only", fused: str = "rsu+all"
-) -> list[dict[str, object]]:
+) -> list[dict[str, Any]]:
     """Recall of ``fused`` over ``base`` on each occlusion flag and operating point.
 
     One row per flag and operating point (each setting's own score threshold, and the
@@ -69,7 +70,7 @@ def occlusion_gain(
     fusion can reach, since recall is at most 1. ``ratio`` and ``ceiling`` are None
     where the base recall is 0 (the ratio is unbounded).
     """
-    rows: list[dict[str, object]] = []
+    rows: list[dict[str, Any]] = []
     for flag, key in OCCLUSION_FLAGS.items():
         for point, suffix in (("own threshold", ""), ("matched precision", "_at_precision")):
             lo, hi = settings[base][key + suffix], settings[fused][key + suffix]
@@ -113,7 +114,7 @@ def evaluate_detection(
     frames: Iterable[Frame],
     cfg: EvalConfig = EvalConfig(),
     on_frame: Callable[[], None] | None = None,
-) -> dict[str, object]:
+) -> dict[str, Any]:
     """Metrics per setting plus message sizes, over ``frames``."""
     rng = np.random.default_rng(cfg.seed)
     settings = ["rsu-only", f"rsu+random-{cfg.random_k}", "rsu+all", "rsu+all (no codec)", "late"]

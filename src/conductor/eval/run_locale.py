@@ -1,32 +1,35 @@
-"""Drive the edge service over a simulated (or recorded) locale, as the offline profiler.
+"""Drive the edge service over a simulated (or recorded) locale and log every update.
 
-Per 10 Hz frame: every cooperating agent encodes its sweep into a message. That is
-each vehicle's own compute, in parallel, on its own hardware, so its latency is
-*modelled* (the AoI model's backbone term), not this machine's time. Messages reach
-the jitter buffer after the backbone time plus a sampled uplink delay; the edge cycle
-(100 ms after sensing) drains the buffer and runs ``EdgePipeline.step`` — the edge
-compute *is* measured here — and AoI is composed from the measured edge compute and
-the sampled terms. One row per update is logged.
+The loop is :class:`conductor.edge.engine.ReplayEngine` (one uplink draw per message
+decides its arrival and is its age; the AoI is that of the messages each update
+fused). This module builds the edge a run needs (the shipped models, the policy, the
+oracle injected from :mod:`conductor.eval.oracle`), turns each
+:class:`~conductor.edge.engine.Update` into one logged row with recall against ground
+truth, and summarises the rows.
 """
 
 from __future__ import annotations
 
 import csv
+import gc
+from collections import Counter
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
-from conductor.core.contracts import Detections, Frame
-from conductor.edge.jitter_buffer import JitterBuffer
+from conductor.core.contracts import Frame
+from conductor.edge.engine import EngineConfig, ReplayEngine, Update
 from conductor.edge.pipeline import EdgePipeline, StepResult
-from conductor.eval.encoded import EncodedFrame
+from conductor.edge.timer import Timing
+from conductor.eval.edge_setup import build_pipeline, shipped_models
+from conductor.eval.metrics import centre_recall
+from conductor.eval.oracle import OracleSelector
 from conductor.network.aoi import AOI_BOUND_MS, AoIModel
-from conductor.network.delay_table import lognormal_from_mean_p95
-
-CYCLE_S = 0.1
+from conductor.perception.encoded import EncodedFrame, encode_frames, without_clouds
+from conductor.perception.model import WorldFusion
+from conductor.sim.config import SimConfig
 
 
 @dataclass(frozen=True)
@@ -53,6 +56,7 @@ class UpdateRow:
     payload_bytes: int
     aoi_backbone_ms: float
     aoi_uplink_ms: float
+    aoi_skew_ms: float
     aoi_serdes_ms: float
     aoi_downlink_ms: float
     aoi_consume_ms: float
@@ -68,67 +72,54 @@ class UpdateRow:
     gt_hidden: int
 
 
-def centre_recall(
-    boxes_found: np.ndarray, frame: Frame, half_extent: float, gate: float = 1.5
-) -> tuple[float, float, float, int, int, int]:
-    """Recall of boxes (tracks or detections) against visible in-locale ground truth.
+def encode_locale(
+    model: WorldFusion, frames: Iterable[Frame], on_frame: Callable[[], None] | None = None
+) -> list[EncodedFrame]:
+    """Every contributor's message of every frame, encoded up front (without the point
+    clouds): contributors encode on their own hardware, so the timed edge updates then
+    run back to back as on an edge server, not interleaved with encoders on this CPU."""
+    encoded = []
+    for e in encode_frames(model, frames):
+        encoded.append(EncodedFrame(without_clouds(e.frame), e.messages))
+        if on_frame:
+            on_frame()
+    gc.collect()
+    return encoded
 
-    One-to-one matching within ``gate`` metres of centre distance; returns total,
-    RSU-occluded (line-of-sight flag) and RSU-hidden (point-count flag) recall, then the
-    three ground-truth counts. A recall with no ground truth to find is NaN.
-    """
-    boxes, occ, hidden = visible_ground_truth(frame, half_extent)
-    hit = centre_hits(boxes, boxes_found, gate)
 
-    def share(mask: np.ndarray) -> float:
-        return float(hit[mask].mean()) if mask.any() else float("nan")
-
-    return (
-        share(np.ones(len(boxes), bool)),
-        share(occ),
-        share(hidden),
-        len(boxes),
-        int(occ.sum()),
-        int(hidden.sum()),
+def run_policy(
+    encoded: list[EncodedFrame],
+    config: SimConfig,
+    seed: int,
+    policy_name: str,
+    profile: str = "paper-a10",
+    deadline_ms: float = 130.0,
+    timing: Timing = "measured",
+    on_update: Callable[[UpdateRow], None] | None = None,
+    on_result: Callable[[StepResult, Frame], None] | None = None,
+) -> tuple[list[UpdateRow], dict[str, float]]:
+    """One policy of the shipped models over a locale's encoded frames: rows + summary."""
+    model, predictor = shipped_models(config, seed)
+    pipe = build_pipeline(model, predictor, policy_name, seed, profile, deadline_ms, timing)
+    counters: Counter = Counter()
+    rows = run_frames(
+        pipe,
+        encoded,
+        AoIModel(),
+        np.random.default_rng(seed + 1),
+        on_update,
+        on_result,
+        counters=counters,
     )
+    summary = summarize(rows, deadline_ms)
+    summary["rejected_messages"] = float(sum(pipe.rejected.values()))
+    summary["skipped_cycles"] = float(counters["no_rsu_message"])
+    return rows, summary
 
 
-def centre_hits(gt_boxes: np.ndarray, found: np.ndarray, gate: float = 1.5) -> np.ndarray:
-    """(M,) bool: ground-truth boxes matched one-to-one (Hungarian on centre distance)
-    by a found box within ``gate`` metres."""
-    hit = np.zeros(len(gt_boxes), bool)
-    if len(gt_boxes) and len(found):
-        d = np.hypot(
-            gt_boxes[:, None, 0] - found[None, :, 0], gt_boxes[:, None, 1] - found[None, :, 1]
-        )
-        r, c = linear_sum_assignment(np.where(d <= gate, d, 1e6))
-        hit[r[d[r, c] <= gate]] = True
-    return hit
-
-
-def visible_ground_truth(
-    frame: Frame, half_extent: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """In-locale objects inside the canvas with >= 3 returns from the cooperating agents:
-    their boxes, line-of-sight RSU-occlusion flags and point-count (hidden) flags."""
-    gt = frame.gt
-    keep = (
-        gt.in_locale
-        & (gt.visible_points.sum(axis=1) >= 3)
-        & (np.abs(gt.boxes[:, 0]) < half_extent)
-        & (np.abs(gt.boxes[:, 1]) < half_extent)
-    )
-    return gt.boxes[keep], gt.rsu_occluded[keep], gt.rsu_occluded_points[keep]
-
-
-def oracle_scorer(frame: Frame, half_extent: float, gate: float = 1.5):
-    """Correct detections (1.5 m one-to-one) against ground truth: the oracle's objective."""
-    boxes, _, _ = visible_ground_truth(frame, half_extent)
-
-    def score(det: Detections) -> int:
-        return int(centre_hits(boxes, det.boxes, gate).sum())
-
-    return score
+def oracle_for(pipeline: EdgePipeline) -> OracleSelector | None:
+    """The pipeline's oracle selector if it was built with one."""
+    return pipeline.selector if isinstance(pipeline.selector, OracleSelector) else None
 
 
 def run_frames(
@@ -138,85 +129,82 @@ def run_frames(
     rng: np.random.Generator,
     on_update: Callable[[UpdateRow], None] | None = None,
     on_result: Callable[[StepResult, Frame], None] | None = None,
+    config: EngineConfig | None = None,
+    counters: Counter | None = None,
 ) -> list[UpdateRow]:
-    """Run the edge over encoded frames (see :func:`conductor.eval.encoded.encode_frames`)."""
-    buffer = JitterBuffer()
-    rows: list[UpdateRow] = []
+    """Run the edge over encoded frames (:func:`conductor.perception.encoded.encode_frames`)
+    through the replay engine; one row per published update. ``counters`` receives the
+    engine's skipped cycles by reason."""
+    oracle = oracle_for(pipeline)
+    engine = ReplayEngine(
+        pipeline,
+        rng,
+        aoi,
+        config or EngineConfig(),
+        on_frame=oracle.observe if oracle is not None else None,
+    )
     half_extent = pipeline.perception.config.grid.half_extent
-    for encoded in frames:
-        frame = encoded.frame
-        backbone_ms: dict[int, float] = {}
-        now = frame.t + CYCLE_S
-        n = len(frame.agents)
-        for msg in encoded.messages:
-            backbone_ms[msg.agent_id] = float(
-                lognormal_from_mean_p95(aoi.backbone_mean_ms, aoi.backbone_p95_ms, rng)
-            )
-            up = aoi.uplink.delay(n, len(msg.payload), rng)
-            buffer.push(msg, arrival=frame.t + (backbone_ms[msg.agent_id] + up) / 1e3, now=now)
-        messages = buffer.drain(now)
-        if not any(m.agent_id == 0 for m in messages):
-            continue  # the RSU's message is late this cycle: nothing to anchor
-        oracle = oracle_scorer(frame, half_extent)
-        result = pipeline.step(messages, now=now, oracle=oracle)
-        d = result.decision
-        edge = result.timings.total
-        sample = aoi.compose(
-            edge,
-            len(d.selected_ids),
-            rng,
-            backbone_ms=np.array([backbone_ms.get(i, 0.0) for i in d.selected_ids]),
-        )
-        recall, occ_recall, _, n_gt, n_occ, n_hidden = centre_recall(
-            result.world.tracks.boxes, frame, half_extent
-        )
-        det_recall, det_occ_recall, det_hidden_recall, _, _, _ = centre_recall(
-            result.detections.boxes, frame, half_extent
-        )
-        tm = result.timings
-        row = UpdateRow(
-            frame=frame.index,
-            t=frame.t,
-            n_agents=n,
-            k_cav=d.k_cav,
-            selected_ids=" ".join(str(i) for i in d.selected_ids),
-            tracks=len(result.world.tracks),
-            fresh=d.fresh,
-            cached=d.cached,
-            linear=d.linear,
-            stationary=d.stationary,
-            filter_ms=tm.filter,
-            decode_ms=tm.decode,
-            fuse_ms=tm.fuse,
-            detect_ms=tm.detect,
-            track_ms=tm.track,
-            predict_ms=tm.predict,
-            serialize_ms=tm.serialize,
-            edge_ms=edge,
-            planned_ms=d.estimated_ms,
-            payload_bytes=len(result.payload),
-            aoi_backbone_ms=sample.backbone,
-            aoi_uplink_ms=sample.uplink,
-            aoi_serdes_ms=sample.serialize + sample.deserialize,
-            aoi_downlink_ms=sample.downlink,
-            aoi_consume_ms=sample.consume,
-            aoi_drop_ms=sample.drop_penalty,
-            aoi_ms=sample.total,
-            recall=recall,
-            occluded_recall=occ_recall,
-            det_recall=det_recall,
-            det_occluded_recall=det_occ_recall,
-            det_hidden_recall=det_hidden_recall,
-            gt=n_gt,
-            gt_occluded=n_occ,
-            gt_hidden=n_hidden,
-        )
+    rows: list[UpdateRow] = []
+    for update in engine.run(frames):
+        row = update_row(update, half_extent)
         rows.append(row)
         if on_update:
             on_update(row)
         if on_result:
-            on_result(result, frame)
+            on_result(update.result, update.frame)
+    if counters is not None:
+        counters.update(engine.skipped)
     return rows
+
+
+def update_row(update: Update, half_extent: float) -> UpdateRow:
+    """The logged figures of one update."""
+    frame, result, sample = update.frame, update.result, update.aoi
+    d, tm = result.decision, result.timings
+    recall, occ_recall, _, n_gt, n_occ, n_hidden = centre_recall(
+        result.world.tracks.boxes, frame, half_extent
+    )
+    det_recall, det_occ_recall, det_hidden_recall, _, _, _ = centre_recall(
+        result.detections.boxes, frame, half_extent
+    )
+    return UpdateRow(
+        frame=frame.index,
+        t=frame.t,
+        n_agents=len(frame.agents),
+        k_cav=d.k_cav,
+        selected_ids=" ".join(str(i) for i in d.selected_ids),
+        tracks=len(result.world.tracks),
+        fresh=d.fresh,
+        cached=d.cached,
+        linear=d.linear,
+        stationary=d.stationary,
+        filter_ms=tm.filter,
+        decode_ms=tm.decode,
+        fuse_ms=tm.fuse,
+        detect_ms=tm.detect,
+        track_ms=tm.track,
+        predict_ms=tm.predict,
+        serialize_ms=tm.serialize,
+        edge_ms=tm.total,
+        planned_ms=d.estimated_ms,
+        payload_bytes=len(result.payload),
+        aoi_backbone_ms=sample.backbone,
+        aoi_uplink_ms=sample.uplink,
+        aoi_skew_ms=sample.skew,
+        aoi_serdes_ms=sample.serialize + sample.deserialize,
+        aoi_downlink_ms=sample.downlink,
+        aoi_consume_ms=sample.consume,
+        aoi_drop_ms=sample.drop_penalty,
+        aoi_ms=sample.total,
+        recall=recall,
+        occluded_recall=occ_recall,
+        det_recall=det_recall,
+        det_occluded_recall=det_occ_recall,
+        det_hidden_recall=det_hidden_recall,
+        gt=n_gt,
+        gt_occluded=n_occ,
+        gt_hidden=n_hidden,
+    )
 
 
 def write_log(rows: list[UpdateRow], path: str | Path) -> None:

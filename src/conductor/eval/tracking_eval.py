@@ -8,7 +8,7 @@ uniformly in the locale disc). Metrics: CLEAR-MOT and IDF1 with a 2 m gate.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -61,7 +61,7 @@ def noisy_detections(frame: Frame, noise: DetectionNoise, rng: np.random.Generat
 
 
 def evaluate_sequence(
-    frames: list[Frame] | object,
+    frames: Iterable[Frame],
     noise: DetectionNoise,
     seed: int,
     config: TrackerConfig | None = None,
@@ -73,7 +73,7 @@ def evaluate_sequence(
     acc = MotAccumulator(gate=gate)
     update_ms = []
     live_tracks = []
-    for frame in frames:  # type: ignore[attr-defined]
+    for frame in frames:
         tracks = tracker.update(noisy_detections(frame, noise, rng), frame.t)
         update_ms.append(tracker.stats.update_ms)
         live_tracks.append(tracker.stats.tracks)

@@ -1,26 +1,34 @@
-"""Age of Information, composed per update from sampled terms (never a sum of means).
+"""Age of Information: the age of the messages an update actually fused, at consumption.
 
 AoI = t_consume − t_represent, where t_represent is the sensing time of the oldest
-fused input. One update's AoI is the sum of
+fused input. Each contributor message makes one :class:`~conductor.network.transport.Trip`
+(encoder time + one uplink draw: that draw decides whether and when the message
+reaches the edge *and* is its uplink age). An update's AoI is composed from the trips
+of the messages it fused:
 
-  contributor backbone (max over selected contributors)
-+ uplink (the slowest received selected contributor, at K active uplinks)
-+ edge compute (measured, passed in)
+  backbone + uplink of the last fused message to arrive (the edge starts when it is in)
++ skew: how much older the oldest fused input is than that message (0 within a frame)
++ edge compute (measured or modelled, passed in)
 + serialize + downlink + deserialize
 + planner consume lag (uniform on [0, 50) ms, or exact from a planner phase)
 + 50 ms for every consecutive dropped publish (the planner reuses its last model).
+
+Every term is a draw of this update, never a mean.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
 
+from conductor.core.contracts import AgentKind, FeatureMessage
 from conductor.core.errors import ConfigError
 from conductor.network.delay_table import lognormal_from_mean_p95
 from conductor.network.links import DownlinkDraw, MulticastDownlink, Uplink
+from conductor.network.transport import Trip
 
 PLANNER_PERIOD_MS = 50.0
 AOI_BOUND_MS = 300.0
@@ -38,31 +46,28 @@ class AoISample:
 
     backbone: float
     uplink: float
+    skew: float
     edge: float
     serialize: float
     downlink: float
     deserialize: float
     consume: float
     drop_penalty: float
-    received_contributors: int
 
     @property
     def total(self) -> float:
-        return (
-            self.backbone
-            + self.uplink
-            + self.edge
-            + self.serialize
-            + self.downlink
-            + self.deserialize
-            + self.consume
-            + self.drop_penalty
-        )
+        return sum(self.terms().values())
+
+    @property
+    def upstream(self) -> float:
+        """The age when the world model leaves the edge (before the downlink)."""
+        return self.backbone + self.uplink + self.skew + self.edge + self.serialize
 
     def terms(self) -> dict[str, float]:
         return {
             "backbone": self.backbone,
             "uplink": self.uplink,
+            "skew": self.skew,
             "edge": self.edge,
             "serialize": self.serialize,
             "downlink": self.downlink,
@@ -74,73 +79,78 @@ class AoISample:
 
 @dataclass(frozen=True)
 class AoIModel:
-    """Everything but the edge compute, which each update brings.
+    """The network and timing terms around the edge compute.
 
     backbone_mean_ms / backbone_p95_ms: a contributor's on-board encoder time (not
     given by the paper; an in-vehicle GPU figure of the same order as the A10's).
+    rsu_wired: the RSU reaches the edge by wire (its uplink term is 0, never lost).
     """
 
     uplink: Uplink = field(default_factory=Uplink)
     downlink: Downlink = field(default_factory=MulticastDownlink)
-    payload_bytes: float = 16896.0
     world_model_bytes: float = 13000.0
     backbone_mean_ms: float = 15.0
     backbone_p95_ms: float = 20.0
     serialize_ms: float = 3.0
     deserialize_ms: float = 3.0
     planner_period_ms: float = PLANNER_PERIOD_MS
-    rsu_wired: bool = False  # True: the RSU reaches the edge by wire (no uplink term)
+    rsu_wired: bool = False
+
+    def trips(
+        self, messages: Sequence[FeatureMessage], n_active: int, rng: np.random.Generator
+    ) -> list[Trip]:
+        """Each message's encoder time and uplink draw (at ``n_active`` uplinks, its own
+        payload size); a lost message has a NaN uplink and never arrives."""
+        if not messages:
+            return []
+        backbone = lognormal_from_mean_p95(
+            self.backbone_mean_ms, self.backbone_p95_ms, rng, len(messages)
+        )
+        trips = []
+        for msg, bb in zip(messages, np.atleast_1d(backbone), strict=True):
+            if self.rsu_wired and msg.kind == AgentKind.RSU:
+                up = 0.0
+            else:
+                up = self.uplink.send(max(n_active, 1), len(msg.payload), rng)
+            trips.append(Trip(msg, float(bb), up))
+        return trips
 
     def compose(
         self,
+        fused: Sequence[Trip],
         edge_ms: float,
-        contributors: int,
         rng: np.random.Generator,
         recipients: int = 1,
-        backbone_ms: np.ndarray | None = None,
         serialize_ms: float | None = None,
         deserialize_ms: float | None = None,
         planner_phase_ms: float | None = None,
     ) -> AoISample:
-        """Sample one update's AoI.
+        """The AoI of an update that fused the messages of ``fused`` (all arrived).
 
-        contributors: K, the agents fused this update (RSU included).
-        backbone_ms: measured per-contributor encoder times (else sampled).
         planner_phase_ms: the recipient planner's tick offset in [0, period); with it
         the consume lag is exact (time from arrival to the next tick), else uniform.
         """
-        if contributors < 1:
-            raise ConfigError(f"contributors must be >= 1, got {contributors}")
+        if not fused or any(not t.arrived for t in fused):
+            raise ConfigError("an update fuses at least one message, and only arrived ones")
         if not np.isfinite(edge_ms) or edge_ms < 0:
             raise ConfigError(f"edge_ms must be a finite time >= 0, got {edge_ms}")
-        if backbone_ms is None:
-            backbone = lognormal_from_mean_p95(
-                self.backbone_mean_ms, self.backbone_p95_ms, rng, contributors
-            )
-        else:
-            backbone = np.asarray(backbone_ms, float)
-        radio = contributors - 1 if self.rsu_wired else contributors
-        if radio >= 1:
-            up = self.uplink.draw(radio, self.payload_bytes, rng)
-            uplink_ms, received = up.wait_ms, int(up.received.sum())
-            if self.rsu_wired:
-                received += 1
-        else:
-            uplink_ms, received = 0.0, contributors
+        last = max(fused, key=lambda t: t.arrival)
+        t_represent = min(t.message.t_sense for t in fused)
+        skew = (last.message.t_sense - t_represent) * 1e3
         ser = self.serialize_ms if serialize_ms is None else serialize_ms
         deser = self.deserialize_ms if deserialize_ms is None else deserialize_ms
-        upstream = float(np.max(backbone)) + uplink_ms + edge_ms + ser
+        upstream = last.backbone_ms + last.uplink_ms + skew + edge_ms + ser
         downlink, consume, drop = self.delivery(upstream, recipients, rng, deser, planner_phase_ms)
         return AoISample(
-            backbone=float(np.max(backbone)),
-            uplink=uplink_ms,
+            backbone=last.backbone_ms,
+            uplink=last.uplink_ms,
+            skew=float(skew),
             edge=float(edge_ms),
             serialize=float(ser),
             downlink=downlink,
             deserialize=float(deser),
             consume=consume,
             drop_penalty=drop,
-            received_contributors=received,
         )
 
     def delivery(

@@ -41,6 +41,14 @@ class Uplink:
         """One contributor's delay in ms at ``n_active`` uplinks."""
         return float(self.table.sample(n_active, payload_bytes, rng))
 
+    def send(self, n_active: int, payload_bytes: float, rng: np.random.Generator) -> float:
+        """One packet's delay in ms at ``n_active`` uplinks; NaN when it is lost."""
+        if n_active < 1:
+            raise ConfigError(f"n_active must be >= 1, got {n_active}")
+        point = self.table.lookup(n_active, float(payload_bytes))
+        delay = float(lognormal_from_mean_p95(point.mean_ms, point.p95_ms, rng))
+        return delay if rng.uniform() < point.prr else float("nan")
+
     def draw(
         self, n_active: int, payload_bytes: float | np.ndarray, rng: np.random.Generator
     ) -> UplinkDraw:
@@ -48,13 +56,8 @@ class Uplink:
         if n_active < 1:
             raise ConfigError(f"n_active must be >= 1, got {n_active}")
         sizes = np.broadcast_to(np.asarray(payload_bytes, float), (n_active,))
-        delays = np.empty(n_active)
-        received = np.empty(n_active, dtype=bool)
-        for k, size in enumerate(sizes):
-            point = self.table.lookup(n_active, float(size))
-            delays[k] = lognormal_from_mean_p95(point.mean_ms, point.p95_ms, rng)
-            received[k] = rng.uniform() < point.prr
-        return UplinkDraw(np.where(received, delays, np.nan), received)
+        delays = np.array([self.send(n_active, float(size), rng) for size in sizes])
+        return UplinkDraw(delays, np.isfinite(delays))
 
 
 def check_prr(prr: float) -> float:

@@ -74,3 +74,20 @@ def calibrate_confidence_weight(
     chosen = max(betas, key=lambda b: (ap[b], -b))
     model.confidence_weight.fill_(chosen)
     return Calibration(chosen, learned, ap, n)
+
+
+def calibrate_on_validation(
+    model: WorldFusion, seconds: float = 3.0, on_frame: Callable[[], None] | None = None
+) -> dict:
+    """Choose β on locale-b's calibration seeds; the record the weights' metadata keeps."""
+    from conductor.perception.dataset import simulated_frames, validation_runs
+
+    _, frames = simulated_frames(validation_runs("locale-b", CALIBRATION_SEEDS, seconds))
+    cal = calibrate_confidence_weight(model, frames, on_frame=on_frame)
+    return {
+        "chosen": cal.chosen,
+        "learned": cal.learned,
+        "ap50": {f"{b:g}": ap for b, ap in cal.ap50.items()},
+        "frames": cal.frames,
+        "seeds": list(CALIBRATION_SEEDS),
+    }

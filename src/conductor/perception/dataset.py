@@ -9,7 +9,7 @@ and sweep locales ≥ 100 (held-out geometries). Frames are recorded in the simu
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -43,6 +43,17 @@ def validation_runs(preset_name: str, seeds: tuple[int, ...], seconds: float) ->
     if preset_name == "sweep":
         return [RunSpec(f"sweep-{i:03d}", sweep_locale(i), 1000 + i, seconds) for i in seeds]
     return [RunSpec(f"{preset_name}-s{s}", preset(preset_name), s, seconds) for s in seeds]
+
+
+def simulated_frames(runs: list[RunSpec]) -> tuple[int, Iterator[Frame]]:
+    """The frame count of ``runs`` and a generator simulating them one after another."""
+    total = sum(int(round(r.seconds * r.config.frame_rate)) for r in runs)
+
+    def frames() -> Iterator[Frame]:
+        for run in runs:
+            yield from LocaleSimulator(run.config, run.seed).frames(run.seconds)
+
+    return total, frames()
 
 
 def record_runs(

@@ -116,6 +116,7 @@ class DetectionHeads(nn.Module):
         self.reg = nn.Conv2d(cfg.feature_channels, 7 * a, 1)
         self.dir = nn.Conv2d(cfg.feature_channels, 2 * a, 1)
         self.kind = nn.Conv2d(cfg.feature_channels, cfg.classes * a, 1)
+        assert self.cls.bias is not None
         nn.init.constant_(self.cls.bias, -4.6)  # prior 0.01, as focal-loss detectors do
 
     def forward(self, features: torch.Tensor) -> dict[str, torch.Tensor]:

@@ -11,6 +11,7 @@ masked, never filled with made-up values.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -158,7 +159,7 @@ def nearest_lanes(segments: np.ndarray, point: np.ndarray, count: int) -> np.nda
 
 def build_sample(
     log: TrajectoryLog, frame: int, col: int, n_neighbours: int = 24, n_lanes: int = 48
-) -> tuple[np.ndarray, ...]:
+) -> tuple[Any, ...]:
     """Features of agent ``col`` at ``frame`` (history must include the current step)."""
     t0 = frame - HISTORY + 1
     lo = max(t0, 0)
@@ -210,7 +211,7 @@ def build_sample(
 
 def sample_index(log: TrajectoryLog, stride: int = 5, min_history: int = 2) -> np.ndarray:
     """(S, 2) (frame, column) pairs with some history and at least 1 s of future."""
-    pairs = []
+    pairs: list[tuple[int, int]] = []
     frames = log.valid.shape[0]
     for f in range(HISTORY - 1, frames - 10, stride):
         cols = np.nonzero(log.valid[f])[0]

@@ -64,6 +64,8 @@ def knn_mask(positions: torch.Tensor, valid: torch.Tensor, k: int) -> torch.Tens
 
 
 class MTRLite(nn.Module):
+    intentions: torch.Tensor  # (Q, 2) intention points, a registered buffer
+
     def __init__(self, intention_points: np.ndarray, cfg: MTRConfig | None = None) -> None:
         super().__init__()
         self.cfg = cfg or MTRConfig()

@@ -65,6 +65,15 @@ class LearnedPredictor:
         self.n_neighbours = n_neighbours
         self.n_lanes = n_lanes
 
+    @staticmethod
+    def save(model: MTRLite, path: str | Path, meta: dict | None = None) -> None:
+        """Write ``model`` in the checkpoint format :meth:`load` reads (weights, intention
+        points and a free-form ``meta`` record of how it was trained)."""
+        torch.save(
+            {"state_dict": model.state_dict(), "intentions": model.intentions, "meta": meta or {}},
+            Path(path),
+        )
+
     @classmethod
     def load(cls, lanes: np.ndarray, path: str | Path = WEIGHTS) -> LearnedPredictor:
         path = Path(path)

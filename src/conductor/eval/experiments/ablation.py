@@ -6,6 +6,8 @@ total recall R and RSU-occluded recall R_occ. Fixed-K configurations use K_cav =
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from conductor.control.policy import POLICIES
@@ -28,7 +30,7 @@ def cells(size: Size, profile: str) -> list[CellSpec]:
 
 
 def build(size: Size, results: dict[CellSpec, CellResult], profile: str) -> ExperimentResult:
-    rows = []
+    rows: list[dict[str, Any]] = []
     for p in POLICIES:
         upd = steady(results[spec_of(size, p, profile)].rows, size.warmup)
         t = timing(upd)
@@ -50,7 +52,7 @@ def build(size: Size, results: dict[CellSpec, CellResult], profile: str) -> Expe
             }
         )
     by = {r["policy"]: r for r in rows}
-    summary = {}
+    summary: dict[str, float] = {}
     for p in ("static-all", "random", "occlusion-aware", "joint"):
         summary[f"{p}_edge_mean_ms"] = by[p]["edge_mean_ms"]
         summary[f"{p}_edge_p95_ms"] = by[p]["edge_p95_ms"]

@@ -7,6 +7,8 @@ Prediction-only and Joint; the terms of every update sum to its AoI.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from conductor.eval.experiments import ablation, compliance
@@ -15,7 +17,7 @@ from conductor.eval.experiments.result import N_BINS, ExperimentResult, n_bin, s
 from conductor.eval.experiments.size import Size
 
 NAME = "aoi"
-TERMS = ("backbone", "uplink", "edge", "serdes", "downlink", "consume", "drop")
+TERMS = ("backbone", "uplink", "skew", "edge", "serdes", "downlink", "consume", "drop")
 
 
 def cells(size: Size, profile: str) -> list[CellSpec]:
@@ -27,6 +29,7 @@ def term_values(row) -> dict[str, float]:
     return {
         "backbone": row.aoi_backbone_ms,
         "uplink": row.aoi_uplink_ms,
+        "skew": row.aoi_skew_ms,
         "edge": row.edge_ms,
         "serdes": row.aoi_serdes_ms,
         "downlink": row.aoi_downlink_ms,
@@ -36,7 +39,7 @@ def term_values(row) -> dict[str, float]:
 
 
 def build(size: Size, results: dict[CellSpec, CellResult], profile: str) -> ExperimentResult:
-    rows = []
+    rows: list[dict[str, Any]] = []
     summary: dict[str, float] = {}
     for p in compliance.POLICIES:
         upd = compliance.pooled_rows(size, results, profile, p)

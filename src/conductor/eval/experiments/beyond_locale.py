@@ -12,6 +12,8 @@ does; the median is taken over the rest. Locales below the participation thresho
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from conductor.eval.experiments.cells import CellResult, CellSpec
@@ -38,7 +40,7 @@ def cells(size: Size, profile: str) -> list[CellSpec]:
 
 
 def build(size: Size, results: dict[CellSpec, CellResult], profile: str) -> ExperimentResult:
-    rows = []
+    rows: list[dict[str, Any]] = []
     for s in size.sweep():
         for k in size.beyond_k:
             rand = [
@@ -70,17 +72,17 @@ def build(size: Size, results: dict[CellSpec, CellResult], profile: str) -> Expe
             rows.append(row)
     summary: dict[str, float] = {"locales": float(len(size.sweep()))}
     for k in size.beyond_k:
-        sel = [r for r in rows if r["k_cav"] == k]
-        stable = [r["gap_closed"] for r in sel if r["stable"]]
+        at_k = [r for r in rows if r["k_cav"] == k]
+        stable = [r["gap_closed"] for r in at_k if r["stable"]]
         summary[f"median_gap_closed_k{k}"] = float(np.median(stable)) if stable else float("nan")
         summary[f"stable_locales_k{k}"] = float(len(stable))
         for prefix, _ in SCORED[1:]:
-            other = [r[f"{prefix}gap_closed"] for r in sel if r["stable"]]
+            other = [r[f"{prefix}gap_closed"] for r in at_k if r["stable"]]
             summary[f"{prefix}median_gap_closed_k{k}"] = (
                 float(np.median(other)) if other else float("nan")
             )
-        summary[f"unstable_locales_k{k}"] = float(len(sel) - len(stable))
-        part = [r["gap_closed"] for r in sel if r["stable"] and r["participating"]]
+        summary[f"unstable_locales_k{k}"] = float(len(at_k) - len(stable))
+        part = [r["gap_closed"] for r in at_k if r["stable"] and r["participating"]]
         summary[f"median_gap_closed_participating_k{k}"] = (
             float(np.median(part)) if part else float("nan")
         )

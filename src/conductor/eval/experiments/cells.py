@@ -22,14 +22,12 @@ from pathlib import Path
 
 import numpy as np
 
-from conductor.control.controller import ControllerConfig
-from conductor.control.cost_model import profile as load_profile
-from conductor.control.policy import policy as policy_of
 from conductor.core.contracts import Frame
-from conductor.edge.pipeline import EdgePipeline, StepResult
-from conductor.eval.encoded import EncodedFrame, encode_frames, without_clouds
-from conductor.eval.run_locale import UpdateRow, run_frames
+from conductor.edge.pipeline import StepResult
+from conductor.eval.edge_setup import build_pipeline, shipped_models, shipped_perception
+from conductor.eval.run_locale import UpdateRow, encode_locale, run_frames
 from conductor.network.aoi import AoIModel
+from conductor.perception.encoded import EncodedFrame
 from conductor.sim.config import SimConfig
 from conductor.sim.presets import preset, sweep_locale
 
@@ -109,12 +107,9 @@ def encode_scenario(scenario: Scenario, cache_dir: Path | None = None) -> list[E
             return pickle.load(fh)
     from conductor.sim.simulator import LocaleSimulator
 
-    model = _perception()  # the encoder only: no predictor to load for encoding
+    model = shipped_perception()  # the encoder only: no predictor to load for encoding
     sim = LocaleSimulator(scenario.sim_config(), scenario.sim_seed)
-    frames = [
-        EncodedFrame(without_clouds(e.frame), e.messages)
-        for e in encode_frames(model, sim.frames(scenario.frames / sim.config.frame_rate))
-    ]
+    frames = encode_locale(model, sim.frames(scenario.frames / sim.config.frame_rate))
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".tmp")
@@ -124,7 +119,6 @@ def encode_scenario(scenario: Scenario, cache_dir: Path | None = None) -> list[E
     return frames
 
 
-_MODELS: dict[str, tuple] = {}
 _LOGS: dict[str, object] = {}
 
 
@@ -133,32 +127,6 @@ def _weights_tag() -> str:
     from conductor.perception.model import DEFAULT_WEIGHTS
 
     return hashlib.sha1(DEFAULT_WEIGHTS.read_bytes()).hexdigest()[:8]
-
-
-@lru_cache(maxsize=1)
-def _perception():
-    from conductor.perception.model import WorldFusion
-
-    model = WorldFusion.load()
-    model.warm_up()
-    return model
-
-
-def _models(scenario: Scenario):
-    """The shipped perception model and a predictor with this locale's lanes (memoized)."""
-    key = scenario.key
-    if key not in _MODELS:
-        from conductor.prediction.data import lane_segments
-        from conductor.prediction.predictor import LearnedPredictor
-        from conductor.sim.simulator import LocaleSimulator
-
-        sim = LocaleSimulator(scenario.sim_config(), scenario.sim_seed, lidar="rsu")
-        predictor = LearnedPredictor.load(lane_segments(sim.locale))
-        predictor.warm_up()
-        if len(_MODELS) > 8:
-            _MODELS.clear()
-        _MODELS[key] = (_perception(), predictor)
-    return _MODELS[key]
 
 
 def _future_log(scenario: Scenario, seconds: float):
@@ -184,17 +152,17 @@ def run_cell(
     scenario = spec.scenario
     if frames is None:
         frames = encode_scenario(scenario, cache_dir)
-    model, predictor = _models(scenario)
-    pol = policy_of(spec.policy, spec.fixed_k)
+    model, predictor = shipped_models(scenario.sim_config(), scenario.sim_seed)
     seed = scenario.seed * 7919 + spec.repeat
-    pipe = EdgePipeline(
+    pipe = build_pipeline(
         model,
         predictor,
-        load_profile(spec.profile),
-        pol,
-        ControllerConfig(deadline_ms=spec.deadline_ms),
-        rng=np.random.default_rng(seed),
+        spec.policy,
+        seed,
+        spec.profile,
+        spec.deadline_ms,
         timing="modelled",
+        fixed_k=spec.fixed_k,
     )
     scorer: Callable[[StepResult, Frame], None] | None = None
     errors: list[PredictionError] = []

@@ -8,6 +8,8 @@ points; NaN when it never does).
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from conductor.eval.experiments.cells import CellResult, CellSpec
@@ -39,13 +41,13 @@ def crossing(k: np.ndarray, aoi_p95: np.ndarray, bound: float = AOI_BOUND_MS) ->
 
 
 def build(size: Size, results: dict[CellSpec, CellResult], profile: str) -> ExperimentResult:
-    rows = []
+    rows: list[dict[str, Any]] = []
     for spec in cells(size, profile):
         upd = steady(results[spec].rows, size.warmup)
         if not upd:
             continue
         k_mean = float(np.mean([r.k_cav for r in upd]))
-        row = {"policy": spec.policy, "k_cav": k_mean}
+        row: dict[str, Any] = {"policy": spec.policy, "k_cav": k_mean}
         for stage in STAGES:
             row[f"{stage}_ms"] = float(np.mean([getattr(r, f"{stage}_ms") for r in upd]))
         row.update(timing(upd))

@@ -7,6 +7,8 @@ composed AoI stays within 300 ms is reported per bin and policy.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from conductor.eval.experiments.cells import CellResult, CellSpec
@@ -31,7 +33,7 @@ def pooled_rows(size: Size, results: dict[CellSpec, CellResult], profile: str, p
 
 
 def build(size: Size, results: dict[CellSpec, CellResult], profile: str) -> ExperimentResult:
-    rows = []
+    rows: list[dict[str, Any]] = []
     summary: dict[str, float] = {}
     for p in POLICIES:
         upd = pooled_rows(size, results, profile, p)

@@ -113,8 +113,9 @@ def plot(res: ExperimentResult, path: Path) -> Path | None:
         ax0.tick_params(axis="x", rotation=30, labelsize=7)
     elif name == "selection_beyond_one_locale":
         for k in sorted({r["k_cav"] for r in res.rows}):
-            v = [r["gap_closed"] for r in res.rows if r["k_cav"] == k and r["stable"]]
-            ax0.hist(np.clip(v, -1, 2), bins=12, alpha=0.5, label=f"K_cav={k} (n={len(v)})")
+            gaps = [r["gap_closed"] for r in res.rows if r["k_cav"] == k and r["stable"]]
+            label = f"K_cav={k} (n={len(gaps)})"
+            ax0.hist(np.clip(gaps, -1, 2), bins=12, alpha=0.5, label=label)
         ax0.set_xlabel("share of random→oracle gap closed")
         ax0.legend(fontsize=7)
     else:

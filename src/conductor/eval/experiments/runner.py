@@ -85,7 +85,7 @@ def _execute(scenarios, specs, cache: Path, workers: int, threads: int, on_progr
             job.result()
             tick("encode", i + 1, len(scenarios))
         futures = {pool.submit(_run, spec, cache): spec for spec in specs}
-        for i, job in enumerate(as_completed(futures)):
-            results[futures[job]] = job.result()
+        for i, done in enumerate(as_completed(futures)):
+            results[futures[done]] = done.result()
             tick("cells", i + 1, len(specs))
     return results

@@ -145,8 +145,13 @@ def build(size: Size, results: dict[CellSpec, CellResult], profile: str) -> Expe
             gap_closure(per_seed[(sel, sc)], per_seed[("random", sc)], per_seed[("oracle", sc)])
             for sc in scenarios
         ]
+        sel_r, rnd_r, orc_r = (
+            np.array([per_seed[(s, sc)] for sc in scenarios]) for s in (sel, "random", "oracle")
+        )
         lo, hi = seed_bootstrap_gap_closure(
-            *(np.array([per_seed[(s, sc)] for sc in scenarios]) for s in (sel, "random", "oracle")),
+            sel_r,
+            rnd_r,
+            orc_r,
             occluded_per_seed,
             rng,
         )

@@ -1,6 +1,6 @@
 """Table 5 and §5.7: the Joint trace recomposed under other downlinks.
 
-Every update of Joint on dense locale-a keeps its backbone, uplink, edge and
+Every update of Joint on dense locale-a keeps its backbone, uplink, skew, edge and
 serialize terms; the downlink, the planner consume lag and the drop penalty are
 redrawn under (a) multicast delivery ratios 1.00/0.95/0.90/0.85, (b) 9/20/40 ms
 multicast and (c) per-recipient unicast to every CAV (the counterfactual). Each
@@ -32,7 +32,9 @@ def recompose(rows, model: AoIModel, rng: np.random.Generator, draws: int = DRAW
     out = []
     for _ in range(draws):
         for r in rows:
-            upstream = r.aoi_backbone_ms + r.aoi_uplink_ms + r.edge_ms + model.serialize_ms
+            upstream = (
+                r.aoi_backbone_ms + r.aoi_uplink_ms + r.aoi_skew_ms + r.edge_ms + model.serialize_ms
+            )
             recipients = max(r.n_agents - 1, 1)
             down, consume, drop = model.delivery(upstream, recipients, rng)
             out.append(upstream + down + model.deserialize_ms + consume + drop)

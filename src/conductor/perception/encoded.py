@@ -1,7 +1,8 @@
 """A frame together with every cooperating agent's uplink message.
 
 Encoding is each contributor's own work (on its own hardware, in parallel), so the
-edge replays can encode a scenario once and run any number of policies over it.
+edge replays (``conductor.edge.engine``) can encode a scenario once and run any number
+of policies over it.
 """
 
 from __future__ import annotations

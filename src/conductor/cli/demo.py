@@ -1,0 +1,102 @@
+"""``conductor demo``: the main job — locale-b with the shipped weights, Static-all and
+Joint side by side, per-update logs and a picture of the published world model."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from conductor.cli.options import add_json, add_threads, add_timing, non_negative
+from conductor.cli.output import CliError, console, print_runs, progress, write_json
+
+POLICIES = ("static-all", "joint")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="the main job on the built-in simulator")
+    p.add_argument("--out", type=Path, default=Path("demo-out"), help="output folder")
+    p.add_argument("--seconds", type=non_negative, default=3.0, help="scene seconds")
+    p.add_argument("--seed", type=int, default=100, help="traffic seed (100+ are held out)")
+    add_timing(p, "measured")
+    add_threads(p)
+    add_json(p)
+    p.set_defaults(handler=demo)
+
+
+def demo(args: argparse.Namespace) -> int:
+    import torch
+    from rich.progress import TaskID
+
+    from conductor.core.contracts import Frame
+    from conductor.edge import wire
+    from conductor.edge.pipeline import StepResult
+    from conductor.eval.edge_setup import shipped_perception
+    from conductor.eval.run_locale import UpdateRow, encode_locale, run_policy, write_log
+    from conductor.sim.bev_view import render_bev
+    from conductor.sim.presets import preset
+    from conductor.sim.simulator import LocaleSimulator
+
+    torch.set_num_threads(args.threads)
+    out: Path = args.out
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CliError(f"cannot create {out}: {exc.strerror}") from exc
+    cfg = preset("locale-b")
+    total = int(round(args.seconds * cfg.frame_rate))
+    if total < 1:
+        raise CliError(f"--seconds {args.seconds:g} gives no frame; run at least 0.1 s")
+    sim = LocaleSimulator(cfg, args.seed)
+    summaries: dict[str, dict] = {}
+    captured: dict = {}
+    with progress() as bar:
+        task = bar.add_task("simulating + encoding contributors", total=total)
+        encoded = encode_locale(
+            shipped_perception(), sim.frames(args.seconds), lambda: bar.advance(task)
+        )
+        for name in POLICIES:
+            task = bar.add_task(f"demo: {name} on locale-b", total=len(encoded))
+
+            def advance(_row: UpdateRow, task: TaskID = task) -> None:
+                bar.advance(task)
+
+            def keep(result: StepResult, frame: Frame, name: str = name) -> None:
+                captured[name] = (result, frame)
+
+            rows, summaries[name] = run_policy(
+                encoded, cfg, args.seed, name, timing=args.timing, on_update=advance, on_result=keep
+            )
+            write_log(rows, out / f"{name}.csv")
+    print_runs(
+        f"demo: locale-b, {args.seconds:g} s, seed {args.seed}, profile paper-a10, "
+        f"D = 130 ms ({args.timing} edge times, {args.threads} torch threads)",
+        summaries,
+    )
+    payload = {
+        "command": "demo",
+        "preset": "locale-b",
+        "seconds": args.seconds,
+        "seed": args.seed,
+        "timing": args.timing,
+        "threads": args.threads,
+        "policies": summaries,
+    }
+    write_json(out / "summary.json", payload)
+    if args.json:
+        write_json(args.json, payload)
+    if "joint" not in captured:
+        console.print(f"no update published (every RSU message was lost); wrote {out}")
+        return 0
+    result, frame = captured["joint"]
+    back = wire.deserialize(result.payload).world  # as a vehicle reads it
+    picture = render_bev(
+        frame,
+        sim.locale,
+        out / "bev.png",
+        tracks=back.tracks,
+        forecast=back.forecast,
+        title=f"Joint world model, locale-b t={frame.t:.1f}s: {len(back.tracks)} tracks, "
+        f"K*_cav={back.k_cav} of {len(frame.agents) - 1} CAVs",
+    )
+    console.print(f"wrote {picture}, per-update logs and {out / 'summary.json'}")
+    return 0

@@ -1,0 +1,233 @@
+"""``conductor eval detection|tracking|prediction``: a stage on held-out simulator data."""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from conductor.cli.options import (
+    PRESETS,
+    add_config,
+    add_json,
+    add_threads,
+    non_negative,
+    positive_int,
+    unit_interval,
+)
+from conductor.cli.output import (
+    CliError,
+    console,
+    figure_table,
+    int_list,
+    progress,
+    write_json,
+)
+from conductor.cli.simulate import apply_overrides
+
+DEFAULT_PRESET = {"detection": "locale-b", "tracking": "locale-a", "prediction": "locale-b"}
+DEFAULT_SECONDS = {"detection": 3.0, "tracking": 20.0, "prediction": 60.0}
+HELD_OUT = "100,101,102"
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("eval", help="evaluate a stage on held-out simulator data")
+    p.add_argument("what", choices=tuple(DEFAULT_PRESET), help="the stage to evaluate")
+    p.add_argument(
+        "--preset",
+        choices=PRESETS,
+        help="locale (default: locale-a for tracking, locale-b otherwise; sweep: --seeds are "
+        "sweep geometries)",
+    )
+    p.add_argument("--seeds", default=HELD_OUT, help="comma-separated held-out traffic seeds")
+    p.add_argument(
+        "--seconds",
+        type=non_negative,
+        help="scene seconds per seed (default: 3 detection, 20 tracking, 60 prediction)",
+    )
+    p.add_argument("--k", type=positive_int, default=4, help="CAVs of the random-K setting")
+    p.add_argument(
+        "--precision",
+        type=unit_interval,
+        default=0.9,
+        help="detection: the precision at which recalls are also compared",
+    )
+    p.add_argument("--weights", type=Path, help="weights file (default: the shipped one)")
+    add_config(p)
+    add_threads(p)
+    p.add_argument("--seed", type=int, default=0, help="seed of the random choices")
+    add_json(p)
+    p.set_defaults(handler=evaluate)
+
+
+def evaluate(args: argparse.Namespace) -> int:
+    args.preset = args.preset or DEFAULT_PRESET[args.what]
+    if args.seconds is None:
+        args.seconds = DEFAULT_SECONDS[args.what]
+    seeds = int_list(args.seeds)
+    handler = {"detection": _detection, "tracking": _tracking, "prediction": _prediction}
+    return handler[args.what](args, seeds)
+
+
+def _detection(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
+    import torch
+
+    from conductor.eval.detection_eval import EvalConfig, evaluate_detection
+    from conductor.perception.dataset import simulated_frames, validation_runs
+    from conductor.perception.model import DEFAULT_WEIGHTS, WorldFusion
+
+    torch.set_num_threads(args.threads)
+    model = WorldFusion.load(args.weights or DEFAULT_WEIGHTS)
+    runs = validation_runs(args.preset, seeds, args.seconds)
+    runs = [replace(r, config=apply_overrides(r.config, args.config)) for r in runs]
+    total, frames = simulated_frames(runs)
+    with progress() as bar:
+        task = bar.add_task("evaluating detection", total=total)
+        result = evaluate_detection(
+            model,
+            frames,
+            EvalConfig(random_k=args.k, seed=args.seed, matched_precision=args.precision),
+            lambda: bar.advance(task),
+        )
+    p = f"{args.precision:g}"
+    keys = {
+        "AP@0.3": "ap@0.3",
+        "AP@0.5": "ap@0.5",
+        "AP@0.7": "ap@0.7",
+        "recall@1.5m": "recall",
+        "precision@1.5m": "precision",
+        "RSU-occluded recall": "rsu_occluded_recall",
+        "RSU-hidden recall": "rsu_hidden_recall",
+        f"recall @P≥{p}": "recall_at_precision",
+        f"RSU-occluded @P≥{p}": "rsu_occluded_recall_at_precision",
+        f"RSU-hidden @P≥{p}": "rsu_hidden_recall_at_precision",
+    }
+    rows = [
+        [name, *(f"{m[k]:.3f}" for k in keys.values())] for name, m in result["settings"].items()
+    ]
+    title = (
+        f"eval detection --preset {args.preset} --seeds {','.join(map(str, seeds))}"
+        f" ({result['frames']} frames, global ranking)"
+    )
+    console.print(figure_table(title, ["setting", *keys], rows))
+
+    def ratio(x: float | None) -> str:
+        return "unbounded" if x is None else f"{x:.2f}×"
+
+    gain = [
+        [
+            row["flag"],
+            f"P≥{p}" if row["operating_point"] == "matched precision" else row["operating_point"],
+            f"{row['rsu-only']:.3f}",
+            f"{row['rsu+all']:.3f}",
+            ratio(row["ratio"]),
+            ratio(row["ceiling"]),
+        ]
+        for row in result["occlusion_gain"]
+    ]
+    cols = ["flag", "operating point", "RSU only", "RSU + all", "ratio", "largest possible"]
+    console.print(figure_table("RSU-occluded recall, RSU + all CAVs over RSU only", cols, gain))
+    sizes = result["message_bytes"]
+    console.print(
+        f"message bytes: p50 {sizes['p50']:.0f}, p95 {sizes['p95']:.0f}, max {sizes['max']:.0f}"
+    )
+    if args.json:
+        write_json(
+            args.json,
+            {"command": "eval detection", "preset": args.preset, "seeds": list(seeds), **result},
+        )
+    return 0
+
+
+def _tracking(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
+    """MOTA / ID switches per sequence on noisy ground truth."""
+    from conductor.eval.tracking_eval import DetectionNoise, evaluate_sequence
+    from conductor.sim.presets import preset
+    from conductor.sim.simulator import LocaleSimulator
+
+    if args.preset == "sweep":
+        raise CliError("eval tracking runs on a study locale: --preset locale-a or locale-b")
+    cfg = apply_overrides(preset(args.preset), args.config)
+    noise = DetectionNoise()
+    rows: list[dict[str, Any]] = []
+    with progress() as bar:
+        frames_per = int(round(args.seconds * cfg.frame_rate))
+        task = bar.add_task("evaluating tracking", total=frames_per * len(seeds))
+        for seed in seeds:
+            sim = LocaleSimulator(cfg, seed, lidar="rsu")
+            result = evaluate_sequence(
+                sim.frames(args.seconds), noise, seed, on_frame=lambda: bar.advance(task)
+            )
+            rows.append({"sequence": f"{args.preset}-s{seed}", **result})
+    cols = ["sequence", "frames", "MOTA", "MOTP (m)", "ID switches", "IDF1", "tracks", "update ms"]
+    table = [
+        [
+            r["sequence"],
+            f"{r['frames']:.0f}",
+            f"{r['mota']:.3f}",
+            f"{r['motp']:.3f}",
+            f"{r['id_switches']:.0f}",
+            f"{r['idf1']:.3f}",
+            f"{r['tracks_mean']:.1f}",
+            f"{r['update_ms_mean']:.2f}",
+        ]
+        for r in rows
+    ]
+    title = (
+        f"eval tracking --preset {args.preset} (noise: pos 0.2 m, yaw 3 deg, "
+        "10% missed, 1 false positive/frame; 2 m gate)"
+    )
+    console.print(figure_table(title, cols, table))
+    if args.json:
+        write_json(
+            args.json, {"command": "eval tracking", "preset": args.preset, "sequences": rows}
+        )
+    return 0
+
+
+def _prediction(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
+    import torch
+
+    from conductor.eval.prediction_eval import evaluate_ground_truth, evaluate_tracker
+    from conductor.prediction.data import record_log, validation_logs
+    from conductor.prediction.predictor import WEIGHTS, LearnedPredictor
+
+    torch.set_num_threads(args.threads)
+    runs = validation_logs(args.preset, seeds, args.seconds)
+    logs = [
+        record_log(apply_overrides(cfg, args.config), seed, seconds)
+        for _, cfg, seed, seconds in runs
+    ]
+    predictor = LearnedPredictor.load(logs[0].lanes, args.weights or WEIGHTS)
+    with progress() as bar:
+        task = bar.add_task("evaluating prediction", total=None)
+        results = {
+            "ground-truth histories": evaluate_ground_truth(
+                predictor, logs, on_batch=lambda: bar.advance(task)
+            )
+        }
+        results["tracker histories"] = evaluate_tracker(predictor, logs, seed=args.seed)
+    cols = ["agents / predictor", "n", "ADE@1s", "FDE@1s", "ADE@3s", "FDE@3s", "ADE@5s", "FDE@5s"]
+    for source, table_rows in results.items():
+        rows = [
+            [
+                key.replace("learned-6", "learned (min of 6)"),
+                f"{m['n']:.0f}",
+                *(f"{m[f'{k}@{s}s']:.2f}" for s in (1, 3, 5) for k in ("ade", "fde")),
+            ]
+            for key, m in table_rows.items()
+        ]
+        title = f"eval prediction --preset {args.preset}: {source} (metres)"
+        console.print(figure_table(title, cols, rows))
+    if args.json:
+        write_json(
+            args.json,
+            {
+                "command": "eval prediction",
+                "preset": args.preset,
+                "seeds": list(seeds),
+                "results": results,
+            },
+        )
+    return 0

@@ -1,0 +1,76 @@
+"""Argument types (a bad value is a one-line argparse error) and the shared options."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def non_negative(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if value < 0 or value != value or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
+def unit_interval(text: str) -> float:
+    value = non_negative(text)
+    if value > 1:
+        raise argparse.ArgumentTypeError(f"must be within [0, 1], got {text}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
+    return value
+
+
+def non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    return value
+
+
+PRESETS = ("locale-a", "locale-b", "sweep")
+STUDY_PRESETS = ("locale-a", "locale-b")
+
+
+def add_json(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--json", type=Path, metavar="FILE", help="also write the figures as JSON to FILE"
+    )
+
+
+def add_threads(parser: argparse.ArgumentParser, default: int = 2) -> None:
+    parser.add_argument("--threads", type=positive_int, default=default, help="torch threads")
+
+
+def add_config(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--config",
+        type=Path,
+        metavar="FILE.toml",
+        help="TOML file overriding the preset's simulator fields (unknown keys are an error)",
+    )
+
+
+def add_timing(parser: argparse.ArgumentParser, default: str) -> None:
+    parser.add_argument(
+        "--timing",
+        choices=("measured", "modelled"),
+        default=default,
+        help="edge stage times: this machine's clock, or the cost profile's eq. 1 at each "
+        "update's load (what the edge would take on the profile's hardware)",
+    )

@@ -1,0 +1,91 @@
+"""What every command shares: consoles, progress bars, ``--json`` files, seed lists."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from conductor.core.errors import ConductorError
+
+# Wide enough for every table when output goes to a file or a pipe (no terminal width).
+console = Console(width=None if sys.stdout.isatty() else 160)
+err_console = Console(stderr=True)
+
+
+class CliError(ConductorError):
+    """A bad command-line value."""
+
+
+def progress() -> Progress:
+    """A transient progress bar on stderr."""
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=err_console,
+        transient=True,
+    )
+
+
+def write_json(path: Path, payload: dict[str, Any]) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(payload, indent=2) + "\n")
+    except OSError as exc:
+        raise CliError(f"cannot write {path}: {exc.strerror}") from exc
+
+
+def int_list(text: str, option: str = "--seeds") -> tuple[int, ...]:
+    """Comma-separated integers of ``option``; a one-line error naming the option."""
+    try:
+        values = tuple(int(s) for s in text.split(",") if s.strip())
+    except ValueError:
+        raise CliError(f"{option} must be integers separated by commas, got {text!r}") from None
+    if not values:
+        raise CliError(f"{option} is empty")
+    return values
+
+
+def figure_table(title: str, columns: list[str], rows: list[list[str]]) -> Table:
+    """A table whose first column is left-aligned and the others right-aligned."""
+    table = Table(title=title)
+    for i, col in enumerate(columns):
+        table.add_column(col, justify="left" if i == 0 else "right")
+    for row in rows:
+        table.add_row(*row)
+    return table
+
+
+RUN_LABELS = {
+    "updates": "updates",
+    "skipped_cycles": "cycles without the RSU's message",
+    "n_agents_mean": "cooperating agents N, mean",
+    "k_cav_mean": "K*_cav, mean",
+    "edge_mean_ms": "edge compute, mean ms",
+    "edge_p95_ms": "edge compute, p95 ms",
+    "edge_over_deadline_pct": "edge > D, % of updates",
+    "aoi_mean_ms": "AoI, mean ms",
+    "aoi_p95_ms": "AoI, p95 ms",
+    "compliance_pct": "AoI <= 300 ms, %",
+    "recall": "recall @1.5 m",
+    "rsu_occluded_recall": "RSU-occluded recall @1.5 m",
+    "tracks_mean": "tracks M, mean",
+    "fresh_mean": "fresh predictions, mean",
+    "payload_mean_bytes": "world model, mean bytes",
+}
+
+
+def print_runs(title: str, summaries: dict[str, dict]) -> None:
+    """Policies side by side, one row per run figure."""
+    rows = [
+        [label, *(f"{s.get(key, float('nan')):.2f}" for s in summaries.values())]
+        for key, label in RUN_LABELS.items()
+    ]
+    console.print(figure_table(title, ["figure", *summaries], rows))

@@ -1,0 +1,126 @@
+"""``conductor reproduce``: every result of the paper's evaluation, as a report."""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from conductor.cli.options import add_json, positive_int
+from conductor.cli.output import console, figure_table, progress, write_json
+from conductor.cli.profile import LOCAL_PROFILE, write_profile
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("reproduce", help="regenerate the paper's evaluation as a report")
+    p.add_argument(
+        "--quick", action="store_true", help="the quick size (about 14 min from scratch, 2 cores)"
+    )
+    p.add_argument(
+        "--profile",
+        default="paper-a10",
+        help="paper-a10, local (profiles/local.json; profiled first if missing) or a file",
+    )
+    p.add_argument("--out", type=Path, default=Path("report"), help="report folder")
+    p.add_argument("--only", help="comma-separated experiment names (default: all)")
+    p.add_argument(
+        "--seed",
+        type=int,
+        help="traffic seed of locale-a and of the density sweep, whose geometries it also "
+        "draws (default: 100; the models never trained on seeds >= 100)",
+    )
+    p.add_argument(
+        "--selector-seed",
+        type=int,
+        help="first locale-b traffic seed of the selector figure, a block of consecutive "
+        "seeds (default: 200; no selector was developed on 200+)",
+    )
+    p.add_argument("--workers", type=positive_int, default=2, help="worker processes")
+    p.add_argument("--threads", type=positive_int, default=1, help="torch threads per worker")
+    p.add_argument("--cache", type=Path, help="keep encoded scenarios here between runs")
+    add_json(p)
+    p.set_defaults(handler=reproduce)
+
+
+def reproduce(args: argparse.Namespace) -> int:
+    import platform
+    import time
+
+    import torch
+
+    from conductor.control.cost_model import profile as load_profile
+    from conductor.eval.experiments import EXPERIMENTS, experiment
+    from conductor.eval.experiments.report import write_report
+    from conductor.eval.experiments.runner import run_experiments
+    from conductor.eval.experiments.size import FULL, QUICK
+
+    names = [n.strip() for n in args.only.split(",")] if args.only else list(EXPERIMENTS)
+    for n in names:
+        experiment(n)  # validate early
+    profile_name = args.profile
+    if profile_name == "local":
+        profile_name = str(LOCAL_PROFILE)
+        if not LOCAL_PROFILE.exists():
+            console.print(f"no {LOCAL_PROFILE} yet: profiling this machine first")
+            write_profile("locale-a", 3, 100, LOCAL_PROFILE, threads=2)
+    prof = load_profile(profile_name)
+    size = QUICK if args.quick else FULL
+    size = replace(
+        size,
+        seed=size.seed if args.seed is None else args.seed,
+        selector_seed=size.selector_seed if args.selector_seed is None else args.selector_seed,
+    )
+    started = time.perf_counter()
+    with progress() as bar:
+        tasks: dict[str, Any] = {}
+
+        def on_progress(phase: str, done: int, total: int) -> None:
+            label = {"encode": "simulating + encoding", "cells": "policy runs"}[phase]
+            if phase not in tasks:
+                tasks[phase] = bar.add_task(label, total=total)
+            bar.update(tasks[phase], completed=done)
+
+        results = run_experiments(
+            names,
+            size,
+            profile_name,
+            args.cache,
+            workers=args.workers,
+            threads=args.threads,
+            on_progress=on_progress,
+        )
+    minutes = (time.perf_counter() - started) / 60.0
+    meta = {
+        "command": "reproduce" + (" --quick" if args.quick else ""),
+        "size": size.name,
+        "seed": size.seed,
+        "selector seed": size.selector_seed,
+        "profile": prof.name,
+        "profile hardware": prof.hardware,
+        "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
+        "workers x torch threads": f"{args.workers} x {args.threads}",
+        "torch": torch.__version__,
+        "date": time.strftime("%Y-%m-%d"),
+        "minutes": round(minutes, 1),
+    }
+    report = write_report(results, args.out, meta)
+    for res in results.values():
+        rows = []
+        for key, value in res.summary.items():
+            paper = res.paper.get(key, float("nan"))
+            rows.append([key, f"{value:.3f}", "" if paper != paper else f"{paper:.3f}"])
+        console.print(figure_table(res.title, ["figure", "this run", "paper"], rows))
+    console.print(f"wrote {report} ({minutes:.1f} min)")
+    if args.json:
+        write_json(
+            args.json,
+            {
+                "command": "reproduce",
+                "meta": meta,
+                "results": {
+                    n: {"summary": r.summary, "paper": r.paper} for n, r in results.items()
+                },
+            },
+        )
+    return 0

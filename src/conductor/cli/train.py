@@ -1,0 +1,172 @@
+"""``conductor train perception|prediction``: train a model on simulator data."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from conductor.cli.options import add_json, add_threads, non_negative, positive_int
+from conductor.cli.output import console, figure_table, progress, write_json
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help="train a model on simulator data")
+    p.add_argument("what", choices=("perception", "prediction"), help="the model to train")
+    p.add_argument("--minutes", type=non_negative, default=60.0, help="wall-time budget")
+    p.add_argument("--steps", type=positive_int, default=1_000_000, help="at most this many")
+    p.add_argument(
+        "--calibrate-only",
+        action="store_true",
+        help="perception: only choose the fusion's confidence weight β of --out (or the "
+        "shipped weights) on the calibration seeds",
+    )
+    p.add_argument(
+        "--data", type=Path, default=Path("data/perception"), help="perception: frame store"
+    )
+    p.add_argument(
+        "--data-scale", type=non_negative, default=1.0, help="perception: run-length factor"
+    )
+    p.add_argument("--out", type=Path, help="weights file (default: the shipped one)")
+    add_threads(p)
+    p.add_argument("--seed", type=int, default=0, help="training seed")
+    add_json(p)
+    p.set_defaults(handler=train)
+
+
+def train(args: argparse.Namespace) -> int:
+    return train_prediction(args) if args.what == "prediction" else train_perception(args)
+
+
+def train_perception(args: argparse.Namespace) -> int:
+    """Record the training split, train, then choose the fusion's β."""
+    import torch
+
+    from conductor.perception.dataset import FramePool, record_runs, training_runs
+    from conductor.perception.model import DEFAULT_WEIGHTS, WorldFusion
+    from conductor.perception.training import TrainConfig
+    from conductor.perception.training import train as run_training
+
+    torch.set_num_threads(args.threads)
+    out = args.out or DEFAULT_WEIGHTS
+    sidecar = out.with_suffix(".json")
+    if args.calibrate_only:
+        model = WorldFusion.load(out)
+        meta = {**model.meta, "fusion_calibration": calibrate(model)}
+        model.save(out, meta)
+        extra = json.loads(sidecar.read_text()) if sidecar.exists() else {}
+        sidecar.write_text(json.dumps({**extra, **meta}, indent=2))
+        return 0
+    data = args.data / "train"
+    runs = training_runs(args.data_scale)
+    total = sum(int(round(r.seconds * r.config.frame_rate)) for r in runs)
+    with progress() as bar:
+        task = bar.add_task("recording training frames", total=total)
+        record_runs(runs, data, on_frame=lambda: bar.advance(task))
+    pool = FramePool([data / r.name for r in runs])
+    model = WorldFusion()
+    cfg = TrainConfig(minutes=args.minutes, max_steps=args.steps, seed=args.seed)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    meta = {
+        "frames": len(pool),
+        "runs": [r.name for r in runs],
+        "minutes": args.minutes,
+        "torch_threads": args.threads,
+        "yaw_aug_share": cfg.yaw_aug_share,
+    }
+    with progress() as bar:
+        task = bar.add_task("training", total=None)
+        losses = run_training(
+            model,
+            pool,
+            len(pool),
+            cfg,
+            lambda step, loss: bar.update(
+                task, completed=step, description=f"training loss {loss:.3f}"
+            ),
+            lambda step: model.save(out, {**meta, "steps": step}),
+        )
+    meta["steps"] = len(losses)
+    meta["fusion_calibration"] = calibrate(model)
+    model.save(out, meta)
+    summary = report_training("train perception", losses, out, args.json, frames=len(pool))
+    sidecar.write_text(json.dumps({**meta, **summary}, indent=2))
+    return 0
+
+
+def calibrate(model) -> dict:
+    """Choose the fusion's confidence weight β on the calibration seeds; print the table."""
+    from conductor.perception.calibration import CALIBRATION_SEEDS, calibrate_on_validation
+
+    with progress() as bar:
+        task = bar.add_task("calibrating the fusion's confidence weight", total=None)
+        cal = calibrate_on_validation(model, on_frame=lambda: bar.advance(task))
+    rows = []
+    for beta, ap in cal["ap50"].items():
+        mark = " (learned)" if abs(float(beta) - round(cal["learned"], 4)) < 1e-9 else ""
+        mark += " ← chosen" if float(beta) == cal["chosen"] else ""
+        rows.append([f"{beta}{mark}", f"{ap:.3f}"])
+    title = f"fusion confidence weight β (locale-b seeds {CALIBRATION_SEEDS})"
+    console.print(figure_table(title, ["β", "AP@0.5, RSU + all CAVs"], rows))
+    return cal
+
+
+def report_training(
+    command: str, losses: list[float], out: Path, json_path: Path | None, **extra: int
+) -> dict:
+    """Print and (with --json) write the outcome of a training run."""
+    summary = {"steps": len(losses), **extra, "final_loss": float(np.mean(losses[-100:]))}
+    where = f" on {extra['frames']} frames" if "frames" in extra else ""
+    console.print(
+        f"trained {summary['steps']} steps{where}, final loss {summary['final_loss']:.3f}; "
+        f"weights in {out}"
+    )
+    if json_path:
+        curve = losses[:: max(1, len(losses) // 200)]
+        write_json(json_path, {"command": command, **summary, "loss_curve": curve})
+    return summary
+
+
+def train_prediction(args: argparse.Namespace) -> int:
+    """Log simulator traffic, fit intention points, train."""
+    import torch
+
+    from conductor.prediction.data import record_log, training_logs
+    from conductor.prediction.model import MTRConfig, MTRLite
+    from conductor.prediction.predictor import WEIGHTS, LearnedPredictor
+    from conductor.prediction.training import PredTrainConfig, intention_points
+    from conductor.prediction.training import train as run_training
+
+    torch.set_num_threads(args.threads)
+    runs = training_logs()
+    logs = []
+    with progress() as bar:
+        task = bar.add_task("logging training traffic", total=len(runs))
+        for _, cfg, seed, seconds in runs:
+            logs.append(record_log(cfg, seed, seconds))
+            bar.advance(task)
+    points = intention_points(logs, MTRConfig().intention_points, seed=args.seed)
+    model = MTRLite(points)
+    out = args.out or WEIGHTS
+    out.parent.mkdir(parents=True, exist_ok=True)
+    meta = {"runs": [r[0] for r in runs], "minutes": args.minutes, "torch_threads": args.threads}
+
+    def checkpoint(step: int) -> None:
+        LearnedPredictor.save(model, out, {**meta, "steps": step})
+
+    with progress() as bar:
+        task = bar.add_task("training", total=None)
+        losses = run_training(
+            model,
+            logs,
+            PredTrainConfig(minutes=args.minutes, max_steps=args.steps, seed=args.seed),
+            lambda step, loss: bar.update(
+                task, completed=step, description=f"training loss {loss:.3f}"
+            ),
+            checkpoint,
+        )
+    checkpoint(len(losses))
+    report_training("train prediction", losses, out, args.json)
+    return 0

@@ -1,0 +1,101 @@
+"""Stage timing behind one interface: measured on this machine, or modelled from a profile.
+
+``EdgePipeline.step`` calls ``lap(stage)`` after each stage and asks the timer for
+the compute spent before prediction (the controller's C_measured) and for the
+update's :class:`StageTimings`; it never branches on which timer it holds.
+
+* :class:`MeasuredTimer` reads a :class:`Clock` at every lap (this machine's cost).
+* :class:`ModelledTimer` ignores the laps and evaluates a cost profile's eq. 1 at the
+  update's actual load (N, M_prev, K_cav, M, fresh count): the paper's offline
+  profiler replay, so the ``paper-a10`` profile's A10 costs can be evaluated on a CPU.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal, Protocol
+
+from conductor.control.cost_model import CostProfile
+from conductor.core.clock import Clock, WallClock
+from conductor.core.contracts import StageTimings
+from conductor.core.errors import ConfigError
+
+Stage = Literal["decode", "filter", "fuse", "detect", "track", "predict", "serialize"]
+STAGES: tuple[Stage, ...] = ("decode", "filter", "fuse", "detect", "track", "predict", "serialize")
+PRE_PREDICTION: tuple[Stage, ...] = ("decode", "filter", "fuse", "detect", "track")
+Timing = Literal["measured", "modelled"]
+
+
+@dataclass(frozen=True)
+class Load:
+    """What one update processed: the drivers of eq. 1."""
+
+    n_agents: int
+    m_prev: float
+    k_cav: int
+    tracks: int
+    fresh: int = 0
+
+
+class StageTimer(Protocol):
+    def begin(self) -> None: ...
+
+    def lap(self, stage: Stage) -> None: ...
+
+    def pre_prediction_ms(self, load: Load) -> float: ...
+
+    def timings(self, load: Load) -> StageTimings: ...
+
+
+@dataclass
+class MeasuredTimer:
+    """Stage times read from ``clock`` (seconds) at each lap, in milliseconds."""
+
+    clock: Clock = field(default_factory=WallClock)
+    _last: float = 0.0
+    _ms: dict[str, float] = field(default_factory=dict)
+
+    def begin(self) -> None:
+        self._ms = {}
+        self._last = self.clock.now()
+
+    def lap(self, stage: Stage) -> None:
+        now = self.clock.now()
+        self._ms[stage] = self._ms.get(stage, 0.0) + (now - self._last) * 1e3
+        self._last = now
+
+    def pre_prediction_ms(self, load: Load) -> float:
+        return sum(self._ms.get(s, 0.0) for s in PRE_PREDICTION)
+
+    def timings(self, load: Load) -> StageTimings:
+        return StageTimings(**{s: self._ms.get(s, 0.0) for s in STAGES})
+
+
+@dataclass
+class ModelledTimer:
+    """Stage times of ``profile`` at the update's load; the laps are ignored."""
+
+    profile: CostProfile
+
+    def begin(self) -> None:
+        pass
+
+    def lap(self, stage: Stage) -> None:
+        pass
+
+    def pre_prediction_ms(self, load: Load) -> float:
+        return self.timings(Load(load.n_agents, load.m_prev, load.k_cav, load.tracks)).total
+
+    def timings(self, load: Load) -> StageTimings:
+        return self.profile.stage_timings(
+            load.n_agents, load.m_prev, load.k_cav, load.tracks, load.fresh
+        )
+
+
+def make_timer(timing: Timing, profile: CostProfile, clock: Clock) -> StageTimer:
+    """The timer a pipeline with ``timing`` uses."""
+    if timing == "measured":
+        return MeasuredTimer(clock)
+    if timing == "modelled":
+        return ModelledTimer(profile)
+    raise ConfigError(f"timing must be 'measured' or 'modelled', got {timing!r}")

@@ -130,3 +130,26 @@ def test_bev_iou_matches_monte_carlo():
 
 def test_bev_iou_empty():
     assert bev_iou(np.zeros((0, 7)), np.zeros((3, 7))).shape == (0, 3)
+
+
+def test_bev_iou_matches_shapely_on_random_rotated_boxes():
+    from shapely.geometry import Polygon
+
+    from conductor.core.geometry import bev_corners, bev_iou
+
+    rng = np.random.default_rng(11)
+    n = 60
+    boxes = np.column_stack(
+        [
+            rng.uniform(-4, 4, (n, 2)),
+            np.zeros(n),
+            rng.uniform(0.5, 6.0, (n, 2)),
+            np.ones(n),
+            rng.uniform(-np.pi, np.pi, n),
+        ]
+    ).astype(np.float32)
+    ours = bev_iou(boxes, boxes)
+    polys = [Polygon(c) for c in bev_corners(boxes.astype(np.float64))]
+    oracle = np.array([[a.intersection(b).area / a.union(b).area for b in polys] for a in polys])
+    assert (oracle > 0.05).sum() > n  # the random boxes overlap often enough to test
+    np.testing.assert_allclose(ours, oracle, atol=1e-6)

@@ -5,8 +5,10 @@ from conductor.core.provenance import provenance, write_figures
 
 
 def test_provenance_names_date_machine_and_threads():
+    before = date.today().isoformat()
     p = json.loads(json.dumps(provenance()))  # what a benchmark writes
-    assert p["date"] == date.today().isoformat()
+    after = date.today().isoformat()  # the call may straddle midnight
+    assert p["date"] in {before, after}
     assert p["machine"] and p["cpus"] >= 1 and p["torch_threads"] >= 1
 
 

@@ -83,7 +83,8 @@ def test_a_late_packet_is_not_fused_and_a_lost_rsu_packet_skips_the_cycle(scene)
     engine = _engine(scene, "static-all", network)
     updates = list(engine.run(frames))
     assert engine.skipped == {"no_rsu_message": 1}
-    assert [u.frame.index for u in updates] == [f.frame.index for i, f in enumerate(frames) if i != 1]
+    published = [f.frame.index for i, f in enumerate(frames) if i != 1]
+    assert [u.frame.index for u in updates] == published
     first = updates[0]
     assert late not in first.result.decision.selected_ids  # still in the air at the close
     # From then on the late agent's packet of the previous frame is in by the next close

@@ -1,4 +1,3 @@
-import numpy as np
 import pytest
 
 from conductor.core.contracts import AgentKind, FeatureMessage
@@ -48,5 +47,7 @@ def test_bounded_drops_oldest_source_time():
     for k, t in enumerate([0.4, 0.1, 0.3, 0.2]):
         buf.push(_msg(k, t), arrival=0.5, now=0.5)
     assert len(buf) == 3 and buf.dropped["overflow"] == 1
-    assert sorted(m.t_sense for m in buf.drain(now=0.5)) == [0.2, 0.3, 0.4]
-    assert np.isfinite(len(buf))
+    out = buf.drain(now=0.5)
+    assert sorted(m.t_sense for m in out) == [0.2, 0.3, 0.4]
+    assert {m.agent_id for m in out} == {0, 2, 3}  # agent 1 sent the oldest: dropped
+    assert len(buf) == 0

@@ -1,13 +1,17 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from conductor.control.cost_model import PAPER_A10
 from conductor.control.policy import POLICIES, policy
 from conductor.core.clock import FakeClock
-from conductor.core.contracts import AgentKind, FeatureMessage, PredictionSource
+from conductor.core.contracts import AgentKind, FeatureMessage, Forecast, PredictionSource, Tracks
 from conductor.core.errors import ConductorError, ConfigError, ContractError
 from conductor.edge import wire
 from conductor.edge.pipeline import EdgePipeline
+from conductor.prediction import simple
+from conductor.tracking.tracker import TrackHistory
 
 
 def _pipeline(scene, name, **kw):
@@ -77,14 +81,65 @@ def test_bad_messages_are_rejected_and_the_cycle_still_publishes(scene):
         FeatureMessage(cav.agent_id, AgentKind.CAV, cav.t_sense, bad_pose, cav.payload)
 
 
-def test_adaptive_prediction_reuses_cache(scene):
-    frames, messages, _, _ = scene
-    pipe = _pipeline(scene, "joint")
-    sources = []
-    for frame, msgs in zip(frames, messages, strict=True):
-        sources.append(pipe.step(msgs, now=frame.t).world.forecast.source)
-    allowed = {int(s) for s in PredictionSource}
-    assert all(set(np.unique(s).tolist()) <= allowed for s in sources)
+class _ConstantVelocityPredictor:
+    """A predictor that is always right about tracks moving at constant velocity."""
+
+    def predict(self, tracks, states, valid, rows, t):
+        cv = simple.constant_velocity(tracks, t)
+        traj = np.repeat(cv.trajectories[rows][:, :1], 6, axis=1)
+        probs = np.zeros((len(rows), 6), np.float32)
+        probs[:, 0] = 1.0
+        source = np.zeros(len(rows), np.int8)
+        return Forecast(tracks.ids[rows], traj, probs, source, t, cv.dt)
+
+
+class _ScriptedTracker:
+    """Two cars driving east at 10 m/s, whatever is detected."""
+
+    def update(self, detections, t):
+        x = np.array([-20.0, 5.0]) + 10.0 * t
+        boxes = np.column_stack(
+            [x, [3.0, -3.0], [0.8] * 2, [4.5] * 2, [1.9] * 2, [1.6] * 2, [0] * 2]
+        )
+        return Tracks(
+            np.array([7, 9], np.int64),
+            boxes.astype(np.float32),
+            np.tile(np.float32([10.0, 0.0, 0.0]), (2, 1)),
+            np.full(2, 0.1, np.float32),
+            np.full(2, 5, np.int32),
+            np.full(2, 5, np.int32),
+            np.full(2, t, np.float64),
+        )
+
+    def history(self, ids):
+        h = np.zeros((len(ids), 11))
+        return TrackHistory(h, h, h, h, h, np.ones((len(ids), 11), bool))
+
+
+def test_adaptive_prediction_reuses_the_cache_until_its_entries_are_too_old(scene):
+    frames, messages, model, _ = scene
+    pipe = EdgePipeline(
+        model, _ConstantVelocityPredictor(), PAPER_A10, policy("joint"), clock=FakeClock()
+    )
+    pipe.tracker = _ScriptedTracker()
+    msgs = messages[0][:1]  # the RSU alone: what it detects does not matter here
+    rsu = msgs[0]
+    sources, worlds = [], []
+    for k in range(13):
+        t = 0.1 * k
+        step_msgs = [replace(rsu, t_sense=t)]
+        result = pipe.step(step_msgs, now=t + 0.1)
+        sources.append(result.world.forecast.source.tolist())
+        worlds.append(result.world)
+    fresh, cached = int(PredictionSource.FRESH), int(PredictionSource.CACHED)
+    assert sources[0] == [fresh, fresh]  # no cache yet: both divergent, both predicted
+    # The forecasts stay right, so they are reused, shifted to each update's time ...
+    assert all(s == [cached, cached] for s in sources[1:11])
+    np.testing.assert_allclose(
+        worlds[3].forecast.trajectories[:, 0, :-3], worlds[0].forecast.trajectories[:, 0, 3:]
+    )
+    # ... for the maximum cache age (10 updates), then refreshed and reused again.
+    assert sources[11] == [fresh, fresh] and sources[12] == [cached, cached]
 
 
 def test_policies_are_values_of_one_config():

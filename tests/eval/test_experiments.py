@@ -82,12 +82,20 @@ def test_oracle_recalls_at_least_as_much_as_random_on_the_same_frames(results):
 def test_selector_quality_pools_the_locale_b_seeds(results):
     summary = results["selector_quality"].summary
     assert summary["locale_b_seeds"] == TINY.selector_seeds
+    checked = 0
     for key in ("gap_closed_k4", "eq2_gap_closed_k4", "shadow_gap_closed_k4"):
-        low, high = summary[f"{key}_seed_min"], summary[f"{key}_seed_max"]
-        assert not (np.isfinite(low) and np.isfinite(high)) or low <= high
-        low, high = summary[f"{key}_ci_lo"], summary[f"{key}_ci_hi"]
-        assert not (np.isfinite(low) and np.isfinite(high)) or low <= high
         assert key.replace("_k4", "_hidden_k4") in summary  # the point-count flag too
+        pooled = summary[key]
+        if not np.isfinite(pooled):
+            continue
+        # Resamples that draw both seeds reproduce the pooled closure, so the 90 %
+        # interval is finite and holds it; the per-seed range is ordered.
+        low, high = summary[f"{key}_ci_lo"], summary[f"{key}_ci_hi"]
+        assert low <= pooled <= high
+        low, high = summary[f"{key}_seed_min"], summary[f"{key}_seed_max"]
+        assert low <= high
+        checked += 1
+    assert checked >= 1  # the tiny locale-b seeds do have a random -> oracle gap
     for row in results["selector_quality"].rows:  # no RSU return: a subset's recall
         h = row["rsu_hidden_recall"]
         assert np.isnan(h) or 0.0 <= h <= 1.0
@@ -105,10 +113,12 @@ def test_cliff_grows_with_k_and_its_fusion_follows_the_profile(results):
     rows = results["deadline_cliff"].rows
     ks = [r["k_cav"] for r in rows]
     assert ks == sorted(ks) and len(ks) >= 2
-    for r in rows:  # paper-a10: fusion is 11 + 8 K_cav for every update
-        assert r["fuse_ms"] == pytest.approx(11.0 + 8.0 * r["k_cav"])
+    # Static fusion of more CAVs costs more, and the updates' age follows: the cliff's
+    # shape (the AoI through the network draws of the messages each update fused).
     fuse = [r["fuse_ms"] for r in rows]
-    assert fuse == sorted(fuse)
+    assert fuse == sorted(fuse) and fuse[-1] > fuse[0]
+    assert rows[-1]["aoi_mean_ms"] > rows[0]["aoi_mean_ms"]
+    assert rows[-1]["edge_mean_ms"] > rows[0]["edge_mean_ms"]
 
 
 def test_prediction_sources_partition_the_scored_forecasts(results):

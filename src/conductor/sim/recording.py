@@ -49,7 +49,7 @@ _GT_FIELDS = (
 )
 
 
-def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
     """An .npz readable by ``np.load``, written with fast deflate (level 1)."""
     with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as zf:
         for name, value in arrays.items():
@@ -89,7 +89,7 @@ class RecordingWriter:
             },
         }
         (self.folder / "meta.json").write_text(json.dumps(meta, indent=2))
-        _write_npz(self.folder / "map.npz", _map_arrays(locale))
+        write_npz(self.folder / "map.npz", _map_arrays(locale))
         self._sensors = {
             AgentKind.RSU: LidarSensor(config.rsu_lidar),
             AgentKind.CAV: LidarSensor(config.cav_lidar),
@@ -126,7 +126,7 @@ class RecordingWriter:
         name = f"{frame.index:06d}.npz"
         final = self.folder / "frames" / name
         tmp = final.with_suffix(".tmp")
-        _write_npz(tmp, arrays)
+        write_npz(tmp, arrays)
         os.replace(tmp, final)
         with open(self.folder / "index.jsonl", "a") as fh:
             line = {

@@ -14,10 +14,8 @@ ground truth), which the experiments aggregate.
 from __future__ import annotations
 
 import hashlib
-import pickle
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +23,7 @@ import numpy as np
 from conductor.core.contracts import Frame
 from conductor.edge.pipeline import StepResult
 from conductor.eval.edge_setup import build_pipeline, shipped_models, shipped_perception
+from conductor.eval.experiments import scenario_cache
 from conductor.eval.run_locale import UpdateRow, encode_locale, run_frames
 from conductor.network.aoi import AoIModel
 from conductor.perception.encoded import EncodedFrame
@@ -96,37 +95,25 @@ class CellResult:
 # ---------------------------------------------------------------------- encoding
 def encode_scenario(scenario: Scenario, cache_dir: Path | None = None) -> list[EncodedFrame]:
     """Simulate and encode a scenario once with the shipped perception weights; with
-    ``cache_dir``, reuse a previous run.
-
-    Cache entries are keyed by the scenario and those weights (the messages are their
-    encoder's output), so retrained weights never reuse them.
-    """
-    path = cache_dir / f"{scenario.key}-w{_weights_tag()}.pkl" if cache_dir is not None else None
-    if path is not None and path.exists():
-        with open(path, "rb") as fh:
-            return pickle.load(fh)
+    ``cache_dir``, reuse a previous run (``scenario_cache``: data only, keyed by the
+    code version, the producing sources, the config and the weights)."""
+    key = scenario_cache.entry_key(
+        f"{scenario.sim_config()!r}|{scenario.sim_seed}|{scenario.frames}"
+    )
+    path = cache_dir / f"{scenario.key}.npz" if cache_dir is not None else None
+    if path is not None and (cached := scenario_cache.load(path, key)) is not None:
+        return cached
     from conductor.sim.simulator import LocaleSimulator
 
     model = shipped_perception()  # the encoder only: no predictor to load for encoding
     sim = LocaleSimulator(scenario.sim_config(), scenario.sim_seed)
     frames = encode_locale(model, sim.frames(scenario.frames / sim.config.frame_rate))
     if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        with open(tmp, "wb") as fh:
-            pickle.dump(frames, fh, protocol=pickle.HIGHEST_PROTOCOL)
-        tmp.replace(path)
+        scenario_cache.save(path, key, frames)
     return frames
 
 
 _LOGS: dict[str, object] = {}
-
-
-@lru_cache(maxsize=1)
-def _weights_tag() -> str:
-    from conductor.perception.model import DEFAULT_WEIGHTS
-
-    return hashlib.sha1(DEFAULT_WEIGHTS.read_bytes()).hexdigest()[:8]
 
 
 def _future_log(scenario: Scenario, seconds: float):

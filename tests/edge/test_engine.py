@@ -109,3 +109,16 @@ def test_uplink_load_all_or_the_previous_fused_count(scene):
     updates = list(_engine(scene, "joint", paper, uplink_load="selected").run(frames))
     assert paper.loads[0] == n  # nothing fused yet: everyone is active
     assert paper.loads[1:] == [len(u.fused) for u in updates[:-1]]
+
+
+def test_an_undecodable_rsu_message_skips_the_cycle_and_the_next_one_publishes(scene):
+    from dataclasses import replace
+
+    frames = _encoded(scene)
+    rsu = frames[1].messages[0]
+    broken = EncodedFrame(frames[1].frame, (replace(rsu, payload=b"junk"), *frames[1].messages[1:]))
+    engine = _engine(scene, "joint", ScriptedNetwork({}))
+    updates = list(engine.run([frames[0], broken, *frames[2:]]))
+    assert engine.skipped == {"no_valid_rsu_message": 1}
+    assert len(updates) == len(frames) - 1
+    assert engine.pipeline.rejected["undecodable"] == 1

@@ -9,8 +9,8 @@ contributor messages (encoding is each contributor's own compute):
    reaches the edge *and* is that message's uplink age;
 2. arrived messages enter the jitter buffer at their arrival time; the cycle closes
    ``cycle_s`` after sensing and drains what has arrived;
-3. ``EdgePipeline.step`` runs (a cycle whose RSU message is missing is skipped and
-   counted: nothing anchors fusion);
+3. ``EdgePipeline.step`` runs (a cycle whose RSU message is missing or undecodable is
+   skipped and counted: nothing anchors fusion);
 4. the AoI is composed from the trips of exactly the messages the update fused, plus
    the downlink draw of its published world model.
 
@@ -31,7 +31,7 @@ import numpy as np
 
 from conductor.core.contracts import AgentKind, FeatureMessage, Frame
 from conductor.edge.jitter_buffer import JitterBuffer
-from conductor.edge.pipeline import EdgePipeline, StepResult
+from conductor.edge.pipeline import EdgePipeline, NoAnchorError, StepResult
 from conductor.network.aoi import AoIModel, AoISample
 from conductor.network.transport import Trip
 from conductor.perception.encoded import EncodedFrame
@@ -106,7 +106,11 @@ class ReplayEngine:
             return None
         if self.on_frame is not None:
             self.on_frame(frame)
-        result = self.pipeline.step(messages, now=now)
+        try:
+            result = self.pipeline.step(messages, now=now)
+        except NoAnchorError:
+            self.skipped["no_valid_rsu_message"] += 1
+            return None
         by_agent = {m.agent_id: self._trips[(m.agent_id, m.t_sense)] for m in messages}
         fused = tuple(by_agent[i] for i in result.decision.selected_ids)
         self._last_fused = len(fused)

@@ -45,6 +45,10 @@ from conductor.tracking.tracker import BatchedTracker
 MODES = 6
 
 
+class NoAnchorError(ConductorError):
+    """No decodable RSU message this cycle: nothing anchors fusion (no state changed)."""
+
+
 @dataclass(frozen=True)
 class Decision:
     k_cav: int
@@ -162,7 +166,7 @@ class EdgePipeline:
             decoded.append(d)
             accepted.append(m)
         if not accepted or accepted[0].kind != AgentKind.RSU:
-            raise ConductorError("no valid RSU message this cycle: nothing to anchor fusion")
+            raise NoAnchorError("no valid RSU message this cycle: nothing to anchor fusion")
         return decoded, accepted
 
     def _filter(

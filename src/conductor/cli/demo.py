@@ -32,6 +32,7 @@ def demo(args: argparse.Namespace) -> int:
     from conductor.edge.pipeline import StepResult
     from conductor.eval.edge_setup import shipped_perception
     from conductor.eval.run_locale import UpdateRow, encode_locale, run_policy, write_log
+    from conductor.perception.encoded import EncodedFrame
     from conductor.sim.bev_view import render_bev
     from conductor.sim.presets import preset
     from conductor.sim.simulator import LocaleSimulator
@@ -51,9 +52,14 @@ def demo(args: argparse.Namespace) -> int:
     captured: dict = {}
     with progress() as bar:
         task = bar.add_task("simulating + encoding contributors", total=total)
-        encoded = encode_locale(
-            shipped_perception(), sim.frames(args.seconds), lambda: bar.advance(task)
-        )
+        with_clouds: dict = {}  # the last frame with its sweeps, for the picture
+
+        def keep_sweeps(e: EncodedFrame) -> None:
+            with_clouds.clear()
+            with_clouds[e.frame.index] = e.frame
+            bar.advance(task)
+
+        encoded = encode_locale(shipped_perception(), sim.frames(args.seconds), keep_sweeps)
         for name in POLICIES:
             task = bar.add_task(f"demo: {name} on locale-b", total=len(encoded))
 
@@ -88,6 +94,7 @@ def demo(args: argparse.Namespace) -> int:
         console.print(f"no update published (every RSU message was lost); wrote {out}")
         return 0
     result, frame = captured["joint"]
+    frame = with_clouds.get(frame.index, frame)  # draw the sweeps when they were kept
     back = wire.deserialize(result.payload).world  # as a vehicle reads it
     picture = render_bev(
         frame,

@@ -56,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
         total = int(round(args.seconds * cfg.frame_rate))
     with progress() as bar:
         task = bar.add_task("simulating + encoding contributors", total=total)
-        encoded = encode_locale(shipped_perception(), frames, lambda: bar.advance(task))
+        encoded = encode_locale(shipped_perception(), frames, lambda _: bar.advance(task))
         task = bar.add_task(f"running {args.policy}", total=len(encoded))
         rows, summary = run_policy(
             encoded,

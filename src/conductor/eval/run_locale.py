@@ -73,16 +73,19 @@ class UpdateRow:
 
 
 def encode_locale(
-    model: WorldFusion, frames: Iterable[Frame], on_frame: Callable[[], None] | None = None
+    model: WorldFusion,
+    frames: Iterable[Frame],
+    on_frame: Callable[[EncodedFrame], None] | None = None,
 ) -> list[EncodedFrame]:
-    """Every contributor's message of every frame, encoded up front (without the point
-    clouds): contributors encode on their own hardware, so the timed edge updates then
-    run back to back as on an edge server, not interleaved with encoders on this CPU."""
+    """Every contributor's message of every frame, encoded up front (kept without the
+    point clouds; ``on_frame`` sees each frame with them): contributors encode on their
+    own hardware, so the timed edge updates then run back to back as on an edge server,
+    not interleaved with encoders on this CPU."""
     encoded = []
     for e in encode_frames(model, frames):
         encoded.append(EncodedFrame(without_clouds(e.frame), e.messages))
         if on_frame:
-            on_frame()
+            on_frame(e)
     gc.collect()
     return encoded
 

@@ -37,10 +37,6 @@ class UplinkDraw:
 class Uplink:
     table: DelayTable = field(default_factory=lambda: packaged_table("uplink_default"))
 
-    def delay(self, n_active: int, payload_bytes: float, rng: np.random.Generator) -> float:
-        """One contributor's delay in ms at ``n_active`` uplinks."""
-        return float(self.table.sample(n_active, payload_bytes, rng))
-
     def send(self, n_active: int, payload_bytes: float, rng: np.random.Generator) -> float:
         """One packet's delay in ms at ``n_active`` uplinks; NaN when it is lost."""
         if n_active < 1:

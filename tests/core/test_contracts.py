@@ -5,6 +5,7 @@ from conductor.core.contracts import (
     AgentKind,
     AgentPose,
     Detections,
+    FeatureMessage,
     Forecast,
     PointCloud,
     StageTimings,
@@ -84,3 +85,34 @@ def test_detections_and_tracks_shapes():
 
 def test_stage_timings_total():
     assert StageTimings(fuse=10.0, detect=5.0, overhead=1.0).total == pytest.approx(16.0)
+
+
+@pytest.mark.parametrize(
+    "agent_id, kind, t",
+    [
+        ("x", AgentKind.CAV, 0.0),
+        (None, AgentKind.CAV, 0.0),
+        (True, AgentKind.CAV, 0.0),
+        (2**70, AgentKind.CAV, 0.0),
+        (-1, AgentKind.CAV, 0.0),
+        (3, 7, 0.0),
+        (3, "CAV", 0.0),
+        (3, AgentKind.CAV, float("nan")),
+        (3, AgentKind.CAV, "0.0"),
+    ],
+)
+def test_feature_message_validates_id_kind_and_time(agent_id, kind, t):
+    with pytest.raises(ContractError):
+        FeatureMessage(agent_id, kind, t, np.eye(4), b"")
+
+
+def test_feature_message_freezes_what_it_checked():
+    pose = pose_matrix(1.0, 2.0, 1.8, 0.3)
+    payload = bytearray(b"abc")
+    msg = FeatureMessage(np.int64(4), 1, 2, pose, payload)
+    assert type(msg.agent_id) is int and msg.kind is AgentKind.CAV and msg.t_sense == 2.0
+    pose[0, 3] = np.nan  # the caller's array changes; the message's does not
+    payload[0] = 0
+    assert np.isfinite(msg.pose).all() and msg.payload == b"abc"
+    with pytest.raises(ValueError):
+        msg.pose[0, 3] = 5.0

@@ -9,6 +9,7 @@ from conductor.core.clock import FakeClock
 from conductor.core.contracts import AgentKind, FeatureMessage, Forecast, PredictionSource, Tracks
 from conductor.core.errors import ConductorError, ConfigError, ContractError
 from conductor.edge import wire
+from conductor.edge.admission import AdmissionConfig
 from conductor.edge.pipeline import EdgePipeline
 from conductor.prediction import simple
 from conductor.tracking.tracker import TrackHistory
@@ -69,7 +70,7 @@ def test_bad_messages_are_rejected_and_the_cycle_still_publishes(scene):
         cav.agent_id + 6000,
         cav.agent_id + 7000,
     }
-    pipe = _pipeline(scene, "joint", known_agents=known)
+    pipe = _pipeline(scene, "joint", admission_config=AdmissionConfig(known_agents=known))
     stranger = FeatureMessage(424242, AgentKind.CAV, cav.t_sense, cav.pose, cav.payload)
     result = pipe.step(msgs + bad + [stranger], now=frames[0].t)
     assert result.decision.rejected == 4
@@ -175,3 +176,28 @@ def test_modelled_timing_is_the_profile_at_the_updates_drivers(scene):
         m_prev = m
     with pytest.raises(ConductorError, match="timing"):
         _pipeline(scene, "joint", timing="guessed")
+
+
+def test_step_builds_no_autograd_graph(scene):
+    import torch
+
+    frames, messages, model, _ = scene
+    pipe = _pipeline(scene, "static-all")
+    seen = []
+    fuse = model.fuse_decoded
+
+    def spy(*args, **kwargs):
+        out = fuse(*args, **kwargs)
+        seen.append((torch.is_inference_mode_enabled(), out.requires_grad, out.grad_fn))
+        return out
+
+    pipe.perception.fuse_decoded = spy  # type: ignore[method-assign]
+    try:
+        pipe.step(messages[0], now=frames[0].t + 0.1)
+    finally:
+        del pipe.perception.fuse_decoded
+    assert seen and all(s == (True, False, None) for s in seen)
+    # Called on its own, outside any step, fusion builds no graph either.
+    decoded = [model.decode(m.payload) for m in messages[0]]
+    fused = model.fuse_decoded(decoded, [m.pose for m in messages[0]], messages[0][0].pose)
+    assert fused.grad_fn is None and not fused.requires_grad

@@ -1,14 +1,17 @@
-import struct
+import tracemalloc
 import zlib
 
 import numpy as np
 import pytest
 
 from conductor.perception import codec
-from conductor.perception.codec import CodecConfig, CodecError, decode, encode
+from conductor.perception.codec import CodecConfig, CodecError, CodecLimits, decode, encode
+
+SIDE = 40
+LIMITS = CodecLimits(channels=8, anchors=2, side=SIDE, max_cells=SIDE * SIDE)
 
 
-def _maps(seed=0, c=8, a=2, h=40, w=40):
+def _maps(seed=0, c=8, a=2, h=SIDE, w=SIDE):
     rng = np.random.default_rng(seed)
     feats = rng.normal(size=(c, h, w)).astype(np.float32)
     psm = np.zeros((a, h, w), np.float32)
@@ -17,19 +20,28 @@ def _maps(seed=0, c=8, a=2, h=40, w=40):
     return feats, psm
 
 
+def _message(header_fields: tuple, body: bytes) -> bytes:
+    """A hand-built message with a correct CRC over ``body`` (already compressed)."""
+    return codec._HEADER.pack(codec.MAGIC, codec.VERSION, *header_fields, zlib.crc32(body)) + body
+
+
 def test_round_trip_within_fp16():
     feats, psm = _maps()
-    msg = encode(feats, psm, CodecConfig(threshold=0.05, max_cells=10_000))
-    out = decode(msg)
+    out = decode(encode(feats, psm, CodecConfig(threshold=0.05, max_cells=10_000)), LIMITS)
     assert out.mask.any() and out.mask[12, 22] and not out.mask[0, 0]
     np.testing.assert_allclose(out.features[:, out.mask], feats[:, out.mask], rtol=1e-3, atol=1e-3)
     assert np.all(out.features[:, ~out.mask] == 0)
     np.testing.assert_allclose(out.psm, psm, atol=0.5 / 255 + 1e-6)
+    # The sparse form is what was sent: the dense views are built from it.
+    assert out.values.shape == (int(out.mask.sum()), 8) and out.shape == (8, SIDE, SIDE)
+    again = codec.Decoded.from_dense(out.features, out.mask, out.psm)
+    np.testing.assert_array_equal(again.features, out.features)
+    np.testing.assert_array_equal(again.psm_q, out.psm_q)
 
 
 def test_cells_are_capped_most_confident_first():
     feats, psm = _maps()
-    out = decode(encode(feats, psm, CodecConfig(threshold=0.0001, max_cells=5)))
+    out = decode(encode(feats, psm, CodecConfig(threshold=0.0001, max_cells=5)), LIMITS)
     assert out.mask.sum() == 5
     assert out.mask[11:13, 21:24].sum() >= 3
 
@@ -39,27 +51,91 @@ def test_malformed_messages_raise_codec_errors():
     msg = encode(feats, psm)
     for bad, fragment in [
         (msg[:10], "truncated"),
-        (msg[:-5], "truncated|corrupt"),
+        (msg[:-5], "CRC"),
         (b"XXXX" + msg[4:], "magic"),
         (msg + b"\0" * 300_000, "exceeds"),
+        (msg[:-1] + bytes([msg[-1] ^ 1]), "CRC"),
     ]:
         with pytest.raises(CodecError, match=fragment):
-            decode(bad)
-    # A well-formed message whose features are NaN.
-    header = codec._HEADER.pack(codec.MAGIC, codec.VERSION, 1, 1, 2, 2, 1)
-    body = np.array([0], np.uint16).tobytes() + np.array([np.nan], np.float16).tobytes()
-    body += bytes(4)
-    with pytest.raises(CodecError, match="NaN"):
-        decode(header + zlib.compress(body))
-    # Wrong shapes or NaN on the way in.
+            decode(bad, LIMITS)
     with pytest.raises(CodecError):
         encode(feats[:, :10], psm)
     feats[0, 0, 0] = np.nan
     with pytest.raises(CodecError, match="NaN"):
         encode(feats, psm)
     with pytest.raises(CodecError):
-        decode("not bytes")  # type: ignore[arg-type]
-    assert struct.calcsize("<4sBBBHHI") == codec._HEADER.size
+        decode("not bytes", LIMITS)  # type: ignore[arg-type]
+
+
+def test_values_are_checked_after_decoding():
+    cells = np.array([0], np.uint16).tobytes()
+    psm = bytes(2 * SIDE * SIDE)
+    for value, fragment in [(np.nan, "NaN"), (np.inf, "NaN"), (3.0e4, "exceed")]:
+        body = zlib.compress(cells + np.full(8, value, np.float16).tobytes() + psm)
+        with pytest.raises(CodecError, match=fragment):
+            decode(_message((8, 2, SIDE, SIDE, 1), body), LIMITS)
+    unordered = np.array([5, 3], np.uint16).tobytes() + bytes(2 * 8 * 2) + psm
+    with pytest.raises(CodecError, match="increasing"):
+        decode(_message((8, 2, SIDE, SIDE, 2), zlib.compress(unordered)), LIMITS)
+
+
+def test_the_header_must_match_the_configured_grid():
+    feats, psm = _maps()
+    good = encode(feats, psm)
+    decode(good, LIMITS)
+    for limits in (
+        CodecLimits(channels=4, anchors=2, side=SIDE),
+        CodecLimits(channels=8, anchors=1, side=SIDE),
+        CodecLimits(channels=8, anchors=2, side=64),
+    ):
+        with pytest.raises(CodecError, match="grid|exceeds"):
+            decode(good, limits)
+    n_sent = int(decode(good, LIMITS).mask.sum())
+    with pytest.raises(CodecError, match="cells"):
+        decode(good, CodecLimits(channels=8, anchors=2, side=SIDE, max_cells=n_sent - 1))
+
+
+def test_a_decompression_bomb_is_rejected_before_it_inflates():
+    # A tiny message whose header claims the grid's full psm but whose body inflates
+    # to far more than that: the decoder stops at the expected size.
+    psm_bytes = 2 * SIDE * SIDE
+    body = zlib.compress(bytes(psm_bytes + 20_000_000), 9)
+    msg = _message((8, 2, SIDE, SIDE, 0), body)
+    assert len(msg) < LIMITS.max_message_bytes
+    tracemalloc.start()
+    with pytest.raises(CodecError, match="inflates"):
+        decode(msg, LIMITS)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    assert peak < 4 * LIMITS.max_message_bytes
+    # A header claiming a huge grid is rejected by its sizes alone.
+    huge = codec._HEADER.pack(codec.MAGIC, codec.VERSION, 255, 255, 2048, 2048, 0, 0)
+    with pytest.raises(CodecError, match="grid"):
+        decode(huge + zlib.compress(b""), LIMITS)
+
+
+def test_trailing_data_after_the_stream_is_rejected():
+    feats, psm = _maps()
+    msg = encode(feats, psm)
+    body = msg[codec._HEADER.size :] + b"extra"
+    fields = codec._HEADER.unpack_from(msg)[2:7]
+    with pytest.raises(CodecError, match="trailing"):
+        decode(_message(fields, body), LIMITS)
+
+
+def test_the_default_limits_are_the_shipped_models_grid():
+    from conductor.perception.model import PerceptionConfig
+
+    cfg = PerceptionConfig()
+    assert cfg.codec_limits == CodecLimits()
+    # The largest message the encoder can make for that grid passes the size check.
+    rng = np.random.default_rng(1)
+    side, c = cfg.grid.out_size, cfg.net.compressed_channels
+    feats = rng.normal(size=(c, side, side)).astype(np.float32)
+    psm = rng.uniform(size=(2, side, side)).astype(np.float32)
+    msg = encode(feats, psm, cfg.codec)
+    assert len(msg) <= cfg.codec_limits.max_message_bytes
+    assert int(decode(msg, cfg.codec_limits).mask.sum()) == cfg.codec.max_cells
 
 
 def test_smoothing_spreads_confidence():

@@ -77,7 +77,8 @@ def test_edge_fusion_is_the_same_whatever_the_chunk_size():
     for _ in poses:
         comp = rng.normal(size=(8, side, side)).astype(np.float32)
         psm = (rng.uniform(size=(2, side, side)) > 0.5).astype(np.float32)
-        decoded.append(codec.decode(codec.encode(comp, psm, codec.CodecConfig(max_cells=side**2))))
+        payload = codec.encode(comp, psm, codec.CodecConfig(max_cells=side**2))
+        decoded.append(codec.decode(payload, codec.CodecLimits(side=side, max_cells=side**2)))
     reference = WorldFusion(PerceptionConfig(grid=grid)).eval()
     maps = []
     with torch.no_grad():
@@ -96,7 +97,9 @@ def test_edge_fusion_is_the_same_whatever_the_chunk_size():
 
 def test_fusing_only_the_rsu_returns_its_decoded_map():
     torch.manual_seed(0)
-    model = WorldFusion(PerceptionConfig(grid=BevGrid(half_extent=16.0, voxel=0.5))).eval()
+    grid = BevGrid(half_extent=16.0, voxel=0.5)
+    cells = codec.CodecConfig(max_cells=grid.out_size**2)
+    model = WorldFusion(PerceptionConfig(grid=grid, codec=cells)).eval()
     side = model.config.grid.out_size
     c = model.config.net.compressed_channels
     rng = np.random.default_rng(0)
@@ -107,7 +110,7 @@ def test_fusing_only_the_rsu_returns_its_decoded_map():
     msg = FeatureMessage(0, AgentKind.RSU, 0.0, pose, payload)
     fused = model.fuse([msg])
     with torch.no_grad():
-        expected = model.decompressor(torch.from_numpy(codec.decode(payload).features)[None])[0]
+        expected = model.decompressor(torch.from_numpy(model.decode(payload).features)[None])[0]
     assert torch.allclose(fused, expected, atol=1e-5)
 
 
@@ -117,9 +120,9 @@ def test_a_lone_cav_fuses_to_its_decoded_map_moved_into_the_rsu_frame():
     # quarter turn map cell centres onto cell centres, so the warp is exact.
     torch.manual_seed(0)
     grid = BevGrid(half_extent=16.0, voxel=0.5)  # 32x32 output cells of 1 m
-    model = WorldFusion(PerceptionConfig(grid=grid)).eval()
+    cfg = codec.CodecConfig(max_cells=grid.out_size**2)
+    model = WorldFusion(PerceptionConfig(grid=grid, codec=cfg)).eval()
     side, c = grid.out_size, model.config.net.compressed_channels
-    cfg = codec.CodecConfig(max_cells=side * side)
     rng = np.random.default_rng(1)
     rsu_pose = pose_matrix(0.0, 0.0, 5.0, 0.0)
     cav_pose = pose_matrix(4.0, -3.0, 1.8, np.pi / 2)
@@ -133,7 +136,7 @@ def test_a_lone_cav_fuses_to_its_decoded_map_moved_into_the_rsu_frame():
         ]
     )
     with torch.no_grad():
-        own = model.decompressor(torch.from_numpy(codec.decode(cav).features)[None])[0]
+        own = model.decompressor(torch.from_numpy(model.decode(cav).features)[None])[0]
     xs, ys = grid.out_centres()
     # RSU-frame point p is CAV-frame point R^T (p - t); R turns by a quarter.
     qx, qy = ys - (-3.0), -(xs - 4.0)

@@ -155,3 +155,27 @@ def test_giou_matches_scipy_hull():
         [[[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0.5], [1, 0.5], [0, 0], [2, 2]]], float
     )
     assert convex_hull_area(square)[0] == pytest.approx(2.0)
+
+
+def test_bad_times_raise_before_any_state_changes():
+    tracker = BatchedTracker()
+    frames = [[_car(1.0 * k, 0.0), _car(0.0, 1.0 * k)] for k in range(5)]
+    _run(tracker, frames)
+    before = (tracker._t, tracker._s.x.copy(), tracker._s.p.copy(), tracker._next_id)
+    for bad in (float("nan"), float("inf"), -float("inf"), 0.1):
+        with pytest.raises(TimeOrderError):
+            tracker.update(np.array(frames[-1]), bad)
+        assert tracker._t == before[0] and tracker._next_id == before[3]
+        np.testing.assert_array_equal(tracker._s.x, before[1])
+        np.testing.assert_array_equal(tracker._s.p, before[2])
+
+
+def test_a_pause_longer_than_max_gap_restarts_tracking_without_overflow():
+    tracker = BatchedTracker(TrackerConfig(max_gap_s=5.0))
+    frames = [[_car(1.0 * k, 0.0)] for k in range(5)]
+    out = _run(tracker, frames)
+    assert len(out[-1]) == 1
+    first_id = int(out[-1].ids[0])
+    later = tracker.update(np.array([_car(4.0, 0.0)]), 1e300)  # no overflow, a fresh start
+    assert np.all(np.isfinite(tracker._s.x)) and np.all(np.isfinite(tracker._s.p))
+    assert len(tracker) == 1 and int(tracker._s.ids[0]) > first_id and len(later) == 0

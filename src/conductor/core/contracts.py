@@ -75,6 +75,35 @@ def _same_length(name: str, *arrays: np.ndarray) -> None:
         raise ContractError(f"{name}: arrays disagree in length {sorted(lengths)}")
 
 
+MAX_AGENT_ID = 2**63 - 1
+
+
+def check_agent_id(value: object, name: str) -> int:
+    """An agent id: an int (not a bool) in [0, 2**63 - 1]; returned as a Python int."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        raise ContractError(f"{name}: expected an integer id, got {type(value).__name__}")
+    if not 0 <= int(value) <= MAX_AGENT_ID:
+        raise ContractError(f"{name}: id {value} outside [0, 2**63 - 1]")
+    return int(value)
+
+
+def check_kind(value: object, name: str) -> AgentKind:
+    """A known :class:`AgentKind` (an int of one is accepted and converted)."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        raise ContractError(f"{name}: kind must be an AgentKind, got {type(value).__name__}")
+    try:
+        return AgentKind(int(value))
+    except ValueError:
+        raise ContractError(f"{name}: unknown agent kind {value}") from None
+
+
+def frozen_copy(value: np.ndarray) -> np.ndarray:
+    """A read-only copy, so nothing can change an array after a contract checked it."""
+    out = np.array(value, copy=True)
+    out.flags.writeable = False
+    return out
+
+
 def check_pose(pose: np.ndarray, name: str = "pose") -> None:
     """A 4x4 finite rigid transform with an orthonormal rotation and last row 0 0 0 1."""
     check_array(pose, name, (4, 4), np.float64, finite=True)
@@ -130,7 +159,11 @@ class AgentPose:
     pose: np.ndarray
 
     def __post_init__(self) -> None:
-        check_pose(self.pose, f"AgentPose[{self.agent_id}].pose")
+        agent_id = check_agent_id(self.agent_id, "AgentPose.agent_id")
+        object.__setattr__(self, "agent_id", agent_id)
+        object.__setattr__(self, "kind", check_kind(self.kind, f"AgentPose[{agent_id}]"))
+        check_pose(self.pose, f"AgentPose[{agent_id}].pose")
+        object.__setattr__(self, "pose", frozen_copy(self.pose))
 
 
 @dataclass(frozen=True)
@@ -240,9 +273,21 @@ class FeatureMessage:
     payload: bytes
 
     def __post_init__(self) -> None:
-        check_pose(self.pose, f"FeatureMessage[{self.agent_id}].pose")
-        if not np.isfinite(self.t_sense):
-            raise ContractError(f"FeatureMessage[{self.agent_id}]: t_sense is not finite")
+        agent_id = check_agent_id(self.agent_id, "FeatureMessage.agent_id")
+        object.__setattr__(self, "agent_id", agent_id)
+        object.__setattr__(self, "kind", check_kind(self.kind, f"FeatureMessage[{agent_id}]"))
+        t = self.t_sense
+        if isinstance(t, bool) or not isinstance(t, int | float | np.floating | np.integer):
+            raise ContractError(f"FeatureMessage[{agent_id}]: t_sense must be a number")
+        if not np.isfinite(t):
+            raise ContractError(f"FeatureMessage[{agent_id}]: t_sense is not finite")
+        object.__setattr__(self, "t_sense", float(t))
+        check_pose(self.pose, f"FeatureMessage[{agent_id}].pose")
+        object.__setattr__(self, "pose", frozen_copy(self.pose))
+        if not isinstance(self.payload, bytes | bytearray | memoryview):
+            raise ContractError(f"FeatureMessage[{agent_id}]: payload must be bytes")
+        if not isinstance(self.payload, bytes):
+            object.__setattr__(self, "payload", bytes(self.payload))
 
 
 @dataclass(frozen=True)

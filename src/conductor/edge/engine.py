@@ -29,9 +29,10 @@ from typing import Literal, Protocol
 
 import numpy as np
 
-from conductor.core.contracts import AgentKind, FeatureMessage, Frame
-from conductor.edge.jitter_buffer import JitterBuffer
-from conductor.edge.pipeline import EdgePipeline, NoAnchorError, StepResult
+from conductor.core.contracts import FeatureMessage, Frame
+from conductor.edge.admission import NoAnchorError
+from conductor.edge.jitter_buffer import JitterBuffer, JitterConfig
+from conductor.edge.pipeline import EdgePipeline, StepResult
 from conductor.network.aoi import AoIModel, AoISample
 from conductor.network.transport import Trip
 from conductor.perception.encoded import EncodedFrame
@@ -80,7 +81,7 @@ class ReplayEngine:
     skipped: Counter = field(default_factory=Counter)
 
     def __post_init__(self) -> None:
-        self.buffer = JitterBuffer()
+        self.buffer = JitterBuffer(JitterConfig(rsu_id=self.pipeline.rsu_id))
         self._trips: dict[tuple[int, float], Trip] = {}
         self._last_fused = 0
 
@@ -101,7 +102,7 @@ class ReplayEngine:
                 self._trips[(trip.message.agent_id, trip.message.t_sense)] = trip
         messages = self.buffer.drain(now)
         self._forget_before(now - self.buffer.config.max_age_s)
-        if not any(m.kind == AgentKind.RSU for m in messages):
+        if not any(m.agent_id == self.pipeline.rsu_id for m in messages):
             self.skipped["no_rsu_message"] += 1
             return None
         if self.on_frame is not None:

@@ -1,83 +1,177 @@
 """Bounded jitter buffer keyed by source timestamp (paper §3.4, DESIGN.md §4.7).
 
-Messages enter with their arrival time; ``drain(now)`` hands the cycle every message
-that has arrived, ordered by source time, never waiting for late ones. A message is
-rejected and counted when its sensing time is not finite, duplicates one already
-seen from the same agent, is older than the newest one already drained for that
-agent or than ``max_age_s`` (stale), or lies in the future beyond a tolerance. When
-full, the entry with the oldest source time is dropped first.
+Messages enter with their arrival time; ``drain(now)`` hands the cycle every agent's
+newest message that has arrived, ordered by source time, never waiting for late ones.
+
+Invariants (property-tested in ``tests/edge/test_jitter_buffer.py``):
+
+1. **Per-agent order.** The messages released for one agent have strictly increasing
+   ``t_sense`` over the buffer's life; an older message is never released after a
+   newer one, whether it was waiting, late or pushed again.
+2. **Bounded memory.** At most ``capacity`` messages are held, at most ``per_agent``
+   of them from one agent; the ids remembered for invariant 1 are at most
+   ``max_tracked_agents`` (when more are needed, the oldest are folded into one
+   time floor that still rejects anything they would have rejected).
+3. **Honest answers.** ``push`` returns True exactly when the message is held after
+   the call; every rejection or eviction is counted in ``dropped`` under its reason.
+4. **Finite time only.** A non-finite sensing or arrival time is rejected;
+   ``drain`` refuses a non-finite or backwards ``now`` (TimeOrderError) and changes
+   nothing.
+5. **The RSU keeps its place.** Overflow evicts the oldest message of a non-RSU agent
+   first, so a flood of messages from other ids cannot push the RSU's out.
+
+Rejections: ``non_finite_time``, ``non_finite_arrival``, ``future`` (beyond
+``future_tolerance_s`` ahead of ``now``), ``stale`` (older than ``max_age_s`` or not
+newer than what was released for that agent), ``duplicate`` (the same agent and
+``t_sense`` is already held); evictions: ``agent_quota``, ``overflow``,
+``superseded`` (an older message of an agent whose newer one was released).
 """
 
 from __future__ import annotations
 
-import heapq
-import itertools
+import math
 from collections import Counter
 from dataclasses import dataclass, field
 
 from conductor.core.contracts import FeatureMessage
+from conductor.core.errors import ConfigError, TimeOrderError
+from conductor.sim.ids import RSU_AGENT_ID
 
 
 @dataclass(frozen=True)
 class JitterConfig:
     capacity: int = 200
+    per_agent: int = 4
     max_age_s: float = 0.5
     future_tolerance_s: float = 0.05
+    max_tracked_agents: int = 4096
+    rsu_id: int = RSU_AGENT_ID
+
+    def __post_init__(self) -> None:
+        if min(self.capacity, self.per_agent, self.max_tracked_agents) < 1:
+            raise ConfigError("jitter buffer sizes (capacity, per_agent, tracked) must be >= 1")
+        for name in ("max_age_s", "future_tolerance_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"jitter buffer {name} must be finite and >= 0, got {value}")
+
+
+@dataclass(frozen=True)
+class _Entry:
+    t: float
+    arrival: float
+    order: int
+    message: FeatureMessage
 
 
 @dataclass
 class JitterBuffer:
     config: JitterConfig = field(default_factory=JitterConfig)
     dropped: Counter = field(default_factory=Counter)
-    _heap: list[tuple[float, int, float, FeatureMessage]] = field(default_factory=list)
-    _seen: set[tuple[int, float]] = field(default_factory=set)
-    _drained_until: dict[int, float] = field(default_factory=dict)
-    _order: itertools.count = field(default_factory=itertools.count)
+
+    def __post_init__(self) -> None:
+        self._held: dict[int, list[_Entry]] = {}  # agent -> entries, oldest t first
+        self._count = 0
+        self._order = 0
+        self._released: dict[int, float] = {}  # agent -> newest t_sense released
+        self._floor = -math.inf  # newest release time of any forgotten agent
+        self._clock = -math.inf  # the newest ``now`` seen
 
     def __len__(self) -> int:
-        return len(self._heap)
+        return self._count
+
+    def released_until(self, agent_id: int) -> float:
+        """The newest source time released for ``agent_id`` (-inf if none remembered)."""
+        return self._released.get(agent_id, self._floor)
 
     def push(self, message: FeatureMessage, arrival: float, now: float) -> bool:
-        """Insert a message that arrived at ``arrival``; False (and counted) if rejected."""
+        """Insert a message that arrived at ``arrival``; True iff it is held afterwards."""
         cfg = self.config
-        t = message.t_sense
-        key = (message.agent_id, t)
-        if t != t or t in (float("inf"), float("-inf")):
-            self.dropped["non_finite_time"] += 1
-            return False
+        t, agent = message.t_sense, message.agent_id
+        if not math.isfinite(t):
+            return self._reject("non_finite_time")
+        if not (math.isfinite(arrival) and math.isfinite(now)):
+            return self._reject("non_finite_arrival")
+        now = max(now, self._clock)
         if t > now + cfg.future_tolerance_s:
-            self.dropped["future"] += 1
-            return False
-        if key in self._seen:
-            self.dropped["duplicate"] += 1
-            return False
-        if t <= self._drained_until.get(message.agent_id, float("-inf")) or t < now - cfg.max_age_s:
-            self.dropped["stale"] += 1
-            return False
-        self._seen.add(key)
-        heapq.heappush(self._heap, (t, next(self._order), arrival, message))
-        if len(self._heap) > cfg.capacity:
-            heapq.heappop(self._heap)  # oldest source time first
-            self.dropped["overflow"] += 1
-        return True
+            return self._reject("future")
+        if t < now - cfg.max_age_s or t <= self.released_until(agent):
+            return self._reject("stale")
+        entries = self._held.setdefault(agent, [])
+        if any(e.t == t for e in entries):
+            return self._reject("duplicate")
+        entry = _Entry(t, arrival, self._order, message)
+        self._order += 1
+        entries.append(entry)
+        entries.sort(key=lambda e: (e.t, e.order))
+        self._count += 1
+        if len(entries) > cfg.per_agent:
+            self._evict(agent, 0, "agent_quota")
+        if self._count > cfg.capacity:
+            self._evict(*self._overflow_victim(), "overflow")
+        return any(e is entry for e in self._held.get(agent, ()))
 
     def drain(self, now: float) -> list[FeatureMessage]:
-        """Every message arrived by ``now`` (source-time order), newest per agent kept."""
-        ready: list[tuple[float, int, float, FeatureMessage]] = []
-        waiting: list[tuple[float, int, float, FeatureMessage]] = []
-        for entry in self._heap:
-            (ready if entry[2] <= now else waiting).append(entry)
+        """Every agent's newest message arrived by ``now``, in source-time order."""
+        if not math.isfinite(now):
+            raise TimeOrderError(f"jitter buffer drained at a non-finite time {now}")
+        if now < self._clock:
+            raise TimeOrderError(f"jitter buffer drained at {now}, after {self._clock}")
+        self._clock = now
         stale_cut = now - self.config.max_age_s
-        latest: dict[int, FeatureMessage] = {}
-        for t, _, _, msg in sorted(ready):
-            if t < stale_cut:
-                self.dropped["stale"] += 1
-                continue
-            if msg.agent_id in latest:
-                self.dropped["superseded"] += 1
-            latest[msg.agent_id] = msg
-            self._drained_until[msg.agent_id] = max(t, self._drained_until.get(msg.agent_id, t))
-        self._heap = waiting
-        heapq.heapify(self._heap)
-        self._seen = {k for k in self._seen if k[1] >= stale_cut}
-        return sorted(latest.values(), key=lambda m: (m.t_sense, m.agent_id))
+        out: list[FeatureMessage] = []
+        for agent in list(self._held):
+            entries = self._held[agent]
+            ready = [e for e in entries if e.arrival <= now]
+            fresh = [e for e in ready if e.t >= stale_cut and e.t > self.released_until(agent)]
+            self._drop("stale", len(ready) - len(fresh))
+            keep = [e for e in entries if e.arrival > now]
+            if fresh:
+                newest = fresh[-1]
+                out.append(newest.message)
+                self._released[agent] = newest.t
+                self._drop("superseded", len(fresh) - 1)
+                waiting = len(keep)
+                keep = [e for e in keep if e.t > newest.t]
+                self._drop("superseded", waiting - len(keep))
+            self._count -= len(entries) - len(keep)
+            if keep:
+                self._held[agent] = keep
+            else:
+                del self._held[agent]
+        self._forget(stale_cut)
+        return sorted(out, key=lambda m: (m.t_sense, m.agent_id))
+
+    # ------------------------------------------------------------------ bookkeeping
+    def _reject(self, reason: str) -> bool:
+        self._drop(reason, 1)
+        return False
+
+    def _drop(self, reason: str, n: int) -> None:
+        if n:
+            self.dropped[reason] += n
+
+    def _evict(self, agent: int, index: int, reason: str) -> None:
+        entries = self._held[agent]
+        del entries[index]
+        if not entries:
+            del self._held[agent]
+        self._count -= 1
+        self._drop(reason, 1)
+
+    def _overflow_victim(self) -> tuple[int, int]:
+        """The oldest held message, of a non-RSU agent if there is one."""
+        rsu = self.config.rsu_id
+        others = [a for a in self._held if a != rsu] or list(self._held)
+        agent = min(others, key=lambda a: (self._held[a][0].t, self._held[a][0].order))
+        return agent, 0
+
+    def _forget(self, stale_cut: float) -> None:
+        """Drop release times that the age check already implies, then cap the map."""
+        self._released = {a: t for a, t in self._released.items() if t >= stale_cut}
+        excess = len(self._released) - self.config.max_tracked_agents
+        if excess > 0:
+            oldest = sorted(self._released.items(), key=lambda kv: kv[1])[:excess]
+            for agent, t in oldest:
+                del self._released[agent]
+                self._floor = max(self._floor, t)

@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+import torch
 
 from conductor.control.controller import Controller, ControllerConfig
 from conductor.control.cost_model import CostProfile
@@ -33,8 +34,8 @@ from conductor.core.contracts import (
     Tracks,
     WorldModel,
 )
-from conductor.core.errors import ConductorError
 from conductor.edge import wire
+from conductor.edge.admission import Admission, AdmissionConfig
 from conductor.edge.timer import Load, StageTimer, Timing, make_timer
 from conductor.perception import codec
 from conductor.perception.model import WorldFusion
@@ -43,10 +44,6 @@ from conductor.prediction.predictor import LearnedPredictor, history_states
 from conductor.tracking.tracker import BatchedTracker
 
 MODES = 6
-
-
-class NoAnchorError(ConductorError):
-    """No decodable RSU message this cycle: nothing anchors fusion (no state changed)."""
 
 
 @dataclass(frozen=True)
@@ -89,7 +86,7 @@ class EdgePipeline:
     distance_gate_m: float = 50.0
     selector_params: SelectorParams = field(default_factory=SelectorParams)
     selector: Selector | None = None
-    known_agents: frozenset[int] | None = None  # None: accept any agent id
+    admission_config: AdmissionConfig = field(default_factory=AdmissionConfig)
     timing: Timing = "measured"
 
     def __post_init__(self) -> None:
@@ -99,16 +96,32 @@ class EdgePipeline:
         self.timer: StageTimer = make_timer(self.timing, self.profile, self.clock)
         if self.selector is None:
             self.selector = make_selector(self.policy.selector, self.selector_params)
-        self.rejected: Counter = Counter()
+        self.admission = Admission(self.admission_config)
         self.sequence = 0
         self._rsu_conf: np.ndarray | None = None
         self._prev_track_xy = np.zeros((0, 2))  # blockers for the shadow selector
 
     # ------------------------------------------------------------------ the update
-    def step(self, messages: list[FeatureMessage], now: float) -> StepResult:
+    @property
+    def rejected(self) -> Counter:
+        """Rejected messages by reason (see :mod:`conductor.edge.admission`)."""
+        return self.admission.rejected
+
+    @property
+    def rsu_id(self) -> int:
+        return self.admission.config.rsu_id
+
+    def step(self, messages: Sequence[FeatureMessage], now: float) -> StepResult:
+        """One update from this cycle's messages at cycle clock ``now``. Raises
+        NoAnchorError (or TimeOrderError for a bad clock) before changing any state."""
+        with torch.inference_mode():
+            return self._step(messages, now)
+
+    def _step(self, messages: Sequence[FeatureMessage], now: float) -> StepResult:
         timer = self.timer
         timer.begin()
-        decoded, accepted = self._decode(messages)
+        admitted = self.admission.admit(messages, now, self.perception.decode)
+        decoded, accepted = admitted.decoded, admitted.messages
         timer.lap("decode")
         selected, plan_ms, budget_ms = self._filter(decoded, accepted)
         timer.lap("filter")
@@ -119,13 +132,14 @@ class EdgePipeline:
         timer.lap("detect")
         tracks = self.tracker.update(detections, t_represent)
         timer.lap("track")
+        self.admission.commit(t_represent)
         self._prev_track_xy = tracks.boxes[:, :2].astype(np.float64)
         load = Load(len(accepted), self.controller.m_prev, len(selected) - 1, len(tracks))
         pre_ms = timer.pre_prediction_ms(load)
         forecast, counts = self._predict(tracks, t_represent, pre_ms, accepted)
         timer.lap("predict")
         ids = tuple(int(accepted[i].agent_id) for i in selected)
-        t_publish = max(now, t_represent)
+        t_publish = max(float(now), t_represent)
         fused_ids = np.array(ids, np.int64)
         world = WorldModel(t_represent, t_publish, tracks, forecast, load.k_cav, fused_ids)
         payload = wire.serialize(world, self.sequence, self._track_scores(tracks, detections))
@@ -138,37 +152,6 @@ class EdgePipeline:
         return StepResult(world, payload, timings, decision, detections)
 
     # ------------------------------------------------------------------ stages
-    def _decode(
-        self, messages: list[FeatureMessage]
-    ) -> tuple[list[codec.Decoded], list[FeatureMessage]]:
-        """Decode every message; reject (and count) the undecodable and misshapen ones."""
-        expect = (self.perception.config.net.compressed_channels,) + (
-            self.perception.config.grid.out_size,
-        ) * 2
-        decoded, accepted = [], []
-        rsu_seen = False
-        for m in sorted(messages, key=lambda m: (m.kind != AgentKind.RSU, m.agent_id)):
-            if self.known_agents is not None and m.agent_id not in self.known_agents:
-                self.rejected["unknown_agent"] += 1
-                continue
-            if m.kind == AgentKind.RSU and rsu_seen:
-                self.rejected["second_rsu"] += 1
-                continue
-            try:
-                d = codec.decode(m.payload)
-            except codec.CodecError:
-                self.rejected["undecodable"] += 1
-                continue
-            if d.features.shape != expect or d.psm.shape[1:] != expect[1:]:
-                self.rejected["wrong_shape"] += 1
-                continue
-            rsu_seen |= m.kind == AgentKind.RSU
-            decoded.append(d)
-            accepted.append(m)
-        if not accepted or accepted[0].kind != AgentKind.RSU:
-            raise NoAnchorError("no valid RSU message this cycle: nothing to anchor fusion")
-        return decoded, accepted
-
     def _filter(
         self, decoded: list[codec.Decoded], accepted: list[FeatureMessage]
     ) -> tuple[list[int], float, float]:

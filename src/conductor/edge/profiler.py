@@ -34,7 +34,6 @@ from conductor.control.selection import eligible, warped_confidence
 from conductor.control.selectors import SelectionContext, Selector, make_selector
 from conductor.core.contracts import Detections, FeatureMessage, Frame
 from conductor.edge.pipeline import EdgePipeline
-from conductor.perception import codec
 from conductor.perception.model import WorldFusion
 from conductor.prediction.predictor import LearnedPredictor, history_states
 from conductor.tracking.tracker import BatchedTracker
@@ -59,7 +58,7 @@ def _filter(
 ) -> np.ndarray:
     """What the pipeline's decode + filter stages do for ``msgs`` (RSU first)."""
     grid = model.config.grid
-    decoded = [codec.decode(m.payload) for m in msgs]
+    decoded = [model.decode(m.payload) for m in msgs]
     rsu_pose = msgs[0].pose
     conf = warped_confidence([d.psm for d in decoded], [m.pose for m in msgs], rsu_pose, grid)
     xy = np.array([m.pose[:2, 3] - rsu_pose[:2, 3] for m in msgs[1:]]).reshape(-1, 2)
@@ -105,7 +104,7 @@ def profile_stages(
         rsu, cavs = msgs[0], msgs[1:]
         if not cavs:
             continue
-        decoded = [codec.decode(m.payload) for m in msgs]
+        decoded = [model.decode(m.payload) for m in msgs]
         for k in k_values:
             idx = [0] + [1 + i % len(cavs) for i in range(k)]
 

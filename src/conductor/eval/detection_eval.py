@@ -108,7 +108,7 @@ def _fused_detect(
     return model.detect(feats, poses[0], t_sense)
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def evaluate_detection(
     model: WorldFusion,
     frames: Iterable[Frame],
@@ -132,7 +132,7 @@ def evaluate_detection(
             outs.append(out)
             sizes.append(len(msg.payload))
         rsu_pose = messages[0].pose
-        decoded = [codec.decode(m.payload) for m in messages]
+        decoded = [model.decode(m.payload) for m in messages]
         poses = [m.pose for m in messages]
         n_cav = len(messages) - 1
         pick = [0] + sorted(

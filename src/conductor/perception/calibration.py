@@ -19,7 +19,6 @@ import torch
 from conductor.core.contracts import Frame
 from conductor.eval.detection import DetectionAccumulator
 from conductor.eval.detection_eval import ground_truth
-from conductor.perception import codec
 from conductor.perception.model import WorldFusion
 
 CALIBRATION_SEEDS = (50, 51)  # locale-b traffic seeds, between training and held-out
@@ -57,7 +56,7 @@ def calibrate_confidence_weight(
                 model.message(s.agent.agent_id, s.agent.kind, s.cloud, s.agent.pose)[0]
                 for s in frame.agents
             ]
-            decoded = [codec.decode(m.payload) for m in messages]
+            decoded = [model.decode(m.payload) for m in messages]
             poses = [m.pose for m in messages]
             gt = ground_truth(frame, model, min_points)
             for b in betas:

@@ -5,12 +5,20 @@
 over anchors, smoothed by a fixed 5×5 Gaussian (σ = 1, as Where2comm), exceeds a
 threshold — at most ``max_cells`` of them, most confident first. The bytes are::
 
-    header  (struct, little endian): magic b"CNDR", version, c, A, H, W, n_cells
+    header  (struct, little endian): magic b"CNDR", version, c, A, H, W, n_cells,
+                                     CRC-32 of the compressed body
     body    (zlib): cell indices (uint16 or uint32), features fp16 (n_cells × c),
                     PSM quantized to uint8 (A × H × W)
 
-``decode`` validates everything and raises :class:`CodecError` on truncated,
-oversized, malformed or non-finite input, so a bad message never reaches fusion.
+``decode(message, limits)`` checks before it allocates: the message size against
+the grid's own bound, the header against the configured grid (c, A, H, W exactly,
+n_cells ≤ max_cells), the CRC before inflating, then inflates into at most the
+expected number of bytes, rejects trailing data and checks the decoded values
+(strictly increasing cell indices, finite features within ``max_abs_feature``).
+Every failure is a :class:`CodecError`. The CRC catches corruption, not forgery:
+authenticating senders is the service's job. :class:`Decoded` stays sparse (the
+sent cells and the uint8 PSM), so a decode allocates about what the message holds;
+the dense maps are built on demand, by fusion, one chunk at a time.
 """
 
 from __future__ import annotations
@@ -24,10 +32,9 @@ import numpy as np
 from conductor.core.errors import ConductorError
 
 MAGIC = b"CNDR"
-VERSION = 1
-_HEADER = struct.Struct("<4sBBBHHI")
-MAX_MESSAGE_BYTES = 256 * 1024
-MAX_CHANNELS = 256
+VERSION = 2
+_HEADER = struct.Struct("<4sBBBHHII")
+MAX_CHANNELS = 255
 MAX_SIDE = 2048
 
 
@@ -42,14 +49,89 @@ class CodecConfig:
     smooth_sigma: float = 1.0
 
 
+def _deflate_bound(n: int) -> int:
+    """zlib's compressBound: the most bytes ``n`` input bytes can compress to."""
+    return n + (n >> 12) + (n >> 14) + (n >> 25) + 13
+
+
+@dataclass(frozen=True)
+class CodecLimits:
+    """What the edge accepts: exactly its grid, at most ``max_cells`` cells."""
+
+    channels: int = 8
+    anchors: int = 2
+    side: int = 100
+    max_cells: int = 768
+    max_abs_feature: float = 1.0e4
+
+    def __post_init__(self) -> None:
+        if not (0 < self.channels <= MAX_CHANNELS and 0 < self.anchors <= 255):
+            raise CodecError(f"invalid limits: c={self.channels} A={self.anchors}")
+        if not (0 < self.side <= MAX_SIDE and 0 <= self.max_cells <= self.side**2):
+            raise CodecError(f"invalid limits: side={self.side} max_cells={self.max_cells}")
+        if not (0 < self.max_abs_feature <= 65504.0):
+            raise CodecError(f"invalid limits: max_abs_feature={self.max_abs_feature}")
+
+    @property
+    def index_dtype(self) -> np.dtype:
+        return np.dtype(np.uint16 if self.side**2 <= 65536 else np.uint32)
+
+    def body_bytes(self, cells: int) -> int:
+        return cells * (self.index_dtype.itemsize + 2 * self.channels) + self.psm_bytes
+
+    @property
+    def psm_bytes(self) -> int:
+        return self.anchors * self.side**2
+
+    @property
+    def max_message_bytes(self) -> int:
+        """The largest well-formed message of this grid (longer ones are rejected)."""
+        return _HEADER.size + _deflate_bound(self.body_bytes(self.max_cells))
+
+
 @dataclass(frozen=True)
 class Decoded:
-    """features (c, H, W) float32 with zeros where nothing was sent; mask (H, W) bool;
-    psm (A, H, W) float32 probabilities (quantized to 1/255)."""
+    """One decoded message, sparse: ``cells`` (n,) int64 flat indices (strictly
+    increasing), ``values`` (n, c) float32 features of those cells, ``psm_q``
+    (A, H, W) uint8 PSM (probability × 255). ``features``, ``mask`` and ``psm`` are
+    the dense views fusion wants (built on each access)."""
 
-    features: np.ndarray
-    mask: np.ndarray
-    psm: np.ndarray
+    cells: np.ndarray
+    values: np.ndarray
+    psm_q: np.ndarray
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return (self.values.shape[1], *self.psm_q.shape[1:])
+
+    @property
+    def features(self) -> np.ndarray:
+        """(c, H, W) float32, zeros where nothing was sent."""
+        c, h, w = self.shape
+        out = np.zeros((c, h * w), np.float32)
+        out[:, self.cells] = self.values.T
+        return out.reshape(c, h, w)
+
+    @property
+    def mask(self) -> np.ndarray:
+        """(H, W) bool, the cells that were sent."""
+        _, h, w = self.shape
+        out = np.zeros(h * w, dtype=bool)
+        out[self.cells] = True
+        return out.reshape(h, w)
+
+    @property
+    def psm(self) -> np.ndarray:
+        """(A, H, W) float32 probabilities, quantized to 1/255."""
+        return self.psm_q.astype(np.float32) / 255.0
+
+    @classmethod
+    def from_dense(cls, features: np.ndarray, mask: np.ndarray, psm: np.ndarray) -> Decoded:
+        """A Decoded from dense maps (warm-up and tests); no quantization of features."""
+        cells = np.flatnonzero(mask).astype(np.int64)
+        values = features.reshape(features.shape[0], -1)[:, cells].T.astype(np.float32)
+        quant = np.clip(np.round(psm * 255.0), 0, 255).astype(np.uint8)
+        return cls(cells, np.ascontiguousarray(values), quant)
 
 
 def _gaussian_kernel(sigma: float, size: int = 5) -> np.ndarray:
@@ -97,46 +179,57 @@ def encode(features: np.ndarray, psm: np.ndarray, cfg: CodecConfig = CodecConfig
     if not np.all(np.isfinite(values)):
         raise CodecError("features overflow fp16")
     quant = np.clip(np.round(psm * 255.0), 0, 255).astype(np.uint8)
-    body = cells.astype(index_dtype).tobytes() + values.tobytes() + quant.tobytes()
-    header = _HEADER.pack(MAGIC, VERSION, c, a, h, w, len(cells))
-    return header + zlib.compress(body, 6)
+    body = zlib.compress(
+        cells.astype(index_dtype).tobytes() + values.tobytes() + quant.tobytes(), 6
+    )
+    return _HEADER.pack(MAGIC, VERSION, c, a, h, w, len(cells), zlib.crc32(body)) + body
 
 
-def decode(message: bytes, max_bytes: int = MAX_MESSAGE_BYTES) -> Decoded:
-    """Inverse of :func:`encode`; raises :class:`CodecError` on any malformed input."""
+def decode(message: bytes, limits: CodecLimits = CodecLimits()) -> Decoded:
+    """Inverse of :func:`encode` for a message of ``limits``' grid; raises
+    :class:`CodecError` on anything else, having allocated at most about the
+    message's own decoded size."""
     if not isinstance(message, bytes | bytearray | memoryview):
         raise CodecError(f"message must be bytes, got {type(message).__name__}")
-    message = bytes(message)
-    if len(message) > max_bytes:
-        raise CodecError(f"message of {len(message)} bytes exceeds the {max_bytes}-byte limit")
-    if len(message) < _HEADER.size:
-        raise CodecError(f"truncated message: {len(message)} bytes, header needs {_HEADER.size}")
-    magic, version, c, a, h, w, n = _HEADER.unpack_from(message)
+    size = len(message)
+    if size > limits.max_message_bytes:
+        raise CodecError(
+            f"message of {size} bytes exceeds the {limits.max_message_bytes}-byte limit"
+        )
+    if size < _HEADER.size:
+        raise CodecError(f"truncated message: {size} bytes, header needs {_HEADER.size}")
+    magic, version, c, a, h, w, n, crc = _HEADER.unpack_from(message)
     if magic != MAGIC:
         raise CodecError("not a Conductor feature message (bad magic)")
     if version != VERSION:
         raise CodecError(f"unsupported message version {version}")
-    if not (0 < c and 0 < a and 0 < h <= MAX_SIDE and 0 < w <= MAX_SIDE) or n > h * w:
-        raise CodecError(f"invalid header sizes c={c} A={a} H={h} W={w} cells={n}")
-    index_dtype = np.dtype(np.uint16 if h * w <= 65536 else np.uint32)
-    expected = n * index_dtype.itemsize + n * c * 2 + a * h * w
+    grid = (limits.channels, limits.anchors, limits.side, limits.side)
+    if (c, a, h, w) != grid:
+        raise CodecError(f"message grid c={c} A={a} H={h} W={w}, the edge's is {grid}")
+    if n > limits.max_cells:
+        raise CodecError(f"message sends {n} cells, the limit is {limits.max_cells}")
+    body_in = memoryview(message)[_HEADER.size :]
+    if zlib.crc32(body_in) != crc:
+        raise CodecError("message body fails its CRC-32 (corrupt or truncated)")
+    expected = limits.body_bytes(n)
     try:
         inflater = zlib.decompressobj()
-        body = inflater.decompress(message[_HEADER.size :], expected + 1)
+        body = inflater.decompress(body_in, expected + 1)
     except zlib.error as exc:
         raise CodecError(f"corrupt message body ({exc})") from None
-    if len(body) != expected or not inflater.eof:
-        raise CodecError(f"message body has {len(body)} bytes, expected {expected} (truncated?)")
-    off = n * index_dtype.itemsize
-    cells = np.frombuffer(body[:off], dtype=index_dtype).astype(np.int64)
-    values = np.frombuffer(body[off : off + n * c * 2], dtype=np.float16).reshape(n, c)
-    quant = np.frombuffer(body[off + n * c * 2 :], dtype=np.uint8).reshape(a, h, w)
-    if n and (cells.max() >= h * w or np.any(np.diff(cells) <= 0)):
+    if len(body) != expected or not inflater.eof or inflater.unconsumed_tail:
+        raise CodecError(f"message body inflates to {len(body)}+ bytes, expected {expected}")
+    if inflater.unused_data:
+        raise CodecError(f"{len(inflater.unused_data)} bytes of trailing data after the body")
+    off = n * limits.index_dtype.itemsize
+    cells = np.frombuffer(body, dtype=limits.index_dtype, count=n).astype(np.int64)
+    half = np.frombuffer(body, dtype=np.float16, count=n * c, offset=off).reshape(n, c)
+    if n and (cells[-1] >= h * w or np.any(np.diff(cells) <= 0)):
         raise CodecError("cell indices out of range or not strictly increasing")
+    values = half.astype(np.float32)
     if not np.all(np.isfinite(values)):
         raise CodecError("message features contain NaN or infinite values")
-    features = np.zeros((c, h * w), np.float32)
-    features[:, cells] = values.T.astype(np.float32)
-    mask = np.zeros(h * w, dtype=bool)
-    mask[cells] = True
-    return Decoded(features.reshape(c, h, w), mask.reshape(h, w), quant.astype(np.float32) / 255.0)
+    if n and float(np.abs(values).max()) > limits.max_abs_feature:
+        raise CodecError(f"message features exceed ±{limits.max_abs_feature:g}")
+    psm_q = np.frombuffer(body, dtype=np.uint8, offset=off + n * c * 2).reshape(a, h, w)
+    return Decoded(cells, values, psm_q)

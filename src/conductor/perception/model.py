@@ -22,6 +22,7 @@ from conductor.core.errors import ConductorError
 from conductor.core.geometry import invert_pose, transform_boxes
 from conductor.perception import anchors as anchor_ops
 from conductor.perception import codec
+from conductor.perception.codec import CodecLimits
 from conductor.perception.fusion import (
     OnlineAttention,
     attention_fuse,
@@ -56,6 +57,16 @@ class PerceptionConfig:
     nms_iou: float = 0.15
     max_detections: int = 200
     fusion_chunk: int = 3  # agents per streaming-attention chunk at the edge
+
+    @property
+    def codec_limits(self) -> CodecLimits:
+        """The messages this model's edge accepts: its own grid, its codec's cell cap."""
+        return CodecLimits(
+            channels=self.net.compressed_channels,
+            anchors=len(self.anchors.yaws),
+            side=self.grid.out_size,
+            max_cells=self.codec.max_cells,
+        )
 
 
 def points_ground_aligned(cloud: PointCloud, pose: np.ndarray) -> np.ndarray:
@@ -126,7 +137,7 @@ class WorldFusion(nn.Module):
         features = self.encode_batch([self.pillarize(cloud, pose)])[0]
         return AgentOutput(features, self.heads(features[None]), self.compressor(features[None])[0])
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def message(
         self, agent_id: int, kind: AgentKind, cloud: PointCloud, pose: np.ndarray
     ) -> tuple[FeatureMessage, AgentOutput]:
@@ -136,6 +147,11 @@ class WorldFusion(nn.Module):
         return FeatureMessage(agent_id, kind, cloud.t_sense, pose, payload), out
 
     # ------------------------------------------------------------------ edge
+    def decode(self, payload: bytes) -> codec.Decoded:
+        """One uplink payload, checked against this model's grid (CodecError if not)."""
+        return codec.decode(payload, self.config.codec_limits)
+
+    @torch.inference_mode()
     def fuse_decoded(
         self, decoded: list[codec.Decoded], poses: list[np.ndarray], rsu_pose: np.ndarray
     ) -> torch.Tensor:
@@ -185,19 +201,15 @@ class WorldFusion(nn.Module):
         bias = self.confidence_weight * confidence_logit(stacked[:, c])
         return stacked[:, :c], stacked[:, c + 1] > 0.5, bias
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def fuse(self, messages: list[FeatureMessage]) -> torch.Tensor:
         """Decode and fuse messages (RSU first); raises CodecError on a bad payload."""
         if not messages or messages[0].kind != AgentKind.RSU:
             raise ConductorError("fusion needs the RSU's message first")
-        decoded = [codec.decode(m.payload) for m in messages]
-        expect = (self.config.net.compressed_channels, self.config.grid.out_size)
-        for m, d in zip(messages, decoded, strict=True):
-            if d.features.shape[0] != expect[0] or d.features.shape[1:] != (expect[1],) * 2:
-                raise codec.CodecError(f"agent {m.agent_id}: feature map {d.features.shape}")
+        decoded = [self.decode(m.payload) for m in messages]
         return self.fuse_decoded(decoded, [m.pose for m in messages], messages[0].pose)
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def detect(self, features: torch.Tensor, frame_pose: np.ndarray, t_sense: float) -> Detections:
         """Boxes in the locale frame from (C, H, W) features of the grid at ``frame_pose``."""
         heads = self.heads(features[None])
@@ -221,19 +233,19 @@ class WorldFusion(nn.Module):
             boxes, scores[keep][kept].astype(np.float32), kind[kept].astype(np.int8), t_sense
         )
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def warm_up(self) -> None:
         """One pass through every edge-side module, so first-call costs (lazy kernel
         selection, allocations) do not land in a measured update."""
         side = self.config.grid.out_size
         c = self.config.net.compressed_channels
-        blank = codec.Decoded(
+        blank = codec.Decoded.from_dense(
             np.zeros((c, side, side), np.float32),
             np.ones((side, side), bool),
             np.zeros((len(self.config.anchors.yaws), side, side), np.float32),
         )
         agents = 2 * max(1, self.config.fusion_chunk) + 1  # full chunks and a remainder
-        with torch.no_grad():
+        with torch.inference_mode():
             for _ in range(2):
                 fused = self.fuse_decoded([blank] * agents, [np.eye(4)] * agents, np.eye(4))
                 self.detect(fused, np.eye(4), 0.0)

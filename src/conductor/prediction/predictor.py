@@ -124,7 +124,7 @@ class LearnedPredictor:
         states[:, :, 4:6] = (4.5, 1.9)
         self.predict_batch(self.batch(states, np.ones((agents, HISTORY), bool), np.arange(agents)))
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def predict_batch(self, batch: Batch) -> tuple[np.ndarray, np.ndarray]:
         """(B, 6, T, 2) agent-frame modes and (B, 6) probabilities."""
         traj, logits = self.model(to_tensors(batch))

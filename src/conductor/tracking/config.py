@@ -30,9 +30,12 @@ class TrackerConfig:
     heading_from_velocity_speed: float = 2.0  # m/s; above it heading follows the velocity
     history_steps: int = 12  # ≥ 1.1 s at 10 Hz
     output_coasting: int = 2  # also output confirmed tracks missed up to this many updates
+    max_gap_s: float = 5.0  # a longer pause between updates restarts tracking
 
     def __post_init__(self) -> None:
         if self.min_hits < 1 or self.max_age < 0 or self.history_steps < 2:
             raise ConfigError("min_hits >= 1, max_age >= 0 and history_steps >= 2 required")
         if self.gate_distance <= 0:
             raise ConfigError("gate_distance must be positive")
+        if not (0 < self.max_gap_s < 1e6):
+            raise ConfigError(f"max_gap_s must be in (0, 1e6) s, got {self.max_gap_s}")

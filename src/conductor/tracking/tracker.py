@@ -3,12 +3,15 @@
 ``update(detections, t)`` runs, in order: predict all tracks to ``t`` (explicit dt),
 gate + GIoU cost + Hungarian, batched Kalman update of the matched tracks, births
 from unmatched detections, ageing and deletion, and history bookkeeping. Detections
-with non-finite values are dropped and counted, never reaching the filter.
+with non-finite values are dropped and counted, never reaching the filter. A
+non-finite or non-increasing ``t`` raises :class:`TimeOrderError` before any state
+changes; a pause longer than ``max_gap_s`` restarts tracking (no track survives it).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -95,9 +98,15 @@ class BatchedTracker:
         """Advance to scene time ``t`` and absorb ``detections``; returns output tracks."""
         start = self.clock.now()
         cfg = self.config
+        if not math.isfinite(t):
+            raise TimeOrderError(f"update time is not finite: {t}")
         if self._t is not None and t <= self._t:
             raise TimeOrderError(f"update times must increase: {t} after {self._t}")
         boxes, labels, rejected = clean_detections(detections)
+        if self._t is not None and t - self._t > cfg.max_gap_s:
+            # Every track would have coasted out long ago: start over (ids keep counting).
+            self.stats = replace(self.stats, deaths=self.stats.deaths + len(self))
+            self._s.take(np.zeros(len(self), bool))
         s = self._s
         if self._t is not None and len(s.ids):
             s.x, s.p = kalman.predict(s.x, s.p, t - self._t, cfg)

@@ -1,0 +1,143 @@
+"""Hostile messages through the real step: each is rejected by reason, counted, and the
+next honest cycle is exactly what it would have been without it."""
+
+import zlib
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from conductor.control.cost_model import PAPER_A10
+from conductor.control.policy import policy
+from conductor.core.clock import FakeClock
+from conductor.core.contracts import AgentKind, FeatureMessage
+from conductor.core.errors import ConfigError, TimeOrderError
+from conductor.edge.admission import Admission, AdmissionConfig, NoAnchorError
+from conductor.edge.pipeline import EdgePipeline
+from conductor.perception import codec
+
+
+def _pipeline(scene, name="static-all"):
+    _, _, model, predictor = scene
+    return EdgePipeline(
+        model, predictor, PAPER_A10, policy(name), clock=FakeClock(), timing="modelled"
+    )
+
+
+def _bomb(model) -> bytes:
+    limits = model.config.codec_limits
+    body = zlib.compress(bytes(limits.psm_bytes + 5_000_000), 9)
+    header = codec._HEADER.pack(
+        codec.MAGIC, codec.VERSION, limits.channels, limits.anchors, limits.side, limits.side,
+        0, zlib.crc32(body),
+    )  # fmt: skip
+    return header + body
+
+
+def _hostile(frame_msgs, previous_msgs, model):
+    """Messages an attacker or a broken network adds to one cycle (none admissible)."""
+    rsu, cav = frame_msgs[0], frame_msgs[1]
+    t = rsu.t_sense
+    return [
+        replace(rsu, agent_id=cav.agent_id + 9000),  # claims the RSU role from a CAV id
+        replace(cav, agent_id=rsu.agent_id),  # the RSU's id without the RSU kind
+        replace(cav, t_sense=t + 1e6),  # from the far future
+        replace(cav, agent_id=cav.agent_id + 9001, t_sense=1e300),
+        replace(cav, agent_id=cav.agent_id + 9002, t_sense=t - 30.0),  # stale
+        replace(cav, agent_id=cav.agent_id + 9003, payload=_bomb(model)),
+        replace(cav, agent_id=cav.agent_id + 9004, payload=cav.payload + b"tail"),
+        replace(cav, agent_id=cav.agent_id + 9005),  # sent twice: both copies rejected
+        replace(cav, agent_id=cav.agent_id + 9005),
+        *(replace(m, agent_id=m.agent_id + 7000) for m in previous_msgs[1:2]),  # late
+    ]
+
+
+def test_hostile_messages_leave_the_honest_run_untouched(scene):
+    frames, messages, model, _ = scene
+    honest, attacked = _pipeline(scene), _pipeline(scene)
+    prev = messages[0]
+    for k, (frame, msgs) in enumerate(zip(frames, messages, strict=True)):
+        now = frame.t + 0.1
+        hostile = _hostile(msgs, prev, model) if k else []
+        # A cycle of hostile messages alone publishes nothing and changes nothing ...
+        if k:
+            with pytest.raises(NoAnchorError):
+                attacked.step(hostile, now)
+            with pytest.raises(TimeOrderError):
+                attacked.step(msgs, now - 10.0)  # the cycle clock going backwards
+            with pytest.raises(TimeOrderError):
+                attacked.step(msgs, float("nan"))
+        # ... and mixed into an honest cycle, every one is rejected.
+        a = honest.step(msgs, now)
+        b = attacked.step(list(msgs) + hostile, now)
+        assert b.decision.selected_ids == a.decision.selected_ids
+        np.testing.assert_array_equal(b.world.tracks.ids, a.world.tracks.ids)
+        np.testing.assert_array_equal(b.world.tracks.boxes, a.world.tracks.boxes)
+        np.testing.assert_array_equal(b.world.forecast.trajectories, a.world.forecast.trajectories)
+        assert b.timings == a.timings
+        assert b.world.t_represent == a.world.t_represent
+        assert b.decision.rejected == len(hostile)
+        prev = msgs
+    n = len(frames) - 1
+    assert attacked.rejected == {
+        # the false RSU twice per cycle (alone and mixed in), and so on
+        "false_rsu": 4 * n,
+        "future": 4 * n,
+        "stale": 2 * n,
+        "undecodable": 4 * n,
+        "duplicate_agent": 4 * n,
+        "late": 2 * n,
+    }
+    assert honest.rejected == {}
+
+
+def test_a_late_packet_never_moves_the_represent_time_backwards(scene):
+    frames, messages, _, _ = scene
+    pipe = _pipeline(scene)
+    first = pipe.step(messages[1], frames[1].t + 0.1)
+    # Next cycle: the RSU's new message and one CAV's packet from two frames ago,
+    # still inside max_age but older than the update already published.
+    late = replace(messages[0][1], agent_id=messages[0][1].agent_id + 100)
+    second = pipe.step([*messages[2], late], frames[2].t + 0.1)
+    assert second.world.t_represent > first.world.t_represent
+    assert pipe.rejected == {"late": 1}
+
+
+def test_the_rsu_is_the_configured_id_not_a_claim(scene):
+    frames, messages, model, predictor = scene
+    rsu = messages[0][0]
+    pipe = EdgePipeline(
+        model,
+        predictor,
+        PAPER_A10,
+        policy("static-all"),
+        clock=FakeClock(),
+        admission_config=AdmissionConfig(rsu_id=77),
+    )
+    with pytest.raises(NoAnchorError):
+        pipe.step(messages[0], frames[0].t + 0.1)  # id 0 claims a role it does not hold
+    result = pipe.step([replace(rsu, agent_id=77), *messages[0][1:]], frames[0].t + 0.1)
+    assert result.decision.selected_ids[0] == 77
+    assert pipe.rejected["false_rsu"] == 1
+
+
+def test_admission_counts_but_changes_nothing_on_a_rejected_cycle():
+    adm = Admission(AdmissionConfig(max_age_s=0.5, max_skew_s=0.05))
+    pose = np.eye(4)
+
+    def decode(payload):
+        if payload == b"bad":
+            raise codec.CodecError("bad")
+        return payload
+
+    rsu = FeatureMessage(0, AgentKind.RSU, 1.0, pose, b"ok")
+    with pytest.raises(NoAnchorError):
+        adm.admit([replace(rsu, payload=b"bad")], 1.05, decode)
+    assert adm.now is None and adm.rejected == {"undecodable": 1}
+    got = adm.admit([FeatureMessage(5, AgentKind.CAV, 1.0, pose, b"c"), rsu], 1.05, decode)
+    assert [m.agent_id for m in got.messages] == [0, 5] and got.decoded == [b"ok", b"c"]
+    adm.commit(1.0)
+    with pytest.raises(TimeOrderError):
+        adm.commit(1.0)
+    with pytest.raises(ConfigError):
+        AdmissionConfig(max_age_s=float("nan"))

@@ -1,4 +1,9 @@
+import json
 import re
+import subprocess
+import sys
+import zlib
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -41,21 +46,24 @@ def _world(m=60, seed=0):
     )
     probs = np.full((m, 6), 1 / 6, np.float32)
     forecast = Forecast(tracks.ids.copy(), traj, probs, source, t_origin=5.0)
-    return WorldModel(5.0, 5.12, tracks, forecast, 4, np.array([0, 1001, 1002], np.int64))
+    return WorldModel(5.0, 5.12, tracks, forecast, 2, np.array([0, 1001, 1002], np.int64))
 
 
 def test_round_trip_and_size_at_60_tracks():
     world = _world()
     data = wire.serialize(world, sequence=7)
-    assert len(data) <= 16 * 1024
+    assert len(data) <= 13 * 1024
     back = wire.deserialize(data)
-    assert back.sequence == 7 and back.world.k_cav == 4
+    assert back.sequence == 7 and back.world.k_cav == 2
     np.testing.assert_array_equal(back.world.selected_ids, world.selected_ids)
     np.testing.assert_allclose(back.world.tracks.boxes, world.tracks.boxes)
+    np.testing.assert_array_equal(back.world.tracks.ids, world.tracks.ids)
+    np.testing.assert_array_equal(back.world.forecast.source, world.forecast.source)
     moving = world.forecast.source == PredictionSource.FRESH
     np.testing.assert_allclose(
         back.world.forecast.trajectories[moving], world.forecast.trajectories[moving], atol=0.006
     )
+    np.testing.assert_allclose(back.world.forecast.probabilities[moving], 1 / 6, rtol=1e-6)
     # Stationary objects carry no paths: they come back standing still.
     still = ~moving
     np.testing.assert_allclose(
@@ -64,18 +72,136 @@ def test_round_trip_and_size_at_60_tracks():
     )
 
 
-def test_corrupt_or_foreign_bytes():
-    with pytest.raises(wire.WireError):
-        wire.deserialize(b"\xff\xff\xff garbage")
-    data = bytearray(wire.serialize(_world(5), 1))
+def test_single_mode_rows_come_back_padded_with_their_one_path():
+    world = _world(4)
+    f = world.forecast
+    probs = np.zeros_like(f.probabilities)
+    probs[:, 0] = 1.0
+    source = np.full(4, PredictionSource.LINEAR, np.int8)
+    world = replace(world, forecast=replace(f, probabilities=probs, source=source))
+    back = wire.deserialize(wire.serialize(world, 1)).world.forecast
+    np.testing.assert_array_equal(back.probabilities, probs)
+    for j in range(6):
+        np.testing.assert_allclose(back.trajectories[:, j], f.trajectories[:, 0], atol=0.006)
+
+
+def _raw(world, **edits):
+    """The inflated message of ``world`` with header fields edited, re-compressed."""
     msg = wire.MESSAGES["WorldModel"]()
-    msg.ParseFromString(bytes(data))
-    msg.paths_cm = b"not zlib"
-    with pytest.raises(wire.WireError, match="corrupt"):
-        wire.deserialize(msg.SerializeToString())
-    msg.version = 9
-    with pytest.raises(wire.WireError, match="version"):
-        wire.deserialize(msg.SerializeToString())
+    msg.ParseFromString(zlib.decompress(wire.serialize(world, 1)))
+    for path, value in edits.items():
+        target = msg
+        *parents, leaf = path.split(".")
+        for name in parents:
+            target = getattr(target, name)
+        field = getattr(target, leaf)
+        if hasattr(field, "extend"):
+            del field[:]
+            field.extend(value)
+        else:
+            setattr(target, leaf, value)
+    return zlib.compress(msg.SerializeToString())
+
+
+@pytest.mark.parametrize(
+    "edits, fragment",
+    [
+        ({"version": 9}, "version"),
+        ({"t_represent": float("nan")}, "non-finite"),
+        ({"t_publish": 1.0}, "t_publish"),
+        ({"time_step": 0.0}, "time_step"),
+        ({"waypoints": 0}, "waypoints"),
+        ({"waypoints": 2**32 - 1}, "waypoints"),
+        ({"objects.existence_probability": [1.5] * 5}, "existence"),
+        ({"objects.existence_probability": [float("nan")] * 5}, "existence"),
+        ({"objects.classification": [128] * 5}, "class"),
+        ({"objects.prediction_source": [128] * 5}, "source"),
+        ({"objects.id": [1, 1, 2, 3, 4]}, "unique"),
+        ({"objects.age": [-1] * 5}, "negative"),
+        ({"objects.box": [0.0] * 6}, "box"),
+        ({"objects.velocity": [0.0] * 2}, "velocity"),
+        ({"objects.path_count": [7] * 5}, "paths"),
+        ({"objects.path_count": [1] * 5}, "stationary|entries"),
+        ({"paths.confidence": [0.9] * 18}, "confidence"),
+        ({"paths.xy_cm": [0] * 10}, "xy_cm"),
+        ({"decision.k_cav": -1}, "k_cav"),
+        ({"decision.selected_ids": [0, 0, 1]}, "repeat"),
+    ],
+)
+def test_invalid_contents_are_wire_errors(edits, fragment):
+    with pytest.raises(wire.WireError, match=fragment):
+        wire.deserialize(_raw(_world(5), **edits))
+
+
+def test_corrupt_oversized_or_foreign_bytes():
+    good = wire.serialize(_world(5), 1)
+    for bad, fragment in [
+        (b"\xff\xff\xff garbage", "zlib"),
+        (good[:-3], "truncated|zlib"),
+        (good + b"tail", "trailing"),
+        (zlib.compress(b"\xff\xff\xff garbage"), "not a world model"),
+        (bytes(2 << 20), "exceeds"),
+        (zlib.compress(bytes(3 << 20), 9), "inflates past"),
+        ("text", "bytes"),
+    ]:
+        with pytest.raises(wire.WireError, match=fragment):
+            wire.deserialize(bad)  # type: ignore[arg-type]
+    limits = wire.WireLimits(max_objects=4)
+    with pytest.raises(wire.WireError, match="objects exceed"):
+        wire.deserialize(good, limits)
+
+
+def test_a_client_with_only_protoc_generated_code_reads_everything(tmp_path):
+    """Decode with classes protoc makes from the shipped .proto, in a process that
+    never imports conductor, and compare with wire.deserialize."""
+    src = Path(wire.__file__).parents[2]
+    proto = "conductor/edge/world_model.proto"
+    assert protoc.main(["protoc", f"-I{src}", f"--python_out={tmp_path}", proto]) == 0
+    world = _world(12, seed=3)
+    data = wire.serialize(world, 42, scores=np.linspace(0.1, 0.9, 12, dtype=np.float32))
+    (tmp_path / "wm.bin").write_bytes(data)
+    client = """
+import json, sys, zlib
+from itertools import accumulate
+sys.path.insert(0, sys.argv[1])
+from conductor.edge import world_model_pb2 as pb
+assert "conductor.core" not in sys.modules
+msg = pb.WorldModel()
+msg.ParseFromString(zlib.decompress(open(sys.argv[2], "rb").read()))
+o, p, T = msg.objects, msg.paths, msg.waypoints
+paths, k = [], 0
+for i in range(len(o.id)):
+    mine = []
+    for _ in range(o.path_count[i]):
+        d = p.xy_cm[2 * T * k : 2 * T * (k + 1)]
+        xs = list(accumulate(accumulate(d[0::2])))
+        ys = list(accumulate(accumulate(d[1::2])))
+        mine.append([p.confidence[k], [[o.box[7 * i] + x / 100, o.box[7 * i + 1] + y / 100]
+                                       for x, y in zip(xs, ys)]])
+        k += 1
+    paths.append(mine)
+print(json.dumps({"seq": msg.sequence, "ids": list(o.id), "box": list(o.box),
+                  "existence": list(o.existence_probability), "paths": paths,
+                  "source": list(o.prediction_source),
+                  "selected": list(msg.decision.selected_ids)}))
+"""
+    out = subprocess.run(
+        [sys.executable, "-c", client, str(tmp_path), str(tmp_path / "wm.bin")],
+        capture_output=True, text=True, check=True, env={"PATH": "/usr/bin:/bin"},
+    )  # fmt: skip
+    theirs = json.loads(out.stdout)
+    ours = wire.deserialize(data)
+    assert theirs["seq"] == ours.sequence == 42
+    np.testing.assert_array_equal(theirs["ids"], ours.world.tracks.ids)
+    np.testing.assert_allclose(np.reshape(theirs["box"], (-1, 7)), ours.world.tracks.boxes)
+    np.testing.assert_allclose(theirs["existence"], ours.scores)
+    np.testing.assert_array_equal(theirs["source"], ours.world.forecast.source)
+    np.testing.assert_array_equal(theirs["selected"], ours.world.selected_ids)
+    for i, mine in enumerate(theirs["paths"]):
+        for j, (conf, xy) in enumerate(mine):
+            assert conf == pytest.approx(float(ours.world.forecast.probabilities[i, j]))
+            np.testing.assert_allclose(xy, ours.world.forecast.trajectories[i, j], atol=1e-4)
+    assert sum(len(m) for m in theirs["paths"]) == 6 * 6  # six moving objects, six modes
 
 
 def test_the_checked_in_module_is_what_protoc_makes_of_the_proto_file(tmp_path):

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from conductor.cli.options import add_json, add_threads, add_timing, non_negative
+from conductor.cli.options import add_json, add_threads, add_timing, non_negative, seed_value
 from conductor.cli.output import CliError, console, print_runs, progress, write_json
 
 POLICIES = ("static-all", "joint")
@@ -16,7 +16,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="the main job on the built-in simulator")
     p.add_argument("--out", type=Path, default=Path("demo-out"), help="output folder")
     p.add_argument("--seconds", type=non_negative, default=3.0, help="scene seconds")
-    p.add_argument("--seed", type=int, default=100, help="traffic seed (100+ are held out)")
+    p.add_argument("--seed", type=seed_value, default=100, help="traffic seed (100+ are held out)")
     add_timing(p, "measured")
     add_threads(p)
     add_json(p)

@@ -14,6 +14,7 @@ from conductor.cli.options import (
     add_threads,
     non_negative,
     positive_int,
+    seed_value,
     unit_interval,
 )
 from conductor.cli.output import (
@@ -56,7 +57,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--weights", type=Path, help="weights file (default: the shipped one)")
     add_config(p)
     add_threads(p)
-    p.add_argument("--seed", type=int, default=0, help="seed of the random choices")
+    p.add_argument("--seed", type=seed_value, default=0, help="seed of the random choices")
     add_json(p)
     p.set_defaults(handler=evaluate)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from conductor.cli.options import add_json, non_negative, positive_int
+from conductor.cli.options import add_json, non_negative, positive_int, seed_value
 from conductor.cli.output import console, figure_table, int_list, write_json
 
 MULTICAST_NOTE = (
@@ -25,7 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--sim-seconds", type=non_negative, default=2.0, help="calibrate: simulated seconds"
     )
-    p.add_argument("--seed", type=int, default=1, help="calibrate: ns-3 run seed")
+    p.add_argument("--seed", type=seed_value, default=1, help="calibrate: ns-3 run seed")
     p.add_argument("--out", type=Path, help="calibrate: write the table CSV here")
     add_json(p)
     p.set_defaults(handler=network)

@@ -33,6 +33,22 @@ def _int_at_least(text: str, low: int) -> int:
     return value
 
 
+def seed_value(text: str) -> int:
+    """A seed for numpy's generators: an integer in [0, 2**32)."""
+    value = _int_at_least(text, 0)
+    if value >= 2**32:
+        raise argparse.ArgumentTypeError(f"must be below 2**32, got {text}")
+    return value
+
+
+def image_path(text: str) -> Path:
+    """A picture to write: .png, .svg or .pdf."""
+    path = Path(text)
+    if path.suffix.lower() not in (".png", ".svg", ".pdf"):
+        raise argparse.ArgumentTypeError(f"must end in .png, .svg or .pdf, got {text!r}")
+    return path
+
+
 def positive_int(text: str) -> int:
     return _int_at_least(text, 1)
 

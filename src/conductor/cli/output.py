@@ -50,6 +50,8 @@ def int_list(text: str, option: str = "--seeds") -> tuple[int, ...]:
         raise CliError(f"{option} must be integers separated by commas, got {text!r}") from None
     if not values:
         raise CliError(f"{option} is empty")
+    if any(not 0 <= v < 2**32 for v in values):
+        raise CliError(f"{option} values must lie in [0, 2**32), got {text!r}")
     return values
 
 

@@ -6,7 +6,7 @@ import argparse
 from dataclasses import asdict
 from pathlib import Path
 
-from conductor.cli.options import STUDY_PRESETS, add_json, add_threads, positive_int
+from conductor.cli.options import STUDY_PRESETS, add_json, add_threads, positive_int, seed_value
 from conductor.cli.output import console, figure_table, progress, write_json
 
 LOCAL_PROFILE = Path("profiles/local.json")
@@ -16,7 +16,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("profile", help="fit the edge cost model on this machine")
     p.add_argument("--preset", choices=STUDY_PRESETS, default="locale-a", help="frames from")
     p.add_argument("--frames", type=positive_int, default=3, help="frames to time")
-    p.add_argument("--seed", type=int, default=100, help="traffic seed")
+    p.add_argument("--seed", type=seed_value, default=100, help="traffic seed")
     p.add_argument("--out", type=Path, default=LOCAL_PROFILE, help="profile file to write")
     add_threads(p)
     add_json(p)

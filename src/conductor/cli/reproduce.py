@@ -7,7 +7,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from conductor.cli.options import add_json, positive_int
+from conductor.cli.options import add_json, positive_int, seed_value
 from conductor.cli.output import console, figure_table, progress, write_json
 from conductor.cli.profile import LOCAL_PROFILE, write_profile
 
@@ -26,13 +26,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--only", help="comma-separated experiment names (default: all)")
     p.add_argument(
         "--seed",
-        type=int,
+        type=seed_value,
         help="traffic seed of locale-a and of the density sweep, whose geometries it also "
         "draws (default: 100; the models never trained on seeds >= 100)",
     )
     p.add_argument(
         "--selector-seed",
-        type=int,
+        type=seed_value,
         help="first locale-b traffic seed of the selector figure, a block of consecutive "
         "seeds (default: 200; no selector was developed on 200+)",
     )

@@ -12,6 +12,7 @@ from conductor.cli.options import (
     add_threads,
     add_timing,
     non_negative,
+    seed_value,
 )
 from conductor.cli.output import console, print_runs, progress, write_json
 from conductor.cli.simulate import apply_overrides
@@ -23,7 +24,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--preset", choices=STUDY_PRESETS, default="locale-a", help="study locale")
     p.add_argument("--policy", choices=list(POLICIES), default="joint", help="controller policy")
     p.add_argument("--seconds", type=non_negative, default=10.0, help="scene seconds")
-    p.add_argument("--seed", type=int, default=100, help="traffic seed (100+ are held out)")
+    p.add_argument("--seed", type=seed_value, default=100, help="traffic seed (100+ are held out)")
     p.add_argument("--profile", default="paper-a10", help="paper-a10 or a cost-profile file")
     p.add_argument("--deadline", type=non_negative, default=130.0, help="D, ms")
     add_timing(p, "measured")

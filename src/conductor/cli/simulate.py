@@ -7,7 +7,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from conductor.cli.options import PRESETS, add_config, add_json, non_negative, positive_int
+from conductor.cli.options import (
+    PRESETS,
+    add_config,
+    add_json,
+    non_negative,
+    positive_int,
+    seed_value,
+)
 from conductor.cli.output import CliError, console, err_console, figure_table, progress, write_json
 from conductor.core.clock import WallClock
 from conductor.core.config import load_toml
@@ -44,7 +51,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("simulate", help="simulate a locale; print stats and/or record frames")
     p.add_argument("--preset", choices=PRESETS, default="locale-a", help="study locale or sweep")
     p.add_argument("--seconds", type=non_negative, default=3.0, help="scene seconds to simulate")
-    p.add_argument("--seed", type=int, default=0, help="traffic seed")
+    p.add_argument("--seed", type=seed_value, default=0, help="traffic seed")
     p.add_argument("--out", type=Path, help="record frames to this folder")
     p.add_argument("--stats", action="store_true", help="print connectivity/occlusion stats")
     add_json(p)

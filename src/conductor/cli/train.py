@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from conductor.cli.options import add_json, add_threads, non_negative, positive_int
+from conductor.cli.options import add_json, add_threads, non_negative, positive_int, seed_value
 from conductor.cli.output import console, figure_table, progress, write_json
 
 
@@ -31,7 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--out", type=Path, help="weights file (default: the shipped one)")
     add_threads(p)
-    p.add_argument("--seed", type=int, default=0, help="training seed")
+    p.add_argument("--seed", type=seed_value, default=0, help="training seed")
     add_json(p)
     p.set_defaults(handler=train)
 

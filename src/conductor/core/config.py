@@ -1,13 +1,15 @@
 """Frozen-dataclass configuration loaded from TOML (or a dict), strictly.
 
-Defaults live in code; a TOML file only overrides. Unknown keys, wrong types and
-invalid enum/Literal values fail at load time with the dotted path of the key.
+Defaults live in code; a TOML file only overrides. Unknown keys, wrong types,
+non-finite numbers and invalid enum/Literal values fail at load time with the dotted
+path of the key; each dataclass checks its own ranges in ``__post_init__``.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import enum
+import math
 import tomllib
 import types
 import typing
@@ -17,6 +19,8 @@ from typing import Any, TypeVar, get_args, get_origin, get_type_hints
 from conductor.core.errors import ConfigError
 
 T = TypeVar("T")
+MAX_INT = 2**63 - 1  # what a TOML integer can hold; fields bound their own ranges
+MAX_TOML_BYTES = 1 << 20
 
 
 def _convert(value: Any, hint: Any, where: str) -> Any:
@@ -70,10 +74,14 @@ def _convert(value: Any, hint: Any, where: str) -> Any:
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{where}: expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{where}: expected a finite number, got {value!r}")
         return float(value)
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        if not -MAX_INT <= value <= MAX_INT:
+            raise ConfigError(f"{where}: {value} is out of range")
         return value
     if hint is bool:
         if not isinstance(value, bool):
@@ -110,11 +118,19 @@ def read_toml(path: str | Path) -> dict[str, Any]:
     """The tables of a TOML file, with one-line errors for unreadable or invalid files."""
     try:
         with open(path, "rb") as fh:
-            return tomllib.load(fh)
+            raw = fh.read(MAX_TOML_BYTES + 1)
     except OSError as exc:
         raise ConfigError(f"cannot read config {path}: {exc.strerror}") from exc
+    if len(raw) > MAX_TOML_BYTES:
+        raise ConfigError(f"{path}: a config file is at most {MAX_TOML_BYTES} bytes")
+    try:
+        return tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from exc
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: invalid TOML: {exc}") from exc
+    except RecursionError:
+        raise ConfigError(f"{path}: nested too deeply") from None
 
 
 def _merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:

@@ -100,9 +100,11 @@ def load_table(path: str | Path) -> DelayTable:
     """Read and validate a delay-table CSV; any defect is a one-line ConfigError."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(f"cannot read delay table {path}: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"delay table {path} is not UTF-8 text ({exc.reason})") from exc
     return parse_table(text, str(path))
 
 

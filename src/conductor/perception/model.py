@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from conductor.core.checkpoint import build_from, load_checkpoint
 from conductor.core.contracts import AgentKind, Detections, FeatureMessage, PointCloud
 from conductor.core.errors import ConductorError
 from conductor.core.geometry import invert_pose, transform_boxes
@@ -256,17 +257,15 @@ class WorldFusion(nn.Module):
 
     @classmethod
     def load(cls, path: str | Path = DEFAULT_WEIGHTS) -> WorldFusion:
-        path = Path(path)
-        if not path.exists():
-            raise ConductorError(
-                f"no perception weights at {path}; run 'conductor train perception'"
-            )
-        blob = torch.load(path, map_location="cpu", weights_only=True)
-        model = cls()
-        state = dict(blob["state_dict"])
-        # Checkpoints from before the confidence term fuse with plain attention (β = 0).
-        state.setdefault("confidence_weight", torch.tensor(0.0))
-        model.load_state_dict(state)
-        model.meta = dict(blob.get("meta", {}))
-        model.eval()
-        return model
+        blob = load_checkpoint(path, "perception", "conductor train perception")
+
+        def build() -> WorldFusion:
+            model = cls()
+            state = dict(blob["state_dict"])
+            # Checkpoints from before the confidence term fuse with plain attention (β = 0).
+            state.setdefault("confidence_weight", torch.tensor(0.0))
+            model.load_state_dict(state)
+            model.meta = dict(blob.get("meta", {}))
+            return model.eval()
+
+        return build_from(path, "perception", build)

@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from conductor.core.checkpoint import build_from, load_checkpoint
 from conductor.core.contracts import Forecast, PredictionSource, Tracks
-from conductor.core.errors import ConductorError
 from conductor.prediction.data import (
     AGENT_FEATURES,
     HISTORY,
@@ -76,15 +76,14 @@ class LearnedPredictor:
 
     @classmethod
     def load(cls, lanes: np.ndarray, path: str | Path = WEIGHTS) -> LearnedPredictor:
-        path = Path(path)
-        if not path.exists():
-            raise ConductorError(
-                f"no prediction weights at {path}; run 'conductor train prediction'"
-            )
-        blob = torch.load(path, map_location="cpu", weights_only=True)
-        model = MTRLite(blob["intentions"].numpy(), MTRConfig())
-        model.load_state_dict(blob["state_dict"])
-        return cls(model, lanes)
+        blob = load_checkpoint(path, "prediction", "conductor train prediction")
+
+        def build() -> MTRLite:
+            model = MTRLite(blob["intentions"].numpy(), MTRConfig())
+            model.load_state_dict(blob["state_dict"])
+            return model
+
+        return cls(build_from(path, "prediction", build), lanes)
 
     def batch(self, states: np.ndarray, valid: np.ndarray, rows: np.ndarray) -> Batch:
         """Agent-centric inputs for tracks ``rows`` given all tracks' states."""

@@ -18,6 +18,14 @@ def _require(cond: bool, message: str) -> None:
         raise ConfigError(message)
 
 
+def _ranges(obj: object, bounds: dict[str, tuple[float, float]]) -> None:
+    """Each named field (a number, or each item of a tuple) must lie in [lo, hi]."""
+    for name, (lo, hi) in bounds.items():
+        value = getattr(obj, name)
+        for v in value if isinstance(value, tuple) else (value,):
+            _require(lo <= v <= hi, f"{name} must lie in [{lo:g}, {hi:g}], got {v}")
+
+
 @dataclass(frozen=True)
 class GeometryConfig:
     """Procedural junction layout.
@@ -64,6 +72,35 @@ class GeometryConfig:
         _require(0.0 <= self.parking_occupancy <= 1.0, "parking_occupancy must be in [0, 1]")
         _require(self.locale_radius > 0, "locale_radius must be positive")
         _require(self.parking_lots >= 0, "parking_lots must be >= 0")
+        _ranges(
+            self,
+            {
+                "rotation_deg": (-360.0, 360.0),
+                "lane_width": (2.5, 6.0),
+                "arm_length": (0.0, 1000.0),
+                "junction_half": (0.0, 60.0),
+                "sidewalk": (0.0, 10.0),
+                "rsu_corner": (0, 3),
+                "locale_radius": (0.0, 500.0),
+                "building_setback": (0.0, 100.0),
+                "building_size": (1.0, 200.0),
+                "building_height": (1.0, 300.0),
+                "buildings_per_corner": (0, 10),
+                "parking_start": (0.0, 1000.0),
+                "parking_length": (0.0, 1000.0),
+                "parked_truck_share": (0.0, 1.0),
+                "parking_lots": (0, 8),
+                "parking_lot_rows": (1, 20),
+                "parking_lot_cols": (1, 50),
+            },
+        )
+        for name in ("building_setback", "building_size", "building_height"):
+            lo, hi = getattr(self, name)
+            _require(lo <= hi, f"{name}: the first value (min) must not exceed the second")
+        _require(
+            self.layout_seed is None or 0 <= self.layout_seed < 2**32,
+            "layout_seed must lie in [0, 2**32)",
+        )
 
 
 @dataclass(frozen=True)
@@ -75,6 +112,10 @@ class VehicleType:
     width: float
     height: float
     share: float
+
+    def __post_init__(self) -> None:
+        _ranges(self, {"length": (0.5, 30.0), "width": (0.3, 5.0), "height": (0.5, 6.0)})
+        _ranges(self, {"share": (0.0, 1.0)})
 
 
 DEFAULT_FLEET = (
@@ -121,6 +162,30 @@ class TrafficConfig:
         _require(self.max_cavs >= 0, "max_cavs must be >= 0")
         _require(len(self.fleet) > 0 and sum(v.share for v in self.fleet) > 0, "empty fleet")
         _require(self.warmup_s >= 0, "warmup_s must be >= 0")
+        _ranges(
+            self,
+            {
+                "arrival_rate": (0.0, 2.0),
+                "speed_limit": (0.5, 40.0),
+                "desired_speed_sd": (0.0, 10.0),
+                "lateral_accel": (0.1, 10.0),
+                "idm_accel": (0.1, 10.0),
+                "idm_decel": (0.1, 10.0),
+                "idm_headway": (0.1, 10.0),
+                "idm_min_gap": (0.0, 20.0),
+                "idm_delta": (1.0, 10.0),
+                "max_decel_to_stop": (0.1, 15.0),
+                "green_s": (1.0, 300.0),
+                "yellow_s": (0.0, 30.0),
+                "all_red_s": (0.0, 30.0),
+                "left_green_s": (1.0, 300.0),
+                "gap_acceptance_s": (0.0, 30.0),
+                "warmup_s": (0.0, 3600.0),
+                "comm_range": (0.0, 1000.0),
+                "max_cavs": (0, 256),
+            },
+        )
+        _require(len(self.fleet) <= 16, "at most 16 vehicle types")
 
 
 @dataclass(frozen=True)
@@ -142,6 +207,18 @@ class LidarConfig:
         _require(self.elev_max_deg > self.elev_min_deg, "elev_max_deg must exceed elev_min_deg")
         _require(self.max_range > self.min_range >= 0, "need max_range > min_range >= 0")
         _require(self.range_noise >= 0, "range_noise must be >= 0")
+        _ranges(
+            self,
+            {
+                "channels": (1, 256),
+                "azimuth_steps": (16, 8192),
+                "elev_max_deg": (-90.0, 90.0),
+                "elev_min_deg": (-90.0, 90.0),
+                "max_range": (1.0, 500.0),
+                "range_noise": (0.0, 1.0),
+                "mount_above_roof": (0.0, 5.0),
+            },
+        )
 
 
 RSU_LIDAR = LidarConfig(elev_max_deg=0.0, elev_min_deg=-40.0)
@@ -154,6 +231,9 @@ class GroundTruthConfig:
 
     occluded_min_points: int = 1  # point-count definition: fewer RSU returns than this
     los_samples_blocked: float = 2.0 / 3.0  # LOS definition: share of sight lines blocked
+
+    def __post_init__(self) -> None:
+        _ranges(self, {"occluded_min_points": (1, 100_000), "los_samples_blocked": (0.0, 1.0)})
 
 
 @dataclass(frozen=True)
@@ -169,6 +249,6 @@ class SimConfig:
     frame_rate: float = 10.0
 
     def __post_init__(self) -> None:
-        _require(self.frame_rate > 0, "frame_rate must be positive")
+        _require(0 < self.frame_rate <= 100, "frame_rate must lie in (0, 100] Hz")
         steps = 1.0 / (self.frame_rate * self.traffic.dt)
         _require(abs(steps - round(steps)) < 1e-6, "1/frame_rate must be a multiple of dt")

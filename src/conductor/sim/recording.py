@@ -20,7 +20,7 @@ import json
 import os
 import zipfile
 from collections.abc import Iterator
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any
 
 import numpy as np
@@ -152,9 +152,11 @@ class Recording:
         if not meta_path.exists():
             raise RecordingError(f"{self.folder} is not a recording (no meta.json)")
         try:
-            self.meta = json.loads(meta_path.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise RecordingError(f"{meta_path}: unreadable ({exc})") from exc
+            self.meta = json.loads(meta_path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+            raise RecordingError(f"{meta_path}: unreadable ({type(exc).__name__})") from exc
+        if not isinstance(self.meta, dict):
+            raise RecordingError(f"{meta_path}: not a JSON object")
         if self.meta.get("format") != FORMAT:
             raise RecordingError(f"{meta_path}: not a {FORMAT} folder")
         if self.meta.get("version") != FORMAT_VERSION:
@@ -162,11 +164,16 @@ class Recording:
                 f"{meta_path}: format version {self.meta.get('version')} is not supported "
                 f"(this reader reads version {FORMAT_VERSION})"
             )
+        if not isinstance(self.meta.get("config"), dict):
+            raise RecordingError(f"{meta_path}: no config table")
         try:
             self.config = from_dict(SimConfig, self.meta["config"])
-        except (ConductorError, KeyError) as exc:
+        except ConductorError as exc:
             raise RecordingError(f"{meta_path}: invalid config ({exc})") from exc
-        self.seed = int(self.meta.get("seed", 0))
+        seed = self.meta.get("seed", 0)
+        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**32:
+            raise RecordingError(f"{meta_path}: seed must be an integer in [0, 2**32)")
+        self.seed = seed
         self._sensors = {
             AgentKind.RSU: LidarSensor(self.config.rsu_lidar),
             AgentKind.CAV: LidarSensor(self.config.cav_lidar),
@@ -179,14 +186,33 @@ class Recording:
         if not path.exists():
             raise RecordingError(f"{self.folder}: no index.jsonl (empty or unfinished recording)")
         entries = []
-        for n, line in enumerate(path.read_text().splitlines(), 1):
+        try:
+            lines = path.read_text(encoding="utf-8").splitlines()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise RecordingError(f"{path}: unreadable ({type(exc).__name__})") from exc
+        for n, line in enumerate(lines, 1):
             if not line.strip():
                 continue
             try:
-                entries.append(json.loads(line))
-            except json.JSONDecodeError as exc:
+                entry = json.loads(line)
+            except (json.JSONDecodeError, RecursionError) as exc:
                 raise RecordingError(f"{path}:{n}: corrupt index line") from exc
+            if not isinstance(entry, dict) or not isinstance(entry.get("file"), str):
+                raise RecordingError(f"{path}:{n}: an index line is an object with a 'file'")
+            entry["file"] = self._inside(entry["file"], f"{path}:{n}")
+            entries.append(entry)
         return entries
+
+    def _inside(self, name: str, where: str) -> str:
+        """A frame file named by the index must lie inside the folder: a relative path
+        without '..', resolving (symlinks followed) to a place under the folder."""
+        parts = PurePosixPath(name).parts
+        if not parts or PurePosixPath(name).is_absolute() or ".." in parts or "\\" in name:
+            raise RecordingError(f"{where}: frame file {name!r} is not inside the recording")
+        root = self.folder.resolve()
+        if not (root / name).resolve().is_relative_to(root):
+            raise RecordingError(f"{where}: frame file {name!r} leads out of the recording")
+        return name
 
     def __len__(self) -> int:
         return len(self._index)
@@ -197,10 +223,27 @@ class Recording:
             self._map = _map_from_arrays(self._load(self.folder / "map.npz", "map"), self.config)
         return self._map
 
+    def _max_bytes(self, what: str) -> int:
+        """The most a frame (or the map) can inflate to: bounded before loading."""
+        if what == "map":
+            return 64 << 20
+        lidars = (self.config.rsu_lidar, self.config.cav_lidar)
+        per_agent = max(c.channels * c.azimuth_steps for c in lidars) * 16
+        return (16 << 20) + (1 + self.config.traffic.max_cavs) * per_agent
+
     def _load(self, path: Path, what: str) -> dict[str, np.ndarray]:
         try:
+            with zipfile.ZipFile(path) as archive:  # zip headers bound what members inflate to
+                inflated = sum(info.file_size for info in archive.infolist())
+            if inflated > self._max_bytes(what):
+                raise RecordingError(
+                    f"{what}: {path} would inflate to {inflated} bytes, more than a frame "
+                    f"of this recording's sensors can hold ({self._max_bytes(what)})"
+                )
             with np.load(path, allow_pickle=False) as data:
                 return {k: data[k] for k in data.files}
+        except RecordingError:
+            raise
         except FileNotFoundError:
             raise RecordingError(f"{what}: file {path} is missing") from None
         except Exception as exc:  # zipfile/np raise many types for damaged files

@@ -37,10 +37,11 @@ from conductor.perception.grid import BevGrid
 
 
 def warped_confidence(
-    psms: list[np.ndarray], poses: list[np.ndarray], rsu_pose: np.ndarray, grid: BevGrid
+    confidence: list[np.ndarray], poses: list[np.ndarray], rsu_pose: np.ndarray, grid: BevGrid
 ) -> np.ndarray:
-    """(J, H, W): each agent's PSM (max over anchors) resampled on the RSU grid."""
-    maps = torch.from_numpy(np.stack([p.max(axis=0) for p in psms]).astype(np.float32))[:, None]
+    """(J, H, W): each agent's (H, W) confidence (its PSM's max over anchors)
+    resampled on the RSU grid."""
+    maps = torch.from_numpy(np.stack(confidence).astype(np.float32, copy=False))[:, None]
     thetas = torch.from_numpy(np.stack([pairwise_theta(p, rsu_pose, grid) for p in poses]))
     return warp(maps, thetas)[:, 0].numpy()
 

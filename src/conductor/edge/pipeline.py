@@ -169,10 +169,15 @@ class EdgePipeline:
             k = min(policy.fixed_k, n_cav)
         rsu_pose = accepted[0].pose
         grid = self.perception.config.grid
+        fuse_all = policy.selector == "all" and k == n_cav
+        warp_from = decoded[:1] if fuse_all else decoded  # "all" needs only the RSU's map
         conf = warped_confidence(
-            [d.psm for d in decoded], [m.pose for m in accepted], rsu_pose, grid
-        )
+            [d.confidence for d in warp_from], [m.pose for m in accepted[: len(warp_from)]],
+            rsu_pose, grid,
+        )  # fmt: skip
         self._rsu_conf = conf[0]
+        if fuse_all:
+            return list(range(len(accepted))), plan_ms, budget_ms
         if k == 0 or n_cav == 0:
             return [0], plan_ms, budget_ms
         # Every selector but "all" picks among the same candidates, the CAVs within the

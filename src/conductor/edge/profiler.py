@@ -60,7 +60,9 @@ def _filter(
     grid = model.config.grid
     decoded = [model.decode(m.payload) for m in msgs]
     rsu_pose = msgs[0].pose
-    conf = warped_confidence([d.psm for d in decoded], [m.pose for m in msgs], rsu_pose, grid)
+    conf = warped_confidence(
+        [d.confidence for d in decoded], [m.pose for m in msgs], rsu_pose, grid
+    )
     xy = np.array([m.pose[:2, 3] - rsu_pose[:2, 3] for m in msgs[1:]]).reshape(-1, 2)
 
     def no_detect(_cavs: Sequence[int]) -> Detections:

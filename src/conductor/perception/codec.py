@@ -125,6 +125,11 @@ class Decoded:
         """(A, H, W) float32 probabilities, quantized to 1/255."""
         return self.psm_q.astype(np.float32) / 255.0
 
+    @property
+    def confidence(self) -> np.ndarray:
+        """(H, W) float32: the PSM's max over anchors (what fusion and selection use)."""
+        return self.psm_q.max(axis=0).astype(np.float32) / 255.0
+
     @classmethod
     def from_dense(cls, features: np.ndarray, mask: np.ndarray, psm: np.ndarray) -> Decoded:
         """A Decoded from dense maps (warm-up and tests); no quantization of features."""

@@ -167,7 +167,7 @@ class WorldFusion(nn.Module):
             part = decoded[start : start + chunk]
             comp = torch.from_numpy(np.stack([d.features for d in part]))
             mask = torch.from_numpy(np.stack([d.mask for d in part])).float()
-            psm = torch.from_numpy(np.stack([d.psm.max(axis=0) for d in part]))
+            psm = torch.from_numpy(np.stack([d.confidence for d in part]))
             feats = self.decompressor(comp) * mask[:, None]
             attention.add(
                 *self._warp_agents(feats, mask, psm, poses[start : start + chunk], rsu_pose)

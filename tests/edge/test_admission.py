@@ -141,3 +141,35 @@ def test_admission_counts_but_changes_nothing_on_a_rejected_cycle():
         adm.commit(1.0)
     with pytest.raises(ConfigError):
         AdmissionConfig(max_age_s=float("nan"))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_random_hostile_mixes_leave_the_honest_run_untouched(scene, seed):
+    from conductor.core.mutate import STRATEGIES, mutate
+
+    frames, messages, model, _ = scene
+    rng = np.random.default_rng(seed)
+    honest, attacked = _pipeline(scene, "joint"), _pipeline(scene, "joint")
+    prev = messages[0]
+    for k, (frame, msgs) in enumerate(zip(frames, messages, strict=True)):
+        now = frame.t + 0.1
+        pool = _hostile(msgs, prev, model)[: None if k else -1]  # nothing late at first
+        twin = pool.pop(8)  # the second copy of the id sent twice goes with the first
+        hostile = [pool[i] for i in rng.choice(len(pool), int(rng.integers(1, 6)), False)]
+        if any(h is pool[7] for h in hostile):
+            hostile.append(twin)
+        for _ in range(int(rng.integers(1, 5))):  # damaged payloads from fresh ids
+            victim = msgs[int(rng.integers(len(msgs)))]
+            strategy = STRATEGIES[int(rng.integers(len(STRATEGIES)))]
+            payload = mutate(victim.payload, msgs[0].payload, strategy, rng)
+            spoof = 50_000 + int(rng.integers(10**6))
+            hostile.append(replace(victim, agent_id=spoof, kind=AgentKind.CAV, payload=payload))
+        mixed = list(msgs) + hostile
+        order = rng.permutation(len(mixed))
+        a = honest.step(msgs, now)
+        b = attacked.step([mixed[i] for i in order], now)
+        assert b.decision.selected_ids == a.decision.selected_ids
+        np.testing.assert_array_equal(b.world.tracks.ids, a.world.tracks.ids)
+        np.testing.assert_array_equal(b.world.tracks.boxes, a.world.tracks.boxes)
+        assert b.timings == a.timings and b.payload == a.payload
+        prev = msgs

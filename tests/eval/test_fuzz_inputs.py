@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from conductor.edge import wire
+from conductor.eval.fuzz_inputs import codec_cases, codec_seeds, wire_cases, wire_seeds
 from conductor.perception import codec
-from fuzz_cases import codec_cases, codec_seeds, wire_cases, wire_seeds
 
 LIMITS = codec.CodecLimits(channels=8, anchors=2, side=32, max_cells=400)
 

@@ -1,6 +1,7 @@
-"""Shared fuzz inputs for the decoder tests (and benchmarks/fuzz_decoders.py):
-valid seed messages and structure-aware mutations that keep the outer checks
-(zlib stream, CRC) valid so the inner checks are reached."""
+"""Fuzz inputs for the two decoders (the tests and ``benchmarks/fuzz_decoders.py``):
+valid seed messages, and structure-aware mutations that keep the outer checks (zlib
+stream, CRC) valid so that the inner checks are reached. The raw mutations are
+``conductor.core.mutate``'s."""
 
 from __future__ import annotations
 

@@ -42,16 +42,20 @@ def varints(values: np.ndarray) -> bytes:
     if top < 0x80:
         return v.astype(np.uint8).tobytes()  # the common case: every value one byte
     width = (top.bit_length() + 6) // 7
+    if top < 2**31:
+        v = v.astype(np.int32)  # half the memory traffic for the common sizes
     nbytes = np.ones(v.size, np.int8)
     for k in range(1, width):
         nbytes += (v >> (7 * k)) > 0
     cols = np.empty((v.size, width), np.uint8)
     used = np.empty((v.size, width), bool)
     for k in range(width):
+        more = nbytes > k + 1
         used[:, k] = nbytes > k
         cols[:, k] = (v >> (7 * k)) & 0x7F
-        cols[nbytes > k + 1, k] |= 0x80
-    return cols[used].tobytes()
+        cols[:, k] |= more.view(np.uint8) << 7
+    # take() of the used positions: several times faster than a boolean mask here
+    return cols.ravel().take(np.flatnonzero(used.ravel())).tobytes()
 
 
 def zigzag(values: np.ndarray) -> np.ndarray:

@@ -226,8 +226,7 @@ def deserialize(data: bytes, limits: WireLimits = WireLimits()) -> Published:
     probs[counts == 0, 0] = 1.0
     traj[rows, mode] = cm / 100.0 + boxes[rows, None, :2]
     probs[rows, mode] = confidence
-    sums = np.zeros(m)
-    np.add.at(sums, rows, confidence)
+    sums = np.bincount(rows, weights=confidence, minlength=m)
     _require(bool((sums <= 1.0 + 1e-3).all()), "an object's path confidences exceed 1")
     for j in range(1, limits.max_modes):
         unused = counts <= j

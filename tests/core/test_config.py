@@ -103,3 +103,70 @@ def test_budgeted_loop_schedule_and_stop():
     )
     assert len(losses) == 11 and scales[0] == 0.0 and saved == [4, 8]
     assert run_budgeted(step, 10.0, 3, clock=clock) == [1.0, 1.0, 1.0]
+
+
+_POISON = [
+    float("nan"), float("inf"), -float("inf"), -1, 0, 10**30, -(10**30), 1e300, "x", "",
+    True, [], [1, 2], {}, {"a": 1}, None, 0.5, 7, -0.0,
+]  # fmt: skip
+
+
+def _leaves(data, path=()):
+    if isinstance(data, dict):
+        for k, v in data.items():
+            yield from _leaves(v, (*path, k))
+    elif isinstance(data, list) and data and isinstance(data[0], dict):
+        for i, v in enumerate(data):
+            yield from _leaves(v, (*path, i))
+    else:
+        yield path
+
+
+def test_config_loader_fuzz_only_config_errors():
+    """Any one leaf of a valid simulator config replaced by a poison value either loads
+    to a config that passes its own checks or raises ConfigError, nothing else."""
+    import copy
+
+    import numpy as np
+
+    from conductor.sim.presets import LOCALE_A, LOCALE_B
+
+    rng = np.random.default_rng(18)
+    outcomes = {"loaded": 0, "rejected": 0}
+    for base in (LOCALE_A, LOCALE_B):
+        data = to_dict(base)
+        leaves = list(_leaves(data))
+        for _ in range(1500):
+            mutated = copy.deepcopy(data)
+            for _ in range(int(rng.integers(1, 4))):
+                *parents, leaf = leaves[int(rng.integers(len(leaves)))]
+                target = mutated
+                for p in parents:
+                    target = target[p]
+                target[leaf] = copy.deepcopy(_POISON[int(rng.integers(len(_POISON)))])
+            try:
+                cfg = from_dict(SimConfig, mutated)
+            except ConfigError:
+                outcomes["rejected"] += 1
+                continue
+            outcomes["loaded"] += 1
+            assert from_dict(SimConfig, to_dict(cfg)) == cfg  # a loaded config is whole
+    assert outcomes["rejected"] > outcomes["loaded"] > 0
+
+
+def test_toml_bytes_fuzz_only_config_errors(tmp_path):
+    import numpy as np
+
+    from conductor.core.mutate import mutations
+
+    valid = (
+        b"[traffic]\nwarmup_s = 20.0\ncav_share = 0.4\n[rsu_lidar]\nchannels = 16\n"
+        b"azimuth_steps = 256\n[geometry]\nrotation_deg = 15.0\nlanes_per_direction = 1\n"
+    )
+    path = tmp_path / "fuzz.toml"
+    for _, data in mutations([valid], np.random.default_rng(7), 1500):
+        path.write_bytes(data)
+        try:
+            load_toml(SimConfig, path)
+        except ConfigError:
+            pass

@@ -122,3 +122,12 @@ def test_an_undecodable_rsu_message_skips_the_cycle_and_the_next_one_publishes(s
     assert engine.skipped == {"no_valid_rsu_message": 1}
     assert len(updates) == len(frames) - 1
     assert engine.pipeline.rejected["undecodable"] == 1
+
+
+def test_a_frame_whose_time_goes_backwards_is_skipped_and_the_run_goes_on(scene):
+    frames = _encoded(scene)
+    engine = _engine(scene, "joint", ScriptedNetwork({}))
+    order = [frames[0], frames[2], frames[1], frames[3]]  # frame 1 arrives after frame 2
+    updates = list(engine.run(order))
+    assert engine.skipped == {"clock_backwards": 1}
+    assert [u.frame.index for u in updates] == [frames[i].frame.index for i in (0, 2, 3)]

@@ -9,8 +9,8 @@ contributor messages (encoding is each contributor's own compute):
    reaches the edge *and* is that message's uplink age;
 2. arrived messages enter the jitter buffer at their arrival time; the cycle closes
    ``cycle_s`` after sensing and drains what has arrived;
-3. ``EdgePipeline.step`` runs (a cycle whose RSU message is missing or undecodable is
-   skipped and counted: nothing anchors fusion);
+3. ``EdgePipeline.step`` runs (a cycle whose RSU message is missing or inadmissible,
+   or whose clock goes backwards, is skipped and counted: nothing changes);
 4. the AoI is composed from the trips of exactly the messages the update fused, plus
    the downlink draw of its published world model.
 
@@ -22,6 +22,7 @@ shrinks the active count to the contributors fused in the previous update).
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -30,6 +31,7 @@ from typing import Literal, Protocol
 import numpy as np
 
 from conductor.core.contracts import FeatureMessage, Frame
+from conductor.core.errors import TimeOrderError
 from conductor.edge.admission import NoAnchorError
 from conductor.edge.jitter_buffer import JitterBuffer, JitterConfig
 from conductor.edge.pipeline import EdgePipeline, StepResult
@@ -84,6 +86,7 @@ class ReplayEngine:
         self.buffer = JitterBuffer(JitterConfig(rsu_id=self.pipeline.rsu_id))
         self._trips: dict[tuple[int, float], Trip] = {}
         self._last_fused = 0
+        self._clock = -math.inf
 
     def run(self, frames: Iterable[EncodedFrame]) -> Iterator[Update]:
         for encoded in frames:
@@ -95,6 +98,10 @@ class ReplayEngine:
         """One frame through the loop; None when the cycle could not publish."""
         frame = encoded.frame
         now = frame.t + self.config.cycle_s
+        if not now >= self._clock:  # backwards or NaN: the cycle cannot run
+            self.skipped["clock_backwards"] += 1
+            return None
+        self._clock = now
         n = len(encoded.messages)
         busy = n if self.config.uplink_load == "all" or not self._last_fused else self._last_fused
         for trip in self.transport.trips(encoded.messages, busy, self.rng):
@@ -111,6 +118,9 @@ class ReplayEngine:
             result = self.pipeline.step(messages, now=now)
         except NoAnchorError:
             self.skipped["no_valid_rsu_message"] += 1
+            return None
+        except TimeOrderError:  # a frame whose time goes backwards (e.g. a bad recording)
+            self.skipped["clock_backwards"] += 1
             return None
         by_agent = {m.agent_id: self._trips[(m.agent_id, m.t_sense)] for m in messages}
         fused = tuple(by_agent[i] for i in result.decision.selected_ids)

@@ -81,10 +81,11 @@ def fuzz(
         except Exception as exc:  # what must never happen
             counts["escaped"] += 1
             escaped.append(f"{type(exc).__name__}: {exc}"[:200])
-        times.append(time.perf_counter() - t0)
-        if traced:
-            peaks.append(tracemalloc.get_traced_memory()[1])
+        elapsed = time.perf_counter() - t0
+        if traced:  # read before this loop's own lists grow (their reallocation is not
+            peaks.append(tracemalloc.get_traced_memory()[1])  # the decoder's)
             tracemalloc.stop()
+        times.append(elapsed)
     t = np.array(times) * 1e3
     row = {
         "decoder": name,

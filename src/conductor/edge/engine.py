@@ -22,7 +22,6 @@ shrinks the active count to the contributors fused in the previous update).
 
 from __future__ import annotations
 
-import math
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -86,7 +85,6 @@ class ReplayEngine:
         self.buffer = JitterBuffer(JitterConfig(rsu_id=self.pipeline.rsu_id))
         self._trips: dict[tuple[int, float], Trip] = {}
         self._last_fused = 0
-        self._clock = -math.inf
 
     def run(self, frames: Iterable[EncodedFrame]) -> Iterator[Update]:
         for encoded in frames:
@@ -98,10 +96,9 @@ class ReplayEngine:
         """One frame through the loop; None when the cycle could not publish."""
         frame = encoded.frame
         now = frame.t + self.config.cycle_s
-        if not now >= self._clock:  # backwards or NaN: the cycle cannot run
+        if not now >= self.buffer.clock:  # backwards or NaN: the cycle cannot run
             self.skipped["clock_backwards"] += 1
             return None
-        self._clock = now
         n = len(encoded.messages)
         busy = n if self.config.uplink_load == "all" or not self._last_fused else self._last_fused
         for trip in self.transport.trips(encoded.messages, busy, self.rng):

@@ -80,6 +80,11 @@ class JitterBuffer:
     def __len__(self) -> int:
         return self._count
 
+    @property
+    def clock(self) -> float:
+        """The newest ``now`` drained at (-inf before the first drain)."""
+        return self._clock
+
     def released_until(self, agent_id: int) -> float:
         """The newest source time released for ``agent_id`` (-inf if none remembered)."""
         return self._released.get(agent_id, self._floor)
@@ -108,7 +113,7 @@ class JitterBuffer:
         if len(entries) > cfg.per_agent:
             self._evict(agent, 0, "agent_quota")
         if self._count > cfg.capacity:
-            self._evict(*self._overflow_victim(), "overflow")
+            self._evict(self._overflow_victim(), 0, "overflow")
         return any(e is entry for e in self._held.get(agent, ()))
 
     def drain(self, now: float) -> list[FeatureMessage]:
@@ -159,12 +164,11 @@ class JitterBuffer:
         self._count -= 1
         self._drop(reason, 1)
 
-    def _overflow_victim(self) -> tuple[int, int]:
-        """The oldest held message, of a non-RSU agent if there is one."""
+    def _overflow_victim(self) -> int:
+        """The agent holding the oldest message, a non-RSU one if there is one."""
         rsu = self.config.rsu_id
         others = [a for a in self._held if a != rsu] or list(self._held)
-        agent = min(others, key=lambda a: (self._held[a][0].t, self._held[a][0].order))
-        return agent, 0
+        return min(others, key=lambda a: (self._held[a][0].t, self._held[a][0].order))
 
     def _forget(self, stale_cut: float) -> None:
         """Drop release times that the age check already implies, then cap the map."""

@@ -10,7 +10,9 @@ without paths:
   the lane, 3–14 m/s, a constant-speed 1.1 s history), forecast by the shipped
   predictor (its paths are not smooth at the centimetre scale, so they cost more).
 
-Cases: 60 tracks half moving (the paper's scale), 120 tracks all moving.
+Cases: 60 tracks half moving (the paper's scale), 120 tracks all moving. Encoders: v1
+(before issue #18, kept in ``benchmarks/legacy``), v2 as the edge writes it (zstd 1,
+1 cm), v2 with zlib (stdlib-only readers), and v2 with coarser path units.
 
 Usage: python benchmarks/bench_wire.py [--repeat N] [--json FILE]
 """
@@ -141,20 +143,23 @@ def main() -> None:
     ):
         w = make(m, share, seed=m)
         scores = np.full(m, 0.9, np.float32)
+        formats = {
+            "now (v2, zstd 1)": wire.WireFormat(),
+            "now (v2, zlib 1)": wire.WireFormat("zlib"),
+            "v2 zstd, 2 cm": wire.WireFormat(resolution_cm=2),
+            "v2 zstd, 5 cm": wire.WireFormat(resolution_cm=5),
+        }
         encoders = {
             "before #18 (v1)": (
                 lambda w=w, scores=scores: wire_v1.serialize(w, 1, scores),
                 wire_v1.deserialize,
             ),
-            "now (v2, zlib 1)": (
-                lambda w=w, scores=scores: wire.serialize(w, 1, scores),
-                wire.deserialize,
-            ),
-            "now (v2, zlib 6)": (
-                lambda w=w, scores=scores: wire.serialize(w, 1, scores, level=6),
-                wire.deserialize,
-            ),
         }
+        for label, fmt in formats.items():
+            encoders[label] = (
+                lambda w=w, scores=scores, fmt=fmt: wire.serialize(w, 1, scores, fmt),
+                wire.deserialize,
+            )
         for name, (ser, de) in encoders.items():
             data = ser()
             back = de(data).world
@@ -200,7 +205,7 @@ def main() -> None:
     for (m, _), kind in itertools.product(CASES, ("smooth", "mtr")):
         mine = [r for r in rows if r["tracks"] == m and r["world"] == kind]
         old = next(r for r in mine if r["encoder"].startswith("before"))
-        new = next(r for r in mine if r["encoder"] == "now (v2, zlib 1)")
+        new = next(r for r in mine if r["encoder"] == "now (v2, zstd 1)")
         print(
             f"{kind} {m} tracks: v2 is {old['bytes'] / new['bytes']:.2f}x smaller and "
             f"{old['round_trip_ms'] / new['round_trip_ms']:.1f}x faster round trip than v1"

@@ -6,8 +6,11 @@ output are counted, protobuf's C arena is not, which the 1 MiB inflate bound cap
 
 Mutations: ``conductor.core.mutate`` (truncate, extend, bitflip, byte, havoc,
 splice, header, random) on valid messages, half of them structure-aware (the
-inflated body or a header field mutated, then a valid zlib stream and CRC rebuilt)
-so the inner checks are reached; plus forged headers and decompression bombs.
+inflated body or a header field mutated, then a valid zstd frame, zlib stream or CRC
+rebuilt) so the inner checks are reached; plus forged headers and decompression bombs.
+Times are taken (after ``gc.freeze()``: see main) on the 19 of 20 messages decoded with
+tracemalloc off, after the first
+1,000 messages have been decoded once (their one-time costs are reported apart).
 
 Usage: python benchmarks/fuzz_decoders.py [--count N] [--seed S] [--json FILE]
 """
@@ -15,12 +18,14 @@ Usage: python benchmarks/fuzz_decoders.py [--count N] [--seed S] [--json FILE]
 from __future__ import annotations
 
 import argparse
+import gc
 import time
 import tracemalloc
 import zlib
 from collections.abc import Callable, Iterable
 
 import numpy as np
+import zstandard
 
 from conductor.core.provenance import write_figures
 from conductor.edge import wire
@@ -52,12 +57,19 @@ def bombs_wire() -> list[bytes]:
     msg.objects.path_count.extend([2**32 - 1] * 3)
     many = pb.WorldModel(version=2, waypoints=50, time_step=0.1)
     many.objects.id.extend(range(200_000))
+    zeros = bytes(50_000_000)
+    unsized = zstandard.ZstdCompressor(level=19, write_content_size=False)
     return [
-        zlib.compress(bytes(50_000_000), 9),
-        zlib.compress(msg.SerializeToString()),
-        zlib.compress(many.SerializeToString()),
+        zlib.compress(zeros, 9),
+        zstandard.ZstdCompressor(level=19).compress(zeros),
+        unsized.compress(zeros),
+        *(wire.compress(m.SerializeToString(), fmt) for m in (msg, many) for fmt in FORMATS),
         bytes(5 << 20),
     ]
+
+
+FORMATS = (wire.WireFormat(), wire.WireFormat("zlib"))
+WARMUP = 1000
 
 
 def fuzz(
@@ -66,8 +78,18 @@ def fuzz(
     error: type[Exception],
     cases: Iterable[bytes],
 ) -> dict[str, object]:
+    cases = list(cases)
+    first = []  # a fresh process's first decodes pay one-time costs (imports, caches)
+    for msg in cases[:WARMUP]:
+        t0 = time.perf_counter()
+        try:
+            decode(msg)
+        except Exception:
+            pass
+        first.append(time.perf_counter() - t0)
     counts = {"decoded": 0, "rejected": 0, "escaped": 0}
     times, peaks, escaped = [], [], []
+    total = 0
     for k, msg in enumerate(cases):
         traced = k % 20 == 0
         if traced:
@@ -85,13 +107,17 @@ def fuzz(
         if traced:  # read before this loop's own lists grow (their reallocation is not
             peaks.append(tracemalloc.get_traced_memory()[1])  # the decoder's)
             tracemalloc.stop()
-        times.append(elapsed)
+        else:  # times only where tracemalloc is off: tracing slows every allocation
+            times.append(elapsed)
+        total = k + 1
     t = np.array(times) * 1e3
     row = {
         "decoder": name,
-        "messages": len(times),
+        "messages": total,
+        "timed": len(times),
         **counts,
         "max_ms": float(t.max()),
+        "first_calls_max_ms": float(max(first)) * 1e3,
         "p99_ms": float(np.percentile(t, 99)),
         "median_ms": float(np.median(t)),
         "peak_alloc_bytes": int(max(peaks)),
@@ -100,7 +126,8 @@ def fuzz(
     print(
         f"{name:>6}: {row['messages']} messages, {counts['decoded']} decoded, "
         f"{counts['rejected']} rejected, {counts['escaped']} escaped; decode max "
-        f"{row['max_ms']:.2f} ms, p99 {row['p99_ms']:.3f} ms; peak allocation "
+        f"{row['max_ms']:.2f} ms (first {WARMUP} calls of a fresh process: "
+        f"{row['first_calls_max_ms']:.1f} ms), p99 {row['p99_ms']:.3f} ms; peak allocation "
         f"{row['peak_alloc_bytes'] / 1024:.0f} KiB"
     )
     return row
@@ -119,6 +146,10 @@ def main() -> None:
         *fuzz_inputs.codec_cases(fuzz_inputs.codec_seeds(limits), rng, args.count),
     ]
     wire_msgs = [*bombs_wire(), *fuzz_inputs.wire_cases(fuzz_inputs.wire_seeds(), rng, args.count)]
+    # A full collection walks every object torch and the rest allocated at import
+    # (~170,000): ~65 ms landing on whichever decode runs then. A long-running process
+    # freezes what start-up built; so does this harness, to time the decoders.
+    gc.freeze()
     rows = [
         fuzz("codec", lambda m: codec.decode(m, limits), codec.CodecError, codec_msgs),
         fuzz("wire", wire.deserialize, wire.WireError, wire_msgs),

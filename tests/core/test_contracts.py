@@ -116,3 +116,27 @@ def test_feature_message_freezes_what_it_checked():
     assert np.isfinite(msg.pose).all() and msg.payload == b"abc"
     with pytest.raises(ValueError):
         msg.pose[0, 3] = 5.0
+
+
+def test_stage_contracts_hand_out_read_only_arrays():
+    """A consumer cannot change, through a contract, what the next stage sees; the
+    producer's own arrays stay writable."""
+    boxes = np.zeros((2, 7), np.float32)
+    det = Detections(boxes, np.ones(2, np.float32), np.zeros(2, np.int8), 1.0)
+    tracks = Tracks(
+        np.arange(2, dtype=np.int64), boxes, np.zeros((2, 3), np.float32),
+        np.zeros(2, np.float32), np.zeros(2, np.int32), np.zeros(2, np.int32), np.zeros(2),
+    )  # fmt: skip
+    traj = np.zeros((2, 6, 5, 2), np.float32)
+    forecast = Forecast(
+        tracks.ids, traj, np.full((2, 6), 1 / 6, np.float32), np.zeros(2, np.int8), 1.0
+    )
+    world = WorldModel(1.0, 1.2, tracks, forecast, 0, np.array([0], np.int64))
+    cloud = _cloud()
+    for array in (det.boxes, tracks.boxes, tracks.labels, forecast.trajectories,
+                  world.selected_ids, cloud.xyz, cloud.ray_index):  # fmt: skip
+        with pytest.raises(ValueError, match="read-only"):
+            array[0] = 1
+    boxes[0, 0] = 3.0  # the producer's array is still its own to write
+    traj[0, 0, 0, 0] = 4.0
+    assert det.boxes[0, 0] == 3.0 and forecast.trajectories[0, 0, 0, 0] == 4.0

@@ -39,3 +39,15 @@ def test_bad_inputs_raise():
     with pytest.raises(ValueError):
         packed(1, np.array([1]), "complex")
     np.testing.assert_array_equal(zigzag(np.array([0, -1, 1, -2, 2])), [0, 1, 2, 3, 4])
+
+
+@pytest.mark.parametrize("top", [127, 128, 16383, 16384])
+def test_every_varint_width_path_matches_protobuf(top):
+    """One-byte, two-byte and general encoders, each at its boundaries."""
+    values = np.concatenate(
+        [[0, 1, top, top - 1], np.random.default_rng(top).integers(0, top, 500)]
+    )
+    ref = pb.Objects()
+    ref.id.extend(values.tolist())
+    for dtype in (np.int64, np.uint16 if top < 2**16 else np.int64, np.int32):
+        assert packed(1, values.astype(dtype), "uint") == ref.SerializeToString()

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zstandard
 from grpc_tools import protoc
 
 from conductor.core.contracts import Forecast, PredictionSource, Tracks, WorldModel
@@ -88,7 +89,7 @@ def test_single_mode_rows_come_back_padded_with_their_one_path():
 def _raw(world, **edits):
     """The inflated message of ``world`` with header fields edited, re-compressed."""
     msg = wire.MESSAGES["WorldModel"]()
-    msg.ParseFromString(zlib.decompress(wire.serialize(world, 1)))
+    msg.ParseFromString(wire.inflate(wire.serialize(world, 1)))
     for path, value in edits.items():
         target = msg
         *parents, leaf = path.split(".")
@@ -100,7 +101,7 @@ def _raw(world, **edits):
             field.extend(value)
         else:
             setattr(target, leaf, value)
-    return zlib.compress(msg.SerializeToString())
+    return wire.compress(msg.SerializeToString())
 
 
 @pytest.mark.parametrize(
@@ -125,6 +126,7 @@ def _raw(world, **edits):
         ({"paths.confidence": [0.9] * 18}, "confidence"),
         ({"paths.xy_cm": [0] * 10}, "xy_cm"),
         ({"decision.k_cav": -1}, "k_cav"),
+        ({"resolution_cm": 101}, "resolution"),
         ({"decision.selected_ids": [0, 0, 1]}, "repeat"),
     ],
 )
@@ -133,14 +135,29 @@ def test_invalid_contents_are_wire_errors(edits, fragment):
         wire.deserialize(_raw(_world(5), **edits))
 
 
+def _zstd(raw: bytes, **options) -> bytes:
+    return zstandard.ZstdCompressor(level=1, **options).compress(raw)
+
+
 def test_corrupt_oversized_or_foreign_bytes():
     good = wire.serialize(_world(5), 1)
+    raw = wire.inflate(good)
+    lying = bytearray(_zstd(bytes(range(256)) * 8))  # declares 2048 bytes of content
+    lying[6:8] = (1000 - 256).to_bytes(2, "little")  # now declares 1000
     for bad, fragment in [
-        (b"\xff\xff\xff garbage", "zlib"),
-        (good[:-3], "truncated|zlib"),
+        (b"\xff\xff\xff garbage", "neither"),
+        (good[:-3], "truncated"),
         (good + b"tail", "trailing"),
-        (zlib.compress(b"\xff\xff\xff garbage"), "not a world model"),
+        (good + good, "trailing"),
+        (_zstd(b"\xff\xff\xff garbage"), "not a world model"),
         (bytes(2 << 20), "exceeds"),
+        (_zstd(bytes(3 << 20)), "inflates past"),
+        (_zstd(raw, write_content_size=False), "inflates past"),  # size unknown
+        (bytes(lying), "corrupt"),
+        (wire.ZSTD_MAGIC + b"\x00", "zstd"),
+        (zlib.compress(raw)[:-3], "truncated|zlib"),
+        (zlib.compress(raw) + b"tail", "trailing"),
+        (zlib.compress(b"\xff\xff\xff garbage"), "not a world model"),
         (zlib.compress(bytes(3 << 20), 9), "inflates past"),
         ("text", "bytes"),
     ]:
@@ -151,6 +168,78 @@ def test_corrupt_oversized_or_foreign_bytes():
         wire.deserialize(good, limits)
 
 
+@pytest.mark.parametrize("compression", ["zstd", "zlib"])
+@pytest.mark.parametrize("resolution", [1, 5])
+def test_every_format_reads_back_within_half_a_unit(compression, resolution):
+    world = _world(20, seed=4)
+    fmt = wire.WireFormat(compression, resolution_cm=resolution)
+    data = wire.serialize(world, 3, fmt=fmt)
+    back = wire.deserialize(data).world.forecast
+    moving = world.forecast.source == PredictionSource.FRESH
+    err = np.abs(back.trajectories[moving] - world.forecast.trajectories[moving]).max()
+    assert err <= resolution / 200 + 1e-5
+    assert resolution == 1 or err > 0.005  # the coarser unit is really used
+    if resolution == 1:  # the messages of yesterday's v2 (no resolution_cm) read as 1 cm
+        msg = wire.MESSAGES["WorldModel"]()
+        msg.ParseFromString(wire.inflate(data))
+        msg.ClearField("resolution_cm")
+        old = wire.deserialize(zlib.compress(msg.SerializeToString())).world.forecast
+        np.testing.assert_array_equal(old.trajectories, back.trajectories)
+
+
+def _bomb(**columns) -> bytes:
+    msg = wire.MESSAGES["WorldModel"](version=2, waypoints=50, time_step=0.1)
+    for path, count in columns.items():
+        section, name = path.split(".")
+        getattr(getattr(msg, section), name).extend([0] * count)
+    return wire.compress(msg.SerializeToString())
+
+
+@pytest.mark.parametrize(
+    "columns, fragment",
+    [
+        ({"paths.xy_cm": 1_000_000}, "paths take"),  # 1 MB inflated from 67 bytes
+        ({"objects.id": 1_000_000}, "field 8 takes"),
+        ({"decision.selected_ids": 1_000_000}, "field 7 takes"),
+    ],
+)
+def test_columns_larger_than_the_limits_allow_are_refused_before_parsing(columns, fragment):
+    """Parsing costs per value: a column may only be as long as the limits (and, for
+    the paths, the objects' declared path counts) allow."""
+    with pytest.raises(wire.WireError, match=fragment):
+        wire.deserialize(_bomb(**columns))
+
+
+def test_paths_longer_than_the_objects_declare_are_refused_before_parsing():
+    raw = wire.inflate(wire.serialize(_world(3), 1))  # 2 moving objects, 12 paths
+    extra = wire.MESSAGES["WorldModel"]()
+    extra.paths.xy_cm.extend([0] * 20_000)
+    with pytest.raises(wire.WireError, match="paths take"):
+        wire.deserialize(wire.compress(raw + extra.SerializeToString()))
+
+
+def test_more_top_level_fields_than_an_honest_message_has_are_refused():
+    raw = wire.inflate(wire.serialize(_world(3), 1))
+    with pytest.raises(wire.WireError, match="top-level fields"):
+        wire.deserialize(wire.compress(raw + b"\x08\x02" * 100))  # version, 100 times
+    junk_and_reasons = [
+        (b"\x0b", "wire type"),
+        (b"\x00\x01", "field number 0"),
+        (b"\x4a\xff\x01", "truncated"),
+        (b"\x08" + b"\xff" * 11, "varint"),
+    ]
+    for junk, fragment in junk_and_reasons:
+        with pytest.raises(wire.WireError, match=fragment):
+            wire.deserialize(wire.compress(raw + junk))
+
+
+def test_bad_formats_are_refused():
+    for kwargs in ({"compression": "lz4"}, {"level": 0}, {"compression": "zlib", "level": 10},
+                   {"resolution_cm": 0}, {"resolution_cm": 1.5}):  # fmt: skip
+        with pytest.raises(wire.WireError):
+            wire.WireFormat(**kwargs)
+
+
 def test_a_client_with_only_protoc_generated_code_reads_everything(tmp_path):
     """Decode with classes protoc makes from the shipped .proto, in a process that
     never imports conductor, and compare with wire.deserialize."""
@@ -158,25 +247,37 @@ def test_a_client_with_only_protoc_generated_code_reads_everything(tmp_path):
     proto = "conductor/edge/world_model.proto"
     assert protoc.main(["protoc", f"-I{src}", f"--python_out={tmp_path}", proto]) == 0
     world = _world(12, seed=3)
-    data = wire.serialize(world, 42, scores=np.linspace(0.1, 0.9, 12, dtype=np.float32))
+    scores = np.linspace(0.1, 0.9, 12, dtype=np.float32)
+    for fmt in (wire.WireFormat(), wire.WireFormat("zlib", level=6)):
+        _compare_with_a_protoc_client(tmp_path, wire.serialize(world, 42, scores, fmt))
+
+
+def _compare_with_a_protoc_client(tmp_path, data):
     (tmp_path / "wm.bin").write_bytes(data)
     client = """
 import json, sys, zlib
+import zstandard
 from itertools import accumulate
 sys.path.insert(0, sys.argv[1])
 from conductor.edge import world_model_pb2 as pb
 assert "conductor.core" not in sys.modules
 msg = pb.WorldModel()
-msg.ParseFromString(zlib.decompress(open(sys.argv[2], "rb").read()))
+data = open(sys.argv[2], "rb").read()
+if data[:4] == bytes.fromhex("28b52ffd"):
+    data = zstandard.ZstdDecompressor().decompress(data)
+else:
+    data = zlib.decompress(data)
+msg.ParseFromString(data)
 o, p, T = msg.objects, msg.paths, msg.waypoints
 paths, k = [], 0
 for i in range(len(o.id)):
     mine = []
     for _ in range(o.path_count[i]):
         d = p.xy_cm[2 * T * k : 2 * T * (k + 1)]
+        unit = (msg.resolution_cm or 1) / 100
         xs = list(accumulate(accumulate(d[0::2])))
         ys = list(accumulate(accumulate(d[1::2])))
-        mine.append([p.confidence[k], [[o.box[7 * i] + x / 100, o.box[7 * i + 1] + y / 100]
+        mine.append([p.confidence[k], [[o.box[7 * i] + x * unit, o.box[7 * i + 1] + y * unit]
                                        for x, y in zip(xs, ys)]])
         k += 1
     paths.append(mine)

@@ -12,7 +12,7 @@ units are documented on the class and checked in ``__post_init__``. Conventions:
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from enum import IntEnum
 
 import numpy as np
@@ -97,6 +97,19 @@ def check_kind(value: object, name: str) -> AgentKind:
         raise ContractError(f"{name}: unknown agent kind {value}") from None
 
 
+def freeze_fields(contract: object) -> None:
+    """Hold every array field of a (frozen) contract as a read-only view: no consumer
+    can change, through the contract, what another stage was handed. (The producer's
+    own array stays writable; the contracts that cross a trust boundary, the
+    uplink's, keep a read-only copy instead: :func:`frozen_copy`.)"""
+    for f in fields(contract):  # type: ignore[arg-type]
+        value = getattr(contract, f.name)
+        if isinstance(value, np.ndarray) and value.flags.writeable:
+            view = value.view()
+            view.flags.writeable = False
+            object.__setattr__(contract, f.name, view)
+
+
 def frozen_copy(value: np.ndarray) -> np.ndarray:
     """A read-only copy, so nothing can change an array after a contract checked it."""
     out = np.array(value, copy=True)
@@ -141,6 +154,7 @@ class PointCloud:
             object.__setattr__(self, "ray_index", np.full(self.xyz.shape[0], -1, np.int32))
         check_array(self.ray_index, "PointCloud.ray_index", (None,), np.int32)
         _same_length("PointCloud", self.xyz, self.intensity, self.hit_id, self.ray_index)
+        freeze_fields(self)
 
     def __len__(self) -> int:
         return int(self.xyz.shape[0])
@@ -225,6 +239,7 @@ class GroundTruth:
             self.rsu_occluded_points,
             self.visible_points,
         )
+        freeze_fields(self)
 
     def __len__(self) -> int:
         return int(self.ids.shape[0])
@@ -308,6 +323,7 @@ class Detections:
         check_array(self.scores, "Detections.scores", (None,), np.float32, finite=True)
         check_array(self.labels, "Detections.labels", (None,), np.int8)
         _same_length("Detections", self.boxes, self.scores, self.labels)
+        freeze_fields(self)
 
     def __len__(self) -> int:
         return int(self.boxes.shape[0])
@@ -354,6 +370,7 @@ class Tracks:
             self.last_observed,
             self.labels,
         )
+        freeze_fields(self)
 
     def __len__(self) -> int:
         return int(self.ids.shape[0])
@@ -388,6 +405,7 @@ class Forecast:
             raise ContractError("Forecast: trajectories and probabilities disagree on modes")
         if self.dt <= 0:
             raise ContractError(f"Forecast.dt must be positive, got {self.dt}")
+        freeze_fields(self)
 
 
 @dataclass(frozen=True)
@@ -437,3 +455,4 @@ class WorldModel:
         check_array(self.selected_ids, "WorldModel.selected_ids", (None,), np.int64)
         if self.t_publish < self.t_represent:
             raise ContractError("WorldModel: t_publish precedes t_represent")
+        freeze_fields(self)

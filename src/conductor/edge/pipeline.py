@@ -88,6 +88,7 @@ class EdgePipeline:
     selector: Selector | None = None
     admission_config: AdmissionConfig = field(default_factory=AdmissionConfig)
     timing: Timing = "measured"
+    wire_format: wire.WireFormat = field(default_factory=wire.WireFormat)
 
     def __post_init__(self) -> None:
         self.controller = Controller(self.profile, self.controller_config)
@@ -142,7 +143,8 @@ class EdgePipeline:
         t_publish = max(float(now), t_represent)
         fused_ids = np.array(ids, np.int64)
         world = WorldModel(t_represent, t_publish, tracks, forecast, load.k_cav, fused_ids)
-        payload = wire.serialize(world, self.sequence, self._track_scores(tracks, detections))
+        scores = self._track_scores(tracks, detections)
+        payload = wire.serialize(world, self.sequence, scores, self.wire_format)
         timer.lap("serialize")
         self.sequence += 1
         timings = timer.timings(replace(load, fresh=counts["fresh"]))

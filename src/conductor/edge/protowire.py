@@ -35,15 +35,15 @@ def varints(values: np.ndarray) -> bytes:
     v = np.ascontiguousarray(values).ravel()
     if v.size == 0:
         return b""
-    if v.dtype == np.uint64 and int(v.max()) >= 2**63:
-        raise ValueError("varints: values must be below 2**63")
-    v = v.astype(np.int64, copy=False)
     top = int(v.max())
+    if top >= 2**63:
+        raise ValueError("varints: values must be below 2**63")
     if top < 0x80:
-        return v.astype(np.uint8).tobytes()  # the common case: every value one byte
+        return v.astype(np.uint8).tobytes()  # every value one byte
+    if top < 0x4000:
+        return _two_byte_varints(v.astype(np.uint16))
     width = (top.bit_length() + 6) // 7
-    if top < 2**31:
-        v = v.astype(np.int32)  # half the memory traffic for the common sizes
+    v = v.astype(np.int32 if top < 2**31 else np.int64)  # less memory traffic when it fits
     nbytes = np.ones(v.size, np.int8)
     for k in range(1, width):
         nbytes += (v >> (7 * k)) > 0
@@ -58,10 +58,35 @@ def varints(values: np.ndarray) -> bytes:
     return cols.ravel().take(np.flatnonzero(used.ravel())).tobytes()
 
 
+def _two_byte_varints(u: np.ndarray) -> bytes:
+    """Varints of uint16 values below 2**14: each as a little-endian 16-bit word
+    (low 7 bits | continuation << 7, then the high 7 bits), the high byte dropped
+    where the value fits one byte."""
+    more = u >= 0x80
+    word = u & 0x7F
+    word |= more.view(np.uint8).astype(np.uint16) << 7
+    word |= (u >> 7) << 8
+    used = np.empty((u.size, 2), bool)
+    used[:, 0] = True
+    used[:, 1] = more
+    return word.view(np.uint8).take(np.flatnonzero(used.ravel())).tobytes()
+
+
 def zigzag(values: np.ndarray) -> np.ndarray:
-    """sint32/sint64 mapping of signed integers to unsigned ones (0, -1, 1, -2, ...)."""
-    v = np.asarray(values, dtype=np.int64)
-    return (v << 1) ^ (v >> 63)  # as int64: exact for |v| < 2**62
+    """sint32/sint64 mapping of signed integers to unsigned ones (0, -1, 1, -2, ...).
+    Exact for |v| < 2**62; int32 arithmetic where the values fit (sint32 always)."""
+    v = np.asarray(values)
+    if v.dtype.kind != "i":
+        v = v.astype(np.int64)
+    if v.dtype.itemsize < 4 or (v.dtype.itemsize > 4 and v.size and _fits_int32(v)):
+        v = v.astype(np.int32)
+    out = v << 1
+    out ^= v >> (8 * v.dtype.itemsize - 1)  # in place: numpy's a ^ b is slow here
+    return out.view(np.uint32 if v.dtype.itemsize == 4 else np.uint64)
+
+
+def _fits_int32(v: np.ndarray) -> bool:
+    return bool(v.min() >= -(2**30) and v.max() < 2**30)  # room for the shift
 
 
 def length_delimited(number: int, payload: bytes) -> bytes:
@@ -80,7 +105,7 @@ def packed(number: int, values: np.ndarray, kind: str) -> bytes:
     elif kind == "double":
         payload = np.ascontiguousarray(values, dtype="<f8").tobytes()
     elif kind == "uint":
-        if np.any(np.asarray(values) < 0):
+        if np.asarray(values).min() < 0:
             raise ValueError("negative value in an unsigned packed column")
         payload = varints(values)
     elif kind == "sint":
@@ -88,3 +113,46 @@ def packed(number: int, values: np.ndarray, kind: str) -> bytes:
     else:
         raise ValueError(f"unknown packed kind {kind!r}")
     return length_delimited(number, payload)
+
+
+def read_varint(buf: bytes, pos: int) -> tuple[int, int]:
+    """One varint of ``buf`` at ``pos``: (value, position after it)."""
+    value = shift = 0
+    for k in range(pos, min(pos + _MAX_VARINT, len(buf))):
+        byte = buf[k]
+        value |= (byte & 0x7F) << shift
+        if byte < 0x80:
+            return value, k + 1
+        shift += 7
+    raise ValueError("truncated or overlong varint")
+
+
+def field_spans(buf: bytes, max_fields: int) -> list[tuple[int, int, int]]:
+    """(field number, start, end) of each top-level field of a serialized message,
+    the span covering tag and value; at most ``max_fields`` of them. Raises
+    ValueError on anything protobuf would not parse (groups included)."""
+    out: list[tuple[int, int, int]] = []
+    pos, end = 0, len(buf)
+    while pos < end:
+        if len(out) == max_fields:
+            raise ValueError(f"more than {max_fields} top-level fields")
+        start = pos
+        key, pos = read_varint(buf, pos)
+        number, kind = key >> 3, key & 7
+        if number == 0:
+            raise ValueError("field number 0")
+        if kind == 0:
+            _, pos = read_varint(buf, pos)
+        elif kind == 1:
+            pos += 8
+        elif kind == 5:
+            pos += 4
+        elif kind == _LEN:
+            length, pos = read_varint(buf, pos)
+            pos += length
+        else:
+            raise ValueError(f"wire type {kind}")
+        if pos > end:
+            raise ValueError("truncated field")
+        out.append((number, start, pos))
+    return out

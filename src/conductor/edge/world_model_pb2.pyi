@@ -49,7 +49,7 @@ class Paths(_message.Message):
     def __init__(self, confidence: _Optional[_Iterable[float]] = ..., xy_cm: _Optional[_Iterable[int]] = ...) -> None: ...
 
 class WorldModel(_message.Message):
-    __slots__ = ("version", "sequence", "t_represent", "t_publish", "time_step", "waypoints", "decision", "objects", "paths")
+    __slots__ = ("version", "sequence", "t_represent", "t_publish", "time_step", "waypoints", "decision", "objects", "paths", "resolution_cm")
     VERSION_FIELD_NUMBER: _ClassVar[int]
     SEQUENCE_FIELD_NUMBER: _ClassVar[int]
     T_REPRESENT_FIELD_NUMBER: _ClassVar[int]
@@ -59,6 +59,7 @@ class WorldModel(_message.Message):
     DECISION_FIELD_NUMBER: _ClassVar[int]
     OBJECTS_FIELD_NUMBER: _ClassVar[int]
     PATHS_FIELD_NUMBER: _ClassVar[int]
+    RESOLUTION_CM_FIELD_NUMBER: _ClassVar[int]
     version: int
     sequence: int
     t_represent: float
@@ -68,4 +69,5 @@ class WorldModel(_message.Message):
     decision: Decision
     objects: Objects
     paths: Paths
-    def __init__(self, version: _Optional[int] = ..., sequence: _Optional[int] = ..., t_represent: _Optional[float] = ..., t_publish: _Optional[float] = ..., time_step: _Optional[float] = ..., waypoints: _Optional[int] = ..., decision: _Optional[_Union[Decision, _Mapping]] = ..., objects: _Optional[_Union[Objects, _Mapping]] = ..., paths: _Optional[_Union[Paths, _Mapping]] = ...) -> None: ...
+    resolution_cm: int
+    def __init__(self, version: _Optional[int] = ..., sequence: _Optional[int] = ..., t_represent: _Optional[float] = ..., t_publish: _Optional[float] = ..., time_step: _Optional[float] = ..., waypoints: _Optional[int] = ..., decision: _Optional[_Union[Decision, _Mapping]] = ..., objects: _Optional[_Union[Objects, _Mapping]] = ..., paths: _Optional[_Union[Paths, _Mapping]] = ..., resolution_cm: _Optional[int] = ...) -> None: ...

@@ -1,6 +1,6 @@
 """Fuzz inputs for the two decoders (the tests and ``benchmarks/fuzz_decoders.py``):
-valid seed messages, and structure-aware mutations that keep the outer checks (zlib
-stream, CRC) valid so that the inner checks are reached. The raw mutations are
+valid seed messages, and structure-aware mutations that keep the outer checks (zstd
+frame or zlib stream, CRC) valid so that the inner checks are reached. The raw mutations are
 ``conductor.core.mutate``'s."""
 
 from __future__ import annotations
@@ -76,7 +76,10 @@ def world(m: int, seed: int) -> WorldModel:
 
 
 def wire_seeds(count: int = 5) -> list[bytes]:
-    return [wire.serialize(world(m, m), m) for m in (0, 1, 3, 12, 40)[:count]]
+    """Seeds in both compressions (zstd, the default, first) and two resolutions."""
+    formats = (wire.WireFormat(), wire.WireFormat("zlib", resolution_cm=3))
+    sizes = (0, 1, 3, 12, 40)[:count]
+    return [wire.serialize(world(m, m), m, fmt=fmt) for fmt in formats for m in sizes]
 
 
 def wire_cases(seeds: list[bytes], rng: np.random.Generator, count: int) -> Iterator[bytes]:
@@ -84,6 +87,7 @@ def wire_cases(seeds: list[bytes], rng: np.random.Generator, count: int) -> Iter
     protobuf message, recompressed (so the parser and the validators see them)."""
     for _, m in mutations(seeds, rng, count - count // 2):
         yield m
-    inner = [zlib.decompress(s) for s in seeds]
-    for _, m in mutations(inner, rng, count // 2):
-        yield zlib.compress(m, 1)
+    inner = [wire.inflate(s) for s in seeds]
+    zlib_format = wire.WireFormat("zlib")
+    for k, (_, m) in enumerate(mutations(inner, rng, count // 2)):
+        yield wire.compress(m, zlib_format if k % 4 == 3 else wire.WireFormat())

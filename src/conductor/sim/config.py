@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from conductor.core.errors import ConfigError
+from conductor.sim.lidar_layouts import LAYOUTS
 
 
 def _require(cond: bool, message: str) -> None:
@@ -190,9 +191,12 @@ class TrafficConfig:
 
 @dataclass(frozen=True)
 class LidarConfig:
-    """A spinning LiDAR: uniform channels between ``elev_max`` and ``elev_min`` (deg)."""
+    """A spinning LiDAR: channels between ``elev_max`` and ``elev_min`` (deg), evenly
+    spaced (``vertical_layout = "uniform"``) or with a real sensor's spacing
+    (``"pandar64"``: ``conductor.sim.lidar_layouts``)."""
 
     channels: int = 64
+    vertical_layout: str = "uniform"
     azimuth_steps: int = 1024
     elev_max_deg: float = 10.0
     elev_min_deg: float = -30.0
@@ -207,6 +211,13 @@ class LidarConfig:
         _require(self.elev_max_deg > self.elev_min_deg, "elev_max_deg must exceed elev_min_deg")
         _require(self.max_range > self.min_range >= 0, "need max_range > min_range >= 0")
         _require(self.range_noise >= 0, "range_noise must be >= 0")
+        _require(
+            self.vertical_layout == "uniform" or self.vertical_layout in LAYOUTS,
+            f"vertical_layout must be one of {['uniform', *LAYOUTS]}, got {self.vertical_layout!r}",
+        )
+        if self.vertical_layout in LAYOUTS:
+            n = len(LAYOUTS[self.vertical_layout])
+            _require(self.channels == n, f"{self.vertical_layout} has {n} channels")
         _ranges(
             self,
             {
@@ -223,6 +234,73 @@ class LidarConfig:
 
 RSU_LIDAR = LidarConfig(elev_max_deg=0.0, elev_min_deg=-40.0)
 CAV_LIDAR = LidarConfig(elev_max_deg=10.0, elev_min_deg=-30.0)
+
+
+@dataclass(frozen=True)
+class SensorEffectsConfig:
+    """What a real LiDAR does that the exact ray caster does not (``sim.sensor_effects``;
+    sources of every number: docs/decisions/2026-12-17-sensor-model.md).
+
+    ``model``: "ideal" (every ray returns, intensity by material: the world the shipped
+    weights were trained on) or "realistic" (the fields below).
+    """
+
+    model: Literal["ideal", "realistic"] = "ideal"
+    # Received power ~ reflectivity * cos(incidence)**incidence_exponent / range**2; a
+    # return is seen with probability 1/2 where that equals a 10 % target's at normal
+    # incidence and range_at_10pct (logistic in log power, width detection_softness).
+    range_at_10pct: float = 100.0
+    incidence_exponent: float = 0.5
+    detection_softness: float = 0.25
+    random_dropout: float = 0.02  # returns lost for no geometric reason
+    # Mixed pixels: a ray at a depth edge (> mixed_pixel_gap apart from an azimuth
+    # neighbour) returns a range between the two surfaces with this probability.
+    mixed_pixel_probability: float = 0.5
+    mixed_pixel_gap: float = 0.5
+    intensity_noise: float = 0.03
+    # Per-instance reflectivity at 905 nm: vehicles by paint colour (shares, means),
+    # buildings and the road surface by Beta(mean, concentration).
+    paint_shares: tuple[float, ...] = (0.35, 0.19, 0.19, 0.10, 0.07, 0.06, 0.04)
+    paint_reflectivity: tuple[float, ...] = (0.70, 0.06, 0.30, 0.45, 0.20, 0.45, 0.30)
+    paint_concentration: float = 30.0
+    structure_reflectivity: tuple[float, float] = (0.30, 8.0)
+    road_reflectivity: tuple[float, float] = (0.12, 25.0)  # asphalt
+    sidewalk_reflectivity: tuple[float, float] = (0.30, 15.0)  # concrete
+    marking_reflectivity: tuple[float, float] = (0.55, 20.0)  # lane paint with beads
+    marking_width: float = 0.15
+    road_cell: float = 1.0  # metres: the ground's reflectivity varies cell by cell
+
+    def __post_init__(self) -> None:
+        _require(self.model in ("ideal", "realistic"), f"unknown sensor model {self.model!r}")
+        _require(
+            len(self.paint_shares) == len(self.paint_reflectivity) and sum(self.paint_shares) > 0,
+            "paint_shares and paint_reflectivity must be lists of the same length",
+        )
+        _ranges(
+            self,
+            {
+                "range_at_10pct": (1.0, 1000.0),
+                "incidence_exponent": (0.0, 4.0),
+                "detection_softness": (0.01, 5.0),
+                "random_dropout": (0.0, 0.9),
+                "mixed_pixel_probability": (0.0, 1.0),
+                "mixed_pixel_gap": (0.0, 100.0),
+                "intensity_noise": (0.0, 1.0),
+                "paint_shares": (0.0, 1.0),
+                "paint_reflectivity": (0.01, 0.99),
+                "paint_concentration": (1.0, 1e4),
+                "road_cell": (0.1, 100.0),
+            },
+        )
+        _ranges(self, {"marking_width": (0.0, 1.0)})
+        for name in (
+            "structure_reflectivity",
+            "road_reflectivity",
+            "sidewalk_reflectivity",
+            "marking_reflectivity",
+        ):
+            mean, concentration = getattr(self, name)
+            _require(0.01 <= mean <= 0.99 and 1.0 <= concentration <= 1e4, f"bad {name}")
 
 
 @dataclass(frozen=True)
@@ -245,6 +323,7 @@ class SimConfig:
     traffic: TrafficConfig = field(default_factory=TrafficConfig)
     rsu_lidar: LidarConfig = RSU_LIDAR
     cav_lidar: LidarConfig = CAV_LIDAR
+    sensor_effects: SensorEffectsConfig = field(default_factory=SensorEffectsConfig)
     ground_truth: GroundTruthConfig = field(default_factory=GroundTruthConfig)
     frame_rate: float = 10.0
 

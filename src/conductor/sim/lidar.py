@@ -1,11 +1,12 @@
 """Vectorized LiDAR ray casting against oriented boxes and the ground plane.
 
 A sensor is a grid of ``channels`` × ``azimuth_steps`` rays with elevations spread
-uniformly over its vertical field of view. For each box in range, only the rays in
-the box's angular footprint (an azimuth interval and an elevation interval that
-bound the box exactly) are slab-tested, in the box's own frame, so the cost is
-proportional to the rays that can hit something rather than rays × boxes. Every
-return carries the id of what it hit, like CARLA's semantic LiDAR.
+over its vertical field of view, evenly or as a real sensor spaces them. For each box
+in range, only the rays in the box's angular footprint (an azimuth interval and an
+elevation interval that bound the box exactly) are slab-tested, in the box's own
+frame, so the cost is proportional to the rays that can hit something rather than
+rays × boxes. Every return carries the id of what it hit, like CARLA's semantic
+LiDAR, and the incidence of the surface it hit.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from conductor.core.contracts import PointCloud
 from conductor.core.geometry import bev_corners
 from conductor.sim.config import LidarConfig
 from conductor.sim.ids import GROUND_ID
+from conductor.sim.lidar_layouts import elevations_deg
 
 _TWO_PI = 2.0 * np.pi
 
@@ -28,10 +30,13 @@ class RayHits:
 
     range: (channels, azimuth_steps) float32 metres (noise added), 0 where no return.
     hit_id: (channels, azimuth_steps) int32, 0 where no return.
+    cos_incidence: (channels, azimuth_steps) float32, |cos| of the angle between the
+        ray and the surface normal it hit, 0 where no return.
     """
 
     range: np.ndarray
     hit_id: np.ndarray
+    cos_incidence: np.ndarray
 
 
 class LidarSensor:
@@ -40,7 +45,9 @@ class LidarSensor:
     def __init__(self, config: LidarConfig) -> None:
         self.config = config
         self.elevations = np.deg2rad(
-            np.linspace(config.elev_max_deg, config.elev_min_deg, config.channels)
+            elevations_deg(
+                config.vertical_layout, config.channels, config.elev_max_deg, config.elev_min_deg
+            )
         )
         self.azimuths = np.arange(config.azimuth_steps) * (_TWO_PI / config.azimuth_steps)
         ce, se = np.cos(self.elevations), np.sin(self.elevations)
@@ -73,6 +80,7 @@ class LidarSensor:
         n_ch, n_az = cfg.channels, cfg.azimuth_steps
         t_best = np.full((n_ch, n_az), np.inf, dtype=np.float64)
         id_best = np.zeros((n_ch, n_az), dtype=np.int32)
+        cos_best = np.zeros((n_ch, n_az), dtype=np.float32)
 
         # Ground plane z = 0.
         sin_e = np.sin(self.elevations)
@@ -82,9 +90,10 @@ class LidarSensor:
             ground_rows = np.isfinite(t_ground)
             t_best[ground_rows] = t_ground[ground_rows, None]
             id_best[ground_rows] = GROUND_ID
+            cos_best[ground_rows] = np.abs(sin_e[ground_rows, None])
 
         if len(boxes):
-            self._cast_boxes(origin, yaw, boxes, box_ids, t_best, id_best)
+            self._cast_boxes(origin, yaw, boxes, box_ids, t_best, id_best, cos_best)
 
         hit = np.isfinite(t_best) & (t_best >= cfg.min_range)
         rng_m = (
@@ -95,7 +104,7 @@ class LidarSensor:
         hit &= rng_m <= cfg.max_range
         out_range = np.where(hit, rng_m, 0.0).astype(np.float32)
         out_id = np.where(hit, id_best, 0).astype(np.int32)
-        return RayHits(out_range, out_id)
+        return RayHits(out_range, out_id, np.where(hit, cos_best, 0.0).astype(np.float32))
 
     def _cast_boxes(
         self,
@@ -105,6 +114,7 @@ class LidarSensor:
         box_ids: np.ndarray,
         t_best: np.ndarray,
         id_best: np.ndarray,
+        cos_best: np.ndarray,
     ) -> None:
         cfg = self.config
         n_az = cfg.azimuth_steps
@@ -155,7 +165,9 @@ class LidarSensor:
                 if last < first:
                     continue
                 cols = np.arange(first, last + 1) % n_az
-            self._slab(origin, c_yaw, s_yaw, b[k], int(box_ids[k]), rows, cols, t_best, id_best)
+            self._slab(
+                origin, c_yaw, s_yaw, b[k], int(box_ids[k]), rows, cols, t_best, id_best, cos_best
+            )
 
     def _slab(
         self,
@@ -168,6 +180,7 @@ class LidarSensor:
         cols: np.ndarray,
         t_best: np.ndarray,
         id_best: np.ndarray,
+        cos_best: np.ndarray,
     ) -> None:
         """Slab test of the (rows × cols) ray block against one box, in its frame."""
         d = self.directions[rows[:, None], cols[None, :]].astype(np.float64)  # (R, C, 3)
@@ -185,6 +198,7 @@ class LidarSensor:
         half = box[3:6] / 2
         t_near = np.full(bx.shape, -np.inf)
         t_far = np.full(bx.shape, np.inf)
+        cos_near = np.ones(bx.shape)  # |direction . normal| of the entry face
         miss = np.zeros(bx.shape, dtype=bool)
         with np.errstate(divide="ignore", invalid="ignore"):
             for dirs, org, h in ((bx, ox, half[0]), (by, oy, half[1]), (bz, oz, half[2])):
@@ -194,6 +208,8 @@ class LidarSensor:
                 lo = np.where(parallel, -np.inf, np.minimum(t1, t2))
                 hi = np.where(parallel, np.inf, np.maximum(t1, t2))
                 miss |= parallel & (abs(org) > h)
+                entry = lo > t_near
+                cos_near = np.where(entry, np.abs(dirs), cos_near)
                 t_near = np.maximum(t_near, lo)
                 t_far = np.minimum(t_far, hi)
         t_hit = np.where(t_near > 0, t_near, t_far)
@@ -205,6 +221,7 @@ class LidarSensor:
         r_idx, c_idx = np.nonzero(better)
         t_best[rows[r_idx], cols[c_idx]] = t_hit[r_idx, c_idx]
         id_best[rows[r_idx], cols[c_idx]] = box_id
+        cos_best[rows[r_idx], cols[c_idx]] = cos_near[r_idx, c_idx]
 
     # ------------------------------------------------------------------ conversion
     def to_cloud(self, hits: RayHits, t_sense: float, intensity: np.ndarray) -> PointCloud:

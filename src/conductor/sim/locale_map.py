@@ -233,6 +233,11 @@ def build_locale(
     )
 
 
+def carriageway_half_width(config: GeometryConfig) -> float:
+    """Centre line to the curb: the driving lanes and the parking strip."""
+    return config.lanes_per_direction * config.lane_width + 2.5
+
+
 def _road_half_width(config: GeometryConfig) -> float:
     """Centre line to the outer edge of the sidewalk (lanes, parking strip, sidewalk)."""
     return config.lanes_per_direction * config.lane_width + 2.5 + config.sidewalk

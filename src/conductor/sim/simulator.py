@@ -29,6 +29,7 @@ from conductor.sim.ids import (
 from conductor.sim.lidar import LidarSensor, RayHits
 from conductor.sim.locale_map import LocaleMap, build_locale
 from conductor.sim.occlusion import line_of_sight_occluded
+from conductor.sim.sensor_effects import SensorEffects
 from conductor.sim.signals import SignalPlan, build_signal_plan
 from conductor.sim.traffic import Traffic
 
@@ -58,7 +59,7 @@ class LocaleSimulator:
         self.config = config
         self.seed = seed
         self.lidar_mode = lidar
-        map_seq, traffic_seq, lidar_seq = np.random.SeedSequence(seed).spawn(3)
+        map_seq, traffic_seq, lidar_seq, effects_seq = np.random.SeedSequence(seed).spawn(4)
         if config.geometry.layout_seed is not None:
             map_seq = np.random.SeedSequence([config.geometry.layout_seed, 0x1A7])
         self.locale: LocaleMap = build_locale(
@@ -76,6 +77,11 @@ class LocaleSimulator:
         self._lidar_rng = np.random.default_rng(lidar_seq)
         self.rsu_sensor = LidarSensor(config.rsu_lidar)
         self.cav_sensor = LidarSensor(config.cav_lidar)
+        self.effects = (
+            SensorEffects(config.sensor_effects, self.locale, effects_seq)
+            if config.sensor_effects.model == "realistic"
+            else None
+        )
         self.rsu_origin = np.array([0.0, 0.0, self.locale.rsu_height])
         self._structure_ids = STRUCTURE_ID_BASE + np.arange(len(self.locale.structures))
         self._parked_ids = PARKED_ID_BASE + np.arange(len(self.locale.parked), dtype=np.int64)
@@ -108,14 +114,14 @@ class LocaleSimulator:
                 keep = np.ones(len(blockers), dtype=bool)
                 if own_row >= 0:
                     keep[own_row] = False
-                hits = sensor.cast(
-                    agent.pose[:3, 3],
-                    float(np.arctan2(agent.pose[1, 0], agent.pose[0, 0])),
-                    blockers[keep],
-                    blocker_ids[keep],
-                    self._lidar_rng,
-                )
-                cloud = sensor.to_cloud(hits, t, self._intensity(hits, sensor))
+                origin = agent.pose[:3, 3]
+                yaw = float(np.arctan2(agent.pose[1, 0], agent.pose[0, 0]))
+                hits = sensor.cast(origin, yaw, blockers[keep], blocker_ids[keep], self._lidar_rng)
+                if self.effects is None:
+                    intensity = self._intensity(hits, sensor)
+                else:
+                    hits, intensity = self.effects.apply(hits, sensor, origin, yaw, self._lidar_rng)
+                cloud = sensor.to_cloud(hits, t, intensity)
                 ids, counts = np.unique(cloud.hit_id, return_counts=True)
                 for hid, cnt in zip(ids, counts, strict=True):
                     row = id_to_row.get(int(hid))

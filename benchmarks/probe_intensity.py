@@ -1,11 +1,12 @@
 """Does intensity give the class away? The ideal and the realistic sensor model side by
 side, on seeds no sensor parameter was chosen on (issue #19).
 
-Per model, over every agent's sweep of the first frames of each seed: the AUC of a
-one-feature classifier (intensity alone) separating vehicle returns from the rest
-(0.5 = no information, 1.0 = intensity identifies the class); returns per frame;
-what share of line-of-sight-occluded objects still return RSU points; and the
-simulation time per frame (the ratio is what carries over between machines).
+Per model (and the realistic one with street furniture), over every agent's sweep of
+the first frames of each seed: the AUC of a one-feature classifier (intensity alone)
+separating vehicle returns from the rest (0.5 = no information, 1.0 = intensity
+identifies the class); returns per frame; what share of line-of-sight-occluded
+objects still return RSU points; and the simulation time per frame (the ratio is
+what carries over between machines).
 
 The sensor model's dev seed was 12345 (locale-b); the default report seeds 300–302
 were fresh when this benchmark was written.
@@ -24,10 +25,14 @@ import numpy as np
 from scipy.stats import rankdata
 
 from conductor.core.provenance import write_figures
-from conductor.sim.config import SensorEffectsConfig
+from conductor.sim.config import FurnitureConfig, SensorEffectsConfig
 from conductor.sim.ids import PARKED_ID_BASE
 from conductor.sim.presets import PRESETS
 from conductor.sim.simulator import LocaleSimulator
+
+# Trees 12 m apart, lights 30 m apart, a sign per approach, walls or hedges along a
+# third of each sidewalk's back edge.
+STREET = FurnitureConfig(tree_spacing=12.0, light_spacing=30.0, signs=True, wall_share=0.3)
 
 
 def auc(positive: np.ndarray, negative: np.ndarray) -> float:
@@ -74,10 +79,13 @@ def main() -> None:
     args = parser.parse_args()
     seeds = [int(s) for s in args.seeds.split(",")]
     base = PRESETS[args.preset]
-    rows = {}
-    for model in ("ideal", "realistic"):
-        config = replace(base, sensor_effects=SensorEffectsConfig(model=model))
-        rows[model] = measure(config, seeds, args.frames)
+    realistic = SensorEffectsConfig(model="realistic")
+    variants = {
+        "ideal": replace(base, sensor_effects=SensorEffectsConfig()),
+        "realistic": replace(base, sensor_effects=realistic),
+        "+furniture": replace(base, sensor_effects=realistic, furniture=STREET),
+    }
+    rows = {name: measure(config, seeds, args.frames) for name, config in variants.items()}
     print(f"{args.preset}, seeds {args.seeds}, {args.frames} frames each")
     print(
         f"{'model':<10} {'AUC':>6} {'returns/frame':>14} {'occluded w/ RSU pts':>20} {'s/frame':>8}"

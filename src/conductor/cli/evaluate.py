@@ -1,4 +1,5 @@
-"""``conductor eval detection|tracking|prediction``: a stage on held-out simulator data."""
+"""``conductor eval detection|tracking|prediction|robustness``: a stage on held-out
+simulator data (robustness: detection under pose error and contributor delay)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from conductor.cli.options import (
     add_config,
     add_json,
     add_threads,
+    image_path,
     non_negative,
     positive_int,
     seed_value,
@@ -27,8 +29,13 @@ from conductor.cli.output import (
 )
 from conductor.cli.simulate import apply_overrides
 
-DEFAULT_PRESET = {"detection": "locale-b", "tracking": "locale-a", "prediction": "locale-b"}
-DEFAULT_SECONDS = {"detection": 3.0, "tracking": 20.0, "prediction": 60.0}
+DEFAULT_PRESET = {
+    "detection": "locale-b",
+    "tracking": "locale-a",
+    "prediction": "locale-b",
+    "robustness": "locale-b",
+}
+DEFAULT_SECONDS = {"detection": 3.0, "tracking": 20.0, "prediction": 60.0, "robustness": 2.0}
 HELD_OUT = "100,101,102"
 
 
@@ -58,6 +65,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_config(p)
     add_threads(p)
     p.add_argument("--seed", type=seed_value, default=0, help="seed of the random choices")
+    p.add_argument(
+        "--pose-sigmas",
+        default="0,0.2,0.4,0.6",
+        help="robustness: CAV localization errors, metres (and the same in degrees of yaw)",
+    )
+    p.add_argument(
+        "--delays", default="0,100,200,300", help="robustness: CAV message ages, milliseconds"
+    )
+    p.add_argument("--plot", type=image_path, help="robustness: also draw the sweeps to FILE")
     add_json(p)
     p.set_defaults(handler=evaluate)
 
@@ -67,7 +83,12 @@ def evaluate(args: argparse.Namespace) -> int:
     if args.seconds is None:
         args.seconds = DEFAULT_SECONDS[args.what]
     seeds = int_list(args.seeds)
-    handler = {"detection": _detection, "tracking": _tracking, "prediction": _prediction}
+    handler = {
+        "detection": _detection,
+        "tracking": _tracking,
+        "prediction": _prediction,
+        "robustness": _robustness,
+    }
     return handler[args.what](args, seeds)
 
 
@@ -139,6 +160,60 @@ def _detection(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
             {"command": "eval detection", "preset": args.preset, "seeds": list(seeds), **result},
         )
     return 0
+
+
+def _robustness(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
+    import torch
+
+    from conductor.eval.detection_eval import EvalConfig
+    from conductor.eval.robustness import METRICS, SETTINGS, conditions, plot, robustness_sweep
+    from conductor.perception.dataset import validation_runs
+    from conductor.perception.model import DEFAULT_WEIGHTS, WorldFusion
+
+    sigmas = _float_list(args.pose_sigmas, "--pose-sigmas", 10.0)
+    delays = int_list(args.delays, "--delays")
+    if any(d < 0 or d % 100 for d in delays):
+        raise CliError("--delays: each must be a non-negative multiple of 100 ms (one frame)")
+    torch.set_num_threads(args.threads)
+    model = WorldFusion.load(args.weights or DEFAULT_WEIGHTS)
+    runs = validation_runs(args.preset, seeds, args.seconds)
+    runs = [replace(r, config=apply_overrides(r.config, args.config)) for r in runs]
+    per_run = sum(int(round(r.seconds * r.config.frame_rate)) for r in runs)
+    with progress() as bar:
+        task = bar.add_task("robustness", total=per_run * len(conditions(sigmas, delays)))
+        rows = robustness_sweep(
+            model, runs, sigmas, delays, EvalConfig(random_k=args.k, seed=args.seed),
+            lambda: bar.advance(task),
+        )  # fmt: skip
+    header = ["σ (m, °)", "delay ms", "frames"]
+    header += [f"{s} {m.upper()}" for s in SETTINGS for m in METRICS]
+    table = [
+        [f"{r['sigma']:g}", str(r["delay_ms"]), str(r["frames"])]
+        + [f"{r[s][m]:.3f}" for s in SETTINGS for m in METRICS]
+        for r in rows
+    ]
+    title = f"eval robustness --preset {args.preset} --seeds {','.join(map(str, seeds))}"
+    console.print(figure_table(title, header, table))
+    if args.plot:
+        plot(rows, args.plot)
+        console.print(f"wrote {args.plot}")
+    if args.json:
+        write_json(
+            args.json,
+            {"command": "eval robustness", "preset": args.preset, "seeds": list(seeds),
+             "seconds": args.seconds, "rows": rows},
+        )  # fmt: skip
+    return 0
+
+
+def _float_list(text: str, option: str, high: float) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise CliError(f"{option}: comma-separated numbers, got {text!r}") from None
+    if not values or any(not 0 <= v <= high for v in values):
+        raise CliError(f"{option}: each must lie in [0, {high:g}]")
+    return values
 
 
 def _tracking(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:

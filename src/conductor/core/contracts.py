@@ -182,10 +182,25 @@ class AgentPose:
 
 @dataclass(frozen=True)
 class AgentScan:
-    """One agent's pose and the sweep it took at that pose."""
+    """One agent's pose and the sweep it took at that pose.
+
+    localized: (4, 4) float64, the agent's own estimate of ``agent.pose`` (GNSS/INS
+    with its error): what it reports in its messages. None: exact.
+    """
 
     agent: AgentPose
     cloud: PointCloud
+    localized: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.localized is not None:
+            check_pose(self.localized, f"AgentScan[{self.agent.agent_id}].localized")
+            object.__setattr__(self, "localized", frozen_copy(self.localized))
+
+    @property
+    def reported_pose(self) -> np.ndarray:
+        """The pose the agent believes it has and reports."""
+        return self.agent.pose if self.localized is None else self.localized
 
 
 @dataclass(frozen=True)

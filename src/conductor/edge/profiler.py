@@ -99,10 +99,7 @@ def profile_stages(
     # and bookkeeping time is used.
     step_pipe = EdgePipeline(model, predictor, PAPER_A10, policy_of("joint"))
     for frame in frames:
-        msgs: list[FeatureMessage] = [
-            model.message(s.agent.agent_id, s.agent.kind, s.cloud, s.agent.pose)[0]
-            for s in frame.agents
-        ]
+        msgs: list[FeatureMessage] = [model.message_of(s)[0] for s in frame.agents]
         rsu, cavs = msgs[0], msgs[1:]
         if not cavs:
             continue

@@ -20,6 +20,7 @@ ratio any fusion could reach on each (1 / RSU-only recall).
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
@@ -40,6 +41,9 @@ class EvalConfig:
     min_points: int = 3
     seed: int = 0
     matched_precision: float = 0.9
+    # CAV messages as old as this many frames (contributor delay, the RSU current);
+    # the first ``delay_frames`` frames of each run only fill the history.
+    delay_frames: int = 0
 
 
 def ground_truth(
@@ -121,23 +125,33 @@ def evaluate_detection(
     acc = {s: DetectionAccumulator(matched_precision=cfg.matched_precision) for s in settings}
     sizes: list[int] = []
     n_frames = 0
+    history: deque[tuple[Frame, list, list]] = deque(maxlen=cfg.delay_frames + 1)
     for frame in frames:
-        n_frames += 1
         messages, outs = [], []
         for scan in frame.agents:
-            msg, out = model.message(
-                scan.agent.agent_id, scan.agent.kind, scan.cloud, scan.agent.pose
-            )
+            msg, out = model.message_of(scan)
             messages.append(msg)
             outs.append(out)
             sizes.append(len(msg.payload))
+        if history and frame.t <= history[-1][0].t:  # a new run starts: its own history
+            history.clear()
+        history.append((frame, messages, outs))
+        if len(history) <= cfg.delay_frames:
+            continue
+        if cfg.delay_frames:  # the RSU now, the CAVs as they were delay_frames ago
+            _, old_messages, old_outs = history[0]
+            messages, outs = messages[:1] + old_messages[1:], outs[:1] + old_outs[1:]
+        n_frames += 1
         rsu_pose = messages[0].pose
         decoded = [model.decode(m.payload) for m in messages]
         poses = [m.pose for m in messages]
         n_cav = len(messages) - 1
-        pick = [0] + sorted(
-            (1 + rng.choice(n_cav, min(cfg.random_k, n_cav), replace=False)).tolist()
-        )
+        if n_cav == 0:
+            pick = [0]
+        else:
+            pick = [0] + sorted(
+                (1 + rng.choice(n_cav, min(cfg.random_k, n_cav), replace=False)).tolist()
+            )
 
         results = {
             name: _fused_detect(model, decoded, poses, idx, frame.t)

@@ -52,10 +52,7 @@ def calibrate_confidence_weight(
     try:
         for frame in frames:
             n += 1
-            messages = [
-                model.message(s.agent.agent_id, s.agent.kind, s.cloud, s.agent.pose)[0]
-                for s in frame.agents
-            ]
+            messages = [model.message_of(s)[0] for s in frame.agents]
             decoded = [model.decode(m.payload) for m in messages]
             poses = [m.pose for m in messages]
             gt = ground_truth(frame, model, min_points)

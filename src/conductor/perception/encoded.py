@@ -25,10 +25,7 @@ class EncodedFrame:
 def encode_frames(model: WorldFusion, frames: Iterable[Frame]) -> Iterator[EncodedFrame]:
     """Encode each agent's sweep of each frame into its message."""
     for frame in frames:
-        messages = tuple(
-            model.message(s.agent.agent_id, s.agent.kind, s.cloud, s.agent.pose)[0]
-            for s in frame.agents
-        )
+        messages = tuple(model.message_of(s)[0] for s in frame.agents)
         yield EncodedFrame(frame, messages)
 
 

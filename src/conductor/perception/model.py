@@ -18,7 +18,7 @@ import torch
 from torch import nn
 
 from conductor.core.checkpoint import build_from, load_checkpoint
-from conductor.core.contracts import AgentKind, Detections, FeatureMessage, PointCloud
+from conductor.core.contracts import AgentKind, AgentScan, Detections, FeatureMessage, PointCloud
 from conductor.core.errors import ConductorError
 from conductor.core.geometry import invert_pose, transform_boxes
 from conductor.perception import anchors as anchor_ops
@@ -137,6 +137,10 @@ class WorldFusion(nn.Module):
     def encode_agent(self, cloud: PointCloud, pose: np.ndarray) -> AgentOutput:
         features = self.encode_batch([self.pillarize(cloud, pose)])[0]
         return AgentOutput(features, self.heads(features[None]), self.compressor(features[None])[0])
+
+    def message_of(self, scan: AgentScan) -> tuple[FeatureMessage, AgentOutput]:
+        """The uplink message of one agent's scan, at the pose the agent reports."""
+        return self.message(scan.agent.agent_id, scan.agent.kind, scan.cloud, scan.reported_pose)
 
     @torch.inference_mode()
     def message(

@@ -237,6 +237,82 @@ CAV_LIDAR = LidarConfig(elev_max_deg=10.0, elev_min_deg=-30.0)
 
 
 @dataclass(frozen=True)
+class AsynchronyConfig:
+    """When each contributor senses. Spinning LiDARs are not synchronised: each CAV's
+    sweep is taken a fixed phase before the RSU's, drawn per vehicle uniformly in
+    [0, sweep_phase_s) (up to one rotation: 0.1 s at 10 Hz). 0: every agent senses
+    at the frame time (the default until the perception is retrained)."""
+
+    sweep_phase_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        _ranges(self, {"sweep_phase_s": (0.0, 1.0)})
+
+
+@dataclass(frozen=True)
+class LocalizationConfig:
+    """How wrong each contributor's own pose estimate is (``sim.localization``).
+
+    Gaussian errors in x, y (metres) and yaw (degrees) per CAV, first-order
+    Gauss–Markov in time (``correlation_s``; 0 = independent per frame, as the
+    robustness benchmarks of V2X-ViT and CoAlign draw them). The RSU is surveyed:
+    its own sigmas, 0 by default. All 0: exact poses (the default until the
+    perception is retrained with pose noise).
+    """
+
+    sigma_xy: float = 0.0
+    sigma_yaw_deg: float = 0.0
+    correlation_s: float = 0.0
+    rsu_sigma_xy: float = 0.0
+    rsu_sigma_yaw_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        _ranges(
+            self,
+            {
+                "sigma_xy": (0.0, 10.0),
+                "sigma_yaw_deg": (0.0, 30.0),
+                "correlation_s": (0.0, 3600.0),
+                "rsu_sigma_xy": (0.0, 10.0),
+                "rsu_sigma_yaw_deg": (0.0, 30.0),
+            },
+        )
+
+    @property
+    def exact(self) -> bool:
+        return not (
+            self.sigma_xy or self.sigma_yaw_deg or self.rsu_sigma_xy or self.rsu_sigma_yaw_deg
+        )
+
+
+@dataclass(frozen=True)
+class FurnitureConfig:
+    """Trees and street furniture along the sidewalks (``sim.street_furniture``):
+    occluders and clutter, never targets. Spacings in metres along each sidewalk,
+    0 = none; sizes and sources in the module."""
+
+    tree_spacing: float = 0.0  # street trees (city streets: 9-15 m apart)
+    light_spacing: float = 0.0  # street lights (25-40 m)
+    signs: bool = False  # a sign post beside each approach's stop line
+    wall_share: float = 0.0  # share of each sidewalk's back edge lined by walls or hedges
+    hedge_share: float = 0.5  # of those, the share that are hedges (else walls)
+
+    def __post_init__(self) -> None:
+        _ranges(
+            self,
+            {
+                "tree_spacing": (0.0, 1000.0),
+                "light_spacing": (0.0, 1000.0),
+                "wall_share": (0.0, 1.0),
+                "hedge_share": (0.0, 1.0),
+            },
+        )
+        for name in ("tree_spacing", "light_spacing"):
+            value = getattr(self, name)
+            _require(value == 0 or value >= 4.0, f"{name} must be 0 (none) or >= 4 m")
+
+
+@dataclass(frozen=True)
 class SensorEffectsConfig:
     """What a real LiDAR does that the exact ray caster does not (``sim.sensor_effects``;
     sources of every number: docs/decisions/2026-12-17-sensor-model.md).
@@ -268,6 +344,11 @@ class SensorEffectsConfig:
     sidewalk_reflectivity: tuple[float, float] = (0.30, 15.0)  # concrete
     marking_reflectivity: tuple[float, float] = (0.55, 20.0)  # lane paint with beads
     marking_width: float = 0.15
+    # Street furniture: foliage is bright in the near infrared, signs retroreflect.
+    vegetation_reflectivity: tuple[float, float] = (0.50, 10.0)
+    bark_reflectivity: tuple[float, float] = (0.25, 10.0)
+    metal_reflectivity: tuple[float, float] = (0.35, 10.0)
+    sign_reflectivity: tuple[float, float] = (0.90, 20.0)
     road_cell: float = 1.0  # metres: the ground's reflectivity varies cell by cell
 
     def __post_init__(self) -> None:
@@ -298,6 +379,10 @@ class SensorEffectsConfig:
             "road_reflectivity",
             "sidewalk_reflectivity",
             "marking_reflectivity",
+            "vegetation_reflectivity",
+            "bark_reflectivity",
+            "metal_reflectivity",
+            "sign_reflectivity",
         ):
             mean, concentration = getattr(self, name)
             _require(0.01 <= mean <= 0.99 and 1.0 <= concentration <= 1e4, f"bad {name}")
@@ -323,6 +408,9 @@ class SimConfig:
     traffic: TrafficConfig = field(default_factory=TrafficConfig)
     rsu_lidar: LidarConfig = RSU_LIDAR
     cav_lidar: LidarConfig = CAV_LIDAR
+    furniture: FurnitureConfig = field(default_factory=FurnitureConfig)
+    localization: LocalizationConfig = field(default_factory=LocalizationConfig)
+    asynchrony: AsynchronyConfig = field(default_factory=AsynchronyConfig)
     sensor_effects: SensorEffectsConfig = field(default_factory=SensorEffectsConfig)
     ground_truth: GroundTruthConfig = field(default_factory=GroundTruthConfig)
     frame_rate: float = 10.0

@@ -196,22 +196,21 @@ class LidarSensor:
         oy = -sb * o[0] + cb * o[1]
         oz = o[2]
         half = box[3:6] / 2
-        t_near = np.full(bx.shape, -np.inf)
+        lows = np.empty((3, *bx.shape))  # entry parameter per slab
         t_far = np.full(bx.shape, np.inf)
-        cos_near = np.ones(bx.shape)  # |direction . normal| of the entry face
         miss = np.zeros(bx.shape, dtype=bool)
         with np.errstate(divide="ignore", invalid="ignore"):
-            for dirs, org, h in ((bx, ox, half[0]), (by, oy, half[1]), (bz, oz, half[2])):
+            for k, (dirs, org, h) in enumerate(
+                ((bx, ox, half[0]), (by, oy, half[1]), (bz, oz, half[2]))
+            ):
                 parallel = np.abs(dirs) < 1e-12
                 t1 = (-h - org) / dirs
                 t2 = (h - org) / dirs
-                lo = np.where(parallel, -np.inf, np.minimum(t1, t2))
+                lows[k] = np.where(parallel, -np.inf, np.minimum(t1, t2))
                 hi = np.where(parallel, np.inf, np.maximum(t1, t2))
                 miss |= parallel & (abs(org) > h)
-                entry = lo > t_near
-                cos_near = np.where(entry, np.abs(dirs), cos_near)
-                t_near = np.maximum(t_near, lo)
                 t_far = np.minimum(t_far, hi)
+        t_near = lows.max(axis=0)
         t_hit = np.where(t_near > 0, t_near, t_far)
         ok = ~miss & (t_far >= t_near) & (t_hit > 0)
         cur = t_best[rows[:, None], cols[None, :]]
@@ -221,7 +220,10 @@ class LidarSensor:
         r_idx, c_idx = np.nonzero(better)
         t_best[rows[r_idx], cols[c_idx]] = t_hit[r_idx, c_idx]
         id_best[rows[r_idx], cols[c_idx]] = box_id
-        cos_best[rows[r_idx], cols[c_idx]] = cos_near[r_idx, c_idx]
+        # |cos| to the entry face's normal: the ray's component along that slab's axis
+        axis = lows[:, r_idx, c_idx].argmax(axis=0)
+        comps = np.stack([bx[r_idx, c_idx], by[r_idx, c_idx], bz[r_idx, c_idx]])
+        cos_best[rows[r_idx], cols[c_idx]] = np.abs(comps[axis, np.arange(axis.size)])
 
     # ------------------------------------------------------------------ conversion
     def to_cloud(self, hits: RayHits, t_sense: float, intensity: np.ndarray) -> PointCloud:

@@ -105,6 +105,8 @@ class RecordingWriter:
             "agent_kinds": np.array([int(s.agent.kind) for s in frame.agents], np.int8),
             "poses": np.stack([s.agent.pose for s in frame.agents]).astype(np.float64),
         }
+        if any(s.localized is not None for s in frame.agents):  # what each agent reported
+            arrays["localized_poses"] = np.stack([s.reported_pose for s in frame.agents])
         for k, scan in enumerate(frame.agents):
             cfg = self._sensors[scan.agent.kind].config
             shape = (cfg.channels, cfg.azimuth_steps)
@@ -269,6 +271,9 @@ class Recording:
     def _frame_from(self, data: dict[str, np.ndarray]) -> Frame:
         t = float(data["t"])
         scans = []
+        localized = data.get("localized_poses")
+        if localized is not None and localized.shape != data["poses"].shape:
+            raise ValueError(f"localized_poses {localized.shape} for poses {data['poses'].shape}")
         for k, (aid, kind, pose) in enumerate(
             zip(data["agent_ids"], data["agent_kinds"], data["poses"], strict=True)
         ):
@@ -287,7 +292,8 @@ class Recording:
                 data[f"agent{k}_intensity"].reshape(-1)[ray_index].astype(np.float32) / 255.0,
                 t,
             )
-            scans.append(AgentScan(agent, cloud))
+            own = None if localized is None else localized[k].astype(np.float64)
+            scans.append(AgentScan(agent, cloud, own))
         gt = GroundTruth(**{name: data[f"gt_{name}"] for name in _GT_FIELDS})
         return Frame(int(data["index"]), t, tuple(scans), gt, int(data["signal_phase"]))
 

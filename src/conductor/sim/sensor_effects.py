@@ -24,9 +24,10 @@ from dataclasses import replace
 import numpy as np
 
 from conductor.sim.config import SensorEffectsConfig
-from conductor.sim.ids import GROUND_ID, PARKED_ID_BASE, STRUCTURE_ID_BASE
+from conductor.sim.ids import FURNITURE_ID_BASE, GROUND_ID, PARKED_ID_BASE, STRUCTURE_ID_BASE
 from conductor.sim.lidar import LidarSensor, RayHits
 from conductor.sim.locale_map import LocaleMap, carriageway_half_width
+from conductor.sim.street_furniture import FURNITURE_KINDS
 
 _TEXTURE = 256  # road cells in the texture table (it repeats every 256 cells)
 
@@ -53,6 +54,18 @@ class SensorEffects:
                 _beta(texture_rng, *config.marking_reflectivity, size=size[1:]),
             ]
         )
+        kinds = {
+            "trunk": config.bark_reflectivity,
+            "canopy": config.vegetation_reflectivity,
+            "hedge": config.vegetation_reflectivity,
+            "pole": config.metal_reflectivity,
+            "sign": config.sign_reflectivity,
+            "wall": config.structure_reflectivity,
+        }
+        self._furniture = {
+            FURNITURE_KINDS[k]: _beta(texture_rng, *v, size=(_TEXTURE, _TEXTURE))
+            for k, v in kinds.items()
+        }
         shares = np.asarray(config.paint_shares, np.float64)
         self._paint_p = shares / shares.sum()
         self._reflectivity: dict[int, float] = {}
@@ -79,9 +92,16 @@ class SensorEffects:
         road = hit_id == GROUND_ID
         cells = np.floor(xy[road] / self.config.road_cell).astype(np.int64) % _TEXTURE
         out[road] = self._ground[self.surface(xy[road]), cells[:, 0], cells[:, 1]]
-        ids, inverse = np.unique(hit_id[~road], return_inverse=True)
+        clutter = (hit_id >= FURNITURE_ID_BASE) & (hit_id < PARKED_ID_BASE)
+        for kind, table in self._furniture.items():  # a texture per kind (0.5 m cells)
+            mine = hit_id == kind
+            if mine.any():
+                c = np.floor(xy[mine] / 0.5).astype(np.int64) % _TEXTURE
+                out[mine] = table[c[:, 0], c[:, 1]]
+        rest = ~road & ~clutter
+        ids, inverse = np.unique(hit_id[rest], return_inverse=True)
         per_id = np.array([self.object_reflectivity(int(i)) for i in ids], np.float64)
-        out[~road] = per_id[inverse] if ids.size else 0.0
+        out[rest] = per_id[inverse] if ids.size else 0.0
         return out
 
     def surface(self, xy: np.ndarray) -> np.ndarray:
@@ -177,4 +197,4 @@ class SensorEffects:
 
 def touches_structure(hit_id: np.ndarray) -> np.ndarray:
     """Returns on buildings (for probes and statistics)."""
-    return (hit_id >= STRUCTURE_ID_BASE) & (hit_id < PARKED_ID_BASE)
+    return (hit_id >= STRUCTURE_ID_BASE) & (hit_id < FURNITURE_ID_BASE)

@@ -28,9 +28,11 @@ from conductor.sim.ids import (
 )
 from conductor.sim.lidar import LidarSensor, RayHits
 from conductor.sim.locale_map import LocaleMap, build_locale
+from conductor.sim.localization import Localization
 from conductor.sim.occlusion import line_of_sight_occluded
 from conductor.sim.sensor_effects import SensorEffects
 from conductor.sim.signals import SignalPlan, build_signal_plan
+from conductor.sim.street_furniture import build_furniture
 from conductor.sim.traffic import Traffic
 
 LidarMode = Literal["all", "rsu"]
@@ -59,7 +61,10 @@ class LocaleSimulator:
         self.config = config
         self.seed = seed
         self.lidar_mode = lidar
-        map_seq, traffic_seq, lidar_seq, effects_seq = np.random.SeedSequence(seed).spawn(4)
+        streams = np.random.SeedSequence(seed).spawn(6)
+        map_seq, traffic_seq, lidar_seq, effects_seq, pose_seq, phase_seq = streams
+        self._phase_entropy = int(phase_seq.generate_state(1)[0])
+        self._phases: dict[int, float] = {}
         if config.geometry.layout_seed is not None:
             map_seq = np.random.SeedSequence([config.geometry.layout_seed, 0x1A7])
         self.locale: LocaleMap = build_locale(
@@ -83,6 +88,14 @@ class LocaleSimulator:
             else None
         )
         self.rsu_origin = np.array([0.0, 0.0, self.locale.rsu_height])
+        self.furniture, self._furniture_ids = build_furniture(
+            self.locale, config.furniture, np.random.default_rng(map_seq.spawn(1)[0])
+        )
+        self.localization = (
+            None
+            if config.localization.exact
+            else Localization(config.localization, np.random.default_rng(pose_seq))
+        )
         self._structure_ids = STRUCTURE_ID_BASE + np.arange(len(self.locale.structures))
         self._parked_ids = PARKED_ID_BASE + np.arange(len(self.locale.parked), dtype=np.int64)
         self._steps_per_frame = int(round(1.0 / (config.frame_rate * config.traffic.dt)))
@@ -101,8 +114,10 @@ class LocaleSimulator:
         t = self.traffic.t
         objects = self.objects()
         agents = self._cooperating_agents(objects)
-        blockers = np.concatenate([objects.boxes, self.locale.structures], axis=0)
-        blocker_ids = np.concatenate([objects.ids, self._structure_ids]).astype(np.int32)
+        blockers = np.concatenate([objects.boxes, self.locale.structures, self.furniture], axis=0)
+        blocker_ids = np.concatenate(
+            [objects.ids, self._structure_ids, self._furniture_ids]
+        ).astype(np.int32)
         scans: list[AgentScan] = []
         visible = np.zeros((len(objects.ids), len(agents)), dtype=np.int32)
         id_to_row = {int(i): r for r, i in enumerate(objects.ids)}
@@ -114,20 +129,28 @@ class LocaleSimulator:
                 keep = np.ones(len(blockers), dtype=bool)
                 if own_row >= 0:
                     keep[own_row] = False
+                scene = blockers
+                lag = self._phase(agent.agent_id) if agent.kind == AgentKind.CAV else 0.0
+                if lag:  # the scene and the sensor as they were ``lag`` before t
+                    agent, scene = self._earlier(agent, objects, own_row, blockers, lag)
                 origin = agent.pose[:3, 3]
                 yaw = float(np.arctan2(agent.pose[1, 0], agent.pose[0, 0]))
-                hits = sensor.cast(origin, yaw, blockers[keep], blocker_ids[keep], self._lidar_rng)
+                hits = sensor.cast(origin, yaw, scene[keep], blocker_ids[keep], self._lidar_rng)
                 if self.effects is None:
                     intensity = self._intensity(hits, sensor)
                 else:
                     hits, intensity = self.effects.apply(hits, sensor, origin, yaw, self._lidar_rng)
-                cloud = sensor.to_cloud(hits, t, intensity)
+                cloud = sensor.to_cloud(hits, t - lag, intensity)
                 ids, counts = np.unique(cloud.hit_id, return_counts=True)
                 for hid, cnt in zip(ids, counts, strict=True):
                     row = id_to_row.get(int(hid))
                     if row is not None:
                         visible[row, col] = cnt
-            scans.append(AgentScan(agent, cloud))
+            t_agent = cloud.t_sense
+            localized = (
+                None if self.localization is None else self.localization.estimate(agent, t_agent)
+            )
+            scans.append(AgentScan(agent, cloud, localized))
         gt = self._ground_truth(objects, blockers, visible)
         phase, _ = self.signals.phase_at(t)
         frame = Frame(self._frame_index, float(t), tuple(scans), gt, phase)
@@ -135,6 +158,32 @@ class LocaleSimulator:
         for _ in range(self._steps_per_frame):
             self.traffic.step()
         return frame
+
+    # ------------------------------------------------------------------ asynchrony
+    def _phase(self, agent_id: int) -> float:
+        """This CAV's fixed sweep phase before the RSU's (seconds)."""
+        spread = self.config.asynchrony.sweep_phase_s
+        if not spread:
+            return 0.0
+        phase = self._phases.get(agent_id)
+        if phase is None:
+            rng = np.random.default_rng([self._phase_entropy, agent_id])
+            phase = self._phases[agent_id] = float(rng.uniform(0.0, spread))
+        return phase
+
+    @staticmethod
+    def _earlier(
+        agent: AgentPose, objects: SceneObjects, own_row: int, blockers: np.ndarray, lag: float
+    ) -> tuple[AgentPose, np.ndarray]:
+        """The agent and the blockers ``lag`` seconds earlier, moving objects taken back
+        along their velocity (exact at constant velocity; within 0.5·a·lag² else)."""
+        scene = blockers.copy()
+        n = len(objects.boxes)
+        scene[:n, :2] -= objects.velocities[:, :2] * lag
+        pose = agent.pose.copy()
+        if own_row >= 0:
+            pose[:2, 3] -= objects.velocities[own_row, :2] * lag
+        return AgentPose(agent.agent_id, agent.kind, pose), scene
 
     # ------------------------------------------------------------------ pieces
     def objects(self) -> SceneObjects:

@@ -1,7 +1,9 @@
 """Does intensity give the class away? The ideal and the realistic sensor model side by
 side, on seeds no sensor parameter was chosen on (issue #19).
 
-Per model (and the realistic one with street furniture), over every agent's sweep of
+Per model (the realistic one also with street furniture, and the whole realistic world
+of ``presets.realistic_world``: Pandar64 layouts, detailed vehicles, pose error,
+unsynchronised sweeps), over every agent's sweep of
 the first frames of each seed: the AUC of a one-feature classifier (intensity alone)
 separating vehicle returns from the rest (0.5 = no information, 1.0 = intensity
 identifies the class); returns per frame; what share of line-of-sight-occluded
@@ -25,14 +27,12 @@ import numpy as np
 from scipy.stats import rankdata
 
 from conductor.core.provenance import write_figures
-from conductor.sim.config import FurnitureConfig, SensorEffectsConfig
+from conductor.sim.config import SensorEffectsConfig
 from conductor.sim.ids import PARKED_ID_BASE
-from conductor.sim.presets import PRESETS
+from conductor.sim.presets import PRESETS, STREET_FURNITURE, realistic_world
 from conductor.sim.simulator import LocaleSimulator
 
-# Trees 12 m apart, lights 30 m apart, a sign per approach, walls or hedges along a
-# third of each sidewalk's back edge.
-STREET = FurnitureConfig(tree_spacing=12.0, light_spacing=30.0, signs=True, wall_share=0.3)
+STREET = STREET_FURNITURE
 
 
 def auc(positive: np.ndarray, negative: np.ndarray) -> float:
@@ -84,6 +84,7 @@ def main() -> None:
         "ideal": replace(base, sensor_effects=SensorEffectsConfig()),
         "realistic": replace(base, sensor_effects=realistic),
         "+furniture": replace(base, sensor_effects=realistic, furniture=STREET),
+        "realistic world": realistic_world(base),
     }
     rows = {name: measure(config, seeds, args.frames) for name, config in variants.items()}
     print(f"{args.preset}, seeds {args.seeds}, {args.frames} frames each")

@@ -409,6 +409,8 @@ class SimConfig:
     rsu_lidar: LidarConfig = RSU_LIDAR
     cav_lidar: LidarConfig = CAV_LIDAR
     furniture: FurnitureConfig = field(default_factory=FurnitureConfig)
+    # "detailed": vehicles as body + cabin, hood + body, cab + trailer (sim.vehicle_shapes)
+    vehicle_shapes: Literal["box", "detailed"] = "box"
     localization: LocalizationConfig = field(default_factory=LocalizationConfig)
     asynchrony: AsynchronyConfig = field(default_factory=AsynchronyConfig)
     sensor_effects: SensorEffectsConfig = field(default_factory=SensorEffectsConfig)
@@ -416,6 +418,7 @@ class SimConfig:
     frame_rate: float = 10.0
 
     def __post_init__(self) -> None:
+        _require(self.vehicle_shapes in ("box", "detailed"), "vehicle_shapes: box or detailed")
         _require(0 < self.frame_rate <= 100, "frame_rate must lie in (0, 100] Hz")
         steps = 1.0 / (self.frame_rate * self.traffic.dt)
         _require(abs(steps - round(steps)) < 1e-6, "1/frame_rate must be a multiple of dt")

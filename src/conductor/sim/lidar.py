@@ -153,7 +153,10 @@ class LidarSensor:
         elev = self.elevations  # descending
         c_yaw = np.cos(yaw)
         s_yaw = np.sin(yaw)
-        for k in np.nonzero(in_range)[0]:
+        # Nearest first: a box none of whose rays can beat what they already hit (every
+        # ray's best range within the box's horizontal distance) is skipped, exactly.
+        candidates = np.nonzero(in_range)[0]
+        for k in candidates[np.argsort(rho_min[candidates], kind="stable")]:
             rows = np.nonzero((elev >= el_lo[k] - 1e-9) & (elev <= el_hi[k] + 1e-9))[0]
             if rows.size == 0:
                 continue
@@ -165,6 +168,8 @@ class LidarSensor:
                 if last < first:
                     continue
                 cols = np.arange(first, last + 1) % n_az
+            if not inside[k] and t_best[rows[:, None], cols[None, :]].max() <= rho_min[k]:
+                continue  # hidden behind what these rays already hit
             self._slab(
                 origin, c_yaw, s_yaw, b[k], int(box_ids[k]), rows, cols, t_best, id_best, cos_best
             )

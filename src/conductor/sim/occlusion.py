@@ -31,12 +31,17 @@ def sample_points(boxes: np.ndarray) -> np.ndarray:
 
 
 def segments_blocked(
-    origin: np.ndarray, targets: np.ndarray, boxes: np.ndarray, ignore: np.ndarray
+    origin: np.ndarray,
+    targets: np.ndarray,
+    boxes: np.ndarray,
+    ignore: np.ndarray,
+    owners: np.ndarray | None = None,
 ) -> np.ndarray:
     """(S,) bool: segment origin→targets[s] passes through a box other than ``ignore[s]``.
 
-    targets: (S, 3); boxes: (B, 7); ignore: (S,) index into ``boxes`` (-1 for none).
-    A box containing the origin does not block (the sensor's own mount).
+    targets: (S, 3); boxes: (B, 7); ignore: (S,) index into ``boxes`` (-1 for none), or,
+    with ``owners`` (B,), the owner whose boxes segment s ignores (a vehicle made of
+    several boxes). A box containing the origin does not block (the sensor's own mount).
     """
     s_count, b_count = targets.shape[0], boxes.shape[0]
     if s_count == 0 or b_count == 0:
@@ -68,8 +73,11 @@ def segments_blocked(
         (np.abs(ox) <= b[:, 3] / 2) & (np.abs(oy) <= b[:, 4] / 2) & (np.abs(oz) <= b[:, 5] / 2)
     )
     blocked = ~miss & (t_near <= t_far) & ~origin_inside[None, :]
-    rows = np.nonzero(ignore >= 0)[0]
-    blocked[rows, ignore[rows]] = False
+    if owners is None:
+        rows = np.nonzero(ignore >= 0)[0]
+        blocked[rows, ignore[rows]] = False
+    else:
+        blocked &= owners[None, :] != ignore[:, None]
     return np.asarray(blocked.any(axis=1))
 
 
@@ -79,16 +87,19 @@ def line_of_sight_occluded(
     blockers: np.ndarray,
     object_in_blockers: np.ndarray,
     blocked_share: float = 0.5,
+    owners: np.ndarray | None = None,
 ) -> np.ndarray:
     """(M,) bool: share of blocked sight lines to each object ≥ ``blocked_share``.
 
     objects: (M, 7); blockers: (B, 7); object_in_blockers: (M,) index of each object
-    in ``blockers`` (so it does not occlude itself), -1 if absent.
+    in ``blockers`` (so it does not occlude itself), -1 if absent; with ``owners``
+    (B,), each object's id among the blockers' owners instead.
     """
     m = objects.shape[0]
     if m == 0:
         return np.zeros(0, dtype=bool)
     targets = sample_points(objects).reshape(-1, 3)
     ignore = np.repeat(object_in_blockers, SAMPLES_PER_OBJECT)
-    blocked = segments_blocked(origin, targets, blockers, ignore).reshape(m, SAMPLES_PER_OBJECT)
+    blocked = segments_blocked(origin, targets, blockers, ignore, owners)
+    blocked = blocked.reshape(m, SAMPLES_PER_OBJECT)
     return np.asarray(blocked.mean(axis=1) >= blocked_share - 1e-9)

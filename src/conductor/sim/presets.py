@@ -19,7 +19,16 @@ from typing import Literal
 import numpy as np
 
 from conductor.core.errors import ConfigError
-from conductor.sim.config import GeometryConfig, SimConfig, TrafficConfig, VehicleType
+from conductor.sim.config import (
+    AsynchronyConfig,
+    FurnitureConfig,
+    GeometryConfig,
+    LocalizationConfig,
+    SensorEffectsConfig,
+    SimConfig,
+    TrafficConfig,
+    VehicleType,
+)
 
 LOCALE_A = SimConfig(
     name="locale-a",
@@ -115,3 +124,27 @@ def sweep_locale(index: int, seed: int = 0) -> SimConfig:
     )
     traffic = TrafficConfig(arrival_rate=arrival, cav_share=cav_share, protected_left=False)
     return replace(SWEEP_BASE, name=f"sweep-{index:03d}", geometry=geometry, traffic=traffic)
+
+
+# The truer world of issue #19 (docs/decisions/2026-12-17-*.md): realistic sensor with
+# the Pandar64's layout (the RSU's pitched 15° down), street furniture, vehicles as
+# parts, CAV pose error at the field's 0.2 m / 0.2°, unsynchronised CAV sweeps.
+STREET_FURNITURE = FurnitureConfig(
+    tree_spacing=12.0, light_spacing=30.0, signs=True, wall_share=0.3
+)
+
+
+def realistic_world(config: SimConfig) -> SimConfig:
+    """``config`` (a preset) in the truer world: same junction and traffic."""
+    return replace(
+        config,
+        rsu_lidar=replace(config.rsu_lidar, vertical_layout="pandar64"),
+        cav_lidar=replace(
+            config.cav_lidar, vertical_layout="pandar64", elev_max_deg=14.882, elev_min_deg=-24.897
+        ),
+        sensor_effects=SensorEffectsConfig(model="realistic"),
+        furniture=STREET_FURNITURE,
+        vehicle_shapes="detailed",
+        localization=LocalizationConfig(sigma_xy=0.2, sigma_yaw_deg=0.2, correlation_s=5.0),
+        asynchrony=AsynchronyConfig(sweep_phase_s=0.1),
+    )

@@ -34,6 +34,7 @@ from conductor.sim.sensor_effects import SensorEffects
 from conductor.sim.signals import SignalPlan, build_signal_plan
 from conductor.sim.street_furniture import build_furniture
 from conductor.sim.traffic import Traffic
+from conductor.sim.vehicle_shapes import detailed_shapes
 
 LidarMode = Literal["all", "rsu"]
 
@@ -114,10 +115,16 @@ class LocaleSimulator:
         t = self.traffic.t
         objects = self.objects()
         agents = self._cooperating_agents(objects)
-        blockers = np.concatenate([objects.boxes, self.locale.structures, self.furniture], axis=0)
+        if self.config.vehicle_shapes == "detailed":
+            parts, part_owner = detailed_shapes(objects.boxes, objects.classes)
+        else:
+            parts, part_owner = objects.boxes, np.arange(len(objects.ids))
+        static = np.concatenate([self.locale.structures, self.furniture], axis=0)
+        blockers = np.concatenate([parts, static], axis=0)
         blocker_ids = np.concatenate(
-            [objects.ids, self._structure_ids, self._furniture_ids]
+            [objects.ids[part_owner], self._structure_ids, self._furniture_ids]
         ).astype(np.int32)
+        owners = np.concatenate([part_owner, np.full(len(static), -1)])  # vehicle row
         scans: list[AgentScan] = []
         visible = np.zeros((len(objects.ids), len(agents)), dtype=np.int32)
         id_to_row = {int(i): r for r, i in enumerate(objects.ids)}
@@ -126,13 +133,11 @@ class LocaleSimulator:
             if agent.kind == AgentKind.CAV and self.lidar_mode == "rsu":
                 cloud = _empty_cloud(t)
             else:
-                keep = np.ones(len(blockers), dtype=bool)
-                if own_row >= 0:
-                    keep[own_row] = False
+                keep = owners != own_row if own_row >= 0 else np.ones(len(blockers), bool)
                 scene = blockers
                 lag = self._phase(agent.agent_id) if agent.kind == AgentKind.CAV else 0.0
                 if lag:  # the scene and the sensor as they were ``lag`` before t
-                    agent, scene = self._earlier(agent, objects, own_row, blockers, lag)
+                    agent, scene = self._earlier(agent, objects, own_row, blockers, owners, lag)
                 origin = agent.pose[:3, 3]
                 yaw = float(np.arctan2(agent.pose[1, 0], agent.pose[0, 0]))
                 hits = sensor.cast(origin, yaw, scene[keep], blocker_ids[keep], self._lidar_rng)
@@ -151,7 +156,7 @@ class LocaleSimulator:
                 None if self.localization is None else self.localization.estimate(agent, t_agent)
             )
             scans.append(AgentScan(agent, cloud, localized))
-        gt = self._ground_truth(objects, blockers, visible)
+        gt = self._ground_truth(objects, blockers, owners, visible)
         phase, _ = self.signals.phase_at(t)
         frame = Frame(self._frame_index, float(t), tuple(scans), gt, phase)
         self._frame_index += 1
@@ -173,13 +178,18 @@ class LocaleSimulator:
 
     @staticmethod
     def _earlier(
-        agent: AgentPose, objects: SceneObjects, own_row: int, blockers: np.ndarray, lag: float
+        agent: AgentPose,
+        objects: SceneObjects,
+        own_row: int,
+        blockers: np.ndarray,
+        owners: np.ndarray,
+        lag: float,
     ) -> tuple[AgentPose, np.ndarray]:
         """The agent and the blockers ``lag`` seconds earlier, moving objects taken back
         along their velocity (exact at constant velocity; within 0.5·a·lag² else)."""
         scene = blockers.copy()
-        n = len(objects.boxes)
-        scene[:n, :2] -= objects.velocities[:, :2] * lag
+        moving = owners >= 0
+        scene[moving, :2] -= objects.velocities[owners[moving], :2] * lag
         pose = agent.pose.copy()
         if own_row >= 0:
             pose[:2, 3] -= objects.velocities[own_row, :2] * lag
@@ -241,7 +251,7 @@ class LocaleSimulator:
         return np.clip(base * falloff + noise, 0.0, 1.0).astype(np.float32)
 
     def _ground_truth(
-        self, objects: SceneObjects, blockers: np.ndarray, visible: np.ndarray
+        self, objects: SceneObjects, blockers: np.ndarray, owners: np.ndarray, visible: np.ndarray
     ) -> GroundTruth:
         cfg = self.config
         boxes = objects.boxes
@@ -253,6 +263,7 @@ class LocaleSimulator:
             blockers,
             np.arange(n),
             cfg.ground_truth.los_samples_blocked,
+            owners,
         )
         rel = boxes[:, :3].astype(np.float64) - self.rsu_origin
         horiz = np.hypot(rel[:, 0], rel[:, 1])

@@ -201,3 +201,31 @@ def test_run_writes_a_per_update_log(tmp_path, capsys):
     assert main(argv) == 0
     assert log.read_text().count("\n") >= 3
     _one_line_error(capsys, ["run", "--policy", "greedy"], "invalid choice: 'greedy'")
+
+
+def test_the_realistic_world_simulates_records_and_reads_back(capsys, tmp_path):
+    small = tmp_path / "small.toml"
+    small.write_text(SMALL.replace("channels = 16", 'channels = 16\nvertical_layout = "uniform"'))
+    out = tmp_path / "rec"
+    argv = ["simulate", "--preset", "locale-a", "--seconds", "0.2", "--world", "realistic",
+            "--config", str(small), "--out", str(out), "--stats"]  # fmt: skip
+    assert main(argv) == 0
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["config"]["sensor_effects"]["model"] == "realistic"
+    assert meta["config"]["vehicle_shapes"] == "detailed"
+    from conductor.sim.recording import Recording
+
+    frame = Recording(out).frame(1)
+    cavs = [s for s in frame.agents[1:]]
+    assert cavs and all(s.localized is not None for s in cavs)
+    assert any(s.cloud.t_sense < frame.t for s in cavs)  # unsynchronised sweeps
+    capsys.readouterr()
+    _one_line_error(capsys, ["simulate", "--world", "dreamy"], "invalid choice: 'dreamy'")
+    # the realistic world's 64-channel layout refuses a 16-channel override, in one line
+    _one_line_error(capsys, ["simulate", "--seconds", "0.1", "--world", "realistic", "--stats",
+                             "--config", str(tmp_path / "small.toml").replace("small", "no")],
+                    "no.toml")  # fmt: skip
+    plain = tmp_path / "plain.toml"
+    plain.write_text(SMALL)
+    _one_line_error(capsys, ["simulate", "--seconds", "0.1", "--world", "realistic", "--stats",
+                             "--config", str(plain)], "64 channels")  # fmt: skip

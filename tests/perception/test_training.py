@@ -49,3 +49,45 @@ def test_turning_a_sensor_keeps_the_scene_in_the_locale_frame(tiny_config):
 def test_augmentation_shares_are_checked():
     with pytest.raises(ConfigError, match="yaw_aug_share"):
         TrainConfig(yaw_aug_share=1.5)
+
+
+def test_fusion_trains_on_the_reported_poses_and_labels_on_the_true_ones(tiny_config, monkeypatch):
+    """With pose error, the fused map is warped with what the agents report (as at the
+    edge), while every label stays in the RSU's true grid; a yaw augmentation turns
+    the reported poses with the true ones."""
+    from dataclasses import replace
+
+    from conductor.perception import training
+    from conductor.sim.config import LocalizationConfig
+
+    noisy = replace(tiny_config, localization=LocalizationConfig(sigma_xy=0.5, sigma_yaw_deg=1.0))
+    frame = next(LocaleSimulator(noisy, 0).frames(0.1))
+    assert len(frame.agents) >= 2
+    model = WorldFusion(PerceptionConfig(grid=BevGrid(half_extent=25.6, voxel=0.8)))
+    seen = {}
+    real_fuse = model.fuse_maps
+
+    def spy(maps, mask, psm, poses, rsu_pose):
+        seen["poses"], seen["rsu"] = poses, rsu_pose
+        return real_fuse(maps, mask, psm, poses, rsu_pose)
+
+    monkeypatch.setattr(model, "fuse_maps", spy)
+    real_targets = training.frame_targets
+    monkeypatch.setattr(
+        training, "frame_targets",
+        lambda m, f, cols, pose, mp: seen.setdefault("label_poses", []).append(pose)
+        or real_targets(m, f, cols, pose, mp),
+    )  # fmt: skip
+    cfg = TrainConfig(max_cavs=8, yaw_aug_share=0.0)
+    for seed in range(6):  # until a step fuses at least one CAV
+        seen.clear()
+        training.training_step(model, frame, np.random.default_rng(seed), cfg)
+        if len(seen["poses"]) > 1:
+            break
+    by_id = {s.agent.agent_id: s for s in frame.agents}
+    reported = {tuple(s.reported_pose.ravel()) for s in by_id.values()}
+    assert all(tuple(p.ravel()) in reported for p in seen["poses"])
+    truth = frame.agents[0].agent.pose
+    np.testing.assert_array_equal(seen["label_poses"][-1], truth)  # fused labels: true RSU grid
+    truths = [s.agent.pose for s in frame.agents]
+    assert all(not any(np.allclose(p, t) for t in truths) for p in seen["poses"][1:])

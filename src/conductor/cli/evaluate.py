@@ -102,7 +102,7 @@ def _detection(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
     torch.set_num_threads(args.threads)
     model = WorldFusion.load(args.weights or DEFAULT_WEIGHTS)
     runs = validation_runs(args.preset, seeds, args.seconds)
-    runs = [replace(r, config=apply_overrides(r.config, args.config)) for r in runs]
+    runs = [replace(r, config=apply_overrides(r.config, args.config, args.world)) for r in runs]
     total, frames = simulated_frames(runs)
     with progress() as bar:
         task = bar.add_task("evaluating detection", total=total)
@@ -177,7 +177,7 @@ def _robustness(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
     torch.set_num_threads(args.threads)
     model = WorldFusion.load(args.weights or DEFAULT_WEIGHTS)
     runs = validation_runs(args.preset, seeds, args.seconds)
-    runs = [replace(r, config=apply_overrides(r.config, args.config)) for r in runs]
+    runs = [replace(r, config=apply_overrides(r.config, args.config, args.world)) for r in runs]
     per_run = sum(int(round(r.seconds * r.config.frame_rate)) for r in runs)
     with progress() as bar:
         task = bar.add_task("robustness", total=per_run * len(conditions(sigmas, delays)))
@@ -224,7 +224,7 @@ def _tracking(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
 
     if args.preset == "sweep":
         raise CliError("eval tracking runs on a study locale: --preset locale-a or locale-b")
-    cfg = apply_overrides(preset(args.preset), args.config)
+    cfg = apply_overrides(preset(args.preset), args.config, args.world)
     noise = DetectionNoise()
     rows: list[dict[str, Any]] = []
     with progress() as bar:
@@ -272,7 +272,7 @@ def _prediction(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
     torch.set_num_threads(args.threads)
     runs = validation_logs(args.preset, seeds, args.seconds)
     logs = [
-        record_log(apply_overrides(cfg, args.config), seed, seconds)
+        record_log(apply_overrides(cfg, args.config, args.world), seed, seconds)
         for _, cfg, seed, seconds in runs
     ]
     predictor = LearnedPredictor.load(logs[0].lanes, args.weights or WEIGHTS)

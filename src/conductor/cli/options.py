@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from conductor.sim.presets import WORLDS
+
 
 def non_negative(text: str) -> float:
     try:
@@ -77,6 +79,18 @@ def add_config(parser: argparse.ArgumentParser) -> None:
         type=Path,
         metavar="FILE.toml",
         help="TOML file overriding the preset's simulator fields (unknown keys are an error)",
+    )
+    add_world(parser)
+
+
+def add_world(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--world",
+        choices=WORLDS,
+        default="ideal",
+        help="the simulator's world: ideal, or realistic (sensor model, Pandar64 layouts, "
+        "street furniture, vehicles as parts, CAV pose error, unsynchronised sweeps); "
+        "--config applies on top",
     )
 
 

@@ -52,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
         rec = Recording(args.recording)
         cfg, seed, frames, total = rec.config, rec.seed, iter(rec), len(rec)
     else:
-        cfg, seed = apply_overrides(preset(args.preset), args.config), args.seed
+        cfg, seed = apply_overrides(preset(args.preset), args.config, args.world), args.seed
         frames = LocaleSimulator(cfg, seed).frames(args.seconds)
         total = int(round(args.seconds * cfg.frame_rate))
     with progress() as bar:

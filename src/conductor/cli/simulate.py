@@ -19,7 +19,7 @@ from conductor.cli.output import CliError, console, err_console, figure_table, p
 from conductor.core.clock import WallClock
 from conductor.core.config import load_toml
 from conductor.sim.config import SimConfig
-from conductor.sim.presets import DEFAULT_SWEEP_LOCALES, preset, sweep_locale
+from conductor.sim.presets import DEFAULT_SWEEP_LOCALES, in_world, preset, sweep_locale
 from conductor.sim.recording import RecordingWriter
 from conductor.sim.simulator import LocaleSimulator
 from conductor.sim.stats import RunStats
@@ -66,8 +66,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(handler=simulate)
 
 
-def apply_overrides(config: SimConfig, path: Path | None) -> SimConfig:
-    """The preset ``config`` with the fields of a TOML file replaced (``path`` None: as is)."""
+def apply_overrides(config: SimConfig, path: Path | None, world: str = "ideal") -> SimConfig:
+    """The preset ``config`` in ``world``, with the fields of a TOML file replaced
+    (``path`` None: none)."""
+    config = in_world(config, world)
     return config if path is None else load_toml(SimConfig, path, base=config)
 
 
@@ -90,7 +92,7 @@ def _runs(args: argparse.Namespace) -> list[_Run]:
         if args.locales is not None:
             raise CliError("--locales only applies to --preset sweep")
         runs = [_Run(preset(args.preset), args.seed, args.out)]
-    return [_Run(apply_overrides(r.config, args.config), r.seed, r.out) for r in runs]
+    return [_Run(apply_overrides(r.config, args.config, args.world), r.seed, r.out) for r in runs]
 
 
 def run_simulation(runs: list[_Run], seconds: float, lidar: str) -> tuple[RunStats, list[dict]]:

@@ -8,7 +8,14 @@ from pathlib import Path
 
 import numpy as np
 
-from conductor.cli.options import add_json, add_threads, non_negative, positive_int, seed_value
+from conductor.cli.options import (
+    add_json,
+    add_threads,
+    add_world,
+    non_negative,
+    positive_int,
+    seed_value,
+)
 from conductor.cli.output import console, figure_table, progress, write_json
 
 
@@ -30,6 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--data-scale", type=non_negative, default=1.0, help="perception: run-length factor"
     )
     p.add_argument("--out", type=Path, help="weights file (default: the shipped one)")
+    add_world(p)
     add_threads(p)
     p.add_argument("--seed", type=seed_value, default=0, help="training seed")
     add_json(p)
@@ -54,13 +62,13 @@ def train_perception(args: argparse.Namespace) -> int:
     sidecar = out.with_suffix(".json")
     if args.calibrate_only:
         model = WorldFusion.load(out)
-        meta = {**model.meta, "fusion_calibration": calibrate(model)}
+        meta = {**model.meta, "fusion_calibration": calibrate(model, args.world)}
         model.save(out, meta)
         extra = json.loads(sidecar.read_text()) if sidecar.exists() else {}
         sidecar.write_text(json.dumps({**extra, **meta}, indent=2))
         return 0
     data = args.data / "train"
-    runs = training_runs(args.data_scale)
+    runs = training_runs(args.data_scale, args.world)
     total = sum(int(round(r.seconds * r.config.frame_rate)) for r in runs)
     with progress() as bar:
         task = bar.add_task("recording training frames", total=total)
@@ -75,6 +83,7 @@ def train_perception(args: argparse.Namespace) -> int:
         "minutes": args.minutes,
         "torch_threads": args.threads,
         "yaw_aug_share": cfg.yaw_aug_share,
+        "world": args.world,
     }
     with progress() as bar:
         task = bar.add_task("training", total=None)
@@ -89,20 +98,21 @@ def train_perception(args: argparse.Namespace) -> int:
             lambda step: model.save(out, {**meta, "steps": step}),
         )
     meta["steps"] = len(losses)
-    meta["fusion_calibration"] = calibrate(model)
+    meta["fusion_calibration"] = calibrate(model, args.world)
     model.save(out, meta)
     summary = report_training("train perception", losses, out, args.json, frames=len(pool))
     sidecar.write_text(json.dumps({**meta, **summary}, indent=2))
     return 0
 
 
-def calibrate(model) -> dict:
-    """Choose the fusion's confidence weight β on the calibration seeds; print the table."""
+def calibrate(model, world: str = "ideal") -> dict:
+    """Choose the fusion's confidence weight β on the calibration seeds (in ``world``);
+    print the table."""
     from conductor.perception.calibration import CALIBRATION_SEEDS, calibrate_on_validation
 
     with progress() as bar:
         task = bar.add_task("calibrating the fusion's confidence weight", total=None)
-        cal = calibrate_on_validation(model, on_frame=lambda: bar.advance(task))
+        cal = calibrate_on_validation(model, on_frame=lambda: bar.advance(task), world=world)
     rows = []
     for beta, ap in cal["ap50"].items():
         mark = " (learned)" if abs(float(beta) - round(cal["learned"], 4)) < 1e-9 else ""

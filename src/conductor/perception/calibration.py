@@ -73,12 +73,16 @@ def calibrate_confidence_weight(
 
 
 def calibrate_on_validation(
-    model: WorldFusion, seconds: float = 3.0, on_frame: Callable[[], None] | None = None
+    model: WorldFusion,
+    seconds: float = 3.0,
+    on_frame: Callable[[], None] | None = None,
+    world: str = "ideal",
 ) -> dict:
     """Choose β on locale-b's calibration seeds; the record the weights' metadata keeps."""
     from conductor.perception.dataset import simulated_frames, validation_runs
 
-    _, frames = simulated_frames(validation_runs("locale-b", CALIBRATION_SEEDS, seconds))
+    runs = validation_runs("locale-b", CALIBRATION_SEEDS, seconds, world)
+    _, frames = simulated_frames(runs)
     cal = calibrate_confidence_weight(model, frames, on_frame=on_frame)
     return {
         "chosen": cal.chosen,
@@ -86,4 +90,5 @@ def calibrate_on_validation(
         "ap50": {f"{b:g}": ap for b, ap in cal.ap50.items()},
         "frames": cal.frames,
         "seeds": list(CALIBRATION_SEEDS),
+        "world": world,
     }

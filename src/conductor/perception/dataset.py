@@ -15,7 +15,7 @@ from pathlib import Path
 
 from conductor.core.contracts import Frame
 from conductor.sim.config import SimConfig
-from conductor.sim.presets import preset, sweep_locale
+from conductor.sim.presets import in_world, preset, sweep_locale
 from conductor.sim.recording import Recording, RecordingWriter
 from conductor.sim.simulator import LocaleSimulator
 
@@ -31,18 +31,37 @@ class RunSpec:
     seconds: float
 
 
-def training_runs(scale: float = 1.0) -> list[RunSpec]:
-    """The training split; ``scale`` stretches every run's duration."""
-    runs = [RunSpec(f"locale-a-s{s}", preset("locale-a"), s, 6.0 * scale) for s in range(1, 5)]
-    runs += [RunSpec(f"locale-b-s{s}", preset("locale-b"), s, 6.0 * scale) for s in range(1, 7)]
-    runs += [RunSpec(f"sweep-{i:03d}", sweep_locale(i), 1000 + i, 3.0 * scale) for i in range(16)]
+def training_runs(scale: float = 1.0, world: str = "ideal") -> list[RunSpec]:
+    """The training split; ``scale`` stretches every run's duration; ``world``: the
+    simulator's world (``presets.in_world``; the realistic one records under its own
+    names, so the two never share a frame store)."""
+    tag = "" if world == "ideal" else f"{world}-"
+
+    def w(config: SimConfig) -> SimConfig:
+        return in_world(config, world)
+
+    runs = [
+        RunSpec(f"{tag}locale-a-s{s}", w(preset("locale-a")), s, 6.0 * scale) for s in range(1, 5)
+    ]
+    runs += [
+        RunSpec(f"{tag}locale-b-s{s}", w(preset("locale-b")), s, 6.0 * scale) for s in range(1, 7)
+    ]
+    runs += [
+        RunSpec(f"{tag}sweep-{i:03d}", w(sweep_locale(i)), 1000 + i, 3.0 * scale) for i in range(16)
+    ]
     return runs
 
 
-def validation_runs(preset_name: str, seeds: tuple[int, ...], seconds: float) -> list[RunSpec]:
+def validation_runs(
+    preset_name: str, seeds: tuple[int, ...], seconds: float, world: str = "ideal"
+) -> list[RunSpec]:
     if preset_name == "sweep":
-        return [RunSpec(f"sweep-{i:03d}", sweep_locale(i), 1000 + i, seconds) for i in seeds]
-    return [RunSpec(f"{preset_name}-s{s}", preset(preset_name), s, seconds) for s in seeds]
+        return [
+            RunSpec(f"sweep-{i:03d}", in_world(sweep_locale(i), world), 1000 + i, seconds)
+            for i in seeds
+        ]
+    config = in_world(preset(preset_name), world)
+    return [RunSpec(f"{preset_name}-s{s}", config, s, seconds) for s in seeds]
 
 
 def simulated_frames(runs: list[RunSpec]) -> tuple[int, Iterator[Frame]]:

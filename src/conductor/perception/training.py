@@ -134,11 +134,16 @@ def training_step(
     cols = [0] + sorted((1 + rng.choice(n_cav, size=k, replace=False)).tolist()) if k else [0]
     scans = [frame.agents[c] for c in cols]
     clouds = [s.cloud for s in scans]
-    poses = [s.agent.pose for s in scans]
+    poses = [s.agent.pose for s in scans]  # the truth: each agent's own labels
+    reported = [s.reported_pose for s in scans]  # what fusion warps with (pose error)
     if rng.uniform() < cfg.yaw_aug_share:
         turned = [
             turn_sensor(c, p, float(y))
             for c, p, y in zip(clouds, poses, rng.uniform(-np.pi, np.pi, len(cols)), strict=True)
+        ]
+        # the same turn of the sensor frame, applied to what each agent believes
+        reported = [
+            r @ invert_pose(p) @ tp for r, p, (_, tp) in zip(reported, poses, turned, strict=True)
         ]
         clouds, poses = [c for c, _ in turned], [p for _, p in turned]
     pillars = [model.pillarize(c, p) for c, p in zip(clouds, poses, strict=True)]
@@ -162,8 +167,8 @@ def training_step(
         mask = mask.reshape(len(cols), side, side)
     restored = model.decompressor(comp) * mask[:, None]
     sent_psm = torch.round(psm.max(dim=1).values * 255.0) / 255.0  # the codec's uint8 PSM
-    fused = model.fuse_maps(restored, mask, sent_psm, poses, poses[0])
-    t_fused = frame_targets(model, frame, cols, poses[0], cfg.min_points)
+    fused = model.fuse_maps(restored, mask, sent_psm, reported, reported[0])
+    t_fused = frame_targets(model, frame, cols, poses[0], cfg.min_points)  # the RSU's true grid
     return loss + detection_loss(model.heads(fused[None]), t_fused, cfg)
 
 

@@ -148,3 +148,13 @@ def realistic_world(config: SimConfig) -> SimConfig:
         localization=LocalizationConfig(sigma_xy=0.2, sigma_yaw_deg=0.2, correlation_s=5.0),
         asynchrony=AsynchronyConfig(sweep_phase_s=0.1),
     )
+
+
+WORLDS = ("ideal", "realistic")
+
+
+def in_world(config: SimConfig, world: str) -> SimConfig:
+    """``config`` in the named world: "ideal" (as is) or "realistic" (``realistic_world``)."""
+    if world not in WORLDS:
+        raise ConfigError(f"unknown world {world!r}: one of {list(WORLDS)}")
+    return realistic_world(config) if world == "realistic" else config

@@ -105,6 +105,9 @@ class RecordingWriter:
             "agent_kinds": np.array([int(s.agent.kind) for s in frame.agents], np.int8),
             "poses": np.stack([s.agent.pose for s in frame.agents]).astype(np.float64),
         }
+        sensed = np.array([s.cloud.t_sense for s in frame.agents], np.float64)
+        if np.any(sensed != frame.t):  # unsynchronised sweeps: each agent's own time
+            arrays["agent_t_sense"] = sensed
         if any(s.localized is not None for s in frame.agents):  # what each agent reported
             arrays["localized_poses"] = np.stack([s.reported_pose for s in frame.agents])
         for k, scan in enumerate(frame.agents):
@@ -274,6 +277,9 @@ class Recording:
         localized = data.get("localized_poses")
         if localized is not None and localized.shape != data["poses"].shape:
             raise ValueError(f"localized_poses {localized.shape} for poses {data['poses'].shape}")
+        sensed = data.get("agent_t_sense", np.full(len(data["agent_ids"]), t))
+        if sensed.shape != data["agent_ids"].shape or not np.isfinite(sensed).all():
+            raise ValueError("agent_t_sense must hold one finite time per agent")
         for k, (aid, kind, pose) in enumerate(
             zip(data["agent_ids"], data["agent_kinds"], data["poses"], strict=True)
         ):
@@ -290,7 +296,7 @@ class Recording:
                 flat[ray_index].astype(np.float64) * RANGE_UNIT,
                 data[f"agent{k}_hit"].reshape(-1)[ray_index],
                 data[f"agent{k}_intensity"].reshape(-1)[ray_index].astype(np.float32) / 255.0,
-                t,
+                float(sensed[k]),
             )
             own = None if localized is None else localized[k].astype(np.float64)
             scans.append(AgentScan(agent, cloud, own))

@@ -22,6 +22,7 @@ from conductor.sim.ids import GROUND_ID
 from conductor.sim.lidar_layouts import elevations_deg
 
 _TWO_PI = 2.0 * np.pi
+_BATCH = 200_000  # ray-box pairs per vectorized slab test
 
 
 @dataclass(frozen=True)
@@ -153,9 +154,13 @@ class LidarSensor:
         elev = self.elevations  # descending
         c_yaw = np.cos(yaw)
         s_yaw = np.sin(yaw)
-        # Nearest first: a box none of whose rays can beat what they already hit (every
-        # ray's best range within the box's horizontal distance) is skipped, exactly.
+        # Nearest first, in batches of about _BATCH ray-box pairs tested at once: a box
+        # none of whose rays can beat what they already hit (every ray's best range
+        # within the box's horizontal distance) is skipped, exactly.
         candidates = np.nonzero(in_range)[0]
+        pending: list[tuple[int, np.ndarray]] = []  # (box, flat ray indices)
+        size = 0
+        flat_best = t_best.reshape(-1)
         for k in candidates[np.argsort(rho_min[candidates], kind="stable")]:
             rows = np.nonzero((elev >= el_lo[k] - 1e-9) & (elev <= el_hi[k] + 1e-9))[0]
             if rows.size == 0:
@@ -168,67 +173,76 @@ class LidarSensor:
                 if last < first:
                     continue
                 cols = np.arange(first, last + 1) % n_az
-            if not inside[k] and t_best[rows[:, None], cols[None, :]].max() <= rho_min[k]:
+            rays = (rows[:, None] * n_az + cols[None, :]).ravel()
+            if not inside[k] and flat_best[rays].max() <= rho_min[k]:
                 continue  # hidden behind what these rays already hit
-            self._slab(
-                origin, c_yaw, s_yaw, b[k], int(box_ids[k]), rows, cols, t_best, id_best, cos_best
-            )
+            pending.append((int(k), rays))
+            size += rays.size
+            if size >= _BATCH:
+                self._slab_batch(
+                    origin, c_yaw, s_yaw, b, box_ids, pending, t_best, id_best, cos_best
+                )
+                pending, size = [], 0
+        if pending:
+            self._slab_batch(origin, c_yaw, s_yaw, b, box_ids, pending, t_best, id_best, cos_best)
 
-    def _slab(
+    def _slab_batch(
         self,
         origin: np.ndarray,
         c_yaw: float,
         s_yaw: float,
-        box: np.ndarray,
-        box_id: int,
-        rows: np.ndarray,
-        cols: np.ndarray,
+        boxes: np.ndarray,
+        box_ids: np.ndarray,
+        pending: list[tuple[int, np.ndarray]],
         t_best: np.ndarray,
         id_best: np.ndarray,
         cos_best: np.ndarray,
     ) -> None:
-        """Slab test of the (rows × cols) ray block against one box, in its frame."""
-        d = self.directions[rows[:, None], cols[None, :]].astype(np.float64)  # (R, C, 3)
-        # Sensor frame -> locale frame (yaw only), then locale -> box frame.
-        dx = c_yaw * d[..., 0] - s_yaw * d[..., 1]
-        dy = s_yaw * d[..., 0] + c_yaw * d[..., 1]
-        cb, sb = np.cos(box[6]), np.sin(box[6])
-        bx = cb * dx + sb * dy
-        by = -sb * dx + cb * dy
-        bz = d[..., 2]
-        o = origin - box[:3]
-        ox = cb * o[0] + sb * o[1]
-        oy = -sb * o[0] + cb * o[1]
-        oz = o[2]
-        half = box[3:6] / 2
-        lows = np.empty((3, *bx.shape))  # entry parameter per slab
-        t_far = np.full(bx.shape, np.inf)
-        miss = np.zeros(bx.shape, dtype=bool)
+        """Slab test of many (ray, box) pairs at once, each box in its own frame; per
+        ray the nearest hit wins (the earlier box on a tie, as one box at a time)."""
+        which = np.concatenate([np.full(r.size, k) for k, r in pending])
+        ray = np.concatenate([r for _, r in pending])
+        d = self.directions.reshape(-1, 3)[ray].astype(np.float64)
+        box = boxes[which]
+        dx = c_yaw * d[:, 0] - s_yaw * d[:, 1]  # sensor -> locale (yaw only)
+        dy = s_yaw * d[:, 0] + c_yaw * d[:, 1]
+        cb, sb = np.cos(box[:, 6]), np.sin(box[:, 6])
+        comps = (cb * dx + sb * dy, -sb * dx + cb * dy, d[:, 2])  # locale -> box frame
+        o = origin[None, :] - box[:, :3]
+        orgs = (cb * o[:, 0] + sb * o[:, 1], -sb * o[:, 0] + cb * o[:, 1], o[:, 2])
+        lows = np.empty((3, ray.size))
+        t_far = np.full(ray.size, np.inf)
+        miss = np.zeros(ray.size, dtype=bool)
         with np.errstate(divide="ignore", invalid="ignore"):
-            for k, (dirs, org, h) in enumerate(
-                ((bx, ox, half[0]), (by, oy, half[1]), (bz, oz, half[2]))
-            ):
+            for k, (dirs, org) in enumerate(zip(comps, orgs, strict=True)):
+                h = box[:, 3 + k] / 2
                 parallel = np.abs(dirs) < 1e-12
                 t1 = (-h - org) / dirs
                 t2 = (h - org) / dirs
                 lows[k] = np.where(parallel, -np.inf, np.minimum(t1, t2))
-                hi = np.where(parallel, np.inf, np.maximum(t1, t2))
-                miss |= parallel & (abs(org) > h)
-                t_far = np.minimum(t_far, hi)
+                t_far = np.minimum(t_far, np.where(parallel, np.inf, np.maximum(t1, t2)))
+                miss |= parallel & (np.abs(org) > h)
         t_near = lows.max(axis=0)
         t_hit = np.where(t_near > 0, t_near, t_far)
         ok = ~miss & (t_far >= t_near) & (t_hit > 0)
-        cur = t_best[rows[:, None], cols[None, :]]
-        better = ok & (t_hit < cur)
-        if not better.any():
+        idx = np.flatnonzero(ok)
+        if idx.size == 0:
             return
-        r_idx, c_idx = np.nonzero(better)
-        t_best[rows[r_idx], cols[c_idx]] = t_hit[r_idx, c_idx]
-        id_best[rows[r_idx], cols[c_idx]] = box_id
-        # |cos| to the entry face's normal: the ray's component along that slab's axis
-        axis = lows[:, r_idx, c_idx].argmax(axis=0)
-        comps = np.stack([bx[r_idx, c_idx], by[r_idx, c_idx], bz[r_idx, c_idx]])
-        cos_best[rows[r_idx], cols[c_idx]] = np.abs(comps[axis, np.arange(axis.size)])
+        # per ray the nearest pair; lexsort is stable, so a tie keeps the earlier box
+        order = idx[np.lexsort((t_hit[idx], ray[idx]))]
+        first = np.ones(order.size, dtype=bool)
+        first[1:] = ray[order[1:]] != ray[order[:-1]]
+        win = order[first]
+        flat_t = t_best.reshape(-1)
+        better = win[t_hit[win] < flat_t[ray[win]]]
+        if better.size == 0:
+            return
+        target = ray[better]
+        flat_t[target] = t_hit[better]
+        id_best.reshape(-1)[target] = box_ids[which[better]]
+        axis = lows[:, better].argmax(axis=0)  # the entry face's axis
+        comp = np.stack([c[better] for c in comps])
+        cos_best.reshape(-1)[target] = np.abs(comp[axis, np.arange(better.size)])
 
     # ------------------------------------------------------------------ conversion
     def to_cloud(self, hits: RayHits, t_sense: float, intensity: np.ndarray) -> PointCloud:

@@ -66,3 +66,40 @@ def test_bad_spacings_are_refused():
         FurnitureConfig(tree_spacing=1.0)
     with pytest.raises(ConfigError):
         FurnitureConfig(wall_share=2.0)
+
+
+def test_walkers_move_along_the_sidewalks_and_turn_back_at_the_ends():
+    from conductor.sim.walkers import build_walkers
+
+    config = replace(STREET, pedestrians_per_100m=5.0, cyclists_per_100m=2.0, curb_height=0.15)
+    walkers = build_walkers(_locale(), config, np.random.default_rng(3))
+    kinds = set(walkers.ids.tolist())
+    assert kinds == {FURNITURE_KINDS["pedestrian"], FURNITURE_KINDS["cyclist"]}
+    b0, b1 = walkers.boxes(10.0), walkers.boxes(10.1)
+    v = walkers.velocities(10.0)
+    moved = (b1[:, :2] - b0[:, :2]) / 0.1
+    turning = np.linalg.norm(moved - v[:, :2], axis=1) > 1e-3  # at an end of the walk
+    assert turning.mean() < 0.1
+    np.testing.assert_allclose(moved[~turning], v[~turning, :2], atol=1e-3)
+    speed = np.linalg.norm(v[:, :2], axis=1)
+    ped = walkers.ids == FURNITURE_KINDS["pedestrian"]
+    assert 1.0 <= speed[ped].min() and speed[ped].max() <= 1.6 and speed[~ped].min() >= 4.0
+    np.testing.assert_allclose(b0[:, 2] - b0[:, 5] / 2, 0.15, atol=1e-6)  # on the sidewalk
+    # over a long time each stays on its walk: between the corner and the locale's end
+    many = np.stack([walkers.boxes(t)[:, :2] for t in np.arange(0, 600, 7.0)])
+    along = np.einsum("twk,wk->tw", many - walkers.base[None], walkers.direction)
+    assert along.min() >= walkers.start - 1e-6
+    assert along.max() <= walkers.start + walkers.length + 1e-6
+
+
+def test_walkers_and_curbs_in_the_scene_are_clutter_not_objects():
+    from conductor.sim.simulator import LocaleSimulator
+
+    busy = replace(STREET, pedestrians_per_100m=5.0, cyclists_per_100m=2.0, curb_height=0.15)
+    config = replace(LOCALE_A, furniture=busy)
+    sim = LocaleSimulator(config, 4)
+    frame = sim.step()
+    hits = np.concatenate([s.cloud.hit_id for s in frame.agents])
+    for kind in ("pedestrian", "curb"):
+        assert (hits == FURNITURE_KINDS[kind]).sum() > 0, kind
+    assert not np.isin(list(FURNITURE_KINDS.values()), frame.gt.ids).any()

@@ -296,6 +296,9 @@ class FurnitureConfig:
     signs: bool = False  # a sign post beside each approach's stop line
     wall_share: float = 0.0  # share of each sidewalk's back edge lined by walls or hedges
     hedge_share: float = 0.5  # of those, the share that are hedges (else walls)
+    curb_height: float = 0.0  # sidewalks raised this much (0 = flush with the road)
+    pedestrians_per_100m: float = 0.0  # walkers on each sidewalk (moving distractors)
+    cyclists_per_100m: float = 0.0  # riders on each side's cycle track
 
     def __post_init__(self) -> None:
         _ranges(
@@ -305,6 +308,9 @@ class FurnitureConfig:
                 "light_spacing": (0.0, 1000.0),
                 "wall_share": (0.0, 1.0),
                 "hedge_share": (0.0, 1.0),
+                "curb_height": (0.0, 0.5),
+                "pedestrians_per_100m": (0.0, 50.0),
+                "cyclists_per_100m": (0.0, 20.0),
             },
         )
         for name in ("tree_spacing", "light_spacing"):
@@ -349,6 +355,7 @@ class SensorEffectsConfig:
     bark_reflectivity: tuple[float, float] = (0.25, 10.0)
     metal_reflectivity: tuple[float, float] = (0.35, 10.0)
     sign_reflectivity: tuple[float, float] = (0.90, 20.0)
+    clothing_reflectivity: tuple[float, float] = (0.30, 5.0)  # dark to light fabrics
     road_cell: float = 1.0  # metres: the ground's reflectivity varies cell by cell
 
     def __post_init__(self) -> None:
@@ -383,6 +390,7 @@ class SensorEffectsConfig:
             "bark_reflectivity",
             "metal_reflectivity",
             "sign_reflectivity",
+            "clothing_reflectivity",
         ):
             mean, concentration = getattr(self, name)
             _require(0.01 <= mean <= 0.99 and 1.0 <= concentration <= 1e4, f"bad {name}")

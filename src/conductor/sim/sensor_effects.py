@@ -61,6 +61,9 @@ class SensorEffects:
             "pole": config.metal_reflectivity,
             "sign": config.sign_reflectivity,
             "wall": config.structure_reflectivity,
+            "curb": config.sidewalk_reflectivity,
+            "pedestrian": config.clothing_reflectivity,
+            "cyclist": config.clothing_reflectivity,
         }
         self._furniture = {
             FURNITURE_KINDS[k]: _beta(texture_rng, *v, size=(_TEXTURE, _TEXTURE))

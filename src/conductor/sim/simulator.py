@@ -35,6 +35,7 @@ from conductor.sim.signals import SignalPlan, build_signal_plan
 from conductor.sim.street_furniture import build_furniture
 from conductor.sim.traffic import Traffic
 from conductor.sim.vehicle_shapes import detailed_shapes
+from conductor.sim.walkers import build_walkers
 
 LidarMode = Literal["all", "rsu"]
 
@@ -97,6 +98,9 @@ class LocaleSimulator:
             if config.localization.exact
             else Localization(config.localization, np.random.default_rng(pose_seq))
         )
+        self.walkers = build_walkers(
+            self.locale, config.furniture, np.random.default_rng(map_seq.spawn(1)[0])
+        )
         self._structure_ids = STRUCTURE_ID_BASE + np.arange(len(self.locale.structures))
         self._parked_ids = PARKED_ID_BASE + np.arange(len(self.locale.parked), dtype=np.int64)
         self._steps_per_frame = int(round(1.0 / (config.frame_rate * config.traffic.dt)))
@@ -119,12 +123,16 @@ class LocaleSimulator:
             parts, part_owner = detailed_shapes(objects.boxes, objects.classes)
         else:
             parts, part_owner = objects.boxes, np.arange(len(objects.ids))
-        static = np.concatenate([self.locale.structures, self.furniture], axis=0)
-        blockers = np.concatenate([parts, static], axis=0)
+        walkers = self.walkers.boxes(t)
+        others = np.concatenate([self.locale.structures, self.furniture, walkers], axis=0)
+        blockers = np.concatenate([parts, others], axis=0)
         blocker_ids = np.concatenate(
-            [objects.ids[part_owner], self._structure_ids, self._furniture_ids]
+            [objects.ids[part_owner], self._structure_ids, self._furniture_ids, self.walkers.ids]
         ).astype(np.int32)
-        owners = np.concatenate([part_owner, np.full(len(static), -1)])  # vehicle row
+        owners = np.concatenate([part_owner, np.full(len(others), -1)])  # vehicle row
+        motion = np.zeros((len(blockers), 2), np.float32)  # for unsynchronised sweeps
+        motion[: len(parts)] = objects.velocities[part_owner, :2]
+        motion[len(blockers) - len(walkers) :] = self.walkers.velocities(t)[:, :2]
         scans: list[AgentScan] = []
         visible = np.zeros((len(objects.ids), len(agents)), dtype=np.int32)
         id_to_row = {int(i): r for r, i in enumerate(objects.ids)}
@@ -137,7 +145,7 @@ class LocaleSimulator:
                 scene = blockers
                 lag = self._phase(agent.agent_id) if agent.kind == AgentKind.CAV else 0.0
                 if lag:  # the scene and the sensor as they were ``lag`` before t
-                    agent, scene = self._earlier(agent, objects, own_row, blockers, owners, lag)
+                    agent, scene = self._earlier(agent, objects, own_row, blockers, motion, lag)
                 origin = agent.pose[:3, 3]
                 yaw = float(np.arctan2(agent.pose[1, 0], agent.pose[0, 0]))
                 hits = sensor.cast(origin, yaw, scene[keep], blocker_ids[keep], self._lidar_rng)
@@ -182,14 +190,14 @@ class LocaleSimulator:
         objects: SceneObjects,
         own_row: int,
         blockers: np.ndarray,
-        owners: np.ndarray,
+        motion: np.ndarray,
         lag: float,
     ) -> tuple[AgentPose, np.ndarray]:
-        """The agent and the blockers ``lag`` seconds earlier, moving objects taken back
-        along their velocity (exact at constant velocity; within 0.5·a·lag² else)."""
+        """The agent and the blockers ``lag`` seconds earlier, moving ones taken back
+        along their velocity ``motion`` (exact at constant velocity; within 0.5·a·lag²
+        else)."""
         scene = blockers.copy()
-        moving = owners >= 0
-        scene[moving, :2] -= objects.velocities[owners[moving], :2] * lag
+        scene[:, :2] -= motion * lag
         pose = agent.pose.copy()
         if own_row >= 0:
             pose[:2, 3] -= objects.velocities[own_row, :2] * lag

@@ -11,7 +11,9 @@ it (urban street trees: canopy 4–8 m across, clear trunk ≥ 2.5 m over sidewa
 a street light a 0.25 m pole 8 m tall (typical 6–10 m, 25–40 m apart); a sign a
 0.1 m post with a 0.75 m plate whose bottom is at 2.1 m (MUTCD: ≥ 2.1 m over
 sidewalks); walls 0.3 m thick and 1.2 m high, hedges 0.8 m thick and 1.5 m high, in
-6–20 m runs at the back of the sidewalk.
+6–20 m runs at the back of the sidewalk; sidewalks raised by a 0.15 m curb (US and EU
+practice: 0.10–0.20 m), as slabs from the corner outwards (the junction box and the
+crossings stay at road level).
 """
 
 from __future__ import annotations
@@ -29,6 +31,9 @@ FURNITURE_KINDS = {
     "sign": FURNITURE_ID_BASE + 3,
     "wall": FURNITURE_ID_BASE + 4,
     "hedge": FURNITURE_ID_BASE + 5,
+    "curb": FURNITURE_ID_BASE + 6,  # the raised sidewalk, concrete
+    "pedestrian": FURNITURE_ID_BASE + 7,  # moving distractors (sim.walkers)
+    "cyclist": FURNITURE_ID_BASE + 8,
 }
 
 
@@ -74,6 +79,12 @@ def build_furniture(
                         size = (run, 0.8, 1.5) if hedge else (run, 0.3, 1.2)
                         add("hedge" if hedge else "wall", at(a + run / 2, back), 0.0, size, yaw)
                     a += run + rng.uniform(2.0, 6.0)
+        if config.curb_height:  # each sidewalk as a slab, raised by the curb's height
+            length = end - start
+            for side in (1.0, -1.0):
+                xy = (locale.centre[:2] + arm * (start + length / 2)
+                      + normal * side * (curb + geo.sidewalk / 2))  # fmt: skip
+                add("curb", xy, 0.0, (length, geo.sidewalk, config.curb_height), yaw)
         if config.signs:  # right of the approach (its lanes lie on +normal), at the stop line
             xy = locale.centre[:2] + arm * (geo.junction_half + 1.5) + normal * (curb + 0.5)
             add("sign", xy, 0.0, (0.1, 0.1, 2.85), float(np.arctan2(arm[1], arm[0])))

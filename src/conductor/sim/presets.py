@@ -130,7 +130,13 @@ def sweep_locale(index: int, seed: int = 0) -> SimConfig:
 # the Pandar64's layout (the RSU's pitched 15° down), street furniture, vehicles as
 # parts, CAV pose error at the field's 0.2 m / 0.2°, unsynchronised CAV sweeps.
 STREET_FURNITURE = FurnitureConfig(
-    tree_spacing=12.0, light_spacing=30.0, signs=True, wall_share=0.3
+    tree_spacing=12.0,
+    light_spacing=30.0,
+    signs=True,
+    wall_share=0.3,
+    curb_height=0.15,
+    pedestrians_per_100m=3.0,
+    cyclists_per_100m=1.0,
 )
 
 

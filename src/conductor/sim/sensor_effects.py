@@ -65,10 +65,13 @@ class SensorEffects:
             "pedestrian": config.clothing_reflectivity,
             "cyclist": config.clothing_reflectivity,
         }
-        self._furniture = {
-            FURNITURE_KINDS[k]: _beta(texture_rng, *v, size=(_TEXTURE, _TEXTURE))
-            for k, v in kinds.items()
-        }
+        # one texture per furniture kind, rows indexed through _kind_row (hit id − base)
+        tables = [_beta(texture_rng, *v, size=(_TEXTURE, _TEXTURE)) for v in kinds.values()]
+        self._kind_tables = np.stack(tables)
+        self._kind_row = np.full(PARKED_ID_BASE - FURNITURE_ID_BASE, -1, np.int64)
+        for row, name in enumerate(kinds):
+            self._kind_row[FURNITURE_KINDS[name] - FURNITURE_ID_BASE] = row
+        self._lut = np.full(0, np.nan)  # object reflectivity by hit id, grown on demand
         shares = np.asarray(config.paint_shares, np.float64)
         self._paint_p = shares / shares.sum()
         self._reflectivity: dict[int, float] = {}
@@ -96,15 +99,28 @@ class SensorEffects:
         cells = np.floor(xy[road] / self.config.road_cell).astype(np.int64) % _TEXTURE
         out[road] = self._ground[self.surface(xy[road]), cells[:, 0], cells[:, 1]]
         clutter = (hit_id >= FURNITURE_ID_BASE) & (hit_id < PARKED_ID_BASE)
-        for kind, table in self._furniture.items():  # a texture per kind (0.5 m cells)
-            mine = hit_id == kind
-            if mine.any():
-                c = np.floor(xy[mine] / 0.5).astype(np.int64) % _TEXTURE
-                out[mine] = table[c[:, 0], c[:, 1]]
+        if clutter.any():  # a texture per kind (0.5 m cells); unknown kinds as buildings
+            rows = self._kind_row[hit_id[clutter] - FURNITURE_ID_BASE]
+            c = np.floor(xy[clutter] / 0.5).astype(np.int64) % _TEXTURE
+            known = rows >= 0
+            values = np.full(rows.size, self.config.structure_reflectivity[0])
+            values[known] = self._kind_tables[rows[known], c[known, 0], c[known, 1]]
+            out[clutter] = values
         rest = ~road & ~clutter
-        ids, inverse = np.unique(hit_id[rest], return_inverse=True)
-        per_id = np.array([self.object_reflectivity(int(i)) for i in ids], np.float64)
-        out[rest] = per_id[inverse] if ids.size else 0.0
+        ids = hit_id[rest].astype(np.int64)
+        if ids.size:
+            top = int(ids.max())
+            if top >= self._lut.size:
+                grown = np.full(max(top + 1, 2 * self._lut.size), np.nan)
+                grown[: self._lut.size] = self._lut
+                self._lut = grown
+            values = self._lut[ids]
+            missing = np.isnan(values)
+            if missing.any():
+                for i in np.unique(ids[missing]):
+                    self._lut[i] = self.object_reflectivity(int(i))
+                values = self._lut[ids]
+            out[rest] = values
         return out
 
     def surface(self, xy: np.ndarray) -> np.ndarray:

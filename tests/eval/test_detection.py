@@ -88,3 +88,27 @@ def test_occlusion_gain_sets_fusion_against_rsu_only_with_its_ceiling():
     assert rows[0]["ceiling"] == pytest.approx(1.25)
     assert rows[2]["ratio"] is None and rows[2]["ceiling"] is None
     assert rows[2]["rsu+all"] == pytest.approx(0.6)
+
+
+def test_precision_recall_curves_follow_every_score_cut():
+    acc = DetectionAccumulator()
+    # frame 1: a hit on gt 0 (0.9), a false box far away (0.8), a hit on occluded gt 2 (0.7)
+    acc.add(_boxes([(0.0, 0.0), (80.0, 80.0), (20.0, 0.3)]), np.array([0.9, 0.8, 0.7]),
+            GT, OCCLUDED, HIDDEN)  # fmt: skip
+    # frame 2: the hidden gt 3 found last, shifted 1 m (a centre hit, IoU < 0.7)
+    acc.add(_boxes([(31.0, 0.0)]), np.array([0.6]), GT[3:], OCCLUDED[3:], HIDDEN[3:])
+    c = acc.pr_curve("centre")
+    assert c["score"] == [0.9, 0.8, 0.7, 0.6]
+    np.testing.assert_allclose(c["precision"], [1, 0.5, 2 / 3, 0.75])
+    np.testing.assert_allclose(c["recall"], [0.2, 0.2, 0.4, 0.6])  # 5 ground-truth objects
+    np.testing.assert_allclose(c["rsu_occluded_recall"], [0, 0, 1 / 3, 2 / 3])
+    np.testing.assert_allclose(c["rsu_hidden_recall"], [0, 0, 0, 0.5])
+    strict = acc.pr_curve("iou@0.7")
+    assert strict["recall"][-1] < c["recall"][-1]  # the shifted box fails IoU 0.7
+    assert "rsu_occluded_recall" not in strict
+    long = DetectionAccumulator()
+    for k in range(500):
+        long.add(_boxes([(0.0, 0.0)]), np.array([1.0 - k / 1000]), GT[:1], OCCLUDED[:1])
+    assert len(long.pr_curve("centre", points=101)["recall"]) == 101
+    with pytest.raises(ValueError):
+        acc.pr_curve("iou@0.9")

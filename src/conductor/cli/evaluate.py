@@ -73,7 +73,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--delays", default="0,100,200,300", help="robustness: CAV message ages, milliseconds"
     )
-    p.add_argument("--plot", type=image_path, help="robustness: also draw the sweeps to FILE")
+    p.add_argument(
+        "--plot",
+        type=image_path,
+        help="detection: draw every setting's precision-recall curves to FILE; robustness: "
+        "draw the sweeps",
+    )
     add_json(p)
     p.set_defaults(handler=evaluate)
 
@@ -154,6 +159,11 @@ def _detection(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
     console.print(
         f"message bytes: p50 {sizes['p50']:.0f}, p95 {sizes['p95']:.0f}, max {sizes['max']:.0f}"
     )
+    if args.plot:
+        from conductor.eval.detection_eval import plot_pr_curves
+
+        plot_pr_curves(result["pr_curves"], args.plot)
+        console.print(f"wrote {args.plot}")
     if args.json:
         write_json(
             args.json,

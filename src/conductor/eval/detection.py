@@ -135,6 +135,41 @@ class DetectionAccumulator:
             "score": float(score),
         }
 
+    def pr_curve(self, basis: str = "centre", points: int = 101) -> dict[str, list[float]]:
+        """Precision against recall at every score cut, detections ranked globally,
+        sampled at up to ``points`` evenly spaced cuts. ``basis``: "centre" (the 1.5 m
+        greedy match, with the RSU-occluded and RSU-hidden recall at each cut: a
+        flag's curve ends at its ceiling) or "iou@0.3" / "iou@0.5" / "iou@0.7"."""
+        if basis == "centre":
+            ranked = np.concatenate(self._ranked) if self._ranked else np.zeros((0, 4))
+            ranked = ranked[np.argsort(-ranked[:, 0], kind="stable")]
+            scores, hits = ranked[:, 0], ranked[:, 1:]
+        else:
+            thr = float(basis.removeprefix("iou@"))
+            if thr not in IOU_THRESHOLDS:
+                raise ValueError(f"basis must be centre or iou@ one of {IOU_THRESHOLDS}")
+            scores = np.concatenate(self._scores.get(thr, [np.zeros(0)]))
+            tp = np.concatenate(self._tp.get(thr, [np.zeros(0, bool)]))
+            order = np.argsort(-scores, kind="stable")
+            scores, hits = scores[order], tp[order, None].astype(np.float64)
+        if scores.size == 0:
+            return {"score": [], "recall": [], "precision": []}
+        cum = np.cumsum(hits, axis=0)
+        pick = np.unique(np.linspace(0, len(scores) - 1, points).round().astype(int))
+
+        def share(counts: np.ndarray, of: int) -> list[float]:
+            return (counts[pick] / of).tolist() if of else [float("nan")] * pick.size
+
+        out = {
+            "score": scores[pick].tolist(),
+            "recall": share(cum[:, 0], self.n_gt),
+            "precision": (cum[pick, 0] / (pick + 1)).tolist(),
+        }
+        if basis == "centre":
+            out["rsu_occluded_recall"] = share(cum[:, 1], self.n_occluded)
+            out["rsu_hidden_recall"] = share(cum[:, 2], self.n_hidden)
+        return out
+
     def average_precision(self, thr: float) -> float:
         if self.n_gt == 0:
             return float("nan")

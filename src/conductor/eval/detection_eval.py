@@ -92,6 +92,35 @@ def occlusion_gain(
     return rows
 
 
+def plot_pr_curves(curves: dict[str, dict[str, dict[str, list[float]]]], path) -> None:
+    """Precision–recall per setting: centre match, IoU 0.5 and IoU 0.7 panels."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    bases = (
+        ("centre", "centre ≤ 1.5 m"),
+        ("iou@0.5", "BEV IoU ≥ 0.5"),
+        ("iou@0.7", "BEV IoU ≥ 0.7"),
+    )
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.2), sharey=True)
+    for ax, (basis, title) in zip(axes, bases, strict=True):
+        for name, per_basis in curves.items():
+            c = per_basis[basis]
+            ax.plot(c["recall"], c["precision"], label=name)
+        ax.set_title(title)
+        ax.set_xlabel("recall")
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1.02)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("precision")
+    axes[0].legend(loc="lower left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def late_fusion(per_agent: list[Detections], nms_iou: float, t_sense: float) -> Detections:
     """Object-level merge: all agents' boxes in the locale frame, rotated NMS."""
     boxes = np.concatenate([d.boxes for d in per_agent])
@@ -177,9 +206,14 @@ def evaluate_detection(
             on_frame()
     size = np.asarray(sizes, dtype=float)
     summaries = {name: a.summary() for name, a in acc.items()}
+    curves = {
+        name: {basis: a.pr_curve(basis) for basis in ("centre", "iou@0.5", "iou@0.7")}
+        for name, a in acc.items()
+    }
     return {
         "frames": n_frames,
         "settings": summaries,
+        "pr_curves": curves,
         "occlusion_gain": occlusion_gain(summaries),
         "message_bytes": {
             "p50": float(np.percentile(size, 50)) if size.size else float("nan"),

@@ -24,6 +24,8 @@ from conductor.sim.config import FurnitureConfig
 from conductor.sim.ids import FURNITURE_ID_BASE
 from conductor.sim.locale_map import LocaleMap, carriageway_half_width
 
+_CURB_PIECE = 10.0
+
 FURNITURE_KINDS = {
     "trunk": FURNITURE_ID_BASE,
     "canopy": FURNITURE_ID_BASE + 1,
@@ -79,12 +81,15 @@ def build_furniture(
                         size = (run, 0.8, 1.5) if hedge else (run, 0.3, 1.2)
                         add("hedge" if hedge else "wall", at(a + run / 2, back), 0.0, size, yaw)
                     a += run + rng.uniform(2.0, 6.0)
-        if config.curb_height:  # each sidewalk as a slab, raised by the curb's height
-            length = end - start
+        if config.curb_height:  # each sidewalk as slabs raised by the curb's height, in
+            # 10 m pieces: a long box's angular footprint spans most of a sweep's rays
+            pieces = max(int(np.ceil((end - start) / _CURB_PIECE)), 1)
+            piece = (end - start) / pieces
             for side in (1.0, -1.0):
-                xy = (locale.centre[:2] + arm * (start + length / 2)
-                      + normal * side * (curb + geo.sidewalk / 2))  # fmt: skip
-                add("curb", xy, 0.0, (length, geo.sidewalk, config.curb_height), yaw)
+                for k in range(pieces):
+                    xy = (locale.centre[:2] + arm * (start + (k + 0.5) * piece)
+                          + normal * side * (curb + geo.sidewalk / 2))  # fmt: skip
+                    add("curb", xy, 0.0, (piece, geo.sidewalk, config.curb_height), yaw)
         if config.signs:  # right of the approach (its lanes lie on +normal), at the stop line
             xy = locale.centre[:2] + arm * (geo.junction_half + 1.5) + normal * (curb + 0.5)
             add("sign", xy, 0.0, (0.1, 0.1, 2.85), float(np.arctan2(arm[1], arm[0])))

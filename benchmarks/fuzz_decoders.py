@@ -33,6 +33,9 @@ from conductor.eval import fuzz_inputs
 from conductor.perception import codec
 from conductor.perception.model import PerceptionConfig
 
+FORMATS = (wire.WireFormat(), wire.WireFormat("zlib"))
+WARMUP = 1000
+
 
 def bombs_codec(limits: codec.CodecLimits) -> list[bytes]:
     out = []
@@ -66,10 +69,6 @@ def bombs_wire() -> list[bytes]:
         *(wire.compress(m.SerializeToString(), fmt) for m in (msg, many) for fmt in FORMATS),
         bytes(5 << 20),
     ]
-
-
-FORMATS = (wire.WireFormat(), wire.WireFormat("zlib"))
-WARMUP = 1000
 
 
 def fuzz(

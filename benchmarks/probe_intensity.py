@@ -32,8 +32,6 @@ from conductor.sim.ids import PARKED_ID_BASE
 from conductor.sim.presets import PRESETS, STREET_FURNITURE, realistic_world
 from conductor.sim.simulator import LocaleSimulator
 
-STREET = STREET_FURNITURE
-
 
 def auc(positive: np.ndarray, negative: np.ndarray) -> float:
     """Mann–Whitney AUC: P(a positive scores above a negative), ties counting half."""
@@ -83,7 +81,7 @@ def main() -> None:
     variants = {
         "ideal": replace(base, sensor_effects=SensorEffectsConfig()),
         "realistic": replace(base, sensor_effects=realistic),
-        "+furniture": replace(base, sensor_effects=realistic, furniture=STREET),
+        "+furniture": replace(base, sensor_effects=realistic, furniture=STREET_FURNITURE),
         "realistic world": realistic_world(base),
     }
     rows = {name: measure(config, seeds, args.frames) for name, config in variants.items()}

@@ -40,15 +40,18 @@ def robustness_sweep(
 ) -> list[dict[str, Any]]:
     """One row per condition: σ, delay, frames, and each setting's AP."""
     cfg = cfg or EvalConfig()
+    periods = {round(1000.0 / r.config.frame_rate) for r in runs}
+    if len(periods) != 1:
+        raise ValueError(f"the runs disagree on the frame period: {sorted(periods)} ms")
+    frame_ms = periods.pop()
     rows = []
     for sigma, delay in conditions(sigmas, delays_ms):
-        frame_ms = {round(1000.0 / r.config.frame_rate) for r in runs}
-        if len(frame_ms) != 1 or delay % next(iter(frame_ms)):
-            raise ValueError(f"delay {delay} ms is not a whole number of frames {frame_ms}")
+        if delay % frame_ms:
+            raise ValueError(f"delay {delay} ms is not a whole number of {frame_ms} ms frames")
         noise = LocalizationConfig(sigma_xy=sigma, sigma_yaw_deg=sigma)
         noisy = [replace(r, config=replace(r.config, localization=noise)) for r in runs]
         _, frames = simulated_frames(noisy)
-        delay_frames = delay // next(iter(frame_ms))
+        delay_frames = delay // frame_ms
         result = evaluate_detection(
             model, frames, replace(cfg, delay_frames=delay_frames), on_frame
         )

@@ -24,7 +24,7 @@ from dataclasses import replace
 import numpy as np
 
 from conductor.sim.config import SensorEffectsConfig
-from conductor.sim.ids import FURNITURE_ID_BASE, GROUND_ID, PARKED_ID_BASE, STRUCTURE_ID_BASE
+from conductor.sim.ids import FURNITURE_ID_BASE, GROUND_ID, PARKED_ID_BASE
 from conductor.sim.lidar import LidarSensor, RayHits
 from conductor.sim.locale_map import LocaleMap, carriageway_half_width
 from conductor.sim.street_furniture import FURNITURE_KINDS
@@ -212,8 +212,3 @@ class SensorEffects:
             out = np.where(pick, ranges + u * (other - ranges), out)
             mixed &= ~pick
         return out
-
-
-def touches_structure(hit_id: np.ndarray) -> np.ndarray:
-    """Returns on buildings (for probes and statistics)."""
-    return (hit_id >= STRUCTURE_ID_BASE) & (hit_id < FURNITURE_ID_BASE)

@@ -92,8 +92,8 @@ def build_furniture(
                     add("curb", xy, 0.0, (piece, geo.sidewalk, config.curb_height), yaw)
         if config.signs:  # right of the approach (its lanes lie on +normal), at the stop line
             xy = locale.centre[:2] + arm * (geo.junction_half + 1.5) + normal * (curb + 0.5)
-            add("sign", xy, 0.0, (0.1, 0.1, 2.85), float(np.arctan2(arm[1], arm[0])))
-            add("sign", xy, 2.1, (0.05, 0.75, 0.75), float(np.arctan2(arm[1], arm[0])))
+            add("sign", xy, 0.0, (0.1, 0.1, 2.85), yaw)
+            add("sign", xy, 2.1, (0.05, 0.75, 0.75), yaw)
     if not boxes:
         return np.zeros((0, 7), np.float32), np.zeros(0, np.int32)
     return np.asarray(boxes, np.float32), np.asarray(ids, np.int32)

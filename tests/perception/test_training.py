@@ -91,3 +91,59 @@ def test_fusion_trains_on_the_reported_poses_and_labels_on_the_true_ones(tiny_co
     np.testing.assert_array_equal(seen["label_poses"][-1], truth)  # fused labels: true RSU grid
     truths = [s.agent.pose for s in frame.agents]
     assert all(not any(np.allclose(p, t) for t in truths) for p in seen["poses"][1:])
+
+
+def test_delay_augmentation_takes_the_cavs_from_an_earlier_frame(tiny_config):
+    from conductor.perception.training import delayed_sources
+
+    frames = list(LocaleSimulator(tiny_config, 0).frames(0.4))
+    now = frames[3]
+    cols = list(range(len(now.agents)))
+    assert len(cols) >= 2
+    cfg = TrainConfig(delay_aug_share=1.0, delay_aug_max_frames=2)
+    asked = []
+
+    def earlier(d):
+        asked.append(d)
+        return frames[3 - d]
+
+    sources = delayed_sources(now, cols, earlier, np.random.default_rng(0), cfg)
+    assert asked and 1 <= asked[0] <= 2
+    old = frames[3 - asked[0]]
+    assert sources[0] == (now, 0)  # the RSU stays current
+    for (src, col), c in zip(sources[1:], cols[1:], strict=True):
+        assert src is old
+        assert src.agents[col].agent.agent_id == now.agents[c].agent.agent_id
+        assert src.agents[col].cloud.t_sense < now.agents[c].cloud.t_sense
+    # no earlier frame (start of a run), or the share off: every scan is current
+    assert delayed_sources(now, cols, lambda d: None, np.random.default_rng(0), cfg) == [
+        (now, c) for c in cols
+    ]
+    off = TrainConfig(delay_aug_share=0.0)
+    assert delayed_sources(now, cols, earlier, np.random.default_rng(0), off) == [
+        (now, c) for c in cols
+    ]
+
+
+def test_pose_perturbation_has_the_asked_spread():
+    from conductor.perception.training import perturb_pose
+
+    rng = np.random.default_rng(1)
+    pose = np.eye(4)
+    pose[:3, 3] = (10.0, -4.0, 2.0)
+    out = np.stack([perturb_pose(pose, 0.4, rng) for _ in range(2000)])
+    assert np.std(out[:, 0, 3]) == pytest.approx(0.4, rel=0.1)
+    assert np.std(out[:, 1, 3]) == pytest.approx(0.4, rel=0.1)
+    assert np.allclose(out[:, 2, 3], 2.0)  # height untouched
+    yaw = np.degrees(np.arctan2(out[:, 1, 0], out[:, 0, 0]))
+    assert np.std(yaw) == pytest.approx(0.4, rel=0.1)
+    assert np.allclose(np.linalg.det(out[:, :3, :3]), 1.0)
+
+
+def test_pose_and_delay_augmentation_settings_are_checked():
+    with pytest.raises(ConfigError, match="pose_aug_share"):
+        TrainConfig(pose_aug_share=-0.1)
+    with pytest.raises(ConfigError, match="pose_aug_max_sigma"):
+        TrainConfig(pose_aug_max_sigma=9.0)
+    with pytest.raises(ConfigError, match="delay_aug_max_frames"):
+        TrainConfig(delay_aug_max_frames=-1)

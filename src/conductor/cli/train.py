@@ -83,6 +83,8 @@ def train_perception(args: argparse.Namespace) -> int:
         "minutes": args.minutes,
         "torch_threads": args.threads,
         "yaw_aug_share": cfg.yaw_aug_share,
+        "pose_aug": [cfg.pose_aug_share, cfg.pose_aug_max_sigma],
+        "delay_aug": [cfg.delay_aug_share, cfg.delay_aug_max_frames],
         "world": args.world,
     }
     with progress() as bar:

@@ -15,6 +15,15 @@ the same yaw, so the scene in the locale frame is unchanged while the grid each
 agent (and the RSU-frame fusion canvas) sees it in is rotated. Without it the RSU
 detector only ever sees the training layouts at one orientation and localises
 poorly on intersections at other angles.
+
+Pose-error and delay augmentation (on top of the world's own localization error and
+sweep asynchrony): in ``pose_aug_share`` of the steps each CAV's reported pose gets
+an extra error of σ ~ U(0, ``pose_aug_max_sigma``) metres per axis and as many
+degrees of yaw (the robustness sweep's pairing); in ``delay_aug_share`` of the steps
+the CAVs' scans come from 1..``delay_aug_max_frames`` frames earlier in the same run
+(labels stay the current frame's, as at the edge, where a late message is fused
+into the update of now). Together they let the fusion learn to lean on the RSU where
+a contributor's map disagrees with it.
 """
 
 from __future__ import annotations
@@ -50,12 +59,20 @@ class TrainConfig:
     single_weight: float = 1.0
     full_map_share: float = 0.5
     yaw_aug_share: float = 0.5  # steps whose sensors are turned by a random yaw
+    pose_aug_share: float = 0.3  # steps whose CAVs report an extra pose error
+    pose_aug_max_sigma: float = 0.5  # m per axis (and degrees of yaw)
+    delay_aug_share: float = 0.25  # steps whose CAV scans are older than the RSU's
+    delay_aug_max_frames: int = 3
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("full_map_share", "yaw_aug_share"):
+        for name in ("full_map_share", "yaw_aug_share", "pose_aug_share", "delay_aug_share"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"{name} must be in [0, 1]")
+        if not 0.0 <= self.pose_aug_max_sigma <= 5.0:
+            raise ConfigError("pose_aug_max_sigma must be in [0, 5] m")
+        if not 0 <= self.delay_aug_max_frames <= 10:
+            raise ConfigError("delay_aug_max_frames must be in [0, 10]")
 
 
 def turn_sensor(cloud: PointCloud, pose: np.ndarray, yaw: float) -> tuple[PointCloud, np.ndarray]:
@@ -125,17 +142,63 @@ def detection_loss(
     return loss
 
 
+def perturb_pose(pose: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
+    """``pose`` with a Gaussian error of σ metres per horizontal axis and σ degrees of
+    yaw (about the sensor's own vertical axis)."""
+    dx, dy = rng.normal(0.0, sigma, 2)
+    dyaw = np.deg2rad(rng.normal(0.0, sigma))
+    out = pose @ pose_matrix(0.0, 0.0, 0.0, float(dyaw))
+    out[:2, 3] += (dx, dy)
+    return out
+
+
+def delayed_sources(
+    frame: Frame,
+    cols: list[int],
+    earlier: Callable[[int], Frame | None] | None,
+    rng: np.random.Generator,
+    cfg: TrainConfig,
+) -> list[tuple[Frame, int]]:
+    """(frame, column) each chosen agent's scan comes from: the RSU's always the
+    current frame; in ``delay_aug_share`` of the steps the CAVs' from one earlier
+    frame of the same run (each CAV that was already there then)."""
+    sources = [(frame, c) for c in cols]
+    if earlier is None or len(cols) < 2 or cfg.delay_aug_max_frames < 1:
+        return sources
+    if rng.uniform() >= cfg.delay_aug_share:
+        return sources
+    old = earlier(int(rng.integers(1, cfg.delay_aug_max_frames + 1)))
+    if old is None:
+        return sources
+    where = {s.agent.agent_id: i for i, s in enumerate(old.agents)}
+    for i, c in enumerate(cols[1:], start=1):
+        j = where.get(frame.agents[c].agent.agent_id)
+        if j is not None:
+            sources[i] = (old, j)
+    return sources
+
+
 def training_step(
-    model: WorldFusion, frame: Frame, rng: np.random.Generator, cfg: TrainConfig
+    model: WorldFusion,
+    frame: Frame,
+    rng: np.random.Generator,
+    cfg: TrainConfig,
+    earlier: Callable[[int], Frame | None] | None = None,
 ) -> torch.Tensor:
-    """The summed fused + single-agent loss of one frame."""
+    """The summed fused + single-agent loss of one frame; ``earlier(d)`` gives the
+    frame ``d`` frames before it in the same run (None if there is none), for the
+    delay augmentation."""
     n_cav = len(frame.agents) - 1
     k = int(rng.integers(0, min(cfg.max_cavs, n_cav) + 1)) if n_cav else 0
     cols = [0] + sorted((1 + rng.choice(n_cav, size=k, replace=False)).tolist()) if k else [0]
-    scans = [frame.agents[c] for c in cols]
+    sources = delayed_sources(frame, cols, earlier, rng, cfg)
+    scans = [f.agents[c] for f, c in sources]
     clouds = [s.cloud for s in scans]
     poses = [s.agent.pose for s in scans]  # the truth: each agent's own labels
     reported = [s.reported_pose for s in scans]  # what fusion warps with (pose error)
+    if len(cols) > 1 and rng.uniform() < cfg.pose_aug_share:
+        sigma = float(rng.uniform(0.0, cfg.pose_aug_max_sigma))
+        reported = [reported[0]] + [perturb_pose(r, sigma, rng) for r in reported[1:]]
     if rng.uniform() < cfg.yaw_aug_share:
         turned = [
             turn_sensor(c, p, float(y))
@@ -150,8 +213,8 @@ def training_step(
     feats = model.encode_batch(pillars)  # (K, C, H, W)
     single = model.heads(feats)
     loss = feats.new_zeros(())
-    for i, (col, pose) in enumerate(zip(cols, poses, strict=True)):
-        t = frame_targets(model, frame, [col], pose, cfg.min_points)
+    for i, ((source, col), pose) in enumerate(zip(sources, poses, strict=True)):
+        t = frame_targets(model, source, [col], pose, cfg.min_points)
         heads_i = {key: value[i : i + 1] for key, value in single.items()}
         loss = loss + cfg.single_weight * detection_loss(heads_i, t, cfg) / len(cols)
     comp = model.compressor(feats)
@@ -189,7 +252,16 @@ def train(
     def step(scale: float) -> float:
         for group in opt.param_groups:
             group["lr"] = cfg.lr * scale
-        loss = training_step(model, frames(int(rng.integers(n_frames))), rng, cfg)
+        k = int(rng.integers(n_frames))
+        frame = frames(k)
+
+        def earlier(d: int) -> Frame | None:
+            if k - d < 0 or frame.index < d:
+                return None
+            old = frames(k - d)
+            return old if old.index == frame.index - d else None
+
+        loss = training_step(model, frame, rng, cfg, earlier)
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)

@@ -1,7 +1,9 @@
 import numpy as np
+import pytest
 import torch
 
 from conductor.core.contracts import AgentKind, FeatureMessage
+from conductor.core.errors import ConfigError
 from conductor.core.geometry import pose_matrix
 from conductor.perception import codec
 from conductor.perception.fusion import (
@@ -65,7 +67,10 @@ def test_streaming_attention_equals_the_batched_one_for_any_chunking():
     assert torch.equal(expected[:, 0, 0], f[0, :, 0, 0])
 
 
-def test_edge_fusion_is_the_same_whatever_the_chunk_size():
+@pytest.mark.parametrize("carried", [1.0, 0.1])
+def test_edge_fusion_is_the_same_whatever_the_chunk_size_or_form(carried):
+    """Dense streaming at any chunk size and the sparse form (on the carried cells)
+    compute training's batched fusion, for whole maps and for sparse messages."""
     torch.manual_seed(0)
     grid = BevGrid(half_extent=16.0, voxel=0.5)
     rng = np.random.default_rng(3)
@@ -73,26 +78,37 @@ def test_edge_fusion_is_the_same_whatever_the_chunk_size():
     poses = [pose_matrix(0.0, 0.0, 5.0, 0.0)] + [
         pose_matrix(*rng.uniform(-8, 8, 2), 1.8, rng.uniform(-np.pi, np.pi)) for _ in range(5)
     ]
+    cells = int(carried * side**2)
     decoded = []
     for _ in poses:
         comp = rng.normal(size=(8, side, side)).astype(np.float32)
         psm = (rng.uniform(size=(2, side, side)) > 0.5).astype(np.float32)
-        payload = codec.encode(comp, psm, codec.CodecConfig(max_cells=side**2))
-        decoded.append(codec.decode(payload, codec.CodecLimits(side=side, max_cells=side**2)))
+        payload = codec.encode(comp, psm, codec.CodecConfig(max_cells=cells))
+        decoded.append(codec.decode(payload, codec.CodecLimits(side=side, max_cells=cells)))
+        assert len(decoded[-1].cells) == cells
     reference = WorldFusion(PerceptionConfig(grid=grid)).eval()
+    with torch.no_grad():
+        reference.confidence_weight.fill_(0.7)
     maps = []
     with torch.no_grad():
-        for chunk in (1, 4, 32):
-            model = WorldFusion(PerceptionConfig(grid=grid, fusion_chunk=chunk)).eval()
+        forms = [("dense", 1), ("dense", 4), ("dense", 32), ("sparse", 3)]
+        for form, chunk in forms:
+            model = WorldFusion(PerceptionConfig(grid=grid, fusion_chunk=chunk, fusion=form))
             model.load_state_dict(reference.state_dict())
-            maps.append(model.fuse_decoded(decoded, poses, poses[0]))
+            maps.append(model.eval().fuse_decoded(decoded, poses, poses[0]))
         comp = torch.from_numpy(np.stack([d.features for d in decoded]))
         mask = torch.from_numpy(np.stack([d.mask for d in decoded])).float()
         psm = torch.from_numpy(np.stack([d.psm.max(axis=0) for d in decoded]))
         feats = reference.decompressor(comp) * mask[:, None]
         batched = reference.fuse_maps(feats, mask, psm, poses, poses[0])
+    assert float(batched.abs().max()) > 0.1
     for m in maps:
         assert torch.allclose(m, batched, atol=1e-4)
+
+
+def test_the_fusion_form_is_checked():
+    with pytest.raises(ConfigError, match="fusion"):
+        PerceptionConfig(fusion="fast")
 
 
 def test_fusing_only_the_rsu_returns_its_decoded_map():

@@ -19,7 +19,7 @@ from torch import nn
 
 from conductor.core.checkpoint import build_from, load_checkpoint
 from conductor.core.contracts import AgentKind, AgentScan, Detections, FeatureMessage, PointCloud
-from conductor.core.errors import ConductorError
+from conductor.core.errors import ConductorError, ConfigError
 from conductor.core.geometry import invert_pose, transform_boxes
 from conductor.perception import anchors as anchor_ops
 from conductor.perception import codec
@@ -43,6 +43,7 @@ from conductor.perception.networks import (
 )
 from conductor.perception.nms import rotated_nms
 from conductor.perception.pillars import Pillars, pillarize
+from conductor.perception.sparse_fusion import SparseFusion
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "worldfusion.pt"
@@ -57,7 +58,16 @@ class PerceptionConfig:
     score_threshold: float = 0.2
     nms_iou: float = 0.15
     max_detections: int = 200
-    fusion_chunk: int = 3  # agents per streaming-attention chunk at the edge
+    fusion_chunk: int = 3  # agents per streaming-attention chunk (dense fusion)
+    # "sparse": decompress, warp and attend on the carried cells only (perception.
+    # sparse_fusion); "dense": whole maps, chunk by chunk. The same function.
+    fusion: str = "sparse"
+
+    def __post_init__(self) -> None:
+        if self.fusion not in ("sparse", "dense"):
+            raise ConfigError(
+                f"PerceptionConfig.fusion must be 'sparse' or 'dense', not {self.fusion!r}"
+            )
 
     @property
     def codec_limits(self) -> CodecLimits:
@@ -162,9 +172,17 @@ class WorldFusion(nn.Module):
     ) -> torch.Tensor:
         """(C, H, W) fused features in the RSU grid; ``decoded[0]`` must be the RSU.
 
-        Streams over chunks of ``config.fusion_chunk`` agents (decompress, warp,
-        online-softmax attention), so memory and per-agent cost stay flat in K.
+        ``config.fusion`` "sparse": agent by agent on the cells each message carries
+        (``SparseFusion``); "dense": streams over chunks of ``config.fusion_chunk``
+        whole maps (decompress, warp, online-softmax attention). Both keep memory
+        and per-agent cost flat in K.
         """
+        if self.config.fusion == "sparse":
+            grid = self.config.grid
+            sparse = SparseFusion(self.decompressor, self.confidence_weight)
+            for d, pose in zip(decoded, poses, strict=True):
+                sparse.add(d, pairwise_theta(pose, rsu_pose, grid))
+            return sparse.result()
         chunk = max(1, self.config.fusion_chunk)
         attention = OnlineAttention()
         for start in range(0, len(decoded), chunk):

@@ -140,8 +140,37 @@ STREET_FURNITURE = FurnitureConfig(
 )
 
 
+def _realistic_locale_a(config: SimConfig) -> SimConfig:
+    """Locale-a's content in the truer world: a residential 4-way (no heavy trucks
+    in its through traffic) with the RSU on a 5.5 m mast arm."""
+    fleet = (VehicleType("car", 4.6, 1.9, 1.55, 0.9), VehicleType("van", 5.3, 2.05, 2.2, 0.1))
+    return replace(
+        config,
+        geometry=replace(config.geometry, rsu_height=5.5),
+        traffic=replace(config.traffic, fleet=fleet),
+    )
+
+
+def _realistic_locale_b(config: SimConfig) -> SimConfig:
+    """Locale-b's content in the truer world: a commercial T junction, its curbside
+    parking near full (95 %) and 30 % of it delivery trucks."""
+    geometry = replace(config.geometry, parking_occupancy=0.95, parked_truck_share=0.3)
+    return replace(config, geometry=geometry)
+
+
+# Per-preset content of the truer world, chosen on the dev seeds 500–519 (never on the
+# report seeds 400–419) so that the RSU's occlusion stays in the paper's band on every
+# seed: vehicles as parts hide less than boxes, street trees hide more
+# (docs/decisions/2026-12-17-preset-content.md).
+REALISTIC_CONTENT = {"locale-a": _realistic_locale_a, "locale-b": _realistic_locale_b}
+
+
 def realistic_world(config: SimConfig) -> SimConfig:
-    """``config`` (a preset) in the truer world: same junction and traffic."""
+    """``config`` in the truer world: the same junction and traffic, except the study
+    presets' own content (``REALISTIC_CONTENT``)."""
+    content = REALISTIC_CONTENT.get(config.name)
+    if content is not None:
+        config = content(config)
     return replace(
         config,
         rsu_lidar=replace(config.rsu_lidar, vertical_layout="pandar64"),

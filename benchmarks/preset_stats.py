@@ -24,7 +24,7 @@ TARGETS = {"locale-a": (5.0, 15.0), "locale-b": (35.0, 55.0)}
 
 
 def seed_range(text: str) -> list[int]:
-    """"500-519" or "400,401,405" -> the seeds."""
+    """ "500-519" or "400,401,405" -> the seeds."""
     if "-" in text:
         lo, hi = (int(v) for v in text.split("-", 1))
         return list(range(lo, hi + 1))

@@ -22,7 +22,9 @@ from conductor.sim.ids import GROUND_ID
 from conductor.sim.lidar_layouts import elevations_deg
 
 _TWO_PI = 2.0 * np.pi
-_BATCH = 200_000  # ray-box pairs per vectorized slab test
+# ray-box pairs per vectorized slab test; boxes go nearest first, so a later batch can
+# skip the boxes hidden behind an earlier batch's hits
+_BATCH = 20_000
 
 
 @dataclass(frozen=True)
@@ -62,6 +64,7 @@ class LidarSensor:
             ],
             axis=-1,
         ).astype(np.float32)
+        self._directions64 = self.directions.reshape(-1, 3).astype(np.float64)  # the caster's
 
     # ------------------------------------------------------------------ casting
     def cast(
@@ -199,41 +202,55 @@ class LidarSensor:
         cos_best: np.ndarray,
     ) -> None:
         """Slab test of many (ray, box) pairs at once, each box in its own frame; per
-        ray the nearest hit wins (the earlier box on a tie, as one box at a time)."""
-        which = np.concatenate([np.full(r.size, k) for k, r in pending])
+        ray the nearest hit wins (the earlier box on a tie, as one box at a time).
+        Per-box terms (the box's turn, the origin in its frame, its half sizes) are
+        computed once per box and gathered per pair."""
+        ks = np.fromiter((k for k, _ in pending), dtype=np.int64, count=len(pending))
+        counts = np.fromiter((r.size for _, r in pending), dtype=np.int64, count=len(pending))
+        local = np.repeat(np.arange(len(pending)), counts)  # pair -> position in ks
+        which = ks[local]
         ray = np.concatenate([r for _, r in pending])
-        d = self.directions.reshape(-1, 3)[ray].astype(np.float64)
-        box = boxes[which]
+        d = self._directions64[ray]
+        box = boxes[ks]
+        cb_k, sb_k = np.cos(box[:, 6]), np.sin(box[:, 6])
+        o = origin[None, :] - box[:, :3]
+        org_k = (cb_k * o[:, 0] + sb_k * o[:, 1], -sb_k * o[:, 0] + cb_k * o[:, 1], o[:, 2])
         dx = c_yaw * d[:, 0] - s_yaw * d[:, 1]  # sensor -> locale (yaw only)
         dy = s_yaw * d[:, 0] + c_yaw * d[:, 1]
-        cb, sb = np.cos(box[:, 6]), np.sin(box[:, 6])
+        cb, sb = cb_k[local], sb_k[local]
         comps = (cb * dx + sb * dy, -sb * dx + cb * dy, d[:, 2])  # locale -> box frame
-        o = origin[None, :] - box[:, :3]
-        orgs = (cb * o[:, 0] + sb * o[:, 1], -sb * o[:, 0] + cb * o[:, 1], o[:, 2])
         lows = np.empty((3, ray.size))
         t_far = np.full(ray.size, np.inf)
         miss = np.zeros(ray.size, dtype=bool)
         with np.errstate(divide="ignore", invalid="ignore"):
-            for k, (dirs, org) in enumerate(zip(comps, orgs, strict=True)):
-                h = box[:, 3 + k] / 2
-                parallel = np.abs(dirs) < 1e-12
+            for k, dirs in enumerate(comps):
+                h = (box[:, 3 + k] / 2)[local]
+                org = org_k[k][local]
                 t1 = (-h - org) / dirs
                 t2 = (h - org) / dirs
-                lows[k] = np.where(parallel, -np.inf, np.minimum(t1, t2))
-                t_far = np.minimum(t_far, np.where(parallel, np.inf, np.maximum(t1, t2)))
-                miss |= parallel & (np.abs(org) > h)
+                lo, hi = np.minimum(t1, t2), np.maximum(t1, t2)
+                parallel = np.abs(dirs) < 1e-12
+                if parallel.any():
+                    lo[parallel], hi[parallel] = -np.inf, np.inf
+                    miss |= parallel & (np.abs(org) > h)
+                lows[k] = lo
+                np.minimum(t_far, hi, out=t_far)
         t_near = lows.max(axis=0)
         t_hit = np.where(t_near > 0, t_near, t_far)
         ok = ~miss & (t_far >= t_near) & (t_hit > 0)
         idx = np.flatnonzero(ok)
         if idx.size == 0:
             return
-        # per ray the nearest pair; lexsort is stable, so a tie keeps the earlier box
-        order = idx[np.lexsort((t_hit[idx], ray[idx]))]
-        first = np.ones(order.size, dtype=bool)
-        first[1:] = ray[order[1:]] != ray[order[:-1]]
-        win = order[first]
+        # per ray the nearest pair; on a tie the earlier pair (the earlier box) wins
         flat_t = t_best.reshape(-1)
+        nearest = np.full(flat_t.size, np.inf)
+        np.minimum.at(nearest, ray[idx], t_hit[idx])
+        tied = idx[t_hit[idx] == nearest[ray[idx]]]
+        owner = np.empty(flat_t.size, dtype=np.int64)
+        owner[ray[tied[::-1]]] = tied[::-1]  # the last write, the earliest pair, stays
+        won = np.zeros(flat_t.size, dtype=bool)
+        won[ray[tied]] = True
+        win = owner[np.flatnonzero(won)]
         better = win[t_hit[win] < flat_t[ray[win]]]
         if better.size == 0:
             return

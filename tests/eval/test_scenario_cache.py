@@ -60,7 +60,20 @@ def test_another_key_a_damaged_file_or_a_pickle_is_a_miss(scene, tmp_path):
 
 
 def test_the_key_follows_the_source_and_the_scenario():
-    a = scenario_cache.entry_key("locale-a|100|20")
-    assert a == scenario_cache.entry_key("locale-a|100|20")
-    assert a != scenario_cache.entry_key("locale-a|101|20")
+    a = scenario_cache.entry_key("locale-a|100|20", "ideal")
+    assert a == scenario_cache.entry_key("locale-a|100|20", "ideal")
+    assert a != scenario_cache.entry_key("locale-a|101|20", "ideal")
     assert len(scenario_cache.source_hash()) == 12
+
+
+def test_a_scenario_simulates_its_world_and_keys_its_cache_by_the_worlds_weights():
+    from conductor.eval.experiments.cells import Scenario
+    from conductor.sim.presets import world_of
+
+    ideal = Scenario("locale-b", 200, 3, world="ideal")
+    real = Scenario("locale-b", 200, 3, world="realistic")
+    assert world_of(ideal.sim_config()) == "ideal"
+    assert world_of(real.sim_config()) == "realistic"
+    assert ideal.key != real.key
+    sweep = Scenario("sweep-2", 100, 3, world="realistic")
+    assert world_of(sweep.sim_config()) == "realistic"

@@ -67,10 +67,11 @@ def test_streaming_attention_equals_the_batched_one_for_any_chunking():
     assert torch.equal(expected[:, 0, 0], f[0, :, 0, 0])
 
 
-@pytest.mark.parametrize("carried", [1.0, 0.1])
-def test_edge_fusion_is_the_same_whatever_the_chunk_size_or_form(carried):
+@pytest.mark.parametrize("carried,rsu_empty", [(1.0, False), (0.1, False), (0.1, True)])
+def test_edge_fusion_is_the_same_whatever_the_chunk_size_or_form(carried, rsu_empty):
     """Dense streaming at any chunk size and the sparse form (on the carried cells)
-    compute training's batched fusion, for whole maps and for sparse messages."""
+    compute training's batched fusion, for whole maps and for sparse messages, also
+    when the RSU sends no cell (its empty map stays the query)."""
     torch.manual_seed(0)
     grid = BevGrid(half_extent=16.0, voxel=0.5)
     rng = np.random.default_rng(3)
@@ -80,12 +81,14 @@ def test_edge_fusion_is_the_same_whatever_the_chunk_size_or_form(carried):
     ]
     cells = int(carried * side**2)
     decoded = []
-    for _ in poses:
+    for i, _ in enumerate(poses):
         comp = rng.normal(size=(8, side, side)).astype(np.float32)
         psm = (rng.uniform(size=(2, side, side)) > 0.5).astype(np.float32)
+        if i == 0 and rsu_empty:
+            psm[:] = 0.0
         payload = codec.encode(comp, psm, codec.CodecConfig(max_cells=cells))
         decoded.append(codec.decode(payload, codec.CodecLimits(side=side, max_cells=cells)))
-        assert len(decoded[-1].cells) == cells
+        assert len(decoded[-1].cells) == (0 if i == 0 and rsu_empty else cells)
     reference = WorldFusion(PerceptionConfig(grid=grid)).eval()
     with torch.no_grad():
         reference.confidence_weight.fill_(0.7)
@@ -212,3 +215,11 @@ def test_old_checkpoints_load_with_plain_attention(tmp_path):
     loaded = WorldFusion.load(tmp_path / "old.pt")
     assert float(loaded.confidence_weight.detach()) == 0.0
     assert torch.equal(loaded.heads.cls.weight, model.heads.cls.weight)
+
+
+def test_each_world_has_its_own_shipped_weights():
+    from conductor.perception.model import weights_for
+
+    assert weights_for("ideal") != weights_for("realistic")
+    with pytest.raises(ConfigError, match="no shipped perception weights"):
+        weights_for("underwater")

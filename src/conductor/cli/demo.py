@@ -6,7 +6,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from conductor.cli.options import add_json, add_threads, add_timing, non_negative, seed_value
+from conductor.cli.options import (
+    add_json,
+    add_threads,
+    add_timing,
+    add_world,
+    non_negative,
+    seed_value,
+)
 from conductor.cli.output import CliError, console, print_runs, progress, write_json
 
 POLICIES = ("static-all", "joint")
@@ -18,6 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seconds", type=non_negative, default=3.0, help="scene seconds")
     p.add_argument("--seed", type=seed_value, default=100, help="traffic seed (100+ are held out)")
     add_timing(p, "measured")
+    add_world(p)
     add_threads(p)
     add_json(p)
     p.set_defaults(handler=demo)
@@ -34,7 +42,7 @@ def demo(args: argparse.Namespace) -> int:
     from conductor.eval.run_locale import UpdateRow, encode_locale, run_policy, write_log
     from conductor.perception.encoded import EncodedFrame
     from conductor.sim.bev_view import render_bev
-    from conductor.sim.presets import preset
+    from conductor.sim.presets import in_world, preset, world_of
     from conductor.sim.simulator import LocaleSimulator
 
     torch.set_num_threads(args.threads)
@@ -43,7 +51,7 @@ def demo(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise CliError(f"cannot create {out}: {exc.strerror}") from exc
-    cfg = preset("locale-b")
+    cfg = in_world(preset("locale-b"), args.world)
     total = int(round(args.seconds * cfg.frame_rate))
     if total < 1:
         raise CliError(f"--seconds {args.seconds:g} gives no frame; run at least 0.1 s")
@@ -59,7 +67,8 @@ def demo(args: argparse.Namespace) -> int:
             with_clouds[e.frame.index] = e.frame
             bar.advance(task)
 
-        encoded = encode_locale(shipped_perception(), sim.frames(args.seconds), keep_sweeps)
+        model = shipped_perception(world_of(cfg))
+        encoded = encode_locale(model, sim.frames(args.seconds), keep_sweeps)
         for name in POLICIES:
             task = bar.add_task(f"demo: {name} on locale-b", total=len(encoded))
 

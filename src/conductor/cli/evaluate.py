@@ -102,12 +102,13 @@ def _detection(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
 
     from conductor.eval.detection_eval import EvalConfig, evaluate_detection
     from conductor.perception.dataset import simulated_frames, validation_runs
-    from conductor.perception.model import DEFAULT_WEIGHTS, WorldFusion
+    from conductor.perception.model import WorldFusion, weights_for
+    from conductor.sim.presets import world_of
 
     torch.set_num_threads(args.threads)
-    model = WorldFusion.load(args.weights or DEFAULT_WEIGHTS)
     runs = validation_runs(args.preset, seeds, args.seconds)
     runs = [replace(r, config=apply_overrides(r.config, args.config, args.world)) for r in runs]
+    model = WorldFusion.load(args.weights or weights_for(world_of(runs[0].config)))
     total, frames = simulated_frames(runs)
     with progress() as bar:
         task = bar.add_task("evaluating detection", total=total)
@@ -178,16 +179,17 @@ def _robustness(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
     from conductor.eval.detection_eval import EvalConfig
     from conductor.eval.robustness import METRICS, SETTINGS, conditions, plot, robustness_sweep
     from conductor.perception.dataset import validation_runs
-    from conductor.perception.model import DEFAULT_WEIGHTS, WorldFusion
+    from conductor.perception.model import WorldFusion, weights_for
+    from conductor.sim.presets import world_of
 
     sigmas = _float_list(args.pose_sigmas, "--pose-sigmas", 10.0)
     delays = int_list(args.delays, "--delays")
     if any(d < 0 or d % 100 for d in delays):
         raise CliError("--delays: each must be a non-negative multiple of 100 ms (one frame)")
     torch.set_num_threads(args.threads)
-    model = WorldFusion.load(args.weights or DEFAULT_WEIGHTS)
     runs = validation_runs(args.preset, seeds, args.seconds)
     runs = [replace(r, config=apply_overrides(r.config, args.config, args.world)) for r in runs]
+    model = WorldFusion.load(args.weights or weights_for(world_of(runs[0].config)))
     per_run = sum(int(round(r.seconds * r.config.frame_rate)) for r in runs)
     with progress() as bar:
         task = bar.add_task("robustness", total=per_run * len(conditions(sigmas, delays)))

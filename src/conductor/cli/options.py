@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from conductor.sim.presets import WORLDS
+from conductor.sim.presets import DEFAULT_WORLD, WORLDS
 
 
 def non_negative(text: str) -> float:
@@ -87,7 +87,7 @@ def add_world(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--world",
         choices=WORLDS,
-        default="ideal",
+        default=DEFAULT_WORLD,
         help="the simulator's world: ideal, or realistic (sensor model, Pandar64 layouts, "
         "street furniture, vehicles as parts, CAV pose error, unsynchronised sweeps); "
         "--config applies on top",

@@ -6,7 +6,14 @@ import argparse
 from dataclasses import asdict
 from pathlib import Path
 
-from conductor.cli.options import STUDY_PRESETS, add_json, add_threads, positive_int, seed_value
+from conductor.cli.options import (
+    STUDY_PRESETS,
+    add_json,
+    add_threads,
+    add_world,
+    positive_int,
+    seed_value,
+)
 from conductor.cli.output import console, figure_table, progress, write_json
 
 LOCAL_PROFILE = Path("profiles/local.json")
@@ -18,29 +25,34 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--frames", type=positive_int, default=3, help="frames to time")
     p.add_argument("--seed", type=seed_value, default=100, help="traffic seed")
     p.add_argument("--out", type=Path, default=LOCAL_PROFILE, help="profile file to write")
+    add_world(p)
     add_threads(p)
     add_json(p)
     p.set_defaults(handler=profile)
 
 
-def write_profile(preset_name: str, frames: int, seed: int, out: Path, threads: int):
-    """Profile this machine and write the profile file; returns the profile."""
+def write_profile(
+    preset_name: str, frames: int, seed: int, out: Path, threads: int, world: str | None = None
+):
+    """Profile this machine (on ``preset_name`` in ``world``, default the default one)
+    and write the profile file; returns the profile."""
     import torch
 
     from conductor.eval.edge_setup import profile_locale
-    from conductor.sim.presets import preset
+    from conductor.sim.presets import DEFAULT_WORLD, in_world, preset
 
     torch.set_num_threads(threads)
     with progress() as bar:
         task = bar.add_task("profiling edge stages", total=None)
-        prof = profile_locale(preset(preset_name), seed, frames, lambda _: bar.advance(task))
+        config = in_world(preset(preset_name), world or DEFAULT_WORLD)
+        prof = profile_locale(config, seed, frames, lambda _: bar.advance(task))
     out.parent.mkdir(parents=True, exist_ok=True)
     prof.save(out)
     return prof
 
 
 def profile(args: argparse.Namespace) -> int:
-    prof = write_profile(args.preset, args.frames, args.seed, args.out, args.threads)
+    prof = write_profile(args.preset, args.frames, args.seed, args.out, args.threads, args.world)
     rows = []
     for name in ("filter", "fuse", "detect", "track", "predict", "overhead"):
         c = getattr(prof, name)

@@ -7,7 +7,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from conductor.cli.options import add_json, positive_int, seed_value
+from conductor.cli.options import add_json, add_world, positive_int, seed_value
 from conductor.cli.output import console, figure_table, progress, write_json
 from conductor.cli.profile import LOCAL_PROFILE, write_profile
 
@@ -39,6 +39,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=positive_int, default=2, help="worker processes")
     p.add_argument("--threads", type=positive_int, default=1, help="torch threads per worker")
     p.add_argument("--cache", type=Path, help="keep encoded scenarios here between runs")
+    add_world(p)
     add_json(p)
     p.set_defaults(handler=reproduce)
 
@@ -63,13 +64,14 @@ def reproduce(args: argparse.Namespace) -> int:
         profile_name = str(LOCAL_PROFILE)
         if not LOCAL_PROFILE.exists():
             console.print(f"no {LOCAL_PROFILE} yet: profiling this machine first")
-            write_profile("locale-a", 3, 100, LOCAL_PROFILE, threads=2)
+            write_profile("locale-a", 3, 100, LOCAL_PROFILE, threads=2, world=args.world)
     prof = load_profile(profile_name)
     size = QUICK if args.quick else FULL
     size = replace(
         size,
         seed=size.seed if args.seed is None else args.seed,
         selector_seed=size.selector_seed if args.selector_seed is None else args.selector_seed,
+        world=args.world,
     )
     started = time.perf_counter()
     with progress() as bar:
@@ -96,6 +98,7 @@ def reproduce(args: argparse.Namespace) -> int:
         "size": size.name,
         "seed": size.seed,
         "selector seed": size.selector_seed,
+        "world": size.world,
         "profile": prof.name,
         "profile hardware": prof.hardware,
         "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),

@@ -30,6 +30,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_timing(p, "measured")
     p.add_argument("--log", type=Path, help="per-update CSV (default runs/PRESET-POLICY-sSEED.csv)")
     p.add_argument("--recording", type=Path, help="replay a recorded folder instead")
+    p.add_argument(
+        "--weights", type=Path, help="perception weights (default: the shipped ones of the world)"
+    )
     add_config(p)
     add_threads(p)
     add_json(p)
@@ -42,7 +45,8 @@ def run(args: argparse.Namespace) -> int:
     from conductor.control.cost_model import profile as load_profile
     from conductor.eval.edge_setup import shipped_perception
     from conductor.eval.run_locale import encode_locale, run_policy, write_log
-    from conductor.sim.presets import preset
+    from conductor.perception.model import WorldFusion
+    from conductor.sim.presets import preset, world_of
     from conductor.sim.recording import Recording
     from conductor.sim.simulator import LocaleSimulator
 
@@ -55,9 +59,14 @@ def run(args: argparse.Namespace) -> int:
         cfg, seed = apply_overrides(preset(args.preset), args.config, args.world), args.seed
         frames = LocaleSimulator(cfg, seed).frames(args.seconds)
         total = int(round(args.seconds * cfg.frame_rate))
+    if args.weights is not None:
+        model = WorldFusion.load(args.weights)
+        model.warm_up()
+    else:
+        model = shipped_perception(world_of(cfg))
     with progress() as bar:
         task = bar.add_task("simulating + encoding contributors", total=total)
-        encoded = encode_locale(shipped_perception(), frames, lambda _: bar.advance(task))
+        encoded = encode_locale(model, frames, lambda _: bar.advance(task))
         task = bar.add_task(f"running {args.policy}", total=len(encoded))
         rows, summary = run_policy(
             encoded,

@@ -53,12 +53,12 @@ def train_perception(args: argparse.Namespace) -> int:
     import torch
 
     from conductor.perception.dataset import FramePool, record_runs, training_runs
-    from conductor.perception.model import DEFAULT_WEIGHTS, WorldFusion
+    from conductor.perception.model import WorldFusion, weights_for
     from conductor.perception.training import TrainConfig
     from conductor.perception.training import train as run_training
 
     torch.set_num_threads(args.threads)
-    out = args.out or DEFAULT_WEIGHTS
+    out = args.out or weights_for(args.world)
     sidecar = out.with_suffix(".json")
     if args.calibrate_only:
         model = WorldFusion.load(out)

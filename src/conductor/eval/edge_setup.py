@@ -19,17 +19,18 @@ from conductor.control.policy import policy as policy_of
 from conductor.edge.pipeline import EdgePipeline
 from conductor.edge.timer import Timing
 from conductor.eval.oracle import OracleSelector
-from conductor.perception.model import WorldFusion
+from conductor.perception.model import WorldFusion, weights_for
 from conductor.prediction.predictor import LearnedPredictor
 from conductor.sim.config import SimConfig
+from conductor.sim.presets import DEFAULT_WORLD, world_of
 
 _PREDICTORS: dict[str, LearnedPredictor] = {}
 
 
-@lru_cache(maxsize=1)
-def shipped_perception() -> WorldFusion:
-    """The shipped perception weights, loaded and warmed up once per process."""
-    model = WorldFusion.load()
+@lru_cache(maxsize=2)
+def shipped_perception(world: str = DEFAULT_WORLD) -> WorldFusion:
+    """The shipped perception weights of ``world``, loaded and warmed up."""
+    model = WorldFusion.load(weights_for(world))
     model.warm_up()
     return model
 
@@ -47,7 +48,7 @@ def shipped_models(config: SimConfig, seed: int) -> tuple[WorldFusion, LearnedPr
         if len(_PREDICTORS) > 8:
             _PREDICTORS.clear()
         _PREDICTORS[key] = predictor
-    return shipped_perception(), _PREDICTORS[key]
+    return shipped_perception(world_of(config)), _PREDICTORS[key]
 
 
 def build_pipeline(

@@ -44,9 +44,21 @@ from conductor.perception.networks import (
 from conductor.perception.nms import rotated_nms
 from conductor.perception.pillars import Pillars, pillarize
 from conductor.perception.sparse_fusion import SparseFusion
+from conductor.sim.presets import DEFAULT_WORLD
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
-DEFAULT_WEIGHTS = WEIGHTS_DIR / "worldfusion.pt"
+# The shipped weights per simulated world (each trained on that world's sensor).
+WEIGHTS_FILES = {"ideal": "worldfusion.pt", "realistic": "worldfusion-realistic.pt"}
+
+
+def weights_for(world: str) -> Path:
+    """The shipped weights file of ``world``."""
+    if world not in WEIGHTS_FILES:
+        raise ConfigError(f"no shipped perception weights for world {world!r}")
+    return WEIGHTS_DIR / WEIGHTS_FILES[world]
+
+
+DEFAULT_WEIGHTS = weights_for(DEFAULT_WORLD)
 
 
 @dataclass(frozen=True)

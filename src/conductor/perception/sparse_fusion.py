@@ -50,7 +50,9 @@ _Layer = tuple[np.ndarray, np.ndarray] | None  # (weight, bias) of a 1×1 conv; 
 def _linear_layers(decompressor: nn.Module) -> list[_Layer]:
     """The decompressor's 1×1 conv / ReLU stack, as matrix-product layers."""
     layers: list[_Layer] = []
-    for layer in decompressor.net:  # type: ignore[attr-defined]
+    stack = decompressor.net
+    assert isinstance(stack, nn.Sequential)
+    for layer in stack:
         if isinstance(layer, nn.Conv2d) and layer.kernel_size == (1, 1):
             weight = layer.weight.detach()[:, :, 0, 0].t().contiguous().numpy()
             bias = (
@@ -144,6 +146,7 @@ class SparseFusion:
         self.query: np.ndarray | None = None  # (H*W, C)
         self._max = self._den = self._acc = np.empty(0, np.float32)
         self._shape: tuple[int, int] = (0, 0)
+        self._first = True
 
     def add(self, decoded: Decoded, theta: np.ndarray) -> None:
         """One agent: its decoded message and its (2, 3) RSU-grid -> agent-grid warp."""
@@ -154,6 +157,7 @@ class SparseFusion:
         if self.query is None:
             self._start(feats.shape[1], h, w)
         assert self.query is not None
+        first, self._first = self._first, False  # the first agent's map is the query
         near = reachable_cells(theta, h, w, cells)
         taps, weights = sampling_taps(theta, h, w, near)
         mask = np.zeros(hw + 1, np.float32)
@@ -168,9 +172,8 @@ class SparseFusion:
         row[cells] = np.arange(len(cells))
         padded = np.concatenate([feats, np.zeros((1, feats.shape[1]), np.float32)])
         sampled = np.einsum("nkc,nk->nc", padded[row[taps]], weights)  # (n, C)
-        if self._first:
+        if first:
             self.query[at] = sampled
-            self._first = False
         scores = np.einsum("nc,nc->n", sampled, self.query[at]) / np.float32(
             np.sqrt(feats.shape[1])
         )
@@ -185,7 +188,6 @@ class SparseFusion:
 
     def _start(self, c: int, h: int, w: int) -> None:
         self._shape = (h, w)
-        self._first = True
         self.query = np.zeros((h * w, c), np.float32)
         self._max = np.full(h * w, -np.inf, np.float32)
         self._den = np.zeros(h * w, np.float32)

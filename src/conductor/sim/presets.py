@@ -186,6 +186,13 @@ def realistic_world(config: SimConfig) -> SimConfig:
 
 
 WORLDS = ("ideal", "realistic")
+DEFAULT_WORLD = "ideal"  # what the CLI, the demo and reproduce simulate unless told
+
+
+def world_of(config: SimConfig) -> str:
+    """The world whose sensor a config simulates ("realistic" when its sensor model is
+    the realistic one): the shipped perception weights trained on that sensor."""
+    return "realistic" if config.sensor_effects.model == "realistic" else "ideal"
 
 
 def in_world(config: SimConfig, world: str) -> SimConfig:

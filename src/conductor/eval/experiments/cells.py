@@ -28,7 +28,7 @@ from conductor.eval.run_locale import UpdateRow, encode_locale, run_frames
 from conductor.network.aoi import AoIModel
 from conductor.perception.encoded import EncodedFrame
 from conductor.sim.config import SimConfig
-from conductor.sim.presets import preset, sweep_locale
+from conductor.sim.presets import DEFAULT_WORLD, in_world, preset, sweep_locale, world_of
 
 HORIZONS_S = (1.0, 3.0, 5.0)
 MOVING_MPS = 2.0
@@ -36,19 +36,21 @@ MOVING_MPS = 2.0
 
 @dataclass(frozen=True)
 class Scenario:
-    """``name``: "locale-a", "locale-b" or "sweep-<i>"; or any name with ``config``."""
+    """``name``: "locale-a", "locale-b" or "sweep-<i>" in ``world``; or any name with
+    an explicit ``config`` (taken as it is)."""
 
     name: str
     seed: int
     frames: int
     config: SimConfig | None = None
+    world: str = DEFAULT_WORLD
 
     def sim_config(self) -> SimConfig:
         if self.config is not None:
             return self.config
         if self.name.startswith("sweep-"):
-            return sweep_locale(int(self.name.split("-", 1)[1]), self.seed)
-        return preset(self.name)
+            return in_world(sweep_locale(int(self.name.split("-", 1)[1]), self.seed), self.world)
+        return in_world(preset(self.name), self.world)
 
     @property
     def sim_seed(self) -> int:
@@ -97,16 +99,17 @@ def encode_scenario(scenario: Scenario, cache_dir: Path | None = None) -> list[E
     """Simulate and encode a scenario once with the shipped perception weights; with
     ``cache_dir``, reuse a previous run (``scenario_cache``: data only, keyed by the
     code version, the producing sources, the config and the weights)."""
+    config = scenario.sim_config()
     key = scenario_cache.entry_key(
-        f"{scenario.sim_config()!r}|{scenario.sim_seed}|{scenario.frames}"
+        f"{config!r}|{scenario.sim_seed}|{scenario.frames}", world_of(config)
     )
     path = cache_dir / f"{scenario.key}.npz" if cache_dir is not None else None
     if path is not None and (cached := scenario_cache.load(path, key)) is not None:
         return cached
     from conductor.sim.simulator import LocaleSimulator
 
-    model = shipped_perception()  # the encoder only: no predictor to load for encoding
-    sim = LocaleSimulator(scenario.sim_config(), scenario.sim_seed)
+    model = shipped_perception(world_of(config))  # the encoder only: no predictor needed
+    sim = LocaleSimulator(config, scenario.sim_seed)
     frames = encode_locale(model, sim.frames(scenario.frames / sim.config.frame_rate))
     if path is not None:
         scenario_cache.save(path, key, frames)

@@ -55,15 +55,16 @@ def source_hash() -> str:
 
 
 @lru_cache(maxsize=1)
-def weights_hash() -> str:
-    from conductor.perception.model import DEFAULT_WEIGHTS
+def weights_hash(world: str) -> str:
+    from conductor.perception.model import weights_for
 
-    return hashlib.sha1(DEFAULT_WEIGHTS.read_bytes()).hexdigest()[:12]
+    return hashlib.sha1(weights_for(world).read_bytes()).hexdigest()[:12]
 
 
-def entry_key(scenario_repr: str) -> str:
-    """The full key of an entry; ``scenario_repr`` names config, seed and length."""
-    parts = (FORMAT_VERSION, __version__, source_hash(), weights_hash(), scenario_repr)
+def entry_key(scenario_repr: str, world: str) -> str:
+    """The full key of an entry; ``scenario_repr`` names config, seed and length,
+    ``world`` the shipped weights that encode it."""
+    parts = (FORMAT_VERSION, __version__, source_hash(), weights_hash(world), scenario_repr)
     return hashlib.sha1("|".join(map(str, parts)).encode()).hexdigest()
 
 

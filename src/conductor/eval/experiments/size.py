@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 from conductor.eval.experiments.cells import Scenario
 from conductor.sim.config import SimConfig
+from conductor.sim.presets import DEFAULT_WORLD
 
 
 @dataclass(frozen=True)
@@ -34,20 +35,21 @@ class Size:
     selector_k: tuple[int, ...] = (0, 1, 2, 4, 8)
     ablation_k: int = 4
     beyond_k: tuple[int, ...] = (2, 4)
+    world: str = DEFAULT_WORLD  # the simulated world of the study locales and the sweep
     # Tests replace the locales with tiny hand-built ones.
     config_a: SimConfig | None = None
     config_b: SimConfig | None = None
     sweep_config: SimConfig | None = None
 
     def locale_a(self) -> Scenario:
-        return Scenario("locale-a", self.seed, self.frames_a, self.config_a)
+        return Scenario("locale-a", self.seed, self.frames_a, self.config_a, self.world)
 
     def locale_b(self) -> list[Scenario]:
         """Locale-b at ``selector_seeds`` consecutive held-out traffic seeds from
         ``selector_seed`` (each seed parks and routes a different set of vehicles
         behind the same buildings)."""
         return [
-            Scenario("locale-b", self.selector_seed + i, self.frames_b, self.config_b)
+            Scenario("locale-b", self.selector_seed + i, self.frames_b, self.config_b, self.world)
             for i in range(self.selector_seeds)
         ]
 
@@ -58,7 +60,8 @@ class Size:
                 for i in range(self.sweep_locales)
             ]
         return [
-            Scenario(f"sweep-{i}", self.seed, self.sweep_frames) for i in range(self.sweep_locales)
+            Scenario(f"sweep-{i}", self.seed, self.sweep_frames, world=self.world)
+            for i in range(self.sweep_locales)
         ]
 
 

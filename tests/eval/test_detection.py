@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from conductor.control.selectors import BlindCellSelector
 from conductor.eval.detection import DetectionAccumulator
 
 
@@ -112,3 +113,25 @@ def test_precision_recall_curves_follow_every_score_cut():
     assert len(long.pr_curve("centre", points=101)["recall"]) == 101
     with pytest.raises(ValueError):
         acc.pr_curve("iou@0.9")
+
+
+def test_the_selected_setting_picks_the_cav_that_sees_into_the_rsus_blind_cells():
+    from conductor.core.geometry import pose_matrix
+    from conductor.eval.detection_eval import _selected
+    from conductor.perception import codec
+    from conductor.perception.grid import BevGrid
+
+    grid = BevGrid(half_extent=16.0, voxel=0.5)  # 32 x 32 output cells
+    side = grid.out_size
+    blank = np.zeros((8, side, side), np.float32)
+
+    def message(conf: np.ndarray) -> codec.Decoded:
+        return codec.Decoded.from_dense(blank, conf > 0.05, np.stack([conf, conf]))
+
+    rsu_conf = np.zeros((side, side), np.float32)
+    seeing = np.zeros((side, side), np.float32)
+    seeing[10:14, 20:24] = 0.9  # an object in a cell the RSU is blind to
+    poses = [pose_matrix(0.0, 0.0, 5.0, 0.0)] + [pose_matrix(0.0, 0.0, 1.8, 0.0)] * 3
+    decoded = [message(rsu_conf), message(rsu_conf), message(seeing), message(rsu_conf)]
+    chosen = _selected(BlindCellSelector(), decoded, poses, grid, 1)
+    assert list(chosen) == [1]  # the second CAV (index 1 in the CAV list)

@@ -58,6 +58,9 @@ def occlusion_scores(
     return np.einsum("jhw,hw->j", cav, 1.0 - rsu)
 
 
+DISTANCE_GATE_M = 50.0  # the edge's default: CAVs farther from the RSU are not candidates
+
+
 def eligible(cav_xy: np.ndarray, gate_m: float) -> np.ndarray:
     return np.hypot(cav_xy[:, 0], cav_xy[:, 1]) <= gate_m
 

@@ -21,7 +21,7 @@ from conductor.control.cost_model import CostProfile
 from conductor.control.policy import PolicyConfig
 from conductor.control.prediction_cache import CachedForecast, PredictionCache
 from conductor.control.risk import risk_scores
-from conductor.control.selection import eligible, warped_confidence
+from conductor.control.selection import DISTANCE_GATE_M, eligible, warped_confidence
 from conductor.control.selectors import SelectionContext, Selector, SelectorParams, make_selector
 from conductor.core.clock import Clock, WallClock
 from conductor.core.contracts import (
@@ -83,7 +83,7 @@ class EdgePipeline:
     controller_config: ControllerConfig = field(default_factory=ControllerConfig)
     clock: Clock = field(default_factory=WallClock)
     rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
-    distance_gate_m: float = 50.0
+    distance_gate_m: float = DISTANCE_GATE_M
     selector_params: SelectorParams = field(default_factory=SelectorParams)
     selector: Selector | None = None
     admission_config: AdmissionConfig = field(default_factory=AdmissionConfig)

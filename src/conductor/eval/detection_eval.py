@@ -6,6 +6,10 @@ the settings then differ only in what the edge fuses:
 * ``rsu-only``: the RSU's message alone;
 * ``rsu+all``: the RSU and every cooperating CAV;
 * ``rsu+random-K``: the RSU and K CAVs drawn uniformly (seeded);
+* ``rsu+selected-K``: the RSU and the K CAVs the edge's occlusion-aware selector picks
+  (the blind-cell greedy on the warped PSMs, CAVs within the edge's 50 m gate): with
+  ``rsu+all`` on the same frame, whether fusing more contributors than the selection
+  costs accuracy (fusion) rather than time (staleness);
 * ``rsu+all (no codec)``: every agent's full compressed map in fp32, no PSM mask
   (the cost of the message codec);
 * ``late``: each agent detects on its own features, the edge merges the boxes in
@@ -28,9 +32,12 @@ from typing import Any
 import numpy as np
 import torch
 
+from conductor.control.selection import DISTANCE_GATE_M, eligible, warped_confidence
+from conductor.control.selectors import BlindCellSelector, SelectionContext
 from conductor.core.contracts import Detections, Frame
 from conductor.eval.detection import DetectionAccumulator
 from conductor.perception import codec
+from conductor.perception.grid import BevGrid
 from conductor.perception.model import WorldFusion
 from conductor.perception.nms import rotated_nms
 
@@ -141,6 +148,32 @@ def _fused_detect(
     return model.detect(feats, poses[0], t_sense)
 
 
+def _no_scoring(cavs) -> Detections:
+    raise NotImplementedError("the blind-cell selector scores no candidate sets")
+
+
+def _selected(
+    selector: BlindCellSelector,
+    decoded: list[codec.Decoded],
+    poses: list[np.ndarray],
+    grid: BevGrid,
+    k: int,
+) -> np.ndarray:
+    """The CAVs (indices into the CAV list) the edge's occlusion-aware selector picks."""
+    conf = warped_confidence([d.confidence for d in decoded], poses, poses[0], grid)
+    xy = np.array([p[:2, 3] - poses[0][:2, 3] for p in poses[1:]])
+    ctx = SelectionContext(
+        conf,
+        xy,
+        eligible(xy, DISTANCE_GATE_M),
+        np.zeros((0, 2)),
+        grid.half_extent,
+        np.random.default_rng(0),
+        _no_scoring,
+    )
+    return selector(ctx, k)
+
+
 @torch.inference_mode()
 def evaluate_detection(
     model: WorldFusion,
@@ -150,7 +183,11 @@ def evaluate_detection(
 ) -> dict[str, Any]:
     """Metrics per setting plus message sizes, over ``frames``."""
     rng = np.random.default_rng(cfg.seed)
-    settings = ["rsu-only", f"rsu+random-{cfg.random_k}", "rsu+all", "rsu+all (no codec)", "late"]
+    k = cfg.random_k
+    settings = ["rsu-only", f"rsu+random-{k}", f"rsu+selected-{k}", "rsu+all"]
+    settings += ["rsu+all (no codec)", "late"]
+    selector = BlindCellSelector()
+    grid = model.config.grid
     acc = {s: DetectionAccumulator(matched_precision=cfg.matched_precision) for s in settings}
     sizes: list[int] = []
     n_frames = 0
@@ -176,17 +213,17 @@ def evaluate_detection(
         poses = [m.pose for m in messages]
         n_cav = len(messages) - 1
         if n_cav == 0:
-            pick = [0]
+            pick = chosen = [0]
         else:
-            pick = [0] + sorted(
-                (1 + rng.choice(n_cav, min(cfg.random_k, n_cav), replace=False)).tolist()
-            )
+            pick = [0] + sorted((1 + rng.choice(n_cav, min(k, n_cav), replace=False)).tolist())
+            chosen = [0, *sorted(1 + int(c) for c in _selected(selector, decoded, poses, grid, k))]
 
         results = {
             name: _fused_detect(model, decoded, poses, idx, frame.t)
             for name, idx in (
                 ("rsu-only", [0]),
-                (f"rsu+random-{cfg.random_k}", pick),
+                (f"rsu+random-{k}", pick),
+                (f"rsu+selected-{k}", chosen),
                 ("rsu+all", list(range(len(messages)))),
             )
         }

@@ -194,11 +194,11 @@ class SparseFusion:
         self._acc = np.zeros((h * w, c), np.float32)
 
     def result(self) -> torch.Tensor:
-        """(C, H, W), a channels-last view of the cell-major state (1 × 1 heads read
-        it as it is)."""
+        """(C, H, W), contiguous (the heads' convolutions run 2-3× slower on a
+        channels-last view of the cell-major state)."""
         if self.query is None:
             raise ValueError("SparseFusion.result() before any agent was added")
         seen = self._den > 0
         out = self.query.copy()
         out[seen] = self._acc[seen] / self._den[seen, None]
-        return torch.from_numpy(out).reshape(*self._shape, -1).permute(2, 0, 1)
+        return torch.from_numpy(out).t().contiguous().reshape(-1, *self._shape)

@@ -62,6 +62,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="detection: the precision at which recalls are also compared",
     )
     p.add_argument("--weights", type=Path, help="weights file (default: the shipped one)")
+    p.add_argument(
+        "--detections",
+        choices=("noisy-gt", "rsu-only", "rsu+all"),
+        default="noisy-gt",
+        help="tracking: what the tracker is fed: noisy ground truth, or the shipped "
+        "perception on the simulated sweeps (the RSU alone, or fused with every CAV)",
+    )
     add_config(p)
     add_threads(p)
     p.add_argument("--seed", type=seed_value, default=0, help="seed of the random choices")
@@ -229,23 +236,40 @@ def _float_list(text: str, option: str, high: float) -> tuple[float, ...]:
 
 
 def _tracking(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
-    """MOTA / ID switches per sequence on noisy ground truth."""
-    from conductor.eval.tracking_eval import DetectionNoise, evaluate_sequence
-    from conductor.sim.presets import preset
+    """MOTA / ID switches per sequence on noisy ground truth or on the detector."""
+    import torch
+
+    from conductor.eval.tracking_eval import (
+        DetectionNoise,
+        detector_source,
+        evaluate_sequence,
+        noisy_source,
+    )
+    from conductor.perception.model import WorldFusion, weights_for
+    from conductor.sim.presets import preset, world_of
     from conductor.sim.simulator import LocaleSimulator
 
     if args.preset == "sweep":
         raise CliError("eval tracking runs on a study locale: --preset locale-a or locale-b")
     cfg = apply_overrides(preset(args.preset), args.config, args.world)
     noise = DetectionNoise()
+    model = None
+    if args.detections != "noisy-gt":
+        torch.set_num_threads(args.threads)
+        model = WorldFusion.load(args.weights or weights_for(world_of(cfg)))
     rows: list[dict[str, Any]] = []
     with progress() as bar:
         frames_per = int(round(args.seconds * cfg.frame_rate))
         task = bar.add_task("evaluating tracking", total=frames_per * len(seeds))
         for seed in seeds:
-            sim = LocaleSimulator(cfg, seed, lidar="rsu")
+            if model is None:
+                sim = LocaleSimulator(cfg, seed, lidar="rsu")
+                source = noisy_source(noise, seed)
+            else:
+                sim = LocaleSimulator(cfg, seed)
+                source = detector_source(model, args.detections)
             result = evaluate_sequence(
-                sim.frames(args.seconds), noise, seed, on_frame=lambda: bar.advance(task)
+                sim.frames(args.seconds), source, on_frame=lambda: bar.advance(task)
             )
             rows.append({"sequence": f"{args.preset}-s{seed}", **result})
     cols = ["sequence", "frames", "MOTA", "MOTP (m)", "ID switches", "IDF1", "tracks", "update ms"]
@@ -262,14 +286,23 @@ def _tracking(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
         ]
         for r in rows
     ]
-    title = (
-        f"eval tracking --preset {args.preset} (noise: pos 0.2 m, yaw 3 deg, "
-        "10% missed, 1 false positive/frame; 2 m gate)"
+    source_text = (
+        "noise: pos 0.2 m, yaw 3 deg, 10% missed, 1 false positive/frame"
+        if model is None
+        else f"detections: the shipped perception, {args.detections}, {args.world} world"
     )
+    title = f"eval tracking --preset {args.preset} ({source_text}; 2 m gate)"
     console.print(figure_table(title, cols, table))
     if args.json:
         write_json(
-            args.json, {"command": "eval tracking", "preset": args.preset, "sequences": rows}
+            args.json,
+            {
+                "command": "eval tracking",
+                "preset": args.preset,
+                "detections": args.detections,
+                "world": args.world,
+                "sequences": rows,
+            },
         )
     return 0
 

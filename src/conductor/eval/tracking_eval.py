@@ -1,9 +1,18 @@
-"""``conductor eval tracking``: the tracker on noisy simulator ground truth.
+"""``conductor eval tracking``: the tracker on noisy ground truth or on the detector.
 
-Each sequence is one traffic seed of a preset. Detections are the in-locale ground
-truth boxes with Gaussian noise (position σ 0.2 m, yaw σ 3°, size σ 5 cm), each
-missed with probability 0.1, plus Poisson false positives (car-sized boxes placed
-uniformly in the locale disc). Metrics: CLEAR-MOT and IDF1 with a 2 m gate.
+Each sequence is one traffic seed of a preset. Two detection sources:
+
+* ``noisy-gt``: the in-locale ground truth boxes with Gaussian noise (position σ 0.2 m,
+  yaw σ 3°, size σ 5 cm), each missed with probability 0.1, plus Poisson false
+  positives (car-sized boxes placed uniformly in the locale disc); scored against
+  every in-locale object.
+* ``rsu-only`` / ``rsu+all``: the shipped perception on the simulated sweeps (every
+  agent's real message, fused at the edge as it would be, detected, score ≥ the
+  model's threshold); scored against the in-locale objects inside the fusion canvas
+  with at least ``min_points`` returns summed over all cooperating agents (the
+  detection evaluation's set, the same for both settings).
+
+Metrics: CLEAR-MOT and IDF1 with a 2 m gate.
 """
 
 from __future__ import annotations
@@ -12,9 +21,11 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 from conductor.core.contracts import Detections, Frame
 from conductor.eval.mot_metrics import MotAccumulator
+from conductor.perception.model import WorldFusion
 from conductor.tracking.config import TrackerConfig
 from conductor.tracking.tracker import BatchedTracker
 
@@ -60,25 +71,61 @@ def noisy_detections(frame: Frame, noise: DetectionNoise, rng: np.random.Generat
     )
 
 
+# A detection source: one frame -> its detections and the ground-truth mask to score.
+Source = Callable[[Frame], tuple[Detections, np.ndarray]]
+
+
+def noisy_source(noise: DetectionNoise, seed: int) -> Source:
+    """Noisy ground truth, scored against every in-locale object."""
+    rng = np.random.default_rng(seed)
+    return lambda frame: (noisy_detections(frame, noise, rng), frame.gt.in_locale)
+
+
+def detector_source(model: WorldFusion, setting: str, min_points: int = 3) -> Source:
+    """The shipped perception on the frame's sweeps: ``setting`` "rsu-only" or "rsu+all"."""
+    if setting not in DETECTOR_SETTINGS:
+        raise ValueError(f"unknown detector setting {setting!r}: one of {DETECTOR_SETTINGS}")
+    h = model.config.grid.half_extent
+
+    def source(frame: Frame) -> tuple[Detections, np.ndarray]:
+        messages = [model.message_of(scan)[0] for scan in frame.agents]
+        if setting == "rsu-only":
+            messages = messages[:1]
+        with torch.inference_mode():
+            fused = model.fuse(messages)
+            det = model.detect(fused, messages[0].pose, frame.t)
+        gt = frame.gt
+        scored = (
+            gt.in_locale
+            & (gt.visible_points.sum(axis=1) >= min_points)
+            & (np.abs(gt.boxes[:, 0]) < h)
+            & (np.abs(gt.boxes[:, 1]) < h)
+        )
+        return det, scored
+
+    return source
+
+
+DETECTOR_SETTINGS = ("rsu-only", "rsu+all")
+
+
 def evaluate_sequence(
     frames: Iterable[Frame],
-    noise: DetectionNoise,
-    seed: int,
+    source: Source,
     config: TrackerConfig | None = None,
     gate: float = 2.0,
     on_frame: Callable[[], None] | None = None,
 ) -> dict[str, float]:
-    rng = np.random.default_rng(seed)
     tracker = BatchedTracker(config)
     acc = MotAccumulator(gate=gate)
     update_ms = []
     live_tracks = []
     for frame in frames:
-        tracks = tracker.update(noisy_detections(frame, noise, rng), frame.t)
+        detections, m = source(frame)
+        tracks = tracker.update(detections, frame.t)
         update_ms.append(tracker.stats.update_ms)
         live_tracks.append(tracker.stats.tracks)
         gt = frame.gt
-        m = gt.in_locale
         acc.update(gt.ids[m], gt.boxes[m, :2], tracks.ids, tracks.boxes[:, :2])
         if on_frame:
             on_frame()

@@ -223,3 +223,12 @@ def test_each_world_has_its_own_shipped_weights():
     assert weights_for("ideal") != weights_for("realistic")
     with pytest.raises(ConfigError, match="no shipped perception weights"):
         weights_for("underwater")
+
+
+def test_the_shipped_realistic_weights_load_and_name_their_world():
+    from conductor.perception.model import weights_for
+
+    model = WorldFusion.load(weights_for("realistic"))
+    assert model.meta["world"] == "realistic"
+    assert model.meta["fusion_calibration"]["world"] == "realistic"
+    assert float(model.confidence_weight.detach()) == model.meta["fusion_calibration"]["chosen"]

@@ -142,7 +142,7 @@ class SparseFusion:
 
     def __init__(self, decompressor: nn.Module, confidence_weight: torch.Tensor) -> None:
         self.layers = _linear_layers(decompressor)
-        self.beta = float(confidence_weight)
+        self.beta = float(confidence_weight.detach())
         self.query: np.ndarray | None = None  # (H*W, C)
         self._max = self._den = self._acc = np.empty(0, np.float32)
         self._shape: tuple[int, int] = (0, 0)

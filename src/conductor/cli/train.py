@@ -37,6 +37,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--data-scale", type=non_negative, default=1.0, help="perception: run-length factor"
     )
     p.add_argument("--out", type=Path, help="weights file (default: the shipped one)")
+    p.add_argument(
+        "--init",
+        type=Path,
+        help="perception: start from these weights (a warm restart: the learning-rate "
+        "schedule starts again) instead of a fresh model; the new meta records the chain",
+    )
     add_world(p)
     add_threads(p)
     p.add_argument("--seed", type=seed_value, default=0, help="training seed")
@@ -74,7 +80,7 @@ def train_perception(args: argparse.Namespace) -> int:
         task = bar.add_task("recording training frames", total=total)
         record_runs(runs, data, on_frame=lambda: bar.advance(task))
     pool = FramePool([data / r.name for r in runs])
-    model = WorldFusion()
+    model = WorldFusion.load(args.init) if args.init else WorldFusion()
     cfg = TrainConfig(minutes=args.minutes, max_steps=args.steps, seed=args.seed)
     out.parent.mkdir(parents=True, exist_ok=True)
     meta = {
@@ -82,11 +88,14 @@ def train_perception(args: argparse.Namespace) -> int:
         "runs": [r.name for r in runs],
         "minutes": args.minutes,
         "torch_threads": args.threads,
+        "seed": args.seed,
         "yaw_aug_share": cfg.yaw_aug_share,
         "pose_aug": [cfg.pose_aug_share, cfg.pose_aug_max_sigma],
         "delay_aug": [cfg.delay_aug_share, cfg.delay_aug_max_frames],
         "world": args.world,
     }
+    if args.init:
+        meta["init"] = warm_start_record(model.meta, args.init)
     with progress() as bar:
         task = bar.add_task("training", total=None)
         losses = run_training(
@@ -105,6 +114,21 @@ def train_perception(args: argparse.Namespace) -> int:
     summary = report_training("train perception", losses, out, args.json, frames=len(pool))
     sidecar.write_text(json.dumps({**meta, **summary}, indent=2))
     return 0
+
+
+def warm_start_record(prior: dict, path: Path) -> dict:
+    """What a warm-started run started from: the file and the stages of training before it
+    (their minutes and steps, oldest first), so the total cost stays on record."""
+    chain = list(prior.get("init", {}).get("chain", []))
+    chain.append(
+        {
+            "file": path.name,
+            "minutes": prior.get("minutes"),
+            "steps": prior.get("steps"),
+            "seed": prior.get("seed"),
+        }
+    )
+    return {"from": path.name, "chain": chain}
 
 
 def calibrate(model, world: str = "ideal") -> dict:

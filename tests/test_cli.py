@@ -235,7 +235,12 @@ def test_a_warm_start_keeps_the_whole_training_chain_on_record(tmp_path):
     from conductor.cli.train import warm_start_record
 
     first = {"minutes": 85.0, "steps": 3329, "seed": 0}
-    second = {**first, "steps": 3100, "seed": 1, "init": warm_start_record(first, tmp_path / "a.pt")}
+    second = {
+        **first,
+        "steps": 3100,
+        "seed": 1,
+        "init": warm_start_record(first, tmp_path / "a.pt"),
+    }
     record = warm_start_record(second, tmp_path / "b.pt")
     assert record["from"] == "b.pt"
     assert [(c["file"], c["steps"], c["seed"]) for c in record["chain"]] == [

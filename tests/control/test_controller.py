@@ -18,11 +18,14 @@ SYNTH = CostProfile(
 )
 
 
+def paper(**fields) -> ControllerConfig:
+    """Algorithm 1 exactly as the paper writes it (M̂ = ρ̄K, U = fresh predictions)."""
+    return ControllerConfig(m_estimate="paper", utility="paper", **fields)
+
+
 def test_algorithm_1_by_hand():
     # rho = 2 -> M_hat(K) = 2K + max(0.2K, 2). D = 100.
-    ctl = Controller(
-        SYNTH, ControllerConfig(deadline_ms=100.0, initial_rho=2.0, initial_divergent_share=1.0)
-    )
+    ctl = Controller(SYNTH, paper(deadline_ms=100.0, initial_rho=2.0, initial_divergent_share=1.0))
     plan = ctl.plan(n_agents=13, n_cav_available=12)
     by_k = {k: (c, u) for k, c, u in plan.candidates}
     # K_cav=2: M_hat(3)=8 -> C = 5 + 30 + 10 + 8 + 5 = 58; B = 42 -> n = 16; U = min(16, 8) = 8
@@ -45,13 +48,13 @@ def test_ties_go_to_the_larger_k():
         LinearCost(0, (0,)),
         LinearCost(0),
     )
-    ctl = Controller(flat, ControllerConfig(deadline_ms=100.0))
+    ctl = Controller(flat, paper(deadline_ms=100.0))
     assert ctl.plan(20, 19).k_cav == 12  # unlimited prediction: utility ties everywhere
     assert ctl.plan(4, 3).k_cav == 3  # capped by the CAVs available
 
 
 def test_paper_a10_starts_at_k4_and_rho_adapts():
-    ctl = Controller(PAPER_A10)
+    ctl = Controller(PAPER_A10, paper())
     assert ctl.plan(24, 23).k_cav == 4  # the authors' controller at 130 ms
     for _ in range(20):
         ctl.observe(contributors=5, tracks=50, divergent=20)  # a dense scene
@@ -60,7 +63,7 @@ def test_paper_a10_starts_at_k4_and_rho_adapts():
 
 
 def test_fusion_refit_follows_the_measured_line():
-    ctl = Controller(SYNTH, ControllerConfig(deadline_ms=100.0))
+    ctl = Controller(SYNTH, paper(deadline_ms=100.0))
     assert ctl.fuse_cost(4) == pytest.approx(50.0)  # the profile until there are 5 pairs
     for k in (0, 2, 4, 2, 0, 4):
         ctl.observe_fuse(k, 20.0 + 15.0 * k)  # this hardware: 20 + 15 K_cav
@@ -75,22 +78,22 @@ def test_fusion_refit_follows_the_measured_line():
 
 
 def test_fusion_refit_with_one_k_shifts_the_profile_and_keeps_a_floor():
-    ctl = Controller(SYNTH)
+    ctl = Controller(SYNTH, paper())
     for ms in (60.0, 62.0, 64.0, 62.0, 62.0, 62.0):
         ctl.observe_fuse(4, ms)  # the profile says 50: +12 ms on average
     assert ctl.fuse_cost(8) == pytest.approx(102.0)
-    fast = Controller(SYNTH)
+    fast = Controller(SYNTH, paper())
     for k in (0, 2, 4, 0, 2):
         fast.observe_fuse(k, 0.1)
     assert fast.fuse_cost(0) == pytest.approx(5.0)
-    off = Controller(SYNTH, ControllerConfig(fuse_refit=False))
+    off = Controller(SYNTH, paper(fuse_refit=False))
     for k in (0, 2, 4, 0, 2):
         off.observe_fuse(k, 500.0)
     assert off.fuse_cost(4) == pytest.approx(50.0)
 
 
 def test_tail_margins_hold_back_the_recent_overshoot():
-    cfg = ControllerConfig(deadline_ms=100.0, initial_rho=2.0, initial_divergent_share=1.0)
+    cfg = paper(deadline_ms=100.0, initial_rho=2.0, initial_divergent_share=1.0)
     ctl = Controller(SYNTH, cfg)
     assert ctl.plan(13, 12).k_cav == 2  # as in test_algorithm_1_by_hand
     for over in (0.0, 0.0, 5.0, 10.0, 30.0, 30.0, 30.0, 30.0, 30.0, 30.0):
@@ -118,7 +121,7 @@ def test_tail_margins_hold_back_the_recent_overshoot():
 
 def test_modelled_budget_never_exceeded():
     rng = np.random.default_rng(0)
-    ctl = Controller(PAPER_A10)
+    ctl = Controller(PAPER_A10, paper())
     for _ in range(200):
         plan = ctl.plan(int(rng.integers(2, 33)), int(rng.integers(0, 32)))
         if plan.k_cav > 0:
@@ -133,7 +136,7 @@ def test_modelled_budget_never_exceeded():
 
 
 def test_schedule_is_greedy_by_risk():
-    ctl = Controller(SYNTH, ControllerConfig(deadline_ms=100.0))
+    ctl = Controller(SYNTH, paper(deadline_ms=100.0))
     divergent = np.array([True, True, False, True, True])
     risk = np.array([0.1, 0.9, 5.0, 0.5, 0.0])
     fresh = ctl.schedule(divergent, risk, measured_ms=86.0)  # B = 14 -> 2 fresh
@@ -163,3 +166,58 @@ def test_profile_round_trip(tmp_path):
 
     with pytest.raises(ConfigError, match="malformed"):
         CostProfile.load(path)
+
+
+def _evidence(new_objects):
+    from conductor.control.selection import Contributions
+
+    n = len(new_objects)
+    return Contributions(np.arange(n), np.linspace(10, 1, n), np.array(new_objects, np.int64))
+
+
+def test_joint_fuses_the_cavs_that_add_objects_and_no_more():
+    cfg = ControllerConfig(deadline_ms=100.0, initial_divergent_share=1.0, object_weight=4.0)
+    ctl = Controller(SYNTH, cfg)
+    ctl.observe(contributors=1, tracks=4, divergent=4)
+    # K_cav = 1 brings 3 objects, the next two nothing: ties go to the smaller K_cav.
+    plan = ctl.plan(13, 12, _evidence([3, 0, 0]))
+    assert plan.k_cav == 1 and plan.objects == 3
+    assert [k for k, _, _ in plan.candidates] == [0, 1, 2, 3]  # capped by the gate's CAVs
+    # Without evidence nothing is worth fusing: K_cav = 0 keeps the prediction budget.
+    assert ctl.plan(13, 12).k_cav == 0
+
+
+def test_joint_trades_objects_against_fresh_predictions():
+    # SYNTH at D = 100 with 20 divergent tracks: K_cav = 0 buys 19 fresh predictions,
+    # each added CAV costs 10 ms + its tracks (K_cav 1..4: 12, 6, 1, 0 predictions).
+    ev = _evidence([3, 2, 1, 1, 1])
+    chosen = {}
+    for weight in (1.0, 3.0, 4.0):
+        cfg = ControllerConfig(deadline_ms=100.0, initial_divergent_share=1.0)
+        ctl = Controller(SYNTH, replace(cfg, object_weight=weight))
+        ctl.observe(contributors=1, tracks=20, divergent=20)
+        chosen[weight] = ctl.plan(13, 12, ev).k_cav
+    # 1: no object pays for the predictions it costs; 3: K_cav 1, 2 and 4 tie at 21, the
+    # smallest wins; 4: K_cav = 4 (utility 28), the fifth CAV overruns D.
+    assert chosen == {1.0: 0, 3.0: 1, 4.0: 4}
+
+
+def test_the_union_estimate_keeps_k_feasible_where_rho_k_does_not():
+    track_heavy = replace(SYNTH, track=LinearCost(0.0, (0.5,)))
+    for cfg, want in ((paper(deadline_ms=130.0), 0), (ControllerConfig(deadline_ms=130.0), 4)):
+        ctl = Controller(track_heavy, cfg)
+        ctl.observe(contributors=1, tracks=60, divergent=0)  # the RSU alone: 60 tracks
+        plan = ctl.plan(13, 12, _evidence([2, 2, 1, 1, 0]))
+        assert plan.k_cav == want
+        # ρ̄K: 5 contributors × 60 = 330 tracks; the union: 60 + 6 new objects
+        assert plan.m_hat_paper == pytest.approx(60.0 * (want + 1) * 1.1)
+        assert plan.m_hat_union == pytest.approx(60.0 + [0, 2, 4, 5, 6][want])
+
+
+def test_controller_config_rejects_unknown_variants():
+    from conductor.core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="m_estimate"):
+        ControllerConfig(m_estimate="guess")
+    with pytest.raises(ConfigError, match="utility"):
+        ControllerConfig(utility="max-k")

@@ -4,6 +4,7 @@ import pytest
 from conductor.control.prediction_cache import CachedForecast, PredictionCache
 from conductor.control.risk import closest_approach, risk_scores
 from conductor.control.selection import (
+    blind_cell_contributions,
     occlusion_scores,
     rsu_blind_cells,
     select_blind_greedy,
@@ -75,6 +76,27 @@ def test_blind_greedy_counts_a_one_cell_offset_view_as_covered():
     assert select_blind_greedy(conf, blind, ok, 2).tolist() == [0, 2]
     # Without the reach, the offset fringe (7 × 0.9) outweighs the new object (4 × 0.5).
     assert select_blind_greedy(conf, blind, ok, 2, cover_reach=0).tolist() == [0, 1]
+
+
+def test_contributions_follow_the_greedy_order_and_count_new_objects():
+    blind = np.ones((16, 16), bool)
+    blind[:, :2] = False  # the RSU sees the two left columns
+    conf = np.zeros((5, 16, 16))
+    conf[0, 2:4, 3:5] = 0.9  # two hidden objects, apart
+    conf[0, 8:10, 3:5] = 0.9
+    conf[1, 2:4, 3:5] = 0.9  # the first of them again: nothing new
+    conf[2, 12:14, 12:14] = 0.8  # a third object
+    conf[3, :, :2] = 0.95  # what the RSU sees already
+    conf[4, 12:14, 8:10] = 0.9  # a fourth object, but beyond the distance gate
+    ok = np.array([True, True, True, True, False])
+    c = blind_cell_contributions(conf, blind, ok)
+    assert c.order.tolist() == [0, 2, 1, 3]  # CAV 4 is not a candidate
+    for k in range(1, 5):  # the first k are exactly the selector's pick of k
+        assert c.order[:k].tolist() == select_blind_greedy(conf, blind, ok, k).tolist()
+    assert c.new_objects.tolist() == [2, 1, 0, 0]
+    assert c.objects_added(1) == 2 and c.objects_added(4) == 3 and c.objects_added(0) == 0
+    assert np.all(np.diff(c.evidence) <= 0)  # diminishing along the order
+    assert c.evidence[2:].tolist() == [0.0, 0.0]
 
 
 def _tracks(xy, yaw, v):

@@ -154,8 +154,11 @@ def test_policies_are_values_of_one_config():
         "joint",
         "eq2-top-k",
         "shadow-aware",
+        "filter-only-paper",
+        "joint-paper",
     }
     assert policy("joint").adaptive_k and policy("joint").adaptive_prediction
+    assert policy("joint").controller == "v2" and policy("joint-paper").controller == "paper"
     assert policy("random", fixed_k=2).fixed_k == 2
     with pytest.raises(ConfigError):
         policy("greedy")

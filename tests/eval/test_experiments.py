@@ -103,7 +103,7 @@ def test_selector_quality_pools_the_locale_b_seeds(results):
 
 def test_aoi_decomposition_sums_to_the_total(results):
     dec = [r for r in results["aoi"].rows if r["part"] == "decomposition"]
-    assert {r["policy"] for r in dec} == {"static-all", "prediction-only", "joint"}
+    assert {r["policy"] for r in dec} == {"static-all", "prediction-only", "joint", "joint-paper"}
     for r in dec:
         terms = sum(r[f"{t}_ms"] for t in experiment("aoi").TERMS)
         assert terms == pytest.approx(r["aoi_mean_ms"], rel=1e-9)

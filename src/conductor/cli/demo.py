@@ -1,5 +1,6 @@
-"""``conductor demo``: the main job — locale-b with the shipped weights, Static-all and
-Joint side by side, per-update logs and a picture of the published world model."""
+"""``conductor demo``: the main job — locale-b with the shipped weights, Static-all,
+Joint and the paper's Algorithm 1 (``joint-paper``) side by side, per-update logs and a
+picture of the published world model."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from conductor.cli.options import (
 )
 from conductor.cli.output import CliError, console, print_runs, progress, write_json
 
-POLICIES = ("static-all", "joint")
+POLICIES = ("static-all", "joint", "joint-paper")
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -78,9 +78,16 @@ RUN_LABELS = {
     "compliance_pct": "AoI <= 300 ms, %",
     "recall": "recall @1.5 m",
     "rsu_occluded_recall": "RSU-occluded recall @1.5 m",
+    "det_rsu_occluded_recall": "RSU-occluded recall, detections",
     "tracks_mean": "tracks M, mean",
     "fresh_mean": "fresh predictions, mean",
     "payload_mean_bytes": "world model, mean bytes",
+    "m_hat_err_p50": "|M̂ − M| p50 (planned)",
+    "m_hat_err_p95": "|M̂ − M| p95 (planned)",
+    "m_hat_paper_err_p50": "|M̂ − M| p50, paper ρ̄K",
+    "m_hat_paper_err_p95": "|M̂ − M| p95, paper ρ̄K",
+    "m_hat_union_err_p50": "|M̂ − M| p50, union",
+    "m_hat_union_err_p95": "|M̂ − M| p95, union",
 }
 
 

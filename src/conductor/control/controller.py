@@ -1,6 +1,19 @@
-"""The runtime controller: Algorithm 1 of the paper.
+"""The runtime controller: Algorithm 1 of the paper, and the union/joint variant beside it.
 
-Before fusion (``plan``): with ρ̄ the rolling tracks-per-contributor ratio over the
+``ControllerConfig(m_estimate="paper", utility="paper")`` is Algorithm 1 exactly as the
+paper writes it (below). The default, ``m_estimate="union", utility="joint"``, changes
+two things (``docs/decisions/2026-12-17-controller-v2.md``):
+
+* M̂(K_cav) counts the union of views (:mod:`conductor.control.track_estimate`), not
+  ρ̄ tracks per contributor;
+* U(K_cav) = w · B(K_cav) + min(n(B), divergent share · M̂): the new objects the first
+  K_cav picks of the occlusion-aware order bring into the RSU's blind cells
+  (:class:`~conductor.control.selection.Contributions`, diminishing along the order),
+  each worth ``object_weight`` fresh predictions, plus the fresh predictions the
+  remaining budget buys. Every K_cav from 0 to the CAVs inside the distance gate is a
+  candidate, and ties go to the *smaller* K_cav (a CAV that adds nothing is not fused).
+
+Algorithm 1. Before fusion (``plan``): with ρ̄ the rolling tracks-per-contributor ratio over the
 last 20 updates and M̂(K) = ρ̄K + max(0.1ρ̄K, 2), every candidate K_cav ∈ {0, 2, 4, 8, 12}
 (capped by the CAVs available) gets Ĉ = c_filt + c_fuse(K_cav) + c_det + c_track(M̂);
 candidates with Ĉ + c_oh > D are skipped; the budget B = D − Ĉ − c_oh buys
@@ -28,11 +41,18 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
 from conductor.control.cost_model import CostProfile
+from conductor.control.selection import Contributions
+from conductor.control.track_estimate import TrackEstimate
 from conductor.core.contracts import StageTimings
+from conductor.core.errors import ConfigError
+
+MEstimate = Literal["paper", "union"]
+Utility = Literal["paper", "joint"]
 
 
 @dataclass(frozen=True)
@@ -49,11 +69,37 @@ class ControllerConfig:
     tail_quantile: float | None = 0.95  # None: plan with the cost model alone
     tail_window: int = 20
     tail_min_samples: int = 5
+    m_estimate: MEstimate = "union"  # "paper": M̂ = ρ̄K + max(0.1ρ̄K, 2)
+    utility: Utility = "joint"  # "paper": U = min(n(B), divergent share · M̂)
+    object_weight: float = 4.0  # joint: one new object is worth this many fresh predictions
+
+    def __post_init__(self) -> None:
+        if self.m_estimate not in ("paper", "union"):
+            raise ConfigError(f"m_estimate must be 'paper' or 'union', got {self.m_estimate!r}")
+        if self.utility not in ("paper", "joint"):
+            raise ConfigError(f"utility must be 'paper' or 'joint', got {self.utility!r}")
+        if not 0.0 <= self.object_weight < 1e6:
+            raise ConfigError("object_weight must be >= 0")
+        if self.deadline_ms <= 0:
+            raise ConfigError("deadline_ms must be > 0")
+
+    @property
+    def is_paper(self) -> bool:
+        """Algorithm 1 exactly as the paper writes it."""
+        return self.m_estimate == "paper" and self.utility == "paper"
+
+
+PAPER_ALGORITHM_1 = ControllerConfig(m_estimate="paper", utility="paper")
 
 
 @dataclass(frozen=True)
 class Plan:
-    """The pre-fusion decision: K*_cav, the estimated costs and the candidates tried."""
+    """The pre-fusion decision: K*_cav, the estimated costs and the candidates tried.
+
+    ``m_hat`` is the estimate the plan used; ``m_hat_paper`` / ``m_hat_union`` both
+    estimators' raw values for the chosen K_cav (the union one without slack; NaN
+    without evidence), so their errors can be compared on one run; ``objects`` the new
+    objects the chosen picks bring (joint utility)."""
 
     k_cav: int
     m_hat: float
@@ -61,6 +107,9 @@ class Plan:
     budget_ms: float
     utility: float
     candidates: tuple[tuple[int, float, float], ...]  # (K_cav, Ĉ + c_oh, utility)
+    m_hat_paper: float = float("nan")
+    m_hat_union: float = float("nan")
+    objects: int = 0
 
 
 def affordable_predictions(profile: CostProfile, budget_ms: float) -> int:
@@ -76,25 +125,31 @@ def affordable_predictions(profile: CostProfile, budget_ms: float) -> int:
 class Controller:
     profile: CostProfile
     config: ControllerConfig = field(default_factory=ControllerConfig)
-    _rho: deque = field(default_factory=deque)
     _div: deque = field(default_factory=deque)
-    m_prev: float = 0.0
     _fuse: deque = field(default_factory=deque)  # (K_cav, measured fusion ms)
     _pre_residual: deque = field(default_factory=deque)  # measured − Ĉ, ms
     _pred_residual: deque = field(default_factory=deque)  # measured − c_pred(n), ms
 
+    def __post_init__(self) -> None:
+        cfg = self.config
+        self.tracks = TrackEstimate(cfg.rho_window, cfg.initial_rho)
+        self._last_union_raw: float | None = None
+
     @property
     def rho(self) -> float:
-        return float(np.mean(self._rho)) if self._rho else self.config.initial_rho
+        return self.tracks.rho
+
+    @property
+    def m_prev(self) -> float:
+        return self.tracks.m_prev
 
     @property
     def divergent_share(self) -> float:
         return float(np.mean(self._div)) if self._div else self.config.initial_divergent_share
 
     def m_hat(self, k: int) -> float:
-        """M̂ = ρ̄K + max(0.1ρ̄K, 2), K = K_cav + 1 contributors."""
-        rk = self.rho * k
-        return rk + max(0.1 * rk, 2.0)
+        """The paper's M̂ = ρ̄K + max(0.1ρ̄K, 2), K = K_cav + 1 contributors."""
+        return self.tracks.paper(k - 1)
 
     def fuse_cost(self, k_cav: int) -> float:
         """c_fuse(K_cav) the controller plans with: the profile's, or the online refit."""
@@ -147,14 +202,26 @@ class Controller:
         while len(self._fuse) > self.config.fuse_window:
             self._fuse.popleft()
 
-    def plan(self, n_agents: int, n_cav_available: int) -> Plan:
+    def plan(
+        self, n_agents: int, n_cav_available: int, contributions: Contributions | None = None
+    ) -> Plan:
+        """K*_cav for this update. ``contributions``: the occlusion-aware order of the
+        CAVs inside the distance gate with what each adds; the union estimator and the
+        joint utility need it (without it they see no new objects), and with it the
+        joint utility's candidates are capped by the CAVs inside the gate."""
         cfg = self.config
         p = self.profile
+        evidence = contributions if contributions is not None else Contributions.none()
+        if cfg.utility == "joint":
+            cap = len(evidence.order) if contributions is not None else n_cav_available
+            ks = list(range(min(cap, n_cav_available) + 1))
+        else:
+            ks = sorted({min(k, n_cav_available) for k in cfg.k_candidates})
         best: Plan | None = None
         tried = []
         margin = self.plan_margin_ms
-        for k_cav in sorted({min(k, n_cav_available) for k in cfg.k_candidates}):
-            m_hat = self.m_hat(k_cav + 1)
+        for k_cav in ks:
+            m_hat = self._estimate(k_cav, evidence)
             fuse_ms = self.fuse_cost(k_cav)
             c_hat = p.pre_prediction(n_agents, self.m_prev, k_cav, m_hat, fuse_ms)
             total = c_hat + p.overhead()
@@ -162,24 +229,50 @@ class Controller:
                 tried.append((k_cav, total, float("nan")))
                 continue
             budget = cfg.deadline_ms - total - margin
-            utility = float(min(affordable_predictions(p, budget), self.divergent_share * m_hat))
+            fresh = float(min(affordable_predictions(p, budget), self.divergent_share * m_hat))
+            objects = evidence.objects_added(k_cav)
+            utility = fresh + (cfg.object_weight * objects if cfg.utility == "joint" else 0.0)
             tried.append((k_cav, total, utility))
-            if best is None or utility >= best.utility:  # ties -> larger K_cav
-                best = Plan(k_cav, m_hat, total, budget, utility, ())
+            # The paper breaks ties toward the larger K_cav; the joint utility toward the
+            # smaller (an extra CAV that adds no object only adds cost and staleness).
+            if (
+                best is None
+                or utility > best.utility
+                or (cfg.utility == "paper" and utility == best.utility)
+            ):
+                best = Plan(k_cav, m_hat, total, budget, utility, (), objects=objects)
         assert best is not None  # K_cav = 0 is always kept
+        union_raw = (
+            self.tracks.union_raw(best.k_cav, evidence)
+            if contributions is not None
+            else float("nan")
+        )
+        self._last_union_raw = union_raw if np.isfinite(union_raw) else None
         return Plan(
-            best.k_cav, best.m_hat, best.estimated_ms, best.budget_ms, best.utility, tuple(tried)
+            best.k_cav,
+            best.m_hat,
+            best.estimated_ms,
+            best.budget_ms,
+            best.utility,
+            tuple(tried),
+            m_hat_paper=self.tracks.paper(best.k_cav),
+            m_hat_union=union_raw,
+            objects=best.objects,
         )
 
+    def _estimate(self, k_cav: int, evidence: Contributions) -> float:
+        if self.config.m_estimate == "paper":
+            return self.tracks.paper(k_cav)
+        return self.tracks.union(k_cav, evidence)
+
     def observe(self, contributors: int, tracks: int, divergent: int) -> None:
-        """Feed back the update's outcome (ρ = tracks per contributor)."""
-        self._rho.append(tracks / max(contributors, 1))
+        """Feed back the update's outcome (ρ = tracks per contributor, the union
+        estimator's residual when it planned this update)."""
+        self.tracks.observe(contributors - 1, tracks, self._last_union_raw)
+        self._last_union_raw = None
         self._div.append(divergent / max(tracks, 1) if tracks else self.divergent_share)
-        while len(self._rho) > self.config.rho_window:
-            self._rho.popleft()
         while len(self._div) > self.config.rho_window:
             self._div.popleft()
-        self.m_prev = float(tracks)
 
     def observe_update(
         self,

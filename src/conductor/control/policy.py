@@ -10,6 +10,10 @@
 | prediction-only | all CAVs | all | cache + risk-budgeted (Mechanisms 2 + 3) |
 | joint | as occlusion-aware | Algorithm 1 | cache + risk-budgeted |
 
+``filter-only`` and ``joint`` run the project's controller (union track estimate and
+joint utility, ``control.controller``); ``filter-only-paper`` and ``joint-paper`` run
+Algorithm 1 exactly as the paper writes it, reported beside them.
+
 The occlusion-aware selector is eq. 2's PSM reduction restricted to the RSU's blind
 cells and made set-aware (``control.selection.select_blind_greedy``). Beyond the
 paper's seven: ``eq2-top-k`` (fixed K) is the paper's eq. 2 as written, the top K
@@ -38,6 +42,7 @@ class PolicyConfig:
     adaptive_k: bool
     adaptive_prediction: bool
     fixed_k: int = 4
+    controller: Literal["v2", "paper"] = "v2"  # adaptive K: the project's or Algorithm 1
 
 
 POLICIES: dict[str, PolicyConfig] = {
@@ -48,6 +53,8 @@ POLICIES: dict[str, PolicyConfig] = {
     "filter-only": PolicyConfig("filter-only", "occlusion", True, False),
     "prediction-only": PolicyConfig("prediction-only", "all", False, True),
     "joint": PolicyConfig("joint", "occlusion", True, True),
+    "filter-only-paper": PolicyConfig("filter-only-paper", "occlusion", True, False, 4, "paper"),
+    "joint-paper": PolicyConfig("joint-paper", "occlusion", True, True, 4, "paper"),
     "eq2-top-k": PolicyConfig("eq2-top-k", "eq2", False, False),
     "shadow-aware": PolicyConfig("shadow-aware", "shadow", False, False),
 }

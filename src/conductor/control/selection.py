@@ -28,9 +28,11 @@ first.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch
-from scipy.ndimage import maximum_filter
+from scipy.ndimage import label, maximum_filter
 
 from conductor.perception.fusion import pairwise_theta, warp
 from conductor.perception.grid import BevGrid
@@ -82,6 +84,23 @@ def rsu_blind_cells(rsu_conf: np.ndarray, threshold: float = 0.1, reach: int = 1
     return near < threshold
 
 
+def _blind_evidence(
+    cav_conf: np.ndarray, blind: np.ndarray, confident: float, cover_reach: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(J, H, W) confident CAV evidence on blind cells and the cells each CAV covers
+    (its evidence grown by ``cover_reach`` 4-neighbour steps)."""
+    evidence = np.where(cav_conf >= confident, cav_conf, 0.0) * blind[None]
+    covers = evidence > 0
+    for _ in range(cover_reach):  # one 4-neighbour step per CAV map
+        grown = covers.copy()
+        grown[:, 1:] |= covers[:, :-1]
+        grown[:, :-1] |= covers[:, 1:]
+        grown[:, :, 1:] |= covers[:, :, :-1]
+        grown[:, :, :-1] |= covers[:, :, 1:]
+        covers = grown
+    return evidence, covers
+
+
 def select_blind_greedy(
     cav_conf: np.ndarray,
     blind: np.ndarray,
@@ -98,18 +117,64 @@ def select_blind_greedy(
     ``cover_reach`` 4-neighbour steps of them, so that another CAV's view of the same object, warped
     one cell off, is not counted as new. Ties (no evidence left) keep candidate order.
     """
-    evidence = np.where(cav_conf >= confident, cav_conf, 0.0) * blind[None]
-    covers = evidence > 0
-    for _ in range(cover_reach):  # one 4-neighbour step per CAV map
-        grown = covers.copy()
-        grown[:, 1:] |= covers[:, :-1]
-        grown[:, :-1] |= covers[:, 1:]
-        grown[:, :, 1:] |= covers[:, :, :-1]
-        grown[:, :, :-1] |= covers[:, :, 1:]
-        covers = grown
+    evidence, covers = _blind_evidence(cav_conf, blind, confident, cover_reach)
     j = len(cav_conf)
     return greedy_cover(
         evidence.reshape(j, -1), covers.reshape(j, -1), np.ones(evidence[0].size, bool), ok, k
+    )
+
+
+@dataclass(frozen=True)
+class Contributions:
+    """What each CAV of the blind-cell greedy order adds, in that order.
+
+    ``order`` (E,) the eligible CAVs (indices), best first (the greedy's order, so the
+    first k are exactly ``select_blind_greedy(..., k)``); ``evidence`` (E,) each pick's
+    marginal gain Σ ψ over still-uncovered confident blind cells; ``new_objects`` (E,)
+    the connected blobs (8-neighbour) of those newly covered confident cells: the
+    objects the pick brings that neither the RSU nor an earlier pick sees. Both fall
+    along the order (diminishing returns) and are 0 for a CAV that adds nothing.
+    """
+
+    order: np.ndarray
+    evidence: np.ndarray
+    new_objects: np.ndarray
+
+    def objects_added(self, k: int) -> int:
+        """New objects the first ``k`` picks bring together."""
+        return int(self.new_objects[: max(0, k)].sum())
+
+    @classmethod
+    def none(cls) -> Contributions:
+        empty = np.zeros(0, np.int64)
+        return cls(empty, np.zeros(0), empty)
+
+
+def blind_cell_contributions(
+    cav_conf: np.ndarray,
+    blind: np.ndarray,
+    ok: np.ndarray,
+    confident: float = 0.3,
+    cover_reach: int = 1,
+) -> Contributions:
+    """The greedy order of every eligible CAV with what each adds (see
+    :class:`Contributions`); the selection is ``select_blind_greedy``'s."""
+    evidence, covers = _blind_evidence(cav_conf, blind, confident, cover_reach)
+    open_cells = np.ones(blind.shape, bool)
+    order, gains, blobs = [], [], []
+    taken = np.zeros(len(cav_conf), bool)
+    for _ in range(int(ok.sum())):
+        gain = (evidence * open_cells[None]).reshape(len(cav_conf), -1).sum(axis=1)
+        gain[~ok | taken] = -1.0
+        j = int(np.argmax(gain))
+        new = (evidence[j] > 0) & open_cells
+        order.append(j)
+        gains.append(float(gain[j]))
+        blobs.append(int(label(new, structure=np.ones((3, 3), bool))[1]) if new.any() else 0)
+        taken[j] = True
+        open_cells &= ~covers[j]
+    return Contributions(
+        np.array(order, np.int64), np.array(gains, float), np.array(blobs, np.int64)
     )
 
 

@@ -16,12 +16,18 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import torch
 
-from conductor.control.controller import Controller, ControllerConfig
+from conductor.control.controller import Controller, ControllerConfig, Plan
 from conductor.control.cost_model import CostProfile
 from conductor.control.policy import PolicyConfig
 from conductor.control.prediction_cache import CachedForecast, PredictionCache
 from conductor.control.risk import risk_scores
-from conductor.control.selection import DISTANCE_GATE_M, eligible, warped_confidence
+from conductor.control.selection import (
+    DISTANCE_GATE_M,
+    blind_cell_contributions,
+    eligible,
+    rsu_blind_cells,
+    warped_confidence,
+)
 from conductor.control.selectors import SelectionContext, Selector, SelectorParams, make_selector
 from conductor.core.clock import Clock, WallClock
 from conductor.core.contracts import (
@@ -58,6 +64,12 @@ class Decision:
     stationary: int
     divergent: int
     rejected: int
+    # The adaptive-K plan's track estimates for the chosen K_cav (NaN without a plan):
+    # the one it planned with, the paper's ρ̄K form and the union form (before slack).
+    m_hat: float = float("nan")
+    m_hat_paper: float = float("nan")
+    m_hat_union: float = float("nan")
+    objects: int = 0  # new objects the chosen CAVs bring into the RSU's blind cells
 
 
 @dataclass(frozen=True)
@@ -101,6 +113,7 @@ class EdgePipeline:
         self.sequence = 0
         self._rsu_conf: np.ndarray | None = None
         self._prev_track_xy = np.zeros((0, 2))  # blockers for the shadow selector
+        self._plan: Plan | None = None  # this update's adaptive-K plan
 
     # ------------------------------------------------------------------ the update
     @property
@@ -151,6 +164,14 @@ class EdgePipeline:
         self.controller.observe_update(load.k_cav, len(tracks), counts, timings, plan_ms, pre_ms)
         rejected = len(messages) - len(accepted)
         decision = Decision(load.k_cav, ids, plan_ms, budget_ms, **counts, rejected=rejected)
+        if (plan := self._plan) is not None:
+            decision = replace(
+                decision,
+                m_hat=plan.m_hat,
+                m_hat_paper=plan.m_hat_paper,
+                m_hat_union=plan.m_hat_union,
+                objects=plan.objects,
+            )
         return StepResult(world, payload, timings, decision, detections)
 
     # ------------------------------------------------------------------ stages
@@ -161,30 +182,37 @@ class EdgePipeline:
         n_cav = len(accepted) - 1
         policy = self.policy
         plan_ms = budget_ms = float("nan")
-        if policy.adaptive_k:
-            plan = self.controller.plan(len(accepted), n_cav)
-            k = plan.k_cav
-            plan_ms, budget_ms = plan.estimated_ms, plan.budget_ms
-        elif policy.selector == "all":
-            k = n_cav
-        else:
-            k = min(policy.fixed_k, n_cav)
+        self._plan = None
         rsu_pose = accepted[0].pose
         grid = self.perception.config.grid
-        fuse_all = policy.selector == "all" and k == n_cav
+        fuse_all = policy.selector == "all" and (not policy.adaptive_k)
         warp_from = decoded[:1] if fuse_all else decoded  # "all" needs only the RSU's map
         conf = warped_confidence(
             [d.confidence for d in warp_from], [m.pose for m in accepted[: len(warp_from)]],
             rsu_pose, grid,
         )  # fmt: skip
         self._rsu_conf = conf[0]
+        # Every selector but "all" picks among the same candidates, the CAVs within the
+        # distance gate, so random, the oracle and the scored ones compare at one K_cav.
+        xy = np.array([m.pose[:2, 3] - rsu_pose[:2, 3] for m in accepted[1:]]).reshape(-1, 2)
+        ok = eligible(xy, self.distance_gate_m)
+        if policy.adaptive_k:
+            p = self.selector_params
+            blind = rsu_blind_cells(conf[0], p.rsu_blind_threshold, p.blind_reach_cells)
+            evidence = blind_cell_contributions(
+                conf[1:], blind, ok, p.selection_confidence, p.cover_reach_cells
+            )
+            plan = self._plan = self.controller.plan(len(accepted), n_cav, evidence)
+            k = plan.k_cav
+            plan_ms, budget_ms = plan.estimated_ms, plan.budget_ms
+        elif policy.selector == "all":
+            k = n_cav
+        else:
+            k = min(policy.fixed_k, n_cav)
         if fuse_all:
             return list(range(len(accepted))), plan_ms, budget_ms
         if k == 0 or n_cav == 0:
             return [0], plan_ms, budget_ms
-        # Every selector but "all" picks among the same candidates, the CAVs within the
-        # distance gate, so random, the oracle and the scored ones compare at one K_cav.
-        xy = np.array([m.pose[:2, 3] - rsu_pose[:2, 3] for m in accepted[1:]])
 
         def detect(cavs: Sequence[int]) -> Detections:
             idx = [0, *(int(c) + 1 for c in cavs)]
@@ -193,7 +221,7 @@ class EdgePipeline:
         ctx = SelectionContext(
             conf,
             xy,
-            eligible(xy, self.distance_gate_m),
+            ok,
             self._prev_track_xy - rsu_pose[:2, 3],
             grid.half_extent,
             self.rng,

@@ -15,6 +15,7 @@ import numpy as np
 from conductor.control.controller import ControllerConfig
 from conductor.control.cost_model import CostProfile
 from conductor.control.cost_model import profile as load_profile
+from conductor.control.policy import PolicyConfig
 from conductor.control.policy import policy as policy_of
 from conductor.edge.pipeline import EdgePipeline
 from conductor.edge.timer import Timing
@@ -51,6 +52,13 @@ def shipped_models(config: SimConfig, seed: int) -> tuple[WorldFusion, LearnedPr
     return shipped_perception(world_of(config)), _PREDICTORS[key]
 
 
+def controller_config(pol: PolicyConfig, deadline_ms: float) -> ControllerConfig:
+    """The policy's controller: the project's (union M̂, joint utility) or Algorithm 1."""
+    if pol.controller == "paper":
+        return ControllerConfig(deadline_ms=deadline_ms, m_estimate="paper", utility="paper")
+    return ControllerConfig(deadline_ms=deadline_ms)
+
+
 def build_pipeline(
     model: WorldFusion,
     predictor: LearnedPredictor | None,
@@ -60,8 +68,10 @@ def build_pipeline(
     deadline_ms: float = 130.0,
     timing: Timing = "measured",
     fixed_k: int | None = None,
+    controller: ControllerConfig | None = None,
 ) -> EdgePipeline:
-    """One edge service running ``policy_name``; the oracle policy gets its selector."""
+    """One edge service running ``policy_name``; the oracle policy gets its selector.
+    ``controller`` replaces the policy's controller configuration (and its deadline)."""
     pol = policy_of(policy_name, fixed_k)
     oracle = OracleSelector(model.config.grid.half_extent) if pol.selector == "oracle" else None
     return EdgePipeline(
@@ -69,7 +79,7 @@ def build_pipeline(
         predictor,
         load_profile(profile),
         pol,
-        ControllerConfig(deadline_ms=deadline_ms),
+        controller or controller_config(pol, deadline_ms),
         rng=np.random.default_rng(seed),
         selector=oracle,
         timing=timing,

@@ -53,6 +53,10 @@ class UpdateRow:
     serialize_ms: float
     edge_ms: float
     planned_ms: float
+    m_hat: float  # the adaptive-K plan's track estimate for its K_cav (NaN: no plan)
+    m_hat_paper: float  # the paper's ρ̄K estimate for the same K_cav
+    m_hat_union: float  # the union-of-views estimate (before slack)
+    new_objects: int  # objects the chosen CAVs bring into the RSU's blind cells
     payload_bytes: int
     aoi_backbone_ms: float
     aoi_uplink_ms: float
@@ -190,6 +194,10 @@ def update_row(update: Update, half_extent: float) -> UpdateRow:
         serialize_ms=tm.serialize,
         edge_ms=tm.total,
         planned_ms=d.estimated_ms,
+        m_hat=d.m_hat,
+        m_hat_paper=d.m_hat_paper,
+        m_hat_union=d.m_hat_union,
+        new_objects=d.objects,
         payload_bytes=len(result.payload),
         aoi_backbone_ms=sample.backbone,
         aoi_uplink_ms=sample.uplink,
@@ -231,7 +239,8 @@ def summarize(
     occ = np.array([r.gt_occluded for r in rows])
     rec = np.array([r.recall for r in rows])
     orec = np.array([r.occluded_recall for r in rows])
-    return {
+    dorec = np.array([r.det_occluded_recall for r in rows])
+    out = {
         "updates": float(len(rows)),
         "n_agents_mean": float(np.mean([r.n_agents for r in rows])),
         "k_cav_mean": float(np.mean([r.k_cav for r in rows])),
@@ -243,7 +252,26 @@ def summarize(
         "compliance_pct": 100.0 * float(np.mean(aoi <= bound_ms)),
         "recall": float(np.nansum(rec * gt) / max(gt[np.isfinite(rec)].sum(), 1)),
         "rsu_occluded_recall": float(np.nansum(np.nan_to_num(orec) * occ) / max(occ.sum(), 1)),
+        "det_rsu_occluded_recall": float(np.nansum(np.nan_to_num(dorec) * occ) / max(occ.sum(), 1)),
         "tracks_mean": float(np.mean([r.tracks for r in rows])),
         "fresh_mean": float(np.mean([r.fresh for r in rows])),
         "payload_mean_bytes": float(np.mean([r.payload_bytes for r in rows])),
     }
+    out.update(estimate_errors(rows))
+    return out
+
+
+def estimate_errors(rows: list[UpdateRow]) -> dict[str, float]:
+    """|M̂ − M| p50 / p95 of the adaptive-K plans (the planned estimate with its slack,
+    the paper's ρ̄K and the union form, each for the K_cav chosen), over the updates
+    that had a plan; empty without any."""
+    m = np.array([r.tracks for r in rows], float)
+    out: dict[str, float] = {}
+    for key in ("m_hat", "m_hat_paper", "m_hat_union"):
+        est = np.array([getattr(r, key) for r in rows], float)
+        ok = np.isfinite(est)
+        if ok.any():
+            err = np.abs(est[ok] - m[ok])
+            out[f"{key}_err_p50"] = float(np.percentile(err, 50))
+            out[f"{key}_err_p95"] = float(np.percentile(err, 95))
+    return out

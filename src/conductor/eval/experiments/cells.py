@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from conductor.control.controller import ControllerConfig
 from conductor.core.contracts import Frame
 from conductor.edge.pipeline import StepResult
 from conductor.eval.edge_setup import build_pipeline, shipped_models, shipped_perception
@@ -74,6 +75,7 @@ class CellSpec:
     deadline_ms: float = 130.0
     repeat: int = 0  # a different random stream (random selection, network draws)
     predictions: bool = False  # also score every forecast against ground truth
+    controller: ControllerConfig | None = None  # replaces the policy's (its D included)
 
 
 @dataclass(frozen=True)
@@ -153,6 +155,7 @@ def run_cell(
         spec.deadline_ms,
         timing="modelled",
         fixed_k=spec.fixed_k,
+        controller=spec.controller,
     )
     scorer: Callable[[StepResult, Frame], None] | None = None
     errors: list[PredictionError] = []

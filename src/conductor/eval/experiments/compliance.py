@@ -17,7 +17,7 @@ from conductor.eval.experiments.size import Size
 from conductor.network.aoi import AOI_BOUND_MS
 
 NAME = "cross_scale_compliance"
-POLICIES = ("static-all", "prediction-only", "joint")
+POLICIES = ("static-all", "prediction-only", "joint", "joint-paper")
 
 
 def cells(size: Size, profile: str) -> list[CellSpec]:

@@ -1,0 +1,108 @@
+"""Choose the joint controller's object weight on dev seeds (issue #20).
+
+For each dev scenario (locale × traffic seed, modelled stage times of one cost profile):
+every fixed K_cav of the occlusion-aware selector and static-all, the paper's
+Algorithm 1 (``joint-paper``), and the project's controller at each candidate
+``object_weight``. The reference is the best fixed configuration chosen in hindsight:
+the highest RSU-occluded recall among those with 100 % AoI compliance. The weight
+chosen is the one with the smallest mean shortfall against it while Joint keeps
+100 % compliance on every dev scenario.
+
+Dev seeds (never reported as figures): 600–601 on locale-a and locale-b.
+
+    python benchmarks/tune_controller.py --cache data/exp-cache --json runs/tune.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from conductor.control.controller import ControllerConfig
+from conductor.eval.experiments.cells import CellSpec, Scenario, encode_scenario, run_cell
+from conductor.eval.run_locale import summarize
+
+FIXED_K = (0, 1, 2, 3, 4, 6, 8, 12)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--presets", default="locale-a,locale-b")
+    ap.add_argument("--seeds", default="600,601")
+    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--weights", default="0,1,2,4,8")
+    ap.add_argument("--profile", default="paper-a10")
+    ap.add_argument("--deadline", type=float, default=130.0)
+    ap.add_argument("--cache", type=Path, default=Path("data/exp-cache"))
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--json", type=Path)
+    args = ap.parse_args()
+    import torch
+
+    torch.set_num_threads(args.threads)
+    args.cache.mkdir(parents=True, exist_ok=True)
+    weights = [float(w) for w in args.weights.split(",")]
+    out: dict[str, dict] = {}
+    for name in args.presets.split(","):
+        for seed in (int(s) for s in args.seeds.split(",")):
+            sc = Scenario(name, seed, int(round(args.seconds * 10)))
+            frames = encode_scenario(sc, args.cache)
+
+            def figures(spec: CellSpec, frames=frames) -> dict[str, float]:
+                s = summarize(run_cell(spec, args.cache, frames).rows, args.deadline)
+                keys = ("compliance_pct", "rsu_occluded_recall", "k_cav_mean")
+                return {k: s[k] for k in keys} | {
+                    k: v for k, v in s.items() if k.startswith("m_hat")
+                }
+
+            cells: dict[str, dict[str, float]] = {}
+            for k in FIXED_K:
+                cells[f"fixed-{k}"] = figures(
+                    CellSpec(sc, "occlusion-aware", k, args.profile, args.deadline)
+                )
+            cells["static-all"] = figures(CellSpec(sc, "static-all", None, args.profile))
+            cells["joint-paper"] = figures(
+                CellSpec(sc, "joint-paper", None, args.profile, args.deadline)
+            )
+            for w in weights:
+                cfg = ControllerConfig(deadline_ms=args.deadline, object_weight=w)
+                cells[f"joint-w{w:g}"] = figures(
+                    CellSpec(sc, "joint", None, args.profile, args.deadline, controller=cfg)
+                )
+            compliant = {
+                n: c for n, c in cells.items() if n.startswith(("fixed", "static")) and
+                c["compliance_pct"] >= 100.0
+            }  # fmt: skip
+            best = max(compliant, key=lambda n: compliant[n]["rsu_occluded_recall"], default=None)
+            out[f"{name}-s{seed}"] = {"cells": cells, "best_fixed": best}
+            print(f"\n{name} seed {seed} (best compliant fixed: {best})")
+            print(f"{'cell':>14} {'compliance %':>12} {'occl. recall':>12} {'K mean':>7}")
+            for n, c in cells.items():
+                print(
+                    f"{n:>14} {c['compliance_pct']:12.1f} {c['rsu_occluded_recall']:12.3f} "
+                    f"{c['k_cav_mean']:7.2f}"
+                )
+    print("\nobject weight: mean shortfall against the best compliant fixed K, min compliance")
+    choice = {}
+    for w in weights:
+        gaps, comp = [], []
+        for res in out.values():
+            cell = res["cells"][f"joint-w{w:g}"]
+            best = res["best_fixed"]
+            ref = res["cells"][best]["rsu_occluded_recall"] if best else np.nan
+            gaps.append(ref - cell["rsu_occluded_recall"])
+            comp.append(cell["compliance_pct"])
+        choice[w] = (float(np.nanmean(gaps)), float(min(comp)))
+        print(f"  w = {w:g}: shortfall {choice[w][0]:+.3f}, min compliance {choice[w][1]:.1f} %")
+    ok = [w for w, (_, c) in choice.items() if c >= 100.0] or list(choice)
+    chosen = min(ok, key=lambda w: choice[w][0])
+    print(f"chosen object weight: {chosen:g}")
+    if args.json:
+        args.json.write_text(json.dumps({"scenarios": out, "chosen": chosen}, indent=2))
+
+
+if __name__ == "__main__":
+    main()

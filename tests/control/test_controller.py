@@ -20,7 +20,9 @@ SYNTH = CostProfile(
 
 def paper(**fields) -> ControllerConfig:
     """Algorithm 1 exactly as the paper writes it (M̂ = ρ̄K, U = fresh predictions)."""
-    return ControllerConfig(m_estimate="paper", utility="paper", **fields)
+    return ControllerConfig(
+        m_estimate="paper", utility="paper", deadline_mode="fixed", refit="fuse", **fields
+    )
 
 
 def test_algorithm_1_by_hand():

@@ -46,6 +46,8 @@ from typing import Literal
 import numpy as np
 
 from conductor.control.cost_model import CostProfile
+from conductor.control.cost_refit import StageScales, measured_terms
+from conductor.control.deadline import DeadlineConfig, NetworkDeadline
 from conductor.control.selection import Contributions
 from conductor.control.track_estimate import TrackEstimate
 from conductor.core.contracts import StageTimings
@@ -53,6 +55,8 @@ from conductor.core.errors import ConfigError
 
 MEstimate = Literal["paper", "union"]
 Utility = Literal["paper", "joint"]
+DeadlineMode = Literal["fixed", "network"]
+Refit = Literal["fuse", "stages"]
 
 
 @dataclass(frozen=True)
@@ -72,6 +76,15 @@ class ControllerConfig:
     m_estimate: MEstimate = "union"  # "paper": M̂ = ρ̄K + max(0.1ρ̄K, 2)
     utility: Utility = "joint"  # "paper": U = min(n(B), divergent share · M̂)
     object_weight: float = 4.0  # joint: one new object is worth this many fresh predictions
+    # "fixed": D = deadline_ms always (the paper); "network": D_t from the recent AoI's
+    # non-edge tail and the tightest recipient's bound (control.deadline), starting at
+    # deadline_ms
+    deadline_mode: DeadlineMode = "network"
+    deadline: DeadlineConfig | None = None  # None: DeadlineConfig(initial_ms=deadline_ms)
+    # "fuse": the authors' online line refit of c_fuse alone (fuse_refit, below);
+    # "stages": a forgetting scale on every eq. 1 term (control.cost_refit)
+    refit: Refit = "stages"
+    refit_forgetting: float = 0.7
 
     def __post_init__(self) -> None:
         if self.m_estimate not in ("paper", "union"):
@@ -82,14 +95,34 @@ class ControllerConfig:
             raise ConfigError("object_weight must be >= 0")
         if self.deadline_ms <= 0:
             raise ConfigError("deadline_ms must be > 0")
+        if self.refit not in ("fuse", "stages"):
+            raise ConfigError(f"refit must be 'fuse' or 'stages', got {self.refit!r}")
+        if self.deadline_mode not in ("fixed", "network"):
+            raise ConfigError(
+                f"deadline_mode must be 'fixed' or 'network', got {self.deadline_mode!r}"
+            )
 
     @property
     def is_paper(self) -> bool:
         """Algorithm 1 exactly as the paper writes it."""
-        return self.m_estimate == "paper" and self.utility == "paper"
+        return (
+            self.m_estimate == "paper"
+            and self.utility == "paper"
+            and self.deadline_mode == "fixed"
+            and self.refit == "fuse"
+        )
+
+    def deadline_config(self) -> DeadlineConfig:
+        if self.deadline is not None:
+            return self.deadline
+        d = DeadlineConfig()
+        lo, hi = min(d.min_ms, self.deadline_ms), max(d.max_ms, self.deadline_ms)
+        return DeadlineConfig(initial_ms=self.deadline_ms, min_ms=lo, max_ms=hi)
 
 
-PAPER_ALGORITHM_1 = ControllerConfig(m_estimate="paper", utility="paper")
+PAPER_ALGORITHM_1 = ControllerConfig(
+    m_estimate="paper", utility="paper", deadline_mode="fixed", refit="fuse"
+)
 
 
 @dataclass(frozen=True)
@@ -134,6 +167,49 @@ class Controller:
         cfg = self.config
         self.tracks = TrackEstimate(cfg.rho_window, cfg.initial_rho)
         self._last_union_raw: float | None = None
+        self.network = NetworkDeadline(cfg.deadline_config())
+        self.scales = StageScales(cfg.refit_forgetting)
+
+    def _scale(self, term: str) -> float:
+        return self.scales.scale(term) if self.config.refit == "stages" else 1.0
+
+    def predict_cost(self, n: int) -> float:
+        """c_pred(n) as the controller plans it (scaled under the stage refit)."""
+        return self._scale("predict") * self.profile.predict(n)
+
+    def affordable(self, budget_ms: float) -> int:
+        """Largest n whose planned c_pred(n) fits ``budget_ms``."""
+        return affordable_predictions(self.profile, budget_ms / self._scale("predict"))
+
+    def pre_prediction(self, n_agents: int, k_cav: int, m_hat: float) -> float:
+        """Ĉ + c_oh of a candidate K_cav, as planned (profile, refits)."""
+        p = self.profile
+        if self.config.refit == "fuse":
+            c_hat = p.pre_prediction(n_agents, self.m_prev, k_cav, m_hat, self.fuse_cost(k_cav))
+            return c_hat + p.overhead()
+        s = self._scale
+        return (
+            s("filter") * p.filter(n_agents, self.m_prev)
+            + self.fuse_cost(k_cav)
+            + s("detect") * p.detect()
+            + s("track") * p.track(m_hat)
+            + s("overhead") * p.overhead()
+        )
+
+    @property
+    def deadline_ms(self) -> float:
+        """D for this update: the configured one, or the network-adaptive D_t."""
+        if self.config.deadline_mode == "fixed":
+            return self.config.deadline_ms
+        return self.network.deadline_ms
+
+    def observe_delivery(self, aoi_ms: float, edge_ms: float) -> None:
+        """One published update's AoI and edge compute (the network-adaptive D_t)."""
+        self.network.observe(aoi_ms, edge_ms)
+
+    def observe_bound(self, bound_ms: float) -> None:
+        """The tightest recipient's AoI bound Z (the network-adaptive D_t)."""
+        self.network.set_bound(bound_ms)
 
     @property
     def rho(self) -> float:
@@ -155,6 +231,8 @@ class Controller:
         """c_fuse(K_cav) the controller plans with: the profile's, or the online refit."""
         base = self.profile.fuse(k_cav)
         cfg = self.config
+        if cfg.refit == "stages":
+            return self._scale("fuse") * base
         if not cfg.fuse_refit or len(self._fuse) < cfg.fuse_min_pairs:
             return base
         pairs = np.array(self._fuse, dtype=float)
@@ -189,7 +267,7 @@ class Controller:
         if np.isfinite(estimated_pre_ms) and np.isfinite(measured_pre_ms):
             self._pre_residual.append(float(measured_pre_ms - estimated_pre_ms))
         if fresh > 0 and np.isfinite(predict_ms):
-            self._pred_residual.append(float(predict_ms - self.profile.predict(fresh)))
+            self._pred_residual.append(float(predict_ms - self.predict_cost(fresh)))
         for q in (self._pre_residual, self._pred_residual):
             while len(q) > window:
                 q.popleft()
@@ -220,16 +298,15 @@ class Controller:
         best: Plan | None = None
         tried = []
         margin = self.plan_margin_ms
+        deadline = self.deadline_ms
         for k_cav in ks:
             m_hat = self._estimate(k_cav, evidence)
-            fuse_ms = self.fuse_cost(k_cav)
-            c_hat = p.pre_prediction(n_agents, self.m_prev, k_cav, m_hat, fuse_ms)
-            total = c_hat + p.overhead()
-            if total + p.prediction_reserve_ms + margin > cfg.deadline_ms and k_cav > 0:
+            total = self.pre_prediction(n_agents, k_cav, m_hat)
+            if total + p.prediction_reserve_ms + margin > deadline and k_cav > 0:
                 tried.append((k_cav, total, float("nan")))
                 continue
-            budget = cfg.deadline_ms - total - margin
-            fresh = float(min(affordable_predictions(p, budget), self.divergent_share * m_hat))
+            budget = deadline - total - margin
+            fresh = float(min(self.affordable(budget), self.divergent_share * m_hat))
             objects = evidence.objects_added(k_cav)
             utility = fresh + (cfg.object_weight * objects if cfg.utility == "joint" else 0.0)
             tried.append((k_cav, total, utility))
@@ -282,16 +359,29 @@ class Controller:
         timings: StageTimings,
         estimated_pre_ms: float,
         measured_pre_ms: float,
+        n_agents: int | None = None,
     ) -> None:
-        """All of one update's feedback: ρ and divergence, the fusion time, the residuals."""
+        """All of one update's feedback: the stage scales (with ``n_agents``, the
+        update's N), ρ and divergence, the fusion time, the residuals."""
+        if n_agents is not None:
+            p, fresh = self.profile, counts["fresh"]
+            modelled = {
+                "filter": p.filter(n_agents, self.m_prev),
+                "fuse": p.fuse(k_cav),
+                "detect": p.detect(),
+                "track": p.track(tracks),
+                "predict": p.predict(fresh) if fresh > 0 else float("nan"),
+                "overhead": p.overhead(),
+            }
+            self.scales.observe(modelled, measured_terms(timings))
         self.observe(k_cav + 1, tracks, counts["divergent"])
         self.observe_fuse(k_cav, timings.fuse)
         self.observe_costs(estimated_pre_ms, measured_pre_ms, counts["fresh"], timings.predict)
 
     def schedule(self, divergent: np.ndarray, risk: np.ndarray, measured_ms: float) -> np.ndarray:
         """(M,) bool: which tracks get a fresh prediction within B_res = D − C_measured."""
-        budget = self.config.deadline_ms - measured_ms - self.schedule_margin_ms
-        n = affordable_predictions(self.profile, budget)
+        budget = self.deadline_ms - measured_ms - self.schedule_margin_ms
+        n = self.affordable(budget)
         fresh = np.zeros(len(divergent), dtype=bool)
         cand = np.nonzero(divergent)[0]
         order = cand[np.argsort(-risk[cand], kind="stable")]

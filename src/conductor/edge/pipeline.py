@@ -18,6 +18,7 @@ import torch
 
 from conductor.control.controller import Controller, ControllerConfig, Plan
 from conductor.control.cost_model import CostProfile
+from conductor.control.deadline import RecipientSpeeds, aoi_bound_ms
 from conductor.control.policy import PolicyConfig
 from conductor.control.prediction_cache import CachedForecast, PredictionCache
 from conductor.control.risk import risk_scores
@@ -42,7 +43,7 @@ from conductor.core.contracts import (
 )
 from conductor.edge import wire
 from conductor.edge.admission import Admission, AdmissionConfig
-from conductor.edge.timer import Load, StageTimer, Timing, make_timer
+from conductor.edge.timer import Load, Slowdown, StageTimer, Timing, make_timer
 from conductor.perception import codec
 from conductor.perception.model import WorldFusion
 from conductor.prediction import simple
@@ -101,12 +102,13 @@ class EdgePipeline:
     admission_config: AdmissionConfig = field(default_factory=AdmissionConfig)
     timing: Timing = "measured"
     wire_format: wire.WireFormat = field(default_factory=wire.WireFormat)
+    slowdown: Slowdown | None = None  # a simulated co-tenant (modelled times only)
 
     def __post_init__(self) -> None:
         self.controller = Controller(self.profile, self.controller_config)
         self.tracker = BatchedTracker(clock=self.clock)
         self.cache = PredictionCache()
-        self.timer: StageTimer = make_timer(self.timing, self.profile, self.clock)
+        self.timer: StageTimer = make_timer(self.timing, self.profile, self.clock, self.slowdown)
         if self.selector is None:
             self.selector = make_selector(self.policy.selector, self.selector_params)
         self.admission = Admission(self.admission_config)
@@ -114,6 +116,7 @@ class EdgePipeline:
         self._rsu_conf: np.ndarray | None = None
         self._prev_track_xy = np.zeros((0, 2))  # blockers for the shadow selector
         self._plan: Plan | None = None  # this update's adaptive-K plan
+        self.speeds = RecipientSpeeds()  # each CAV's speed from its uplinked poses
 
     # ------------------------------------------------------------------ the update
     @property
@@ -136,6 +139,7 @@ class EdgePipeline:
         timer.begin()
         admitted = self.admission.admit(messages, now, self.perception.decode)
         decoded, accepted = admitted.decoded, admitted.messages
+        self._observe_recipients(accepted, now)
         timer.lap("decode")
         selected, plan_ms, budget_ms = self._filter(decoded, accepted)
         timer.lap("filter")
@@ -161,7 +165,9 @@ class EdgePipeline:
         timer.lap("serialize")
         self.sequence += 1
         timings = timer.timings(replace(load, fresh=counts["fresh"]))
-        self.controller.observe_update(load.k_cav, len(tracks), counts, timings, plan_ms, pre_ms)
+        self.controller.observe_update(
+            load.k_cav, len(tracks), counts, timings, plan_ms, pre_ms, load.n_agents
+        )
         rejected = len(messages) - len(accepted)
         decision = Decision(load.k_cav, ids, plan_ms, budget_ms, **counts, rejected=rejected)
         if (plan := self._plan) is not None:
@@ -173,6 +179,13 @@ class EdgePipeline:
                 objects=plan.objects,
             )
         return StepResult(world, payload, timings, decision, detections)
+
+    def _observe_recipients(self, accepted: list[FeatureMessage], now: float) -> None:
+        """The fastest CAV's speed sets the AoI bound Z the controller plans against."""
+        for m in accepted[1:]:
+            self.speeds.observe(int(m.agent_id), float(m.t_sense), m.pose[:2, 3])
+        self.speeds.forget_before(now - 2.0)
+        self.controller.observe_bound(aoi_bound_ms(self.speeds.fastest()))
 
     # ------------------------------------------------------------------ stages
     def _filter(

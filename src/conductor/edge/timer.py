@@ -12,7 +12,7 @@ update's :class:`StageTimings`; it never branches on which timer it holds.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Literal, Protocol
 
 from conductor.control.cost_model import CostProfile
@@ -71,14 +71,30 @@ class MeasuredTimer:
         return StageTimings(**{s: self._ms.get(s, 0.0) for s in STAGES})
 
 
+@dataclass(frozen=True)
+class Slowdown:
+    """A co-tenant on the edge node: every stage ``factor`` times slower from update
+    number ``from_update`` (0-based) on."""
+
+    from_update: int
+    factor: float = 1.5
+
+    def __post_init__(self) -> None:
+        if self.from_update < 0 or not 0.0 < self.factor <= 100.0:
+            raise ConfigError("a slowdown needs from_update >= 0 and 0 < factor <= 100")
+
+
 @dataclass
 class ModelledTimer:
-    """Stage times of ``profile`` at the update's load; the laps are ignored."""
+    """Stage times of ``profile`` at the update's load; the laps are ignored.
+    ``slowdown`` multiplies every stage from a given update on."""
 
     profile: CostProfile
+    slowdown: Slowdown | None = None
+    _updates: int = -1
 
     def begin(self) -> None:
-        pass
+        self._updates += 1
 
     def lap(self, stage: Stage) -> None:
         pass
@@ -87,15 +103,23 @@ class ModelledTimer:
         return self.timings(Load(load.n_agents, load.m_prev, load.k_cav, load.tracks)).total
 
     def timings(self, load: Load) -> StageTimings:
-        return self.profile.stage_timings(
+        t = self.profile.stage_timings(
             load.n_agents, load.m_prev, load.k_cav, load.tracks, load.fresh
         )
+        slow = self.slowdown
+        if slow is None or self._updates < slow.from_update:
+            return t
+        return StageTimings(**{k: v * slow.factor for k, v in asdict(t).items()})
 
 
-def make_timer(timing: Timing, profile: CostProfile, clock: Clock) -> StageTimer:
-    """The timer a pipeline with ``timing`` uses."""
+def make_timer(
+    timing: Timing, profile: CostProfile, clock: Clock, slowdown: Slowdown | None = None
+) -> StageTimer:
+    """The timer a pipeline with ``timing`` uses (``slowdown``: modelled times only)."""
     if timing == "measured":
+        if slowdown is not None:
+            raise ConfigError("a simulated slowdown needs modelled stage times")
         return MeasuredTimer(clock)
     if timing == "modelled":
-        return ModelledTimer(profile)
+        return ModelledTimer(profile, slowdown)
     raise ConfigError(f"timing must be 'measured' or 'modelled', got {timing!r}")

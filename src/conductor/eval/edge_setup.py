@@ -55,7 +55,13 @@ def shipped_models(config: SimConfig, seed: int) -> tuple[WorldFusion, LearnedPr
 def controller_config(pol: PolicyConfig, deadline_ms: float) -> ControllerConfig:
     """The policy's controller: the project's (union M̂, joint utility) or Algorithm 1."""
     if pol.controller == "paper":
-        return ControllerConfig(deadline_ms=deadline_ms, m_estimate="paper", utility="paper")
+        return ControllerConfig(
+            deadline_ms=deadline_ms,
+            m_estimate="paper",
+            utility="paper",
+            deadline_mode="fixed",
+            refit="fuse",
+        )
     return ControllerConfig(deadline_ms=deadline_ms)
 
 

@@ -1,0 +1,89 @@
+import numpy as np
+import pytest
+
+from conductor.control.controller import Controller, ControllerConfig
+from conductor.control.cost_model import CostProfile, LinearCost
+from conductor.control.deadline import (
+    DeadlineConfig,
+    NetworkDeadline,
+    RecipientSpeeds,
+    aoi_bound_ms,
+)
+from conductor.core.errors import ConfigError
+
+
+def test_the_bound_follows_the_braking_reserve():
+    assert aoi_bound_ms(14.0) == pytest.approx(300.0)  # the paper's 14 m/s
+    assert aoi_bound_ms(28.0) == pytest.approx(150.0)
+    assert aoi_bound_ms(0.0) == 300.0 and aoi_bound_ms(float("nan")) == 300.0
+    assert aoi_bound_ms(5.0) == 300.0  # slow recipients keep the paper's bound
+
+
+def test_the_deadline_buys_back_the_networks_tail_and_stays_clamped():
+    d = NetworkDeadline(DeadlineConfig(initial_ms=130.0, min_samples=5, window=20))
+    assert d.deadline_ms == 130.0  # no history: the configured D
+    for _ in range(10):
+        d.observe(aoi_ms=200.0, edge_ms=50.0)  # 150 ms outside the edge
+    assert d.deadline_ms == pytest.approx(300.0 - 150.0 - 10.0)
+    for _ in range(20):
+        d.observe(aoi_ms=350.0, edge_ms=50.0)  # the network's tail grew to 300 ms
+    assert d.deadline_ms == 40.0  # clamped at min_ms
+    for _ in range(20):
+        d.observe(aoi_ms=80.0, edge_ms=50.0)  # a fast network: 30 ms
+    assert d.deadline_ms == 250.0  # clamped at max_ms
+    d.set_bound(150.0)  # a recipient at 28 m/s
+    assert d.deadline_ms == pytest.approx(150.0 - 30.0 - 10.0)
+    d.observe(float("nan"), 10.0)
+    d.observe(10.0, 50.0)  # negative remainder: not a sample
+    assert d.network_p95_ms == pytest.approx(30.0)
+    with pytest.raises(ConfigError):
+        DeadlineConfig(initial_ms=20.0, min_ms=40.0)
+
+
+def test_speeds_come_from_poses_over_a_baseline():
+    s = RecipientSpeeds(baseline_s=0.5)
+    for i in range(11):  # 10 m/s along x, with ±0.1 m of localization error
+        t = 0.1 * i
+        s.observe(7, t, np.array([10.0 * t + (0.1 if i % 2 else -0.1), 0.0]))
+        if i < 5:
+            assert s.speed(7) == 0.0  # less than the baseline of history
+    assert s.speed(7) == pytest.approx(10.0, abs=0.4)
+    s.observe(7, 0.5, np.array([0.0, 0.0]))  # not newer: ignored
+    assert s.speed(7) == pytest.approx(10.0, abs=0.4)
+    s.observe(8, 0.9, np.array([np.nan, 0.0]))  # not finite: ignored
+    assert s.fastest() == pytest.approx(10.0, abs=0.4) and s.speed(8) == 0.0
+    s.forget_before(1.5)
+    assert s.fastest() == 0.0
+
+
+FLAT = CostProfile(
+    "flat",
+    "t",
+    LinearCost(5.0, (0.0, 0.0)),
+    LinearCost(10.0, (10.0,)),
+    LinearCost(10.0),
+    LinearCost(0.0, (0.0,)),
+    LinearCost(10.0, (2.0,)),
+    LinearCost(5.0),
+)
+
+
+def _evidence(n):
+    from conductor.control.selection import Contributions
+
+    return Contributions(np.arange(n), np.ones(n), np.ones(n, np.int64))
+
+
+def test_a_slower_network_makes_the_controller_fuse_fewer_cavs():
+    picks = {}
+    for rest in (60.0, 150.0, 220.0):
+        ctl = Controller(FLAT, ControllerConfig(deadline_ms=130.0, object_weight=100.0))
+        for _ in range(20):
+            ctl.observe_delivery(aoi_ms=rest + 100.0, edge_ms=100.0)
+        picks[rest] = ctl.plan(13, 12, _evidence(12)).k_cav
+    # D_t = 300 − rest − 10: 230, 140, 70 ms; each CAV costs 10 ms over 30 ms fixed.
+    assert picks == {60.0: 12, 150.0: 11, 220.0: 4}
+    fixed = Controller(FLAT, ControllerConfig(deadline_ms=130.0, deadline_mode="fixed"))
+    for _ in range(20):
+        fixed.observe_delivery(aoi_ms=320.0, edge_ms=100.0)
+    assert fixed.deadline_ms == 130.0

@@ -182,7 +182,14 @@ def test_the_readme_demo_runs_through_the_installed_command(tmp_path):
     joint, static = summary["policies"]["joint"], summary["policies"]["static-all"]
     assert joint["updates"] >= 5 and static["updates"] >= 5
     assert joint["k_cav_mean"] < static["k_cav_mean"]  # Joint filters, Static-all fuses all
-    assert summary["threads"] == 2 and summary["timing"] == "measured"
+    assert summary["threads"] == 2 and summary["timing"] == "modelled"
+    assert summary["profile"] == "paper-a10" and "joint-paper" in summary["policies"]
+    assert "stage times modelled from paper-a10" in " ".join(done.stdout.split())
+
+
+def test_the_demo_refuses_to_plan_an_a10_on_this_machines_clock(capsys):
+    assert main(["demo", "--timing", "measured", "--seconds", "1"]) == 2
+    assert "--profile local" in capsys.readouterr().err
 
 
 def test_help_names_every_choice_and_default(capsys):

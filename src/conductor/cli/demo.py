@@ -25,7 +25,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=Path("demo-out"), help="output folder")
     p.add_argument("--seconds", type=non_negative, default=3.0, help="scene seconds")
     p.add_argument("--seed", type=seed_value, default=100, help="traffic seed (100+ are held out)")
-    add_timing(p, "measured")
+    p.add_argument(
+        "--profile",
+        default="paper-a10",
+        help="cost profile the controller plans with: paper-a10, local (this machine, "
+        "profiled on first use and cached) or a file; measured edge times need a profile "
+        "of this machine",
+    )
+    add_timing(p, "modelled")
     add_world(p)
     add_threads(p)
     add_json(p)
@@ -46,7 +53,17 @@ def demo(args: argparse.Namespace) -> int:
     from conductor.sim.presets import in_world, preset, world_of
     from conductor.sim.simulator import LocaleSimulator
 
+    from conductor.cli.profile import resolve_profile
+    from conductor.control.cost_model import profile as load_profile
+
     torch.set_num_threads(args.threads)
+    if args.timing == "measured" and args.profile == "paper-a10":
+        raise CliError(
+            "measured edge times with the paper-a10 profile would plan for an A10's costs "
+            "this machine never pays: use --profile local (or a file), or --timing modelled"
+        )
+    profile_name = resolve_profile(args.profile, args.world)
+    load_profile(profile_name)  # a bad profile fails before simulating
     out: Path = args.out
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -80,12 +97,24 @@ def demo(args: argparse.Namespace) -> int:
                 captured[name] = (result, frame)
 
             rows, summaries[name] = run_policy(
-                encoded, cfg, args.seed, name, timing=args.timing, on_update=advance, on_result=keep
+                encoded,
+                cfg,
+                args.seed,
+                name,
+                profile=profile_name,
+                timing=args.timing,
+                on_update=advance,
+                on_result=keep,
             )
             write_log(rows, out / f"{name}.csv")
+    times = (
+        f"stage times modelled from {args.profile}"
+        if args.timing == "modelled"
+        else f"this machine's measured stage times, planned with {args.profile}"
+    )
     print_runs(
-        f"demo: locale-b, {args.seconds:g} s, seed {args.seed}, profile paper-a10, "
-        f"D = 130 ms ({args.timing} edge times, {args.threads} torch threads)",
+        f"demo: locale-b, {args.seconds:g} s, seed {args.seed}; {times}; D = 130 ms "
+        f"(joint: adapted to the network from there); {args.threads} torch threads",
         summaries,
     )
     payload = {
@@ -94,6 +123,7 @@ def demo(args: argparse.Namespace) -> int:
         "seconds": args.seconds,
         "seed": args.seed,
         "timing": args.timing,
+        "profile": args.profile,
         "threads": args.threads,
         "policies": summaries,
     }

@@ -51,6 +51,17 @@ def write_profile(
     return prof
 
 
+def resolve_profile(name: str, world: str | None = None) -> str:
+    """A cost profile's name or file; "local" is this machine's, profiled (``conductor
+    profile``'s defaults) on first use and cached in ``profiles/local.json``."""
+    if name != "local":
+        return name
+    if not LOCAL_PROFILE.exists():
+        console.print(f"no {LOCAL_PROFILE} yet: profiling this machine first")
+        write_profile("locale-a", 3, 100, LOCAL_PROFILE, threads=2, world=world)
+    return str(LOCAL_PROFILE)
+
+
 def profile(args: argparse.Namespace) -> int:
     prof = write_profile(args.preset, args.frames, args.seed, args.out, args.threads, args.world)
     rows = []

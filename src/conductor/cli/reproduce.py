@@ -9,7 +9,7 @@ from typing import Any
 
 from conductor.cli.options import add_json, add_world, positive_int, seed_value
 from conductor.cli.output import console, figure_table, progress, write_json
-from conductor.cli.profile import LOCAL_PROFILE, write_profile
+from conductor.cli.profile import resolve_profile
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -59,12 +59,7 @@ def reproduce(args: argparse.Namespace) -> int:
     names = [n.strip() for n in args.only.split(",")] if args.only else list(EXPERIMENTS)
     for n in names:
         experiment(n)  # validate early
-    profile_name = args.profile
-    if profile_name == "local":
-        profile_name = str(LOCAL_PROFILE)
-        if not LOCAL_PROFILE.exists():
-            console.print(f"no {LOCAL_PROFILE} yet: profiling this machine first")
-            write_profile("locale-a", 3, 100, LOCAL_PROFILE, threads=2, world=args.world)
+    profile_name = resolve_profile(args.profile, args.world)
     prof = load_profile(profile_name)
     size = QUICK if args.quick else FULL
     size = replace(

@@ -43,6 +43,8 @@ def demo(args: argparse.Namespace) -> int:
     import torch
     from rich.progress import TaskID
 
+    from conductor.cli.profile import resolve_profile
+    from conductor.control.cost_model import profile as load_profile
     from conductor.core.contracts import Frame
     from conductor.edge import wire
     from conductor.edge.pipeline import StepResult
@@ -52,9 +54,6 @@ def demo(args: argparse.Namespace) -> int:
     from conductor.sim.bev_view import render_bev
     from conductor.sim.presets import in_world, preset, world_of
     from conductor.sim.simulator import LocaleSimulator
-
-    from conductor.cli.profile import resolve_profile
-    from conductor.control.cost_model import profile as load_profile
 
     torch.set_num_threads(args.threads)
     if args.timing == "measured" and args.profile == "paper-a10":

@@ -39,6 +39,8 @@ TINY = Size(
     selector_k=(0, 1, 4),
     ablation_k=4,
     beyond_k=(1,),
+    controller_frames=16,
+    slowdown_at=12,
     config_a=_coarse(LOCALE_A, 6),
     config_b=_coarse(LOCALE_B, 5),
     sweep_config=_coarse(LOCALE_B, 3),
@@ -49,6 +51,24 @@ TINY = Size(
 def results(tmp_path_factory):
     cache = tmp_path_factory.mktemp("cells")
     return run_experiments(list(EXPERIMENTS), TINY, "paper-a10", cache, workers=1)
+
+
+def test_the_controller_studies_compare_like_with_like(results):
+    hind = results["controller_hindsight"]
+    cells = {r["cell"] for r in hind.rows}
+    assert {"joint", "joint-paper", "static-all", "fixed-0", "fixed-12"} <= cells
+    best = [r for r in hind.rows if r["best_fixed"]]
+    assert len(best) <= 1 and all(r["compliance"] >= 1.0 for r in best)
+    assert all(abs(r["below_best"]) < 1e-12 for r in best)
+    stress = results["network_stress"].summary
+    # Once it has 10 deliveries, the adaptive target buys back a longer network tail.
+    assert stress["stressed_network_deadline_mean_ms"] < stress["calm_network_deadline_mean_ms"]
+    assert stress["stressed_fixed_deadline_mean_ms"] == pytest.approx(130.0)
+    tenant = results["co_tenant"]
+    errors = [r["cost_error"] for r in tenant.rows if r["policy"] == "joint"]
+    assert len(errors) == 16 and max(errors[:12]) < 1e-9  # modelled times: an exact model
+    assert errors[12] == pytest.approx(0.5 / 1.5)  # the first slowed update: a surprise
+    assert errors[-1] < errors[12] / 2  # ... then absorbed
 
 
 def test_every_experiment_returns_rows_and_a_summary(results):

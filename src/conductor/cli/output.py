@@ -76,6 +76,8 @@ RUN_LABELS = {
     "aoi_mean_ms": "AoI, mean ms",
     "aoi_p95_ms": "AoI, p95 ms",
     "compliance_pct": "AoI <= 300 ms, %",
+    "own_bound_compliance_pct": "AoI <= tightest recipient's bound, %",
+    "deadline_mean_ms": "compute target D, mean ms",
     "recall": "recall @1.5 m",
     "rsu_occluded_recall": "RSU-occluded recall @1.5 m",
     "det_rsu_occluded_recall": "RSU-occluded recall, detections",

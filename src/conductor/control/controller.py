@@ -169,6 +169,9 @@ class Controller:
         self._last_union_raw: float | None = None
         self.network = NetworkDeadline(cfg.deadline_config())
         self.scales = StageScales(cfg.refit_forgetting)
+        # |planned − measured| / measured of the update's stage times at its own load,
+        # before this update refits the scales (NaN until the first observation)
+        self.last_cost_error = float("nan")
 
     def _scale(self, term: str) -> float:
         return self.scales.scale(term) if self.config.refit == "stages" else 1.0
@@ -373,7 +376,11 @@ class Controller:
                 "predict": p.predict(fresh) if fresh > 0 else float("nan"),
                 "overhead": p.overhead(),
             }
-            self.scales.observe(modelled, measured_terms(timings))
+            measured = measured_terms(timings)
+            planned = sum(self._scale(t) * v for t, v in modelled.items() if np.isfinite(v))
+            actual = sum(measured[t] for t, v in modelled.items() if np.isfinite(v))
+            self.last_cost_error = abs(planned - actual) / actual if actual > 0 else 0.0
+            self.scales.observe(modelled, measured)
         self.observe(k_cav + 1, tracks, counts["divergent"])
         self.observe_fuse(k_cav, timings.fuse)
         self.observe_costs(estimated_pre_ms, measured_pre_ms, counts["fresh"], timings.predict)

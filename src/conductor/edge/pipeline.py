@@ -71,6 +71,9 @@ class Decision:
     m_hat_paper: float = float("nan")
     m_hat_union: float = float("nan")
     objects: int = 0  # new objects the chosen CAVs bring into the RSU's blind cells
+    deadline_ms: float = float("nan")  # D_t the controller planned this update with
+    bound_ms: float = float("nan")  # Z: the tightest recipient's AoI bound
+    cost_error: float = float("nan")  # the stage model's relative error on this update
 
 
 @dataclass(frozen=True)
@@ -141,6 +144,7 @@ class EdgePipeline:
         decoded, accepted = admitted.decoded, admitted.messages
         self._observe_recipients(accepted, now)
         timer.lap("decode")
+        deadline_ms = self.controller.deadline_ms
         selected, plan_ms, budget_ms = self._filter(decoded, accepted)
         timer.lap("filter")
         fused = self._fuse(decoded, accepted, selected)
@@ -169,7 +173,12 @@ class EdgePipeline:
             load.k_cav, len(tracks), counts, timings, plan_ms, pre_ms, load.n_agents
         )
         rejected = len(messages) - len(accepted)
-        decision = Decision(load.k_cav, ids, plan_ms, budget_ms, **counts, rejected=rejected)
+        ctl = self.controller
+        decision = Decision(
+            load.k_cav, ids, plan_ms, budget_ms, **counts, rejected=rejected,
+            deadline_ms=deadline_ms, bound_ms=ctl.network.bound_ms,
+            cost_error=ctl.last_cost_error,
+        )  # fmt: skip
         if (plan := self._plan) is not None:
             decision = replace(
                 decision,

@@ -18,7 +18,7 @@ from conductor.control.cost_model import profile as load_profile
 from conductor.control.policy import PolicyConfig
 from conductor.control.policy import policy as policy_of
 from conductor.edge.pipeline import EdgePipeline
-from conductor.edge.timer import Timing
+from conductor.edge.timer import Slowdown, Timing
 from conductor.eval.oracle import OracleSelector
 from conductor.perception.model import WorldFusion, weights_for
 from conductor.prediction.predictor import LearnedPredictor
@@ -75,6 +75,7 @@ def build_pipeline(
     timing: Timing = "measured",
     fixed_k: int | None = None,
     controller: ControllerConfig | None = None,
+    slowdown: Slowdown | None = None,
 ) -> EdgePipeline:
     """One edge service running ``policy_name``; the oracle policy gets its selector.
     ``controller`` replaces the policy's controller configuration (and its deadline)."""
@@ -89,6 +90,7 @@ def build_pipeline(
         rng=np.random.default_rng(seed),
         selector=oracle,
         timing=timing,
+        slowdown=slowdown,
     )
 
 

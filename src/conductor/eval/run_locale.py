@@ -57,6 +57,9 @@ class UpdateRow:
     m_hat_paper: float  # the paper's ρ̄K estimate for the same K_cav
     m_hat_union: float  # the union-of-views estimate (before slack)
     new_objects: int  # objects the chosen CAVs bring into the RSU's blind cells
+    deadline_ms: float  # D_t the controller planned with
+    bound_ms: float  # Z: the tightest recipient's AoI bound at this update
+    cost_error: float  # |planned − measured| / measured stage time at this update's load
     payload_bytes: int
     aoi_backbone_ms: float
     aoi_uplink_ms: float
@@ -198,6 +201,9 @@ def update_row(update: Update, half_extent: float) -> UpdateRow:
         m_hat_paper=d.m_hat_paper,
         m_hat_union=d.m_hat_union,
         new_objects=d.objects,
+        deadline_ms=d.deadline_ms,
+        bound_ms=d.bound_ms,
+        cost_error=d.cost_error,
         payload_bytes=len(result.payload),
         aoi_backbone_ms=sample.backbone,
         aoi_uplink_ms=sample.uplink,
@@ -250,6 +256,9 @@ def summarize(
         "aoi_mean_ms": float(aoi.mean()),
         "aoi_p95_ms": float(np.percentile(aoi, 95)),
         "compliance_pct": 100.0 * float(np.mean(aoi <= bound_ms)),
+        "own_bound_compliance_pct": 100.0
+        * float(np.mean(aoi <= np.fmin(bound_ms, [r.bound_ms for r in rows]))),
+        "deadline_mean_ms": float(np.nanmean([r.deadline_ms for r in rows])),
         "recall": float(np.nansum(rec * gt) / max(gt[np.isfinite(rec)].sum(), 1)),
         "rsu_occluded_recall": float(np.nansum(np.nan_to_num(orec) * occ) / max(occ.sum(), 1)),
         "det_rsu_occluded_recall": float(np.nansum(np.nan_to_num(dorec) * occ) / max(occ.sum(), 1)),

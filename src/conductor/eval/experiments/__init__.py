@@ -17,7 +17,10 @@ from conductor.eval.experiments import (
     aoi,
     beyond_locale,
     cliff,
+    co_tenant,
     compliance,
+    controller_hindsight,
+    network_stress,
     prediction_sources,
     selector,
     sensitivity,
@@ -36,6 +39,9 @@ EXPERIMENTS: dict[str, ModuleType] = {
         aoi,
         sensitivity,
         beyond_locale,
+        controller_hindsight,
+        network_stress,
+        co_tenant,
     )
 }
 

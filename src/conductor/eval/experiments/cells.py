@@ -23,10 +23,12 @@ import numpy as np
 from conductor.control.controller import ControllerConfig
 from conductor.core.contracts import Frame
 from conductor.edge.pipeline import StepResult
+from conductor.edge.timer import Slowdown
 from conductor.eval.edge_setup import build_pipeline, shipped_models, shipped_perception
 from conductor.eval.experiments import scenario_cache
 from conductor.eval.run_locale import UpdateRow, encode_locale, run_frames
 from conductor.network.aoi import AoIModel
+from conductor.network.conditions import network_model
 from conductor.perception.encoded import EncodedFrame
 from conductor.sim.config import SimConfig
 from conductor.sim.presets import DEFAULT_WORLD, in_world, preset, sweep_locale, world_of
@@ -76,6 +78,8 @@ class CellSpec:
     repeat: int = 0  # a different random stream (random selection, network draws)
     predictions: bool = False  # also score every forecast against ground truth
     controller: ControllerConfig | None = None  # replaces the policy's (its D included)
+    network: str = "default"  # a named condition (conductor.network.conditions)
+    slowdown: Slowdown | None = None  # a simulated co-tenant on the edge node
 
 
 @dataclass(frozen=True)
@@ -156,6 +160,7 @@ def run_cell(
         timing="modelled",
         fixed_k=spec.fixed_k,
         controller=spec.controller,
+        slowdown=spec.slowdown,
     )
     scorer: Callable[[StepResult, Frame], None] | None = None
     errors: list[PredictionError] = []
@@ -167,7 +172,7 @@ def run_cell(
     rows = run_frames(
         pipe,
         frames,
-        aoi or AoIModel(),
+        aoi or network_model(spec.network),
         np.random.default_rng(seed + 1),
         on_result=scorer,
     )

@@ -44,6 +44,25 @@ def _lines(ax, rows, group, x, y, xlabel, ylabel) -> None:
     ax.legend(fontsize=7)
 
 
+def _hindsight(res: ExperimentResult, ax) -> None:
+    """Per scenario: the best compliant fixed K_cav, Joint and Algorithm 1."""
+    scenarios = list(dict.fromkeys(r["scenario"] for r in res.rows))
+    x = np.arange(len(scenarios))
+    for i, (label, pick) in enumerate(
+        (
+            ("best fixed (hindsight)", lambda r: r["best_fixed"]),
+            ("joint", lambda r: r["cell"] == "joint"),
+            ("joint-paper", lambda r: r["cell"] == "joint-paper"),
+        )
+    ):
+        ys = [next((r["rsu_occluded_recall"] for r in res.rows
+                    if r["scenario"] == sc and pick(r)), np.nan) for sc in scenarios]  # fmt: skip
+        ax.bar(x + (i - 1) * 0.27, ys, 0.27, label=label)
+    ax.set_xticks(x, scenarios, fontsize=7)
+    ax.set_ylabel("RSU-occluded recall")
+    ax.legend(fontsize=7)
+
+
 def plot(res: ExperimentResult, path: Path) -> Path | None:
     """Draw ``res`` to ``path``; None when it has no rows to draw."""
     if not res.rows:
@@ -117,6 +136,27 @@ def plot(res: ExperimentResult, path: Path) -> Path | None:
             label = f"K_cav={k} (n={len(gaps)})"
             ax0.hist(np.clip(gaps, -1, 2), bins=12, alpha=0.5, label=label)
         ax0.set_xlabel("share of random→oracle gap closed")
+        ax0.legend(fontsize=7)
+    elif name == "controller_hindsight":
+        _hindsight(res, ax0)
+    elif name == "network_stress":
+        nets = list(dict.fromkeys(r["network"] for r in res.rows))
+        x = np.arange(len(nets))
+        for i, mode in enumerate(("fixed", "network")):
+            ys = [r["compliance"] for n in nets for r in res.rows
+                  if r["network"] == n and r["deadline"] == mode]  # fmt: skip
+            ax0.bar(x + (i - 0.5) * 0.4, ys, 0.4, label=f"D {mode}")
+        ax0.set_xticks(x, nets)
+        ax0.set_ylabel("AoI <= 300 ms")
+        ax0.set_ylim(0, 1.05)
+        ax0.legend(fontsize=7)
+    elif name == "co_tenant":
+        for policy in dict.fromkeys(r["policy"] for r in res.rows):
+            rows = [r for r in res.rows if r["policy"] == policy]
+            ax0.plot([r["update"] for r in rows], [r["cost_error"] for r in rows], label=policy)
+        ax0.axhline(0.1, color="r", ls="--", lw=1)
+        ax0.set_xlabel("update")
+        ax0.set_ylabel("stage model relative error")
         ax0.legend(fontsize=7)
     else:
         plt.close(fig)

@@ -11,7 +11,7 @@ tiny size with explicit small configurations.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from conductor.eval.experiments.cells import Scenario
 from conductor.sim.config import SimConfig
@@ -35,6 +35,9 @@ class Size:
     selector_k: tuple[int, ...] = (0, 1, 2, 4, 8)
     ablation_k: int = 4
     beyond_k: tuple[int, ...] = (2, 4)
+    controller_frames: int = 60  # the controller studies (issue #20): frames per scenario
+    controller_sweep: int = 1  # sweep locales in the hindsight comparison
+    slowdown_at: int = 20  # the co-tenant study: the update the 1.5x slowdown starts at
     world: str = DEFAULT_WORLD  # the simulated world of the study locales and the sweep
     # Tests replace the locales with tiny hand-built ones.
     config_a: SimConfig | None = None
@@ -52,6 +55,20 @@ class Size:
             Scenario("locale-b", self.selector_seed + i, self.frames_b, self.config_b, self.world)
             for i in range(self.selector_seeds)
         ]
+
+    def controller_scenarios(self) -> list[Scenario]:
+        """Locale-a, locale-b and ``controller_sweep`` sweep locales, each
+        ``controller_frames`` long (the controller studies)."""
+        f = self.controller_frames
+        out = [replace(self.locale_a(), frames=f)]
+        if self.config_a is not None:  # tests: the tiny locale alone
+            return out
+        out.append(Scenario("locale-b", self.seed, f, None, self.world))
+        out += [
+            Scenario(f"sweep-{i}", self.seed, f, world=self.world)
+            for i in range(self.controller_sweep)
+        ]
+        return out
 
     def sweep(self) -> list[Scenario]:
         if self.sweep_config is not None:
@@ -73,6 +90,9 @@ QUICK = Size(
     sweep_frames=8,
     random_repeats=2,
     selector_seeds=10,
+    controller_frames=60,
+    controller_sweep=1,
+    slowdown_at=20,
 )
 FULL = Size(
     "full",
@@ -82,5 +102,8 @@ FULL = Size(
     sweep_frames=25,
     random_repeats=3,
     selector_seeds=20,
+    controller_frames=200,
+    controller_sweep=3,
+    slowdown_at=50,
 )
 SIZES = {"quick": QUICK, "full": FULL}

@@ -4,7 +4,8 @@ For each dev scenario (locale × traffic seed, modelled stage times of one cost 
 every fixed K_cav of the occlusion-aware selector and static-all, the paper's
 Algorithm 1 (``joint-paper``), and the project's controller at each candidate
 ``object_weight``. The reference is the best fixed configuration chosen in hindsight:
-the highest RSU-occluded recall among those with 100 % AoI compliance. The weight
+the highest RSU-occluded recall (of the fused detections, as in ``reproduce``'s
+``controller_hindsight``) among those with 100 % AoI compliance. The weight
 chosen is the one with the smallest mean shortfall against it while Joint keeps
 100 % compliance on every dev scenario.
 
@@ -53,7 +54,8 @@ def main() -> None:
 
             def figures(spec: CellSpec, frames=frames) -> dict[str, float]:
                 s = summarize(run_cell(spec, args.cache, frames).rows, args.deadline)
-                keys = ("compliance_pct", "rsu_occluded_recall", "k_cav_mean")
+                keys = ("compliance_pct", "det_rsu_occluded_recall", "rsu_occluded_recall")
+                keys += ("k_cav_mean",)
                 return {k: s[k] for k in keys} | {
                     k: v for k, v in s.items() if k.startswith("m_hat")
                 }
@@ -76,14 +78,16 @@ def main() -> None:
                 n: c for n, c in cells.items() if n.startswith(("fixed", "static")) and
                 c["compliance_pct"] >= 100.0
             }  # fmt: skip
-            best = max(compliant, key=lambda n: compliant[n]["rsu_occluded_recall"], default=None)
+            best = max(
+                compliant, key=lambda n: compliant[n]["det_rsu_occluded_recall"], default=None
+            )
             out[f"{name}-s{seed}"] = {"cells": cells, "best_fixed": best}
             print(f"\n{name} seed {seed} (best compliant fixed: {best})")
-            print(f"{'cell':>14} {'compliance %':>12} {'occl. recall':>12} {'K mean':>7}")
+            print(f"{'cell':>14} {'compliance %':>12} {'occl. det':>9} {'occl. trk':>9} {'K':>6}")
             for n, c in cells.items():
                 print(
-                    f"{n:>14} {c['compliance_pct']:12.1f} {c['rsu_occluded_recall']:12.3f} "
-                    f"{c['k_cav_mean']:7.2f}"
+                    f"{n:>14} {c['compliance_pct']:12.1f} {c['det_rsu_occluded_recall']:9.3f} "
+                    f"{c['rsu_occluded_recall']:9.3f} {c['k_cav_mean']:6.2f}"
                 )
     print("\nobject weight: mean shortfall against the best compliant fixed K, min compliance")
     choice = {}
@@ -92,8 +96,8 @@ def main() -> None:
         for res in out.values():
             cell = res["cells"][f"joint-w{w:g}"]
             best = res["best_fixed"]
-            ref = res["cells"][best]["rsu_occluded_recall"] if best else np.nan
-            gaps.append(ref - cell["rsu_occluded_recall"])
+            ref = res["cells"][best]["det_rsu_occluded_recall"] if best else np.nan
+            gaps.append(ref - cell["det_rsu_occluded_recall"])
             comp.append(cell["compliance_pct"])
         choice[w] = (float(np.nanmean(gaps)), float(min(comp)))
         print(f"  w = {w:g}: shortfall {choice[w][0]:+.3f}, min compliance {choice[w][1]:.1f} %")

@@ -28,7 +28,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--profile",
         default="paper-a10",
-        help="cost profile the controller plans with: paper-a10, local (this machine, "
+        help="cost profile the controller plans with: paper-a10, paper-a10-batched (its "
+        "tracking 4.5x faster, as the paper's batched tracker), local (this machine, "
         "profiled on first use and cached) or a file; measured edge times need a profile "
         "of this machine",
     )
@@ -56,7 +57,7 @@ def demo(args: argparse.Namespace) -> int:
     from conductor.sim.simulator import LocaleSimulator
 
     torch.set_num_threads(args.threads)
-    if args.timing == "measured" and args.profile == "paper-a10":
+    if args.timing == "measured" and args.profile.startswith("paper-a10"):
         raise CliError(
             "measured edge times with the paper-a10 profile would plan for an A10's costs "
             "this machine never pays: use --profile local (or a file), or --timing modelled"

@@ -20,7 +20,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--profile",
         default="paper-a10",
-        help="paper-a10, local (profiles/local.json; profiled first if missing) or a file",
+        help="paper-a10, paper-a10-batched, local (profiles/local.json; profiled first if "
+        "missing) or a file",
     )
     p.add_argument("--out", type=Path, default=Path("report"), help="report folder")
     p.add_argument("--only", help="comma-separated experiment names (default: all)")

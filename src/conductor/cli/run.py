@@ -25,7 +25,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--policy", choices=list(POLICIES), default="joint", help="controller policy")
     p.add_argument("--seconds", type=non_negative, default=10.0, help="scene seconds")
     p.add_argument("--seed", type=seed_value, default=100, help="traffic seed (100+ are held out)")
-    p.add_argument("--profile", default="paper-a10", help="paper-a10 or a cost-profile file")
+    p.add_argument(
+        "--profile", default="paper-a10", help="paper-a10, paper-a10-batched or a cost-profile file"
+    )
     p.add_argument("--deadline", type=non_negative, default=130.0, help="D, ms")
     add_timing(p, "measured")
     p.add_argument("--log", type=Path, help="per-update CSV (default runs/PRESET-POLICY-sSEED.csv)")

@@ -11,7 +11,7 @@ are JSON files.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -154,7 +154,18 @@ PAPER_A10 = CostProfile(
     extra={"fig1_fusion_ms": {"0": 10.0, "22": 114.0}},
 )
 
-PROFILES = {"paper-a10": PAPER_A10}
+# The authors' 0.7 ms per track is their stock, per-track tracker; the paper (§4)
+# replaces it with a batched Kalman update "4-5x" faster. This profile is paper-a10
+# with tracking at 0.7 / 4.5 ms per track, the paper's claim taken at its middle.
+PAPER_A10_BATCHED = replace(
+    PAPER_A10,
+    name="paper-a10-batched",
+    track=LinearCost(0.0, (0.7 / 4.5,)),
+    notes=PAPER_A10.notes + " Tracking at 0.7 / 4.5 ms per track: the paper's batched "
+    "tracker (4-5x faster than the stock one the 0.7 ms was measured on).",
+)
+
+PROFILES = {"paper-a10": PAPER_A10, "paper-a10-batched": PAPER_A10_BATCHED}
 
 
 def profile(name_or_path: str) -> CostProfile:

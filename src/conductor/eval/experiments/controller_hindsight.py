@@ -18,6 +18,7 @@ import numpy as np
 from conductor.eval.experiments.cells import CellResult, CellSpec, Scenario
 from conductor.eval.experiments.result import ExperimentResult, recall, steady, timing
 from conductor.eval.experiments.size import Size
+from conductor.eval.run_locale import estimate_errors
 
 NAME = "controller_hindsight"
 FIXED_K = (0, 1, 2, 3, 4, 6, 8, 12)
@@ -68,6 +69,11 @@ def build(size: Size, results: dict[CellSpec, CellResult], profile: str) -> Expe
                     "below_best": ref - f["occ"],
                 }
             )
+        for policy in ADAPTIVE:  # |M̂ − M| of both estimators, for the K_cav each chose
+            upd = steady(results[_specs(sc, profile)[policy]].rows, size.warmup)
+            for key, value in estimate_errors(upd).items():
+                if not key.startswith("m_hat_err"):
+                    summary[f"{sc.name}_{policy}_{key}"] = value
         joint, paper = figures["joint"], figures["joint-paper"]
         summary[f"{sc.name}_best_fixed_recall"] = ref
         summary[f"{sc.name}_joint_recall"] = joint["occ"]

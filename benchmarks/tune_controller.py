@@ -40,7 +40,14 @@ def main() -> None:
     ap.add_argument("--cache", type=Path, default=Path("data/exp-cache"))
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", type=Path)
+    ap.add_argument(
+        "--reuse",
+        type=Path,
+        help="a previous run's JSON: take its fixed-K, static-all and joint-paper cells "
+        "(they do not depend on the project's controller) and rerun only Joint",
+    )
     args = ap.parse_args()
+    previous = json.loads(args.reuse.read_text())["scenarios"] if args.reuse else {}
     import torch
 
     torch.set_num_threads(args.threads)
@@ -61,14 +68,17 @@ def main() -> None:
                 }
 
             cells: dict[str, dict[str, float]] = {}
-            for k in FIXED_K:
+            old = previous.get(f"{name}-s{seed}", {}).get("cells", {})
+            cells.update({n: c for n, c in old.items() if not n.startswith("joint-w")})
+            for k in FIXED_K if not old else ():
                 cells[f"fixed-{k}"] = figures(
                     CellSpec(sc, "occlusion-aware", k, args.profile, args.deadline)
                 )
-            cells["static-all"] = figures(CellSpec(sc, "static-all", None, args.profile))
-            cells["joint-paper"] = figures(
-                CellSpec(sc, "joint-paper", None, args.profile, args.deadline)
-            )
+            if not old:
+                cells["static-all"] = figures(CellSpec(sc, "static-all", None, args.profile))
+                cells["joint-paper"] = figures(
+                    CellSpec(sc, "joint-paper", None, args.profile, args.deadline)
+                )
             for w in weights:
                 cfg = ControllerConfig(deadline_ms=args.deadline, object_weight=w)
                 cells[f"joint-w{w:g}"] = figures(

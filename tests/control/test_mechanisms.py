@@ -193,3 +193,18 @@ def test_shadow_selector_prefers_the_cav_that_sees_behind_the_blocker():
     assert len(set(two.tolist())) == 2
     gated = select_shadow_greedy(cavs, blocker, np.array([True, False, False]), 2, 20.0)
     assert gated.tolist() == [0]  # only eligible CAVs, at most as many as there are
+
+
+def test_contributions_also_count_objects_the_rsu_sees_only_faintly():
+    rsu = np.zeros((12, 12))
+    rsu[2:4, 2:4] = 0.2  # the RSU has a faint view of an object: not blind, yet missed
+    blind = rsu_blind_cells(rsu, threshold=0.1, reach=1)
+    weak = rsu_blind_cells(rsu, threshold=0.3, reach=1)
+    conf = np.zeros((2, 12, 12))
+    conf[0, 2:4, 2:4] = 0.9  # makes the faint object confident
+    conf[1, 8:10, 8:10] = 0.9  # a fully hidden one
+    ok = np.ones(2, bool)
+    strict = blind_cell_contributions(conf, blind, ok)
+    loose = blind_cell_contributions(conf, blind, ok, weak=weak | blind)
+    assert strict.order.tolist() == loose.order.tolist() == [1, 0]  # the selector's order
+    assert strict.new_objects.tolist() == [1, 0] and loose.new_objects.tolist() == [1, 1]

@@ -45,3 +45,10 @@ def test_the_slack_learns_the_estimates_tail():
     assert calm.slack == 2.0  # an exact estimate keeps the floor
     calm.observe(0, 41, float("nan"))  # a NaN estimate is not a residual
     assert len(calm._residual) == 10
+
+
+def test_the_first_update_leaves_no_residual():
+    est = TrackEstimate(min_slack=2.0)
+    c = contributions([0])
+    est.observe(0, 80, est.union_raw(0, c))  # planned with M_prev = 0: not a residual
+    assert len(est._residual) == 0 and est.slack == 2.0

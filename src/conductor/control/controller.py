@@ -365,7 +365,10 @@ class Controller:
         n_agents: int | None = None,
     ) -> None:
         """All of one update's feedback: the stage scales (with ``n_agents``, the
-        update's N), ρ and divergence, the fusion time, the residuals."""
+        update's N), ρ and divergence, the fusion time, the residuals (not of the very
+        first update: it planned with no track count to go on; Algorithm 1's variant
+        keeps it, as it always has)."""
+        first = self.tracks.updates == 0 and not self.config.is_paper
         if n_agents is not None:
             p, fresh = self.profile, counts["fresh"]
             modelled = {
@@ -383,7 +386,8 @@ class Controller:
             self.scales.observe(modelled, measured)
         self.observe(k_cav + 1, tracks, counts["divergent"])
         self.observe_fuse(k_cav, timings.fuse)
-        self.observe_costs(estimated_pre_ms, measured_pre_ms, counts["fresh"], timings.predict)
+        if not first:
+            self.observe_costs(estimated_pre_ms, measured_pre_ms, counts["fresh"], timings.predict)
 
     def schedule(self, divergent: np.ndarray, risk: np.ndarray, measured_ms: float) -> np.ndarray:
         """(M,) bool: which tracks get a fresh prediction within B_res = D − C_measured."""

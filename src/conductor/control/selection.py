@@ -90,15 +90,19 @@ def _blind_evidence(
     """(J, H, W) confident CAV evidence on blind cells and the cells each CAV covers
     (its evidence grown by ``cover_reach`` 4-neighbour steps)."""
     evidence = np.where(cav_conf >= confident, cav_conf, 0.0) * blind[None]
-    covers = evidence > 0
-    for _ in range(cover_reach):  # one 4-neighbour step per CAV map
-        grown = covers.copy()
-        grown[:, 1:] |= covers[:, :-1]
-        grown[:, :-1] |= covers[:, 1:]
-        grown[:, :, 1:] |= covers[:, :, :-1]
-        grown[:, :, :-1] |= covers[:, :, 1:]
-        covers = grown
-    return evidence, covers
+    return evidence, _grown(evidence > 0, cover_reach)
+
+
+def _grown(mask: np.ndarray, steps: int) -> np.ndarray:
+    """``mask`` (..., H, W) grown by ``steps`` 4-neighbour steps over its last two axes."""
+    for _ in range(steps):
+        grown = mask.copy()
+        grown[..., 1:, :] |= mask[..., :-1, :]
+        grown[..., :-1, :] |= mask[..., 1:, :]
+        grown[..., :, 1:] |= mask[..., :, :-1]
+        grown[..., :, :-1] |= mask[..., :, 1:]
+        mask = grown
+    return mask
 
 
 def select_blind_greedy(
@@ -156,10 +160,18 @@ def blind_cell_contributions(
     ok: np.ndarray,
     confident: float = 0.3,
     cover_reach: int = 1,
+    weak: np.ndarray | None = None,
 ) -> Contributions:
     """The greedy order of every eligible CAV with what each adds (see
-    :class:`Contributions`); the selection is ``select_blind_greedy``'s."""
+    :class:`Contributions`); the selection is ``select_blind_greedy``'s.
+
+    ``weak`` (H, W), a superset of ``blind``: where the RSU sees too little to detect
+    (its ψ low but not nil); new objects are counted there, so that a CAV that makes
+    an object the RSU sees only faintly confident counts too. The order stays the
+    selector's (gains on ``blind``)."""
     evidence, covers = _blind_evidence(cav_conf, blind, confident, cover_reach)
+    count = evidence if weak is None else np.where(cav_conf >= confident, cav_conf, 0.0) * weak
+    seen = np.zeros(blind.shape, bool)  # cells whose objects are counted already
     open_cells = np.ones(blind.shape, bool)
     order, gains, blobs = [], [], []
     taken = np.zeros(len(cav_conf), bool)
@@ -167,12 +179,13 @@ def blind_cell_contributions(
         gain = (evidence * open_cells[None]).reshape(len(cav_conf), -1).sum(axis=1)
         gain[~ok | taken] = -1.0
         j = int(np.argmax(gain))
-        new = (evidence[j] > 0) & open_cells
+        new = (count[j] > 0) & ~seen
         order.append(j)
         gains.append(float(gain[j]))
         blobs.append(int(label(new, structure=np.ones((3, 3), bool))[1]) if new.any() else 0)
         taken[j] = True
         open_cells &= ~covers[j]
+        seen |= _grown(count[j] > 0, cover_reach)
     return Contributions(
         np.array(order, np.int64), np.array(gains, float), np.array(blobs, np.int64)
     )

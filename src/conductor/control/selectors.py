@@ -69,6 +69,9 @@ class SelectorParams:
     selection_confidence: float = 0.3  # CAV ψ counted by the blind-cell greedy
     cover_reach_cells: int = 1  # a pick's evidence covers this many cells around it
     eq2_confidence: float = 0.5  # ψ counted by the paper's top-K eq. 2
+    # The controller's count of the objects a CAV adds: where the RSU's ψ stays below
+    # this within ``blind_reach_cells`` (it sees too little to detect), set a priori
+    object_rsu_threshold: float = 0.3
 
 
 @dataclass(frozen=True)

@@ -39,6 +39,8 @@ class TrackEstimate:
     _rho: deque = field(default_factory=deque)
     _residual: deque = field(default_factory=deque)  # M − M̂_union (raw, before slack)
 
+    updates: int = 0  # updates observed so far
+
     @property
     def rho(self) -> float:
         return float(np.mean(self._rho)) if self._rho else self.initial_rho
@@ -65,10 +67,12 @@ class TrackEstimate:
     def observe(self, k_cav: int, tracks: int, raw_union_estimate: float | None) -> None:
         """One update's outcome: its K_cav, its track count, and (when the union
         estimator planned it) the raw estimate it made for that K_cav."""
+        first = self.updates == 0  # before any update M_prev is 0: no honest residual
+        self.updates += 1
         self._rho.append(tracks / max(k_cav + 1, 1))
         while len(self._rho) > self.window:
             self._rho.popleft()
-        if raw_union_estimate is not None and np.isfinite(raw_union_estimate):
+        if not first and raw_union_estimate is not None and np.isfinite(raw_union_estimate):
             self._residual.append(float(tracks - raw_union_estimate))
             while len(self._residual) > self.window:
                 self._residual.popleft()

@@ -221,8 +221,9 @@ class EdgePipeline:
         if policy.adaptive_k:
             p = self.selector_params
             blind = rsu_blind_cells(conf[0], p.rsu_blind_threshold, p.blind_reach_cells)
+            weak = rsu_blind_cells(conf[0], p.object_rsu_threshold, p.blind_reach_cells)
             evidence = blind_cell_contributions(
-                conf[1:], blind, ok, p.selection_confidence, p.cover_reach_cells
+                conf[1:], blind, ok, p.selection_confidence, p.cover_reach_cells, weak | blind
             )
             plan = self._plan = self.controller.plan(len(accepted), n_cav, evidence)
             k = plan.k_cav

@@ -75,7 +75,9 @@ class ControllerConfig:
     tail_min_samples: int = 5
     m_estimate: MEstimate = "union"  # "paper": M̂ = ρ̄K + max(0.1ρ̄K, 2)
     utility: Utility = "joint"  # "paper": U = min(n(B), divergent share · M̂)
-    object_weight: float = 4.0  # joint: one new object is worth this many fresh predictions
+    object_weight: float = (
+        8.0  # joint: a new object is worth this many fresh predictions (dev seeds)
+    )
     # "fixed": D = deadline_ms always (the paper); "network": D_t from the recent AoI's
     # non-edge tail and the tightest recipient's bound (control.deadline), starting at
     # deadline_ms

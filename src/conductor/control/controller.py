@@ -228,10 +228,6 @@ class Controller:
     def divergent_share(self) -> float:
         return float(np.mean(self._div)) if self._div else self.config.initial_divergent_share
 
-    def m_hat(self, k: int) -> float:
-        """The paper's M̂ = ρ̄K + max(0.1ρ̄K, 2), K = K_cav + 1 contributors."""
-        return self.tracks.paper(k - 1)
-
     def fuse_cost(self, k_cav: int) -> float:
         """c_fuse(K_cav) the controller plans with: the profile's, or the online refit."""
         base = self.profile.fuse(k_cav)

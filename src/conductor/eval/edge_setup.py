@@ -8,11 +8,12 @@ injected here (the edge never builds it).
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 from functools import lru_cache
 
 import numpy as np
 
-from conductor.control.controller import ControllerConfig
+from conductor.control.controller import PAPER_ALGORITHM_1, ControllerConfig
 from conductor.control.cost_model import CostProfile
 from conductor.control.cost_model import profile as load_profile
 from conductor.control.policy import PolicyConfig
@@ -55,13 +56,7 @@ def shipped_models(config: SimConfig, seed: int) -> tuple[WorldFusion, LearnedPr
 def controller_config(pol: PolicyConfig, deadline_ms: float) -> ControllerConfig:
     """The policy's controller: the project's (union M̂, joint utility) or Algorithm 1."""
     if pol.controller == "paper":
-        return ControllerConfig(
-            deadline_ms=deadline_ms,
-            m_estimate="paper",
-            utility="paper",
-            deadline_mode="fixed",
-            refit="fuse",
-        )
+        return replace(PAPER_ALGORITHM_1, deadline_ms=deadline_ms)
     return ControllerConfig(deadline_ms=deadline_ms)
 
 

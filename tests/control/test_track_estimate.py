@@ -52,3 +52,18 @@ def test_the_first_update_leaves_no_residual():
     c = contributions([0])
     est.observe(0, 80, est.union_raw(0, c))  # planned with M_prev = 0: not a residual
     assert len(est._residual) == 0 and est.slack == 2.0
+
+
+def test_the_trackers_start_up_leaves_no_residual():
+    # The tracker confirms nothing for its first updates, then the whole scene at once:
+    # that jump is not an error of the estimate, and must not hold the slack up for a
+    # whole window afterwards.
+    est = TrackEstimate(min_slack=2.0)
+    c = contributions([0])
+    for tracks in (0, 0, 68):
+        est.observe(0, tracks, est.union_raw(0, c))
+    for _ in range(6):
+        est.observe(0, 68, est.union_raw(0, c))
+    assert est.slack == 2.0
+    est.observe(0, 75, est.union_raw(0, c))  # a later jump is a residual
+    assert max(est._residual) == 7

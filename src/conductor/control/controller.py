@@ -363,10 +363,11 @@ class Controller:
         n_agents: int | None = None,
     ) -> None:
         """All of one update's feedback: the stage scales (with ``n_agents``, the
-        update's N), ρ and divergence, the fusion time, the residuals (not of the very
-        first update: it planned with no track count to go on; Algorithm 1's variant
-        keeps it, as it always has)."""
-        first = self.tracks.updates == 0 and not self.config.is_paper
+        update's N), ρ and divergence, the fusion time, the residuals (not while the
+        previous update held no tracks — the first update, the tracker's start-up: it
+        planned with no track count to go on; Algorithm 1's variant keeps them, as it
+        always has)."""
+        start_up = self.tracks.m_prev == 0 and not self.config.is_paper
         if n_agents is not None:
             p, fresh = self.profile, counts["fresh"]
             modelled = {
@@ -384,7 +385,7 @@ class Controller:
             self.scales.observe(modelled, measured)
         self.observe(k_cav + 1, tracks, counts["divergent"])
         self.observe_fuse(k_cav, timings.fuse)
-        if not first:
+        if not start_up:
             self.observe_costs(estimated_pre_ms, measured_pre_ms, counts["fresh"], timings.predict)
 
     def schedule(self, divergent: np.ndarray, risk: np.ndarray, measured_ms: float) -> np.ndarray:

@@ -67,12 +67,16 @@ class TrackEstimate:
     def observe(self, k_cav: int, tracks: int, raw_union_estimate: float | None) -> None:
         """One update's outcome: its K_cav, its track count, and (when the union
         estimator planned it) the raw estimate it made for that K_cav."""
-        first = self.updates == 0  # before any update M_prev is 0: no honest residual
+        # While M_prev is 0 (the first update, the tracker's start-up before it confirms
+        # anything, an empty junction) the estimate has nothing to extrapolate from: the
+        # tracker confirms a whole scene at once, and that one residual would inflate
+        # the slack for a whole window.
+        start_up = self.m_prev == 0
         self.updates += 1
         self._rho.append(tracks / max(k_cav + 1, 1))
         while len(self._rho) > self.window:
             self._rho.popleft()
-        if not first and raw_union_estimate is not None and np.isfinite(raw_union_estimate):
+        if not start_up and raw_union_estimate is not None and np.isfinite(raw_union_estimate):
             self._residual.append(float(tracks - raw_union_estimate))
             while len(self._residual) > self.window:
                 self._residual.popleft()

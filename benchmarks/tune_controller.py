@@ -24,9 +24,8 @@ import numpy as np
 
 from conductor.control.controller import ControllerConfig
 from conductor.eval.experiments.cells import CellSpec, Scenario, encode_scenario, run_cell
+from conductor.eval.experiments.controller_hindsight import FIXED_K, best_compliant
 from conductor.eval.run_locale import summarize
-
-FIXED_K = (0, 1, 2, 3, 4, 6, 8, 12)
 
 
 def main() -> None:
@@ -84,12 +83,12 @@ def main() -> None:
                 cells[f"joint-w{w:g}"] = figures(
                     CellSpec(sc, "joint", None, args.profile, args.deadline, controller=cfg)
                 )
-            compliant = {
-                n: c for n, c in cells.items() if n.startswith(("fixed", "static")) and
-                c["compliance_pct"] >= 100.0
-            }  # fmt: skip
-            best = max(
-                compliant, key=lambda n: compliant[n]["det_rsu_occluded_recall"], default=None
+            best = best_compliant(
+                {
+                    n: (c["compliance_pct"] / 100.0, c["det_rsu_occluded_recall"])
+                    for n, c in cells.items()
+                    if n.startswith(("fixed", "static"))
+                }
             )
             out[f"{name}-s{seed}"] = {"cells": cells, "best_fixed": best}
             print(f"\n{name} seed {seed} (best compliant fixed: {best})")

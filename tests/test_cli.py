@@ -172,6 +172,7 @@ def test_the_readme_demo_runs_through_the_installed_command(tmp_path):
     out = tmp_path / "demo"
     summary_json = tmp_path / "demo.json"
     argv = [str(exe), "demo", "--out", str(out), "--seconds", "1", "--json", str(summary_json)]
+    argv += ["--hindsight"]
     done = subprocess.run(argv, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
     assert "static-all" in done.stdout and "joint" in done.stdout
@@ -185,6 +186,13 @@ def test_the_readme_demo_runs_through_the_installed_command(tmp_path):
     assert summary["threads"] == 2 and summary["timing"] == "modelled"
     assert summary["profile"] == "paper-a10" and "joint-paper" in summary["policies"]
     assert "stage times modelled from paper-a10" in " ".join(done.stdout.split())
+    hind = summary["hindsight"]  # --hindsight: fixed K_cav runs beside the controller
+    fixed = hind["fixed"]
+    assert {"fixed-0", "static-all"} <= set(fixed) and hind["best_fixed"] in fixed
+    assert fixed[hind["best_fixed"]]["compliance_pct"] == 100.0
+    ref = fixed[hind["best_fixed"]]["det_rsu_occluded_recall"]
+    assert hind["shortfall"]["joint"] == pytest.approx(ref - joint["det_rsu_occluded_recall"])
+    assert "below the best compliant fixed K_cav" in done.stdout
 
 
 def test_the_demo_refuses_to_plan_an_a10_on_this_machines_clock(capsys):

@@ -61,7 +61,7 @@ def test_the_controller_studies_compare_like_with_like(results):
     assert len(best) <= 1 and all(r["compliance"] >= 1.0 for r in best)
     assert all(abs(r["below_best"]) < 1e-12 for r in best)
     stress = results["network_stress"].summary
-    # Once it has 10 deliveries, the adaptive target buys back a longer network tail.
+    # Once it has 5 deliveries, the adaptive target buys back a longer network tail.
     assert stress["stressed_network_deadline_mean_ms"] < stress["calm_network_deadline_mean_ms"]
     assert stress["stressed_fixed_deadline_mean_ms"] == pytest.approx(130.0)
     tenant = results["co_tenant"]
@@ -69,6 +69,16 @@ def test_the_controller_studies_compare_like_with_like(results):
     assert len(errors) == 16 and max(errors[:12]) < 1e-9  # modelled times: an exact model
     assert errors[12] == pytest.approx(0.5 / 1.5)  # the first slowed update: a surprise
     assert errors[-1] < errors[12] / 2  # ... then absorbed
+
+
+def test_the_hindsight_reference_is_the_best_compliant_fixed_configuration():
+    from conductor.eval.experiments.controller_hindsight import best_compliant
+
+    figures = {"fixed-0": (1.0, 0.70), "fixed-4": (1.0, 0.90), "fixed-8": (0.99, 0.95)}
+    assert best_compliant(figures) == "fixed-4"  # fixed-8 recalls more but misses updates
+    figures["fixed-6"] = (1.0, float("nan"))  # nothing occluded to find: no reference
+    assert best_compliant(figures) == "fixed-4"
+    assert best_compliant({"fixed-12": (0.5, 0.99)}) is None
 
 
 def test_every_experiment_returns_rows_and_a_summary(results):

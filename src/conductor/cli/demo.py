@@ -33,6 +33,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         "profiled on first use and cached) or a file; measured edge times need a profile "
         "of this machine",
     )
+    p.add_argument(
+        "--hindsight",
+        action="store_true",
+        help="also run the occlusion-aware selector at every fixed K_cav and report how "
+        "far Joint's RSU-occluded recall is below the best fixed K_cav that keeps every "
+        "update within 300 ms (the best configuration chosen in hindsight)",
+    )
     add_timing(p, "modelled")
     add_world(p)
     add_threads(p)
@@ -107,6 +114,9 @@ def demo(args: argparse.Namespace) -> int:
                 on_result=keep,
             )
             write_log(rows, out / f"{name}.csv")
+        hindsight = (
+            _hindsight(encoded, cfg, args, profile_name, summaries, bar) if args.hindsight else None
+        )
     times = (
         f"stage times modelled from {args.profile}"
         if args.timing == "modelled"
@@ -127,6 +137,10 @@ def demo(args: argparse.Namespace) -> int:
         "threads": args.threads,
         "policies": summaries,
     }
+    if hindsight is not None:
+        payload["hindsight"] = hindsight
+    if hindsight is not None:
+        _print_hindsight(hindsight)
     write_json(out / "summary.json", payload)
     if args.json:
         write_json(args.json, payload)
@@ -147,3 +161,71 @@ def demo(args: argparse.Namespace) -> int:
     )
     console.print(f"wrote {picture}, per-update logs and {out / 'summary.json'}")
     return 0
+
+
+def _hindsight(encoded, cfg, args, profile_name: str, summaries: dict, bar) -> dict:
+    """Fixed K_cav runs of the occlusion-aware selector; Joint's shortfall against the
+    best compliant one (``controller_hindsight``'s rule, on the demo's scene)."""
+    from conductor.eval.experiments.controller_hindsight import FIXED_K, best_compliant
+    from conductor.eval.run_locale import run_policy
+
+    cavs = max(len(e.frame.agents) - 1 for e in encoded)
+    fixed: dict[str, dict] = {}
+    ks = [k for k in FIXED_K if k <= cavs]
+    task = bar.add_task("demo: fixed K_cav (hindsight)", total=len(ks))
+    for k in ks:
+        _, fixed[f"fixed-{k}"] = run_policy(
+            encoded,
+            cfg,
+            args.seed,
+            "occlusion-aware",
+            profile=profile_name,
+            timing=args.timing,
+            fixed_k=k,
+        )
+        bar.advance(task)
+    figures = {n: _compliance_recall(s) for n, s in fixed.items()}
+    figures["static-all"] = _compliance_recall(summaries["static-all"])
+    best = best_compliant(figures)
+    ref = figures[best][1] if best else float("nan")
+    return {
+        "fixed": {
+            n: {"compliance_pct": 100 * c, "det_rsu_occluded_recall": r}
+            for n, (c, r) in figures.items()
+        },
+        "best_fixed": best,
+        "best_fixed_recall": ref,
+        "shortfall": {
+            p: ref - _compliance_recall(summaries[p])[1] for p in ("joint", "joint-paper")
+        },
+    }
+
+
+def _compliance_recall(summary: dict) -> tuple[float, float]:
+    return summary["compliance_pct"] / 100.0, summary["det_rsu_occluded_recall"]
+
+
+def _print_hindsight(h: dict) -> None:
+    from conductor.cli.output import figure_table
+
+    rows = [
+        [
+            n,
+            f"{f['compliance_pct']:.1f}",
+            f"{f['det_rsu_occluded_recall']:.3f}",
+            "best" if n == h["best_fixed"] else "",
+        ]
+        for n, f in h["fixed"].items()
+    ]
+    console.print(
+        figure_table(
+            "hindsight: fixed K_cav (occlusion-aware) and static-all",
+            ["cell", "AoI ≤ 300 ms %", "RSU-occl. recall (det.)", ""],
+            rows,
+        )
+    )
+    short = ", ".join(f"{p} {v:+.3f}" for p, v in h["shortfall"].items())
+    console.print(
+        f"below the best compliant fixed K_cav ({h['best_fixed']}, "
+        f"{h['best_fixed_recall']:.3f}): {short}"
+    )

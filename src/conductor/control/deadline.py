@@ -49,7 +49,7 @@ class DeadlineConfig:
     max_ms: float = 250.0
     margin_ms: float = 10.0
     window: int = 50
-    min_samples: int = 10
+    min_samples: int = 5  # q95 of 5 deliveries is about their max: conservative
     quantile: float = 0.95
 
     def __post_init__(self) -> None:

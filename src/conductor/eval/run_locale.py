@@ -107,10 +107,14 @@ def run_policy(
     timing: Timing = "measured",
     on_update: Callable[[UpdateRow], None] | None = None,
     on_result: Callable[[StepResult, Frame], None] | None = None,
+    fixed_k: int | None = None,
 ) -> tuple[list[UpdateRow], dict[str, float]]:
-    """One policy of the shipped models over a locale's encoded frames: rows + summary."""
+    """One policy of the shipped models over a locale's encoded frames: rows + summary
+    (``fixed_k``: the K_cav of a fixed-K policy such as ``occlusion-aware``)."""
     model, predictor = shipped_models(config, seed)
-    pipe = build_pipeline(model, predictor, policy_name, seed, profile, deadline_ms, timing)
+    pipe = build_pipeline(
+        model, predictor, policy_name, seed, profile, deadline_ms, timing, fixed_k=fixed_k
+    )
     counters: Counter = Counter()
     rows = run_frames(
         pipe,

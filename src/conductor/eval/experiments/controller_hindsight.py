@@ -25,6 +25,15 @@ FIXED_K = (0, 1, 2, 3, 4, 6, 8, 12)
 ADAPTIVE = ("joint", "joint-paper")
 
 
+def best_compliant(figures: dict[str, tuple[float, float]]) -> str | None:
+    """The reference of the hindsight comparison: among fixed configurations
+    ``name -> (AoI compliance as a fraction, RSU-occluded recall)``, the one with the
+    highest recall among those that keep every update within the bound (ties: the
+    first); None if none does."""
+    ok = {n: r for n, (c, r) in figures.items() if c >= 1.0 and np.isfinite(r)}
+    return max(ok, key=ok.__getitem__, default=None)
+
+
 def _specs(sc: Scenario, profile: str) -> dict[str, CellSpec]:
     out = {f"fixed-{k}": CellSpec(sc, "occlusion-aware", k, profile) for k in FIXED_K}
     out["static-all"] = CellSpec(sc, "static-all", None, profile)
@@ -53,8 +62,9 @@ def build(size: Size, results: dict[CellSpec, CellResult], profile: str) -> Expe
                 "occ_tracks": occ_trk,
                 "k": float(np.mean([u.k_cav for u in upd])) if upd else float("nan"),
             }
-        ok = {n: f for n, f in figures.items() if n not in ADAPTIVE and f["compliance"] >= 1.0}
-        best = max(ok, key=lambda n: ok[n]["occ"], default=None)
+        best = best_compliant(
+            {n: (f["compliance"], f["occ"]) for n, f in figures.items() if n not in ADAPTIVE}
+        )
         ref = figures[best]["occ"] if best else float("nan")
         for name, f in figures.items():
             rows.append(

@@ -162,9 +162,13 @@ def test_prediction_sources_partition_the_scored_forecasts(results):
 
 
 def test_loss_only_lengthens_the_aoi_tail(results):
-    rows = {r["variant"]: r for r in results["network_sensitivity"].rows}
-    assert rows["prr=0.85"]["aoi_p95_ms"] >= rows["prr=1.00"]["aoi_p95_ms"] - 1e-9
-    assert rows["mbs-40"]["aoi_p95_ms"] > rows["mbs-9"]["aoi_p95_ms"]
+    res = results["network_sensitivity"]
+    assert {r["policy"] for r in res.rows} == {"joint", "joint-paper"}  # side by side
+    for policy in ("joint", "joint-paper"):
+        rows = {r["variant"]: r for r in res.rows if r["policy"] == policy}
+        assert rows["prr=0.85"]["aoi_p95_ms"] >= rows["prr=1.00"]["aoi_p95_ms"] - 1e-9
+        assert rows["mbs-40"]["aoi_p95_ms"] > rows["mbs-9"]["aoi_p95_ms"]
+    assert "joint-paper_unicast_aoi_p95_ms" in res.summary and "unicast_aoi_p95_ms" in res.summary
 
 
 def test_beyond_one_locale_reports_every_sweep_locale(results):

@@ -126,7 +126,17 @@ def plot(res: ExperimentResult, path: Path) -> Path | None:
         axes[1].set_ylabel("mean AoI (ms)")
         axes[1].legend(fontsize=7)
     elif name == "network_sensitivity":
-        ax0.bar([r["variant"] for r in res.rows], [r["aoi_p95_ms"] for r in res.rows])
+        policies = list(dict.fromkeys(r.get("policy", "joint") for r in res.rows))
+        variants = list(dict.fromkeys(r["variant"] for r in res.rows))
+        width = 0.8 / max(len(policies), 1)
+        for i, pol in enumerate(policies):
+            p95 = {
+                r["variant"]: r["aoi_p95_ms"] for r in res.rows if r.get("policy", "joint") == pol
+            }
+            at = np.arange(len(variants)) + i * width
+            ax0.bar(at, [p95.get(v, np.nan) for v in variants], width, label=pol)
+        ax0.set_xticks(np.arange(len(variants)) + 0.4 - width / 2, variants)
+        ax0.legend(fontsize=7)
         ax0.axhline(AOI_BOUND_MS, color="r", ls="--", lw=1)
         ax0.set_ylabel("AoI p95 (ms)")
         ax0.tick_params(axis="x", rotation=30, labelsize=7)

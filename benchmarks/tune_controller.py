@@ -1,7 +1,8 @@
 """Choose the joint controller's object weight on dev seeds (issue #20).
 
 For each dev scenario (locale × traffic seed, modelled stage times of one cost profile):
-every fixed K_cav of the occlusion-aware selector and static-all, the paper's
+every fixed K_cav of the occlusion-aware selector (and all the CAVs inside its gate),
+static-all (reported, not a candidate), the paper's
 Algorithm 1 (``joint-paper``), and the project's controller at each candidate
 ``object_weight``. The reference is the best fixed configuration chosen in hindsight:
 the highest RSU-occluded recall (of the fused detections, as in ``reproduce``'s
@@ -24,7 +25,7 @@ import numpy as np
 
 from conductor.control.controller import ControllerConfig
 from conductor.eval.experiments.cells import CellSpec, Scenario, encode_scenario, run_cell
-from conductor.eval.experiments.controller_hindsight import FIXED_K, best_compliant
+from conductor.eval.experiments.controller_hindsight import ALL_IN_GATE, FIXED_K, best_compliant
 from conductor.eval.run_locale import summarize
 
 
@@ -74,6 +75,9 @@ def main() -> None:
                     CellSpec(sc, "occlusion-aware", k, args.profile, args.deadline)
                 )
             if not old:
+                cells["fixed-all"] = figures(
+                    CellSpec(sc, "occlusion-aware", ALL_IN_GATE, args.profile, args.deadline)
+                )
                 cells["static-all"] = figures(CellSpec(sc, "static-all", None, args.profile))
                 cells["joint-paper"] = figures(
                     CellSpec(sc, "joint-paper", None, args.profile, args.deadline)
@@ -87,7 +91,7 @@ def main() -> None:
                 {
                     n: (c["compliance_pct"] / 100.0, c["det_rsu_occluded_recall"])
                     for n, c in cells.items()
-                    if n.startswith(("fixed", "static"))
+                    if n.startswith("fixed")
                 }
             )
             out[f"{name}-s{seed}"] = {"cells": cells, "best_fixed": best}

@@ -56,7 +56,8 @@ def results(tmp_path_factory):
 def test_the_controller_studies_compare_like_with_like(results):
     hind = results["controller_hindsight"]
     cells = {r["cell"] for r in hind.rows}
-    assert {"joint", "joint-paper", "static-all", "fixed-0", "fixed-12"} <= cells
+    assert {"joint", "joint-paper", "static-all", "fixed-0", "fixed-12", "fixed-all"} <= cells
+    assert not any(r["best_fixed"] for r in hind.rows if not r["cell"].startswith("fixed"))
     best = [r for r in hind.rows if r["best_fixed"]]
     assert len(best) <= 1 and all(r["compliance"] >= 1.0 for r in best)
     assert all(abs(r["below_best"]) < 1e-12 for r in best)

@@ -36,9 +36,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--hindsight",
         action="store_true",
-        help="also run the occlusion-aware selector at every fixed K_cav and report how "
-        "far Joint's RSU-occluded recall is below the best fixed K_cav that keeps every "
-        "update within 300 ms (the best configuration chosen in hindsight)",
+        help="also run the occlusion-aware selector at every fixed K_cav (and at all the "
+        "CAVs inside its gate) and report how far Joint's RSU-occluded recall is below "
+        "the best one that keeps every update within 300 ms (the best configuration "
+        "chosen in hindsight)",
     )
     add_timing(p, "modelled")
     add_world(p)
@@ -166,15 +167,19 @@ def demo(args: argparse.Namespace) -> int:
 def _hindsight(encoded, cfg, args, profile_name: str, summaries: dict, bar) -> dict:
     """Fixed K_cav runs of the occlusion-aware selector; Joint's shortfall against the
     best compliant one (``controller_hindsight``'s rule, on the demo's scene)."""
-    from conductor.eval.experiments.controller_hindsight import FIXED_K, best_compliant
+    from conductor.eval.experiments.controller_hindsight import (
+        ALL_IN_GATE,
+        FIXED_K,
+        best_compliant,
+    )
     from conductor.eval.run_locale import run_policy
 
     cavs = max(len(e.frame.agents) - 1 for e in encoded)
     fixed: dict[str, dict] = {}
-    ks = [k for k in FIXED_K if k <= cavs]
+    ks = {f"fixed-{k}": k for k in FIXED_K if k < cavs} | {"fixed-all": ALL_IN_GATE}
     task = bar.add_task("demo: fixed K_cav (hindsight)", total=len(ks))
-    for k in ks:
-        _, fixed[f"fixed-{k}"] = run_policy(
+    for name, k in ks.items():
+        _, fixed[name] = run_policy(
             encoded,
             cfg,
             args.seed,
@@ -185,8 +190,8 @@ def _hindsight(encoded, cfg, args, profile_name: str, summaries: dict, bar) -> d
         )
         bar.advance(task)
     figures = {n: _compliance_recall(s) for n, s in fixed.items()}
+    best = best_compliant(figures)  # static-all fuses beyond the gate: not a candidate
     figures["static-all"] = _compliance_recall(summaries["static-all"])
-    best = best_compliant(figures)
     ref = figures[best][1] if best else float("nan")
     return {
         "fixed": {
@@ -219,7 +224,8 @@ def _print_hindsight(h: dict) -> None:
     ]
     console.print(
         figure_table(
-            "hindsight: fixed K_cav (occlusion-aware) and static-all",
+            "hindsight: fixed K_cav (occlusion-aware; all = every CAV in its 50 m gate), "
+            "and static-all (no gate, not a candidate)",
             ["cell", "AoI ≤ 300 ms %", "RSU-occl. recall (det.)", ""],
             rows,
         )

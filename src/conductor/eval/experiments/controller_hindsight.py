@@ -1,9 +1,11 @@
 """Joint against the best fixed configuration chosen in hindsight (issue #20).
 
 Per scenario (locale-a, locale-b and sweep locales, ``Size.controller_frames`` each,
-one cost profile): every fixed K_cav of the occlusion-aware selector and static-all;
-the reference is the one with the highest RSU-occluded recall (of the detections)
-among those that keep every update's AoI within 300 ms. Joint (the project's
+one cost profile): every fixed K_cav of the occlusion-aware selector, "all" being every
+CAV inside its distance gate (``fixed-all``); the reference is the one with the
+highest RSU-occluded recall (of the detections) among those that keep every update's
+AoI within 300 ms. Static-all (every CAV, the gate's outside too) is reported beside
+them but is not a candidate: the issue's set is the occlusion-aware selector's. Joint (the project's
 controller) and joint-paper (Algorithm 1 as the paper writes it) run beside them.
 Joint should keep 100 % compliance and come within 0.02 of the reference, and beat
 joint-paper wherever that is more than 0.02 below it.
@@ -22,6 +24,7 @@ from conductor.eval.run_locale import estimate_errors
 
 NAME = "controller_hindsight"
 FIXED_K = (0, 1, 2, 3, 4, 6, 8, 12)
+ALL_IN_GATE = 1024  # "fixed-all": the selector's K_cav capped by the CAVs in its gate
 ADAPTIVE = ("joint", "joint-paper")
 
 
@@ -36,6 +39,7 @@ def best_compliant(figures: dict[str, tuple[float, float]]) -> str | None:
 
 def _specs(sc: Scenario, profile: str) -> dict[str, CellSpec]:
     out = {f"fixed-{k}": CellSpec(sc, "occlusion-aware", k, profile) for k in FIXED_K}
+    out["fixed-all"] = CellSpec(sc, "occlusion-aware", ALL_IN_GATE, profile)
     out["static-all"] = CellSpec(sc, "static-all", None, profile)
     out.update({p: CellSpec(sc, p, None, profile) for p in ADAPTIVE})
     return out
@@ -63,7 +67,7 @@ def build(size: Size, results: dict[CellSpec, CellResult], profile: str) -> Expe
                 "k": float(np.mean([u.k_cav for u in upd])) if upd else float("nan"),
             }
         best = best_compliant(
-            {n: (f["compliance"], f["occ"]) for n, f in figures.items() if n not in ADAPTIVE}
+            {n: (f["compliance"], f["occ"]) for n, f in figures.items() if n.startswith("fixed")}
         )
         ref = figures[best]["occ"] if best else float("nan")
         for name, f in figures.items():
@@ -104,8 +108,9 @@ def build(size: Size, results: dict[CellSpec, CellResult], profile: str) -> Expe
         summary,
         notes=[
             f"Scenarios of {size.controller_frames} frames, seed {size.seed}, profile "
-            f"{profile}; fixed K_cav ∈ {FIXED_K} with the occlusion-aware selector, and "
-            "static-all. Recall of the fused detections (the track recall is in the CSV).",
+            f"{profile}; fixed K_cav ∈ {FIXED_K} and all (inside the 50 m gate) with the "
+            "occlusion-aware selector; static-all (no gate) beside them, not a candidate. "
+            "Recall of the fused detections (the track recall is in the CSV).",
             "joint: union track estimate, joint utility, network-adaptive D, per-stage "
             "refit; joint-paper: Algorithm 1 as the paper writes it (fixed D = 130 ms).",
         ],

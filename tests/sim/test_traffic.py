@@ -89,3 +89,15 @@ def test_spawning_is_seeded(busy_traffic):
     c = _world("T", busy_traffic, seed=6)[2].state()
     np.testing.assert_array_equal(a.boxes, b.boxes)
     assert a.boxes.shape != c.boxes.shape or not np.array_equal(a.boxes, c.boxes)
+
+
+def test_a_faster_limit_gives_faster_desired_speeds():
+    # The desired-speed draw follows the limit: a 28 m/s arterial reaches 28 m/s
+    # (the AoI bound's speed rule is tested on it), 50 km/h keeps its [6, 18] m/s.
+    for limit, lo, hi in ((28.0, 19.0, 36.4), (13.9, 6.0, 18.0)):
+        traffic = TrafficConfig(arrival_rate=0.3, speed_limit=limit, warmup_s=10.0)
+        sim = _world("4way", traffic, seed=3)[2]
+        desired = np.array([v.v_desired for v in sim.vehicles])
+        assert len(desired) > 5
+        assert lo <= desired.min() and desired.max() <= hi
+        assert abs(np.median(desired) - 0.95 * limit) < 1.5

@@ -337,8 +337,11 @@ class Traffic:
             if gap < c.idm_min_gap + 3.0:
                 continue  # keep the arrival pending until there is room
             movement = self._choose_movement(lane)
+            # Desired speeds near the limit, within [6, 18] m/s at the default 50 km/h and
+            # scaled with faster limits (a 28 m/s arterial must reach 28 m/s).
+            lo, hi = min(6.0, 0.5 * c.speed_limit), max(18.0, 1.3 * c.speed_limit)
             v_des = float(
-                np.clip(self.rng.normal(c.speed_limit * 0.95, c.desired_speed_sd), 6.0, 18.0)
+                np.clip(self.rng.normal(c.speed_limit * 0.95, c.desired_speed_sd), lo, hi)
             )
             v = v_des
             if np.isfinite(gap):

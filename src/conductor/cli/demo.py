@@ -140,7 +140,6 @@ def demo(args: argparse.Namespace) -> int:
     }
     if hindsight is not None:
         payload["hindsight"] = hindsight
-    if hindsight is not None:
         _print_hindsight(hindsight)
     write_json(out / "summary.json", payload)
     if args.json:

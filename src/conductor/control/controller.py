@@ -75,9 +75,8 @@ class ControllerConfig:
     tail_min_samples: int = 5
     m_estimate: MEstimate = "union"  # "paper": M̂ = ρ̄K + max(0.1ρ̄K, 2)
     utility: Utility = "joint"  # "paper": U = min(n(B), divergent share · M̂)
-    object_weight: float = (
-        8.0  # joint: a new object is worth this many fresh predictions (dev seeds)
-    )
+    # joint: a new object is worth this many fresh predictions (chosen on dev seeds)
+    object_weight: float = 8.0
     # "fixed": D = deadline_ms always (the paper); "network": D_t from the recent AoI's
     # non-edge tail and the tightest recipient's bound (control.deadline), starting at
     # deadline_ms
@@ -367,7 +366,7 @@ class Controller:
         previous update held no tracks — the first update, the tracker's start-up: it
         planned with no track count to go on; Algorithm 1's variant keeps them, as it
         always has)."""
-        start_up = self.tracks.m_prev == 0 and not self.config.is_paper
+        start_up = self.tracks.start_up and not self.config.is_paper
         if n_agents is not None:
             p, fresh = self.profile, counts["fresh"]
             modelled = {

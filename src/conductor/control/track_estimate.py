@@ -51,6 +51,15 @@ class TrackEstimate:
         return rk + max(0.1 * rk, 2.0)
 
     @property
+    def start_up(self) -> bool:
+        """M_prev is 0 (the first update, the tracker's start-up before it confirms
+        anything, an empty junction): an estimate planned now has nothing to
+        extrapolate from, and the tracker confirms a whole scene at once, so its
+        residual (of tracks, or of stage costs) would inflate a margin for a whole
+        window. Such updates leave no residual."""
+        return self.m_prev == 0
+
+    @property
     def slack(self) -> float:
         if len(self._residual) < 5:
             return self.min_slack
@@ -67,11 +76,7 @@ class TrackEstimate:
     def observe(self, k_cav: int, tracks: int, raw_union_estimate: float | None) -> None:
         """One update's outcome: its K_cav, its track count, and (when the union
         estimator planned it) the raw estimate it made for that K_cav."""
-        # While M_prev is 0 (the first update, the tracker's start-up before it confirms
-        # anything, an empty junction) the estimate has nothing to extrapolate from: the
-        # tracker confirms a whole scene at once, and that one residual would inflate
-        # the slack for a whole window.
-        start_up = self.m_prev == 0
+        start_up = self.start_up
         self.updates += 1
         self._rho.append(tracks / max(k_cav + 1, 1))
         while len(self._rho) > self.window:

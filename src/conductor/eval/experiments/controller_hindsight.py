@@ -5,8 +5,9 @@ one cost profile): every fixed K_cav of the occlusion-aware selector, "all" bein
 CAV inside its distance gate (``fixed-all``); the reference is the one with the
 highest RSU-occluded recall (of the detections) among those that keep every update's
 AoI within 300 ms. Static-all (every CAV, the gate's outside too) is reported beside
-them but is not a candidate: the issue's set is the occlusion-aware selector's. Joint (the project's
-controller) and joint-paper (Algorithm 1 as the paper writes it) run beside them.
+them but is not a candidate: the issue's set is the occlusion-aware selector's.
+Joint (the project's controller) and joint-paper (Algorithm 1 as the paper writes
+it) run beside them.
 Joint should keep 100 % compliance and come within 0.02 of the reference, and beat
 joint-paper wherever that is more than 0.02 below it.
 """

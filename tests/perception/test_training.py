@@ -3,9 +3,10 @@ import pytest
 import torch
 
 from conductor.core.errors import ConfigError
+from conductor.perception.canvas import turn_sensor
 from conductor.perception.grid import BevGrid
 from conductor.perception.model import PerceptionConfig, WorldFusion
-from conductor.perception.training import TrainConfig, frame_targets, train, turn_sensor
+from conductor.perception.training import TrainConfig, frame_targets, train
 from conductor.sim.simulator import LocaleSimulator
 
 
@@ -25,7 +26,7 @@ def test_weights_round_trip(tmp_path):
     path = tmp_path / "w.pt"
     model.save(path, {"note": "test"})
     loaded = WorldFusion.load(path)
-    assert loaded.meta == {"note": "test"}
+    assert loaded.meta == {"note": "test", "canvas": "sensor"}
     for a, b in zip(model.state_dict().values(), loaded.state_dict().values(), strict=True):
         assert torch.equal(a, b)
 

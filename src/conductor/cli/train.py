@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 
@@ -13,10 +14,12 @@ from conductor.cli.options import (
     add_threads,
     add_world,
     non_negative,
+    non_negative_int,
     positive_int,
     seed_value,
 )
 from conductor.cli.output import console, figure_table, progress, write_json
+from conductor.perception.canvas import CANVASES
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -36,12 +39,26 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--data-scale", type=non_negative, default=1.0, help="perception: run-length factor"
     )
+    p.add_argument(
+        "--sweep-locales",
+        type=non_negative_int,
+        default=16,
+        help="perception: sweep geometries in the training split (0 .. N-1, N ≤ 100)",
+    )
     p.add_argument("--out", type=Path, help="weights file (default: the shipped one)")
     p.add_argument(
         "--init",
         type=Path,
         help="perception: start from these weights (a warm restart: the learning-rate "
         "schedule starts again) instead of a fresh model; the new meta records the chain",
+    )
+    p.add_argument(
+        "--canvas",
+        choices=CANVASES,
+        help="perception: the axes each agent rasterises in (perception.canvas): its "
+        "sensor's, or the locale's (turned by its reported yaw). Default: locale for a "
+        "fresh model, the weights' own with --init or --calibrate-only; given with "
+        "either, it converts those weights",
     )
     add_world(p)
     add_threads(p)
@@ -59,7 +76,7 @@ def train_perception(args: argparse.Namespace) -> int:
     import torch
 
     from conductor.perception.dataset import FramePool, record_runs, training_runs
-    from conductor.perception.model import WorldFusion, weights_for
+    from conductor.perception.model import PerceptionConfig, WorldFusion, weights_for
     from conductor.perception.training import TrainConfig
     from conductor.perception.training import train as run_training
 
@@ -67,20 +84,23 @@ def train_perception(args: argparse.Namespace) -> int:
     out = args.out or weights_for(args.world)
     sidecar = out.with_suffix(".json")
     if args.calibrate_only:
-        model = WorldFusion.load(out)
+        model = with_canvas(WorldFusion.load(out), args.canvas)
         meta = {**model.meta, "fusion_calibration": calibrate(model, args.world)}
         model.save(out, meta)
         extra = json.loads(sidecar.read_text()) if sidecar.exists() else {}
         sidecar.write_text(json.dumps({**extra, **meta}, indent=2))
         return 0
     data = args.data / "train"
-    runs = training_runs(args.data_scale, args.world)
+    runs = training_runs(args.data_scale, args.world, args.sweep_locales)
     total = sum(int(round(r.seconds * r.config.frame_rate)) for r in runs)
     with progress() as bar:
         task = bar.add_task("recording training frames", total=total)
         record_runs(runs, data, on_frame=lambda: bar.advance(task))
     pool = FramePool([data / r.name for r in runs])
-    model = WorldFusion.load(args.init) if args.init else WorldFusion()
+    if args.init:
+        model = with_canvas(WorldFusion.load(args.init), args.canvas)
+    else:
+        model = WorldFusion(PerceptionConfig(canvas=args.canvas or "locale"))
     cfg = TrainConfig(minutes=args.minutes, max_steps=args.steps, seed=args.seed)
     out.parent.mkdir(parents=True, exist_ok=True)
     meta = {
@@ -93,6 +113,7 @@ def train_perception(args: argparse.Namespace) -> int:
         "pose_aug": [cfg.pose_aug_share, cfg.pose_aug_max_sigma],
         "delay_aug": [cfg.delay_aug_share, cfg.delay_aug_max_frames],
         "world": args.world,
+        "canvas": model.config.canvas,
     }
     if args.init:
         meta["init"] = warm_start_record(model.meta, args.init)
@@ -114,6 +135,13 @@ def train_perception(args: argparse.Namespace) -> int:
     summary = report_training("train perception", losses, out, args.json, frames=len(pool))
     sidecar.write_text(json.dumps({**meta, **summary}, indent=2))
     return 0
+
+
+def with_canvas(model, canvas: str | None):
+    """``model`` rasterising in ``canvas`` (unchanged if None)."""
+    if canvas is not None and canvas != model.config.canvas:
+        model.config = dataclasses.replace(model.config, canvas=canvas)
+    return model
 
 
 def warm_start_record(prior: dict, path: Path) -> dict:

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from conductor.core.contracts import Frame
+from conductor.core.errors import ConfigError
 from conductor.sim.config import SimConfig
 from conductor.sim.presets import in_world, preset, sweep_locale
 from conductor.sim.recording import Recording, RecordingWriter
@@ -31,10 +32,18 @@ class RunSpec:
     seconds: float
 
 
-def training_runs(scale: float = 1.0, world: str = "ideal") -> list[RunSpec]:
+HELD_OUT_SWEEP = 100  # sweep geometries from here on are never trained on
+
+
+def training_runs(
+    scale: float = 1.0, world: str = "ideal", sweep_locales: int = 16
+) -> list[RunSpec]:
     """The training split; ``scale`` stretches every run's duration; ``world``: the
     simulator's world (``presets.in_world``; the realistic one records under its own
-    names, so the two never share a frame store)."""
+    names, so the two never share a frame store); ``sweep_locales``: how many sweep
+    geometries (0 .. n-1, all below the held-out ones)."""
+    if not 0 <= sweep_locales <= HELD_OUT_SWEEP:
+        raise ConfigError(f"sweep_locales must be in [0, {HELD_OUT_SWEEP}], got {sweep_locales}")
     tag = "" if world == "ideal" else f"{world}-"
 
     def w(config: SimConfig) -> SimConfig:
@@ -47,7 +56,8 @@ def training_runs(scale: float = 1.0, world: str = "ideal") -> list[RunSpec]:
         RunSpec(f"{tag}locale-b-s{s}", w(preset("locale-b")), s, 6.0 * scale) for s in range(1, 7)
     ]
     runs += [
-        RunSpec(f"{tag}sweep-{i:03d}", w(sweep_locale(i)), 1000 + i, 3.0 * scale) for i in range(16)
+        RunSpec(f"{tag}sweep-{i:03d}", w(sweep_locale(i)), 1000 + i, 3.0 * scale)
+        for i in range(sweep_locales)
     ]
     return runs
 

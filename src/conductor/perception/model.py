@@ -23,6 +23,7 @@ from conductor.core.errors import ConductorError, ConfigError
 from conductor.core.geometry import invert_pose, transform_boxes
 from conductor.perception import anchors as anchor_ops
 from conductor.perception import codec
+from conductor.perception.canvas import check_canvas, to_locale_axes
 from conductor.perception.codec import CodecLimits
 from conductor.perception.fusion import (
     OnlineAttention,
@@ -74,8 +75,13 @@ class PerceptionConfig:
     # "sparse": decompress, warp and attend on the carried cells only (perception.
     # sparse_fusion); "dense": whole maps, chunk by chunk. The same function.
     fusion: str = "sparse"
+    # The axes each agent rasterises in (perception.canvas): "sensor" (its own) or
+    # "locale" (turned by its reported yaw). A property of the weights: ``load`` takes
+    # it from the checkpoint's record (checkpoints without one are "sensor").
+    canvas: str = "sensor"
 
     def __post_init__(self) -> None:
+        check_canvas(self.canvas)
         if self.fusion not in ("sparse", "dense"):
             raise ConfigError(
                 f"PerceptionConfig.fusion must be 'sparse' or 'dense', not {self.fusion!r}"
@@ -168,7 +174,12 @@ class WorldFusion(nn.Module):
     def message(
         self, agent_id: int, kind: AgentKind, cloud: PointCloud, pose: np.ndarray
     ) -> tuple[FeatureMessage, AgentOutput]:
-        """The uplink message of one contributor (and its forward pass, for late fusion)."""
+        """The uplink message of one contributor (and its forward pass, for late fusion).
+
+        With the ``"locale"`` canvas the sweep is first turned to the locale's axes by
+        ``pose``; the message then carries the pose of that grid."""
+        if self.config.canvas == "locale":
+            cloud, pose = to_locale_axes(cloud, pose)
         out = self.encode_agent(cloud, pose)
         payload = codec.encode(out.compressed.numpy(), out.psm(), self.config.codec)
         return FeatureMessage(agent_id, kind, cloud.t_sense, pose, payload), out
@@ -287,19 +298,21 @@ class WorldFusion(nn.Module):
 
     # ------------------------------------------------------------------ weights
     def save(self, path: str | Path, meta: dict | None = None) -> None:
-        torch.save({"state_dict": self.state_dict(), "meta": meta or {}}, path)
+        record = {**(meta or {}), "canvas": self.config.canvas}
+        torch.save({"state_dict": self.state_dict(), "meta": record}, path)
 
     @classmethod
     def load(cls, path: str | Path = DEFAULT_WEIGHTS) -> WorldFusion:
         blob = load_checkpoint(path, "perception", "conductor train perception")
 
         def build() -> WorldFusion:
-            model = cls()
+            meta = dict(blob.get("meta", {}))
+            model = cls(PerceptionConfig(canvas=str(meta.get("canvas", "sensor"))))
             state = dict(blob["state_dict"])
             # Checkpoints from before the confidence term fuse with plain attention (β = 0).
             state.setdefault("confidence_weight", torch.tensor(0.0))
             model.load_state_dict(state)
-            model.meta = dict(blob.get("meta", {}))
+            model.meta = meta
             return model.eval()
 
         return build_from(path, "perception", build)

@@ -14,7 +14,9 @@ about its sensor's vertical axis by its own random yaw, and its pose turned back
 the same yaw, so the scene in the locale frame is unchanged while the grid each
 agent (and the RSU-frame fusion canvas) sees it in is rotated. Without it the RSU
 detector only ever sees the training layouts at one orientation and localises
-poorly on intersections at other angles.
+poorly on intersections at other angles. With the ``"locale"`` canvas
+(``perception.canvas``) every sweep is turned to the locale's axes by its reported
+yaw, and the augmentation turns all grids by one common yaw instead.
 
 Pose-error and delay augmentation (on top of the world's own localization error and
 sweep asynchrony): in ``pose_aug_share`` of the steps each CAV's reported pose gets
@@ -29,17 +31,18 @@ a contributor's map disagrees with it.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
 from conductor.core.budget import run_budgeted
-from conductor.core.contracts import Frame, PointCloud
+from conductor.core.contracts import Frame
 from conductor.core.errors import ConfigError
-from conductor.core.geometry import invert_pose, pose_matrix, rot_z, transform_boxes
+from conductor.core.geometry import invert_pose, pose_matrix, transform_boxes
 from conductor.perception import anchors as anchor_ops
+from conductor.perception.canvas import turn_sensor, yaw_of
 from conductor.perception.codec import select_cells
 from conductor.perception.grid import ground_aligned
 from conductor.perception.model import WorldFusion
@@ -75,14 +78,20 @@ class TrainConfig:
             raise ConfigError("delay_aug_max_frames must be in [0, 10]")
 
 
-def turn_sensor(cloud: PointCloud, pose: np.ndarray, yaw: float) -> tuple[PointCloud, np.ndarray]:
-    """The sweep as seen by the same sensor turned by ``yaw`` about its z axis.
+def sensor_turns(
+    canvas: str, reported: list[np.ndarray], rng: np.random.Generator, share: float
+) -> np.ndarray | None:
+    """The yaw each agent's sweep is turned by in one step (None: not turned).
 
-    Points are rotated by ``yaw`` and the pose by ``-yaw``, so ``pose @ p`` (the
-    locale-frame points) is unchanged.
+    ``"sensor"`` canvas: in ``share`` of the steps every agent by its own random yaw.
+    ``"locale"`` canvas: every agent by its reported yaw (its grid takes the locale's
+    axes, as at inference), plus in ``share`` of the steps one random yaw common to
+    all, so the grids stay aligned with each other while the scene turns in them.
     """
-    xyz = (cloud.xyz.astype(np.float64) @ rot_z(yaw).T).astype(np.float32)
-    return replace(cloud, xyz=xyz), pose @ pose_matrix(0.0, 0.0, 0.0, -yaw)
+    if canvas == "sensor":
+        return rng.uniform(-np.pi, np.pi, len(reported)) if rng.uniform() < share else None
+    common = float(rng.uniform(-np.pi, np.pi)) if rng.uniform() < share else 0.0
+    return np.array([yaw_of(r) + common for r in reported])
 
 
 def frame_targets(
@@ -199,10 +208,10 @@ def training_step(
     if len(cols) > 1 and rng.uniform() < cfg.pose_aug_share:
         sigma = float(rng.uniform(0.0, cfg.pose_aug_max_sigma))
         reported = [reported[0]] + [perturb_pose(r, sigma, rng) for r in reported[1:]]
-    if rng.uniform() < cfg.yaw_aug_share:
+    turns = sensor_turns(model.config.canvas, reported, rng, cfg.yaw_aug_share)
+    if turns is not None:
         turned = [
-            turn_sensor(c, p, float(y))
-            for c, p, y in zip(clouds, poses, rng.uniform(-np.pi, np.pi, len(cols)), strict=True)
+            turn_sensor(c, p, float(y)) for c, p, y in zip(clouds, poses, turns, strict=True)
         ]
         # the same turn of the sensor frame, applied to what each agent believes
         reported = [

@@ -101,3 +101,45 @@ def test_a_faster_limit_gives_faster_desired_speeds():
         assert len(desired) > 5
         assert lo <= desired.min() and desired.max() <= hi
         assert abs(np.median(desired) - 0.95 * limit) < 1.5
+
+
+def test_a_signal_offset_gives_a_free_flowing_major_road():
+    """A long green with the run starting mid-phase: the queue of the first phase's
+    approaches discharged during the warm-up, so their vehicles move at the limit for
+    the whole run; without the offset the run starts as that queue begins to move."""
+
+    def speeds(offset):
+        traffic = TrafficConfig(
+            arrival_rate=0.08, speed_limit=28.0, green_s=300.0, signal_offset_s=offset,
+            warmup_s=150.0,
+        )  # fmt: skip
+        locale = build_locale(
+            GeometryConfig(junction="4way"), np.random.default_rng(0), speed_limit=28.0
+        )
+        signals = build_signal_plan(locale, traffic)
+        sim = Traffic(locale, signals, traffic, np.random.default_rng(0))
+        assert signals.phase_at(0.0) == (0, Light.GREEN)
+        first = signals.phases[0].movements
+        top = []
+        while sim.t < 10.0:
+            sim.step()
+            if sim.t >= 0.0:
+                v = [veh.v for veh in sim.vehicles if veh.movement in first]
+                top.append(np.median(v))
+        return np.median(top)
+
+    assert speeds(150.0) > 22.0
+    assert speeds(0.0) < 12.0
+
+
+def test_the_shipped_arterial_config_loads_onto_a_preset():
+    from pathlib import Path
+
+    from conductor.core.config import load_toml
+    from conductor.sim.config import SimConfig
+    from conductor.sim.presets import preset
+
+    path = Path(__file__).parents[2] / "configs" / "arterial-28.toml"
+    config = load_toml(SimConfig, path, base=preset("locale-a"))
+    assert config.traffic.speed_limit == 28.0 and config.traffic.signal_offset_s == 150.0
+    assert config.geometry == preset("locale-a").geometry

@@ -147,6 +147,10 @@ class TrafficConfig:
     yellow_s: float = 3.0
     all_red_s: float = 2.0
     left_green_s: float = 8.0
+    # Where in the signal cycle the run's t = 0 falls (s into the first phase's green):
+    # with a long green_s, an offset past the queue's discharge gives a free-flowing
+    # major road for the whole run (the 28 m/s arterial of issue 20).
+    signal_offset_s: float = 0.0
     permissive_left: bool = True
     protected_left: bool = True  # 4-way: own phases for left turns (else two phases)
     gap_acceptance_s: float = 4.0  # permissive left: opposing vehicles this close in time block
@@ -180,6 +184,7 @@ class TrafficConfig:
                 "yellow_s": (0.0, 30.0),
                 "all_red_s": (0.0, 30.0),
                 "left_green_s": (1.0, 300.0),
+                "signal_offset_s": (0.0, 3600.0),
                 "gap_acceptance_s": (0.0, 30.0),
                 "warmup_s": (0.0, 3600.0),
                 "comm_range": (0.0, 1000.0),

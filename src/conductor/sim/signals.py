@@ -45,6 +45,7 @@ class SignalPlan:
     yellow_s: float
     all_red_s: float
     n_movements: int
+    offset_s: float = 0.0  # the plan's time at t = 0 (where in its cycle a run starts)
 
     @property
     def cycle_s(self) -> float:
@@ -52,7 +53,7 @@ class SignalPlan:
 
     def phase_at(self, t: float) -> tuple[int, Light]:
         """Active phase index and whether it shows green, yellow or all-red."""
-        tau = t % self.cycle_s
+        tau = (t + self.offset_s) % self.cycle_s
         for i, phase in enumerate(self.phases):
             if tau < phase.green_s:
                 return i, Light.GREEN
@@ -145,4 +146,5 @@ def build_signal_plan(locale: LocaleMap, traffic: TrafficConfig) -> SignalPlan:
         yellow_s=traffic.yellow_s,
         all_red_s=traffic.all_red_s,
         n_movements=len(locale.movements),
+        offset_s=traffic.signal_offset_s,
     )

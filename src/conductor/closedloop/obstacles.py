@@ -1,0 +1,72 @@
+"""What the ego's planner checks: the world model's forecasts and its own detections.
+
+As the authors' vehicle side merges them (``shared/notes/authors_code.md``): the union
+of the edge's tracks and the ego's local detections, the edge winning within 4 m.
+Each edge track becomes an :class:`Obstacle` whose modes are its forecast's
+trajectories, most probable first, prefixed with the track's position at the
+forecast's origin (a track the forecast does not cover rolls forward at its
+velocity); a local detection is an obstacle held where it was seen (the ego runs no
+tracker of its own).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from conductor.closedloop.planner import Obstacle
+from conductor.core.contracts import Detections, WorldModel
+
+MERGE_RADIUS_M = 4.0
+ROLL_OUT_S = 4.0  # how far a track without a forecast is rolled forward
+
+
+def from_world_model(wm: WorldModel, exclude: set[int] | None = None) -> list[Obstacle]:
+    """One obstacle per track of ``wm`` (``exclude``: track ids to leave out, e.g. the
+    ego's own)."""
+    fc, tracks = wm.forecast, wm.tracks
+    row_of = {int(t): i for i, t in enumerate(fc.track_ids)}
+    out = []
+    for i, tid in enumerate(tracks.ids.tolist()):
+        if exclude and tid in exclude:
+            continue
+        xy = tracks.boxes[i, :2].astype(np.float64)
+        row = row_of.get(tid)
+        if row is not None and fc.trajectories.shape[2] > 0:
+            order = np.argsort(-fc.probabilities[row], kind="stable")
+            trajs = fc.trajectories[row, order].astype(np.float64)
+            modes = np.concatenate([np.broadcast_to(xy, (len(trajs), 1, 2)), trajs], axis=1)
+            out.append(Obstacle(tid, fc.t_origin, fc.dt, modes, edge=True))
+        else:
+            steps = np.arange(int(ROLL_OUT_S / fc.dt) + 1)[:, None] * fc.dt
+            modes = (xy + steps * tracks.velocities[i, :2].astype(np.float64))[None]
+            out.append(Obstacle(tid, fc.t_origin, fc.dt, modes, edge=True))
+    return out
+
+
+def from_detections(det: Detections, first_id: int = -1) -> list[Obstacle]:
+    """The ego's own detections, each held where it was seen; ids count down from
+    ``first_id`` (negative, so they never collide with the edge's track ids)."""
+    return [
+        Obstacle(
+            first_id - k,
+            det.t_sense,
+            1.0,
+            det.boxes[k, :2].astype(np.float64)[None, None],
+            edge=False,
+        )
+        for k in range(len(det.boxes))
+    ]
+
+
+def merge(
+    edge: list[Obstacle], local: list[Obstacle], t_now: float, radius: float = MERGE_RADIUS_M
+) -> list[Obstacle]:
+    """``edge`` plus the local obstacles farther than ``radius`` from every edge one now."""
+    if not edge or not local:
+        return [*edge, *local]
+    now = np.array([t_now])
+    edge_xy = np.array([ob.positions(now, 1)[0, 0] for ob in edge])
+    kept = [
+        ob for ob in local if np.hypot(*(edge_xy - ob.positions(now, 1)[0, 0]).T).min() > radius
+    ]
+    return [*edge, *kept]

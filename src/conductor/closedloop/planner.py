@@ -1,0 +1,245 @@
+"""The ego's planner: longitudinal control along its route from the world model it holds.
+
+In the style of the authors' vehicle side (``shared/notes/authors_code.md``, "Vehicle
+side"), every 50 ms tick:
+
+1. **Go plan.** The ego's path if it keeps going: from its arc position and speed,
+   accelerating at ``accel`` towards the target speed (50 km/h), sampled every
+   ``step_s`` over ``horizon_s``.
+2. **Time-synchronised proximity check** against every obstacle's top-``modes``
+   trajectories (the edge's forecasts, and the ego's own detections rolled forward at
+   their velocity): each trajectory is read at the *same absolute time* as the ego's
+   sample, so a forecast made ``age`` seconds ago is indexed ``age`` seconds further
+   in. A conflict is the first sample where the two centres come within
+   ``proximity_m``; its time from now is the TTC, its distance along the path the
+   conflict distance.
+3. **Brake** when TTC < ``ttc_brake_s``: the deceleration that stops ``buffer_m`` short
+   of the conflict point, at least ``min_brake`` and at most ``rss_decel``.
+4. **RSS-style emergency latch** (ρ = 0.1 s response, 6 m/s² braking, 1 m buffer): when
+   the conflict lies within the RSS stopping distance v·ρ + v²/(2·6) + 1 m, brake at
+   ``rss_decel`` and hold it for max(20 ticks, TTC / tick) ticks; the latch ends
+   early when the ego is below 2 km/h or the threat's distance has grown for 3
+   ticks.
+
+The planner is a state machine over ticks (the latch); time, poses and obstacles are
+passed in. Units: metres, seconds, m/s, m/s².
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from conductor.core.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    target_speed: float = 50.0 / 3.6  # m/s
+    accel: float = 1.5  # towards the target speed
+    tick_s: float = 0.05
+    step_s: float = 0.05  # sampling of the go plan and the trajectories
+    horizon_s: float = 4.0
+    modes: int = 2  # top modes of each forecast checked
+    proximity_m: float = 2.0  # centres this close are a conflict
+    ttc_brake_s: float = 2.0
+    min_brake: float = 2.0  # the softest brake once TTC < ttc_brake_s
+    buffer_m: float = 1.0  # RSS buffer; the brake stops this short of the conflict
+    rss_response_s: float = 0.1
+    rss_decel: float = 6.0
+    latch_min_ticks: int = 20
+    latch_exit_speed: float = 2.0 / 3.6
+    latch_exit_growing_ticks: int = 3
+
+    def __post_init__(self) -> None:
+        positive = ("target_speed", "accel", "tick_s", "step_s", "horizon_s", "proximity_m")
+        for name in positive + ("ttc_brake_s", "min_brake", "rss_decel"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"PlannerConfig.{name} must be positive")
+        if self.min_brake > self.rss_decel:
+            raise ConfigError("PlannerConfig.min_brake must not exceed rss_decel")
+        if self.modes < 1 or self.latch_min_ticks < 0 or self.latch_exit_growing_ticks < 1:
+            raise ConfigError("PlannerConfig: modes ≥ 1, latch ticks ≥ 0, growing ticks ≥ 1")
+
+
+@dataclass(frozen=True)
+class Route:
+    """The ego's path: an (N, 2) polyline in the locale frame and its arc lengths."""
+
+    polyline: np.ndarray
+    arc: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        pts = np.asarray(self.polyline, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2 or not np.isfinite(pts).all():
+            raise ConfigError("Route.polyline must be a finite (N ≥ 2, 2) array")
+        seg = np.hypot(*np.diff(pts, axis=0).T)
+        object.__setattr__(self, "polyline", pts)
+        object.__setattr__(self, "arc", np.concatenate([[0.0], np.cumsum(seg)]))
+
+    @property
+    def length(self) -> float:
+        return float(self.arc[-1])
+
+    def at(self, s: np.ndarray | float) -> np.ndarray:
+        """(…, 2) points at arc positions ``s`` (clamped to the route)."""
+        s = np.clip(np.asarray(s, dtype=np.float64), 0.0, self.length)
+        x = np.interp(s, self.arc, self.polyline[:, 0])
+        y = np.interp(s, self.arc, self.polyline[:, 1])
+        return np.stack([x, y], axis=-1)
+
+    def heading(self, s: float) -> float:
+        ahead, behind = self.at(min(s + 0.5, self.length)), self.at(max(s - 0.5, 0.0))
+        d = ahead - behind
+        return float(np.arctan2(d[1], d[0]))
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """Something the ego may hit: ``modes`` (M, T, 2) positions at ``t0 + k·dt``
+    (k = 0 .. T−1, row 0 its position at ``t0``), best mode first; ``edge``: from the
+    world model (else the ego's own detection)."""
+
+    track_id: int
+    t0: float
+    dt: float
+    modes: np.ndarray
+    edge: bool = True
+
+    def __post_init__(self) -> None:
+        m = np.asarray(self.modes, dtype=np.float64)
+        if m.ndim != 3 or m.shape[2] != 2 or m.shape[0] < 1 or m.shape[1] < 1:
+            raise ConfigError("Obstacle.modes must be (M ≥ 1, T ≥ 1, 2)")
+        if not np.isfinite(m).all() or not self.dt > 0:
+            raise ConfigError("Obstacle: finite modes and a positive dt")
+        object.__setattr__(self, "modes", m)
+
+    def positions(self, times: np.ndarray, modes: int) -> np.ndarray:
+        """(min(M, modes), len(times), 2) positions at absolute ``times`` (held at the
+        first and last samples outside the trajectory)."""
+        k = (np.asarray(times, dtype=np.float64) - self.t0) / self.dt
+        grid = np.arange(self.modes.shape[1], dtype=np.float64)
+        out = np.empty((min(modes, len(self.modes)), len(k), 2))
+        for i, mode in enumerate(self.modes[: out.shape[0]]):
+            out[i, :, 0] = np.interp(k, grid, mode[:, 0])
+            out[i, :, 1] = np.interp(k, grid, mode[:, 1])
+        return out
+
+
+@dataclass(frozen=True)
+class EgoState:
+    s: float  # arc position on the route
+    speed: float
+
+
+@dataclass(frozen=True)
+class Conflict:
+    track_id: int
+    ttc: float  # s from now
+    distance: float  # along the route, from the ego's centre
+    edge: bool
+    where: tuple[float, float]  # the obstacle's position at the conflict
+
+
+@dataclass(frozen=True)
+class Decision:
+    accel: float  # the commanded longitudinal acceleration (negative: braking)
+    brake: bool
+    emergency: bool
+    conflict: Conflict | None  # the earliest predicted conflict (braking or not)
+
+
+class Planner:
+    """One ego's planner; ``decide`` once per tick."""
+
+    def __init__(self, route: Route, config: PlannerConfig = PlannerConfig()) -> None:
+        self.route = route
+        self.config = config
+        self._latch_ticks = 0
+        self._latch_track: int | None = None
+        self._latch_distances: list[float] = []
+
+    @property
+    def latched(self) -> bool:
+        return self._latch_ticks > 0
+
+    def go_plan(self, ego: EgoState) -> tuple[np.ndarray, np.ndarray]:
+        """Sample times from now (n,) and arc positions (n,) if the ego keeps going:
+        its speed, rising at ``accel`` to the target speed (never falling)."""
+        c = self.config
+        tau = np.arange(0.0, c.horizon_s + 1e-9, c.step_s)
+        v0 = max(ego.speed, 0.0)
+        ramp = np.minimum(tau, max(c.target_speed - v0, 0.0) / c.accel)
+        cruise = max(v0, c.target_speed)
+        s = ego.s + v0 * ramp + 0.5 * c.accel * ramp**2 + cruise * (tau - ramp)
+        return tau, s
+
+    def first_conflict(
+        self, t_now: float, ego: EgoState, obstacles: list[Obstacle]
+    ) -> Conflict | None:
+        """The earliest time-synchronised conflict of the go plan with any obstacle mode."""
+        c = self.config
+        tau, s = self.go_plan(ego)
+        ego_xy = self.route.at(s)
+        best: Conflict | None = None
+        for ob in obstacles:
+            pos = ob.positions(t_now + tau, c.modes)  # (m, n, 2)
+            close = np.hypot(*(pos - ego_xy[None]).transpose(2, 0, 1)) < c.proximity_m
+            hit = close.any(axis=0)
+            if not hit.any():
+                continue
+            j = int(np.argmax(hit))
+            if best is None or tau[j] < best.ttc:
+                mode = int(np.argmax(close[:, j]))
+                where = (float(pos[mode, j, 0]), float(pos[mode, j, 1]))
+                best = Conflict(ob.track_id, float(tau[j]), float(s[j] - ego.s), ob.edge, where)
+        return best
+
+    def rss_distance(self, speed: float) -> float:
+        c = self.config
+        v = max(speed, 0.0)
+        return v * c.rss_response_s + v * v / (2.0 * c.rss_decel) + c.buffer_m
+
+    def decide(self, t_now: float, ego: EgoState, obstacles: list[Obstacle]) -> Decision:
+        c = self.config
+        conflict = self.first_conflict(t_now, ego, obstacles)
+        cruise = c.accel if ego.speed < c.target_speed else 0.0
+        if self.latched:
+            if self._latch_exit(t_now, ego, obstacles):
+                self._latch_ticks = 0
+            else:
+                self._latch_ticks -= 1
+                return Decision(-c.rss_decel, True, True, conflict)
+        if conflict is None or conflict.ttc >= c.ttc_brake_s:
+            return Decision(cruise, False, False, conflict)
+        if conflict.distance <= self.rss_distance(ego.speed):
+            self._latch_ticks = max(c.latch_min_ticks, int(np.ceil(conflict.ttc / c.tick_s)))
+            self._latch_track = conflict.track_id
+            self._latch_distances = [self._threat_distance(t_now, ego, obstacles)]
+            return Decision(-c.rss_decel, True, True, conflict)
+        room = max(conflict.distance - c.buffer_m, 0.1)
+        need = ego.speed**2 / (2.0 * room)
+        return Decision(-float(np.clip(need, c.min_brake, c.rss_decel)), True, False, conflict)
+
+    def _threat_distance(self, t_now: float, ego: EgoState, obstacles: list[Obstacle]) -> float:
+        """Ego centre to the latched threat's best-mode position now (inf: gone)."""
+        for ob in obstacles:
+            if ob.track_id == self._latch_track:
+                where = ob.positions(np.array([t_now]), 1)[0, 0]
+                return float(np.hypot(*(where - self.route.at(ego.s))))
+        return float("inf")
+
+    def _latch_exit(self, t_now: float, ego: EgoState, obstacles: list[Obstacle]) -> bool:
+        """Below 2 km/h, or the threat's distance grew on each of the last 3 ticks (a
+        threat gone from the world model leaves the latch to its TTL)."""
+        c = self.config
+        if ego.speed < c.latch_exit_speed:
+            return True
+        distance = self._threat_distance(t_now, ego, obstacles)
+        if np.isfinite(distance):
+            self._latch_distances.append(distance)
+        recent = self._latch_distances[-(c.latch_exit_growing_ticks + 1) :]
+        return len(recent) > c.latch_exit_growing_ticks and all(
+            b > a for a, b in zip(recent, recent[1:], strict=False)
+        )

@@ -1,0 +1,55 @@
+import numpy as np
+
+from conductor.closedloop.obstacles import from_detections, from_world_model, merge
+from conductor.core.contracts import Detections, Forecast, Tracks, WorldModel
+
+
+def _world_model() -> WorldModel:
+    boxes = np.zeros((2, 7), np.float32)
+    boxes[:, :2] = [[10.0, 0.0], [0.0, 20.0]]
+    boxes[:, 3:6] = (4.5, 1.9, 1.6)
+    tracks = Tracks(
+        ids=np.array([4, 9], np.int64),
+        boxes=boxes,
+        velocities=np.array([[0.0, 0.0, 0.0], [0.0, -5.0, 0.0]], np.float32),
+        position_var=np.ones(2, np.float32),
+        ages=np.ones(2, np.int32),
+        hits=np.ones(2, np.int32),
+        last_observed=np.zeros(2),
+    )
+    # only track 4 has a forecast: mode 0 goes east (p 0.3), mode 1 north (p 0.7)
+    steps = np.arange(1, 6, dtype=np.float32)[:, None]
+    east = np.array([10.0, 0.0], np.float32) + steps * [1.0, 0.0]
+    north = np.array([10.0, 0.0], np.float32) + steps * [0.0, 1.0]
+    forecast = Forecast(
+        track_ids=np.array([4], np.int64),
+        trajectories=np.stack([east, north])[None].astype(np.float32),
+        probabilities=np.array([[0.3, 0.7]], np.float32),
+        source=np.zeros(1, np.int8),
+        t_origin=2.0,
+        dt=0.1,
+    )
+    return WorldModel(2.0, 2.05, tracks, forecast, 1, np.array([0, 3], np.int64))
+
+
+def test_tracks_become_obstacles_best_mode_first_from_their_position():
+    obs = {ob.track_id: ob for ob in from_world_model(_world_model())}
+    four = obs[4]
+    assert four.t0 == 2.0 and four.modes.shape == (2, 6, 2)
+    np.testing.assert_allclose(four.modes[:, 0], [[10.0, 0.0], [10.0, 0.0]])
+    np.testing.assert_allclose(four.modes[0, -1], [10.0, 5.0])  # the likelier: north
+    # without a forecast: rolled forward at the track's velocity
+    np.testing.assert_allclose(obs[9].positions(np.array([3.0]), 1)[0, 0], [0.0, 15.0], atol=1e-6)
+    assert set(o.track_id for o in from_world_model(_world_model(), exclude={9})) == {4}
+
+
+def test_the_edge_wins_within_four_metres_of_a_local_detection():
+    edge = from_world_model(_world_model())
+    boxes = np.zeros((2, 7), np.float32)
+    boxes[:, :2] = [[12.0, 1.0], [30.0, 0.0]]  # 2.2 m from track 4; far from everything
+    local = from_detections(Detections(boxes, np.ones(2, np.float32), np.zeros(2, np.int8), 2.0))
+    assert [o.track_id for o in local] == [-1, -2] and not local[0].edge
+    merged = merge(edge, local, t_now=2.0)
+    assert sorted(o.track_id for o in merged) == [-2, 4, 9]
+    # local detections are held where they were seen
+    np.testing.assert_allclose(local[1].positions(np.array([5.0]), 2)[0, 0], [30.0, 0.0])

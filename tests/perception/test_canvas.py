@@ -3,7 +3,8 @@ import pytest
 import torch
 
 from conductor.core.errors import ConfigError
-from conductor.perception.canvas import to_locale_axes, turn_sensor, yaw_of
+from conductor.core.geometry import yaw_of
+from conductor.perception.canvas import to_locale_axes, turn_sensor
 from conductor.perception.grid import BevGrid
 from conductor.perception.model import PerceptionConfig, WorldFusion
 from conductor.perception.training import sensor_turns

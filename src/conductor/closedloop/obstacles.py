@@ -30,16 +30,20 @@ def from_world_model(wm: WorldModel, exclude: set[int] | None = None) -> list[Ob
         if exclude and tid in exclude:
             continue
         xy = tracks.boxes[i, :2].astype(np.float64)
+        shape = dict(
+            size=(float(tracks.boxes[i, 3]), float(tracks.boxes[i, 4])),
+            yaw=float(tracks.boxes[i, 6]),
+        )
         row = row_of.get(tid)
         if row is not None and fc.trajectories.shape[2] > 0:
             order = np.argsort(-fc.probabilities[row], kind="stable")
             trajs = fc.trajectories[row, order].astype(np.float64)
             modes = np.concatenate([np.broadcast_to(xy, (len(trajs), 1, 2)), trajs], axis=1)
-            out.append(Obstacle(tid, fc.t_origin, fc.dt, modes, edge=True))
+            out.append(Obstacle(tid, fc.t_origin, fc.dt, modes, True, **shape))
         else:
             steps = np.arange(int(ROLL_OUT_S / fc.dt) + 1)[:, None] * fc.dt
             modes = (xy + steps * tracks.velocities[i, :2].astype(np.float64))[None]
-            out.append(Obstacle(tid, fc.t_origin, fc.dt, modes, edge=True))
+            out.append(Obstacle(tid, fc.t_origin, fc.dt, modes, True, **shape))
     return out
 
 

@@ -7,12 +7,15 @@ side"), every 50 ms tick:
    accelerating at ``accel`` towards the target speed (50 km/h), sampled every
    ``step_s`` over ``horizon_s``.
 2. **Time-synchronised proximity check** against every obstacle's top-``modes``
-   trajectories (the edge's forecasts, and the ego's own detections rolled forward at
-   their velocity): each trajectory is read at the *same absolute time* as the ego's
+   trajectories (the edge's forecasts, and the ego's own detections held where they
+   were seen): each trajectory is read at the *same absolute time* as the ego's
    sample, so a forecast made ``age`` seconds ago is indexed ``age`` seconds further
-   in. A conflict is the first sample where the two centres come within
-   ``proximity_m``; its time from now is the TTC, its distance along the path the
-   conflict distance.
+   in. Each footprint is three discs along its heading (the standard covering of a
+   rectangle: centres at 0 and ±L/3, radius √((L/6)² + (W/2)²)); a conflict is the
+   first sample where a disc of the ego's and one of the obstacle's come within
+   ``margin_m``. Its time from now is the TTC, its distance along the path the
+   conflict distance. (The authors check centres within 2 m, which lets a stopped
+   crossing car overlap the ego's bonnet; footprints do not.)
 3. **Brake** when TTC < ``ttc_brake_s``: the deceleration that stops ``buffer_m`` short
    of the conflict point, at least ``min_brake`` and at most ``rss_decel``.
 4. **RSS-style emergency latch** (ρ = 0.1 s response, 6 m/s² braking, 1 m buffer): when
@@ -42,7 +45,7 @@ class PlannerConfig:
     step_s: float = 0.05  # sampling of the go plan and the trajectories
     horizon_s: float = 4.0
     modes: int = 2  # top modes of each forecast checked
-    proximity_m: float = 2.0  # centres this close are a conflict
+    margin_m: float = 0.3  # footprints (three discs each) this close are a conflict
     ttc_brake_s: float = 2.0
     min_brake: float = 2.0  # the softest brake once TTC < ttc_brake_s
     buffer_m: float = 1.0  # RSS buffer; the brake stops this short of the conflict
@@ -53,12 +56,14 @@ class PlannerConfig:
     latch_exit_growing_ticks: int = 3
 
     def __post_init__(self) -> None:
-        positive = ("target_speed", "accel", "tick_s", "step_s", "horizon_s", "proximity_m")
+        positive = ("target_speed", "accel", "tick_s", "step_s", "horizon_s")
         for name in positive + ("ttc_brake_s", "min_brake", "rss_decel"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"PlannerConfig.{name} must be positive")
         if self.min_brake > self.rss_decel:
             raise ConfigError("PlannerConfig.min_brake must not exceed rss_decel")
+        if self.margin_m < 0:
+            raise ConfigError("PlannerConfig.margin_m must be ≥ 0")
         if self.modes < 1 or self.latch_min_ticks < 0 or self.latch_exit_growing_ticks < 1:
             raise ConfigError("PlannerConfig: modes ≥ 1, latch ticks ≥ 0, growing ticks ≥ 1")
 
@@ -89,10 +94,12 @@ class Route:
         y = np.interp(s, self.arc, self.polyline[:, 1])
         return np.stack([x, y], axis=-1)
 
-    def heading(self, s: float) -> float:
-        ahead, behind = self.at(min(s + 0.5, self.length)), self.at(max(s - 0.5, 0.0))
-        d = ahead - behind
-        return float(np.arctan2(d[1], d[0]))
+    def headings(self, s: np.ndarray) -> np.ndarray:
+        """Headings of the route at arc positions ``s`` (beyond its ends: its end's)."""
+        s = np.asarray(s, dtype=np.float64)
+        lo = np.clip(s - 0.5, 0.0, self.length - 1.0)
+        d = self.at(lo + 1.0) - self.at(lo)
+        return np.arctan2(d[..., 1], d[..., 0])
 
 
 @dataclass(frozen=True)
@@ -106,6 +113,8 @@ class Obstacle:
     dt: float
     modes: np.ndarray
     edge: bool = True
+    size: tuple[float, float] = (4.6, 1.9)  # length, width
+    yaw: float = 0.0  # heading where the trajectory does not move
 
     def __post_init__(self) -> None:
         m = np.asarray(self.modes, dtype=np.float64)
@@ -114,6 +123,14 @@ class Obstacle:
         if not np.isfinite(m).all() or not self.dt > 0:
             raise ConfigError("Obstacle: finite modes and a positive dt")
         object.__setattr__(self, "modes", m)
+
+    def headings(self, positions: np.ndarray) -> np.ndarray:
+        """(m, n) headings along (m, n, 2) sampled positions (``yaw`` where still)."""
+        d = np.diff(positions, axis=1, append=positions[:, -1:] * 2 - positions[:, -2:-1])
+        if positions.shape[1] < 2:
+            return np.full(positions.shape[:2], self.yaw)
+        moving = np.hypot(d[..., 0], d[..., 1]) > 1e-3
+        return np.where(moving, np.arctan2(d[..., 1], d[..., 0]), self.yaw)
 
     def positions(self, times: np.ndarray, modes: int) -> np.ndarray:
         """(min(M, modes), len(times), 2) positions at absolute ``times`` (held at the
@@ -131,6 +148,8 @@ class Obstacle:
 class EgoState:
     s: float  # arc position on the route
     speed: float
+    # what the road allows here (the lane's limit, the curve ahead); None: no cap
+    speed_cap: float | None = None
 
 
 @dataclass(frozen=True)
@@ -153,9 +172,15 @@ class Decision:
 class Planner:
     """One ego's planner; ``decide`` once per tick."""
 
-    def __init__(self, route: Route, config: PlannerConfig = PlannerConfig()) -> None:
+    def __init__(
+        self,
+        route: Route,
+        config: PlannerConfig = PlannerConfig(),
+        ego_size: tuple[float, float] = (4.6, 1.9),
+    ) -> None:
         self.route = route
         self.config = config
+        self.ego_size = ego_size
         self._latch_ticks = 0
         self._latch_track: int | None = None
         self._latch_distances: list[float] = []
@@ -166,26 +191,36 @@ class Planner:
 
     def go_plan(self, ego: EgoState) -> tuple[np.ndarray, np.ndarray]:
         """Sample times from now (n,) and arc positions (n,) if the ego keeps going:
-        its speed, rising at ``accel`` to the target speed (never falling)."""
+        its speed, rising at ``accel`` to its target speed (never falling)."""
         c = self.config
+        target = self._target(ego)
         tau = np.arange(0.0, c.horizon_s + 1e-9, c.step_s)
         v0 = max(ego.speed, 0.0)
-        ramp = np.minimum(tau, max(c.target_speed - v0, 0.0) / c.accel)
-        cruise = max(v0, c.target_speed)
+        ramp = np.minimum(tau, max(target - v0, 0.0) / c.accel)
+        cruise = max(v0, target)
         s = ego.s + v0 * ramp + 0.5 * c.accel * ramp**2 + cruise * (tau - ramp)
         return tau, s
 
     def first_conflict(
-        self, t_now: float, ego: EgoState, obstacles: list[Obstacle]
+        self,
+        t_now: float,
+        ego: EgoState,
+        obstacles: list[Obstacle],
+        plan: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> Conflict | None:
-        """The earliest time-synchronised conflict of the go plan with any obstacle mode."""
+        """The earliest time-synchronised conflict of the go plan (or of ``plan``: sample
+        times from now and arc positions) with any obstacle mode."""
         c = self.config
-        tau, s = self.go_plan(ego)
-        ego_xy = self.route.at(s)
+        tau, s = self.go_plan(ego) if plan is None else plan
+        ego_discs, ego_r = _discs(
+            self.route.at(s)[None], self.route.headings(s)[None], self.ego_size
+        )  # (1, n, 3, 2)
         best: Conflict | None = None
         for ob in obstacles:
             pos = ob.positions(t_now + tau, c.modes)  # (m, n, 2)
-            close = np.hypot(*(pos - ego_xy[None]).transpose(2, 0, 1)) < c.proximity_m
+            discs, r = _discs(pos, ob.headings(pos), ob.size)
+            gaps = np.linalg.norm(ego_discs[:, :, :, None] - discs[:, :, None], axis=-1)
+            close = (gaps < ego_r + r + c.margin_m).any(axis=(2, 3))  # (m, n)
             hit = close.any(axis=0)
             if not hit.any():
                 continue
@@ -196,6 +231,10 @@ class Planner:
                 best = Conflict(ob.track_id, float(tau[j]), float(s[j] - ego.s), ob.edge, where)
         return best
 
+    def _target(self, ego: EgoState) -> float:
+        c = self.config
+        return c.target_speed if ego.speed_cap is None else min(c.target_speed, ego.speed_cap)
+
     def rss_distance(self, speed: float) -> float:
         c = self.config
         v = max(speed, 0.0)
@@ -204,7 +243,11 @@ class Planner:
     def decide(self, t_now: float, ego: EgoState, obstacles: list[Obstacle]) -> Decision:
         c = self.config
         conflict = self.first_conflict(t_now, ego, obstacles)
-        cruise = c.accel if ego.speed < c.target_speed else 0.0
+        target = self._target(ego)
+        if ego.speed < target:
+            cruise = min(c.accel, (target - ego.speed) / c.tick_s)
+        else:  # above what the road allows ahead: shed it
+            cruise = -min(c.min_brake, (ego.speed - target) / c.tick_s)
         if self.latched:
             if self._latch_exit(t_now, ego, obstacles):
                 self._latch_ticks = 0
@@ -243,3 +286,15 @@ class Planner:
         return len(recent) > c.latch_exit_growing_ticks and all(
             b > a for a, b in zip(recent, recent[1:], strict=False)
         )
+
+
+def _discs(
+    centres: np.ndarray, headings: np.ndarray, size: tuple[float, float]
+) -> tuple[np.ndarray, float]:
+    """(…, 3, 2) disc centres covering footprints of ``size`` at (…, 2) centres and
+    (…) headings, and the discs' radius."""
+    length, width = size
+    offsets = np.array([-length / 3.0, 0.0, length / 3.0])
+    axis = np.stack([np.cos(headings), np.sin(headings)], axis=-1)  # (…, 2)
+    discs = centres[..., None, :] + offsets[:, None] * axis[..., None, :]
+    return discs, float(np.hypot(length / 6.0, width / 2.0))

@@ -21,7 +21,7 @@ import numpy as np
 
 from conductor.core.contracts import PointCloud
 from conductor.core.errors import ConfigError
-from conductor.core.geometry import pose_matrix, rot_z
+from conductor.core.geometry import pose_matrix, rot_z, yaw_of
 
 CANVASES = ("sensor", "locale")
 
@@ -30,11 +30,6 @@ def check_canvas(canvas: str) -> str:
     if canvas not in CANVASES:
         raise ConfigError(f"canvas must be one of {CANVASES}, not {canvas!r}")
     return canvas
-
-
-def yaw_of(pose: np.ndarray) -> float:
-    """The heading of a (4, 4) pose's x axis in the parent frame's x/y plane."""
-    return float(np.arctan2(pose[1, 0], pose[0, 0]))
 
 
 def turn_sensor(cloud: PointCloud, pose: np.ndarray, yaw: float) -> tuple[PointCloud, np.ndarray]:

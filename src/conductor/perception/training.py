@@ -40,9 +40,9 @@ import torch.nn.functional as F
 from conductor.core.budget import run_budgeted
 from conductor.core.contracts import Frame
 from conductor.core.errors import ConfigError
-from conductor.core.geometry import invert_pose, pose_matrix, transform_boxes
+from conductor.core.geometry import invert_pose, pose_matrix, transform_boxes, yaw_of
 from conductor.perception import anchors as anchor_ops
-from conductor.perception.canvas import turn_sensor, yaw_of
+from conductor.perception.canvas import turn_sensor
 from conductor.perception.codec import select_cells
 from conductor.perception.grid import ground_aligned
 from conductor.perception.model import WorldFusion

@@ -116,6 +116,14 @@ class LocaleSimulator:
 
     def step(self) -> Frame:
         """Produce the frame at the current scene time, then advance one frame."""
+        frame = self.sense()
+        for _ in range(self._steps_per_frame):
+            self.traffic.step()
+        return frame
+
+    def sense(self) -> Frame:
+        """The frame at the current scene time (every agent's sweep, the ground truth),
+        without advancing the traffic (the closed loop moves it in its own ticks)."""
         t = self.traffic.t
         objects = self.objects()
         agents = self._cooperating_agents(objects)
@@ -168,8 +176,6 @@ class LocaleSimulator:
         phase, _ = self.signals.phase_at(t)
         frame = Frame(self._frame_index, float(t), tuple(scans), gt, phase)
         self._frame_index += 1
-        for _ in range(self._steps_per_frame):
-            self.traffic.step()
         return frame
 
     # ------------------------------------------------------------------ asynchrony

@@ -57,6 +57,9 @@ class _Path:
         return float(x), float(y), float(np.arctan2(seg[1], seg[0]))
 
 
+COMMAND_DECEL = 9.0  # m/s², the hardest braking any vehicle can do
+
+
 class Vehicle:
     """One simulated vehicle (mutable traffic state)."""
 
@@ -72,6 +75,8 @@ class Vehicle:
         "v_desired",
         "is_cav",
         "committed",
+        "control",
+        "command",
     )
 
     def __init__(
@@ -94,6 +99,11 @@ class Vehicle:
         self.v_desired = v_desired
         self.is_cav = is_cav
         self.committed = False
+        # "idm": the traffic model drives it; "commanded": it follows ``command`` (an
+        # acceleration, e.g. the closed loop's planner) and no light, leader or rule;
+        # "scripted": it keeps its speed whatever is ahead (a threat that does not yield).
+        self.control = "idm"
+        self.command = 0.0
 
 
 @dataclass(frozen=True)
@@ -272,6 +282,10 @@ class Traffic:
         plans: list[tuple[Vehicle, float, float, float]] = []  # veh, accel, max advance, lead v
         claimed: set[int] = set()
         for veh in self.vehicles:
+            if veh.control != "idm":
+                accel = veh.command if veh.control == "commanded" else 0.0
+                plans.append((veh, float(np.clip(accel, -COMMAND_DECEL, c.idm_accel)), np.inf, 0.0))
+                continue
             p = self._paths[veh.movement]
             gap, v_lead = self._leader(veh, index)
             limit = gap + v_lead * dt - 0.3 if np.isfinite(gap) else np.inf
@@ -317,6 +331,44 @@ class Traffic:
         ]
         self._spawn(index)
         self.t += dt
+
+    def add_vehicle(
+        self,
+        movement: int,
+        s: float,
+        v: float,
+        size: tuple[float, float, float],
+        cls: ObjectClass,
+        is_cav: bool,
+        control: str = "idm",
+        v_desired: float | None = None,
+    ) -> Vehicle:
+        """Place a vehicle on ``movement`` at arc position ``s`` (a scenario's actor)."""
+        if control not in ("idm", "commanded", "scripted"):
+            raise ValueError(f"control must be idm, commanded or scripted, not {control!r}")
+        if not 0 <= movement < len(self._paths):
+            raise ValueError(f"no movement {movement}")
+        want = float(v if v_desired is None else v_desired)
+        veh = Vehicle(self._next_id, movement, float(s), float(v), size, cls, want, is_cav)
+        veh.control = control
+        self._next_id += 1
+        self.vehicles.append(veh)
+        return veh
+
+    def path_length(self, movement: int) -> float:
+        return float(self._paths[movement].length)
+
+    def path_points(self, movement: int) -> np.ndarray:
+        """(P, 2) the movement's centre line, approach lane → connector → exit."""
+        return self._paths[movement].points.copy()
+
+    def stop_line(self, movement: int) -> float:
+        """Arc position of the movement's stop line."""
+        return float(self._paths[movement].stop_s)
+
+    def speed_cap(self, veh: Vehicle) -> float:
+        """The speed the lane's limits and curvature allow ``veh`` now (and ahead)."""
+        return self._desired_speed(veh) if veh.v_desired > 0 else 0.0
 
     # ------------------------------------------------------------------ spawning
     def _spawn(self, index: dict[int, list[tuple[float, Vehicle]]]) -> None:

@@ -1,0 +1,302 @@
+"""One closed-loop run on one simulated clock.
+
+The traffic steps at 20 Hz (Δt = 50 ms). Every 100 ms the method publishes a world
+model of that instant; it reaches the ego ``delay`` later (for the Oracle a fixed Δ;
+the edge methods will take their delay from the network and cost models). Every
+50 ms the ego's planner reads the latest world model delivered by then and commands
+the ego's acceleration; the scenario's threat keeps its speed, the rest of the
+traffic follows the simulator's IDM. The run ends at the scenario's duration, at a
+collision, or when the ego has left the junction.
+
+Built so far (issue #21): the Oracle method (ground truth inside the RSU's grid,
+constant-velocity forecasts) on LTAP/OD. The edge methods (late fusion, Static,
+Joint, ego-only, the CMP-class arm) plug in as other :class:`WorldModelSource`.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from conductor.closedloop.obstacles import from_world_model
+from conductor.closedloop.planner import EgoState, Obstacle, Planner, PlannerConfig, Route
+from conductor.closedloop.scenarios import Placement, Scenario, movement_of
+from conductor.core.contracts import Forecast, PredictionSource, Tracks, WorldModel
+from conductor.core.errors import ConfigError
+from conductor.core.geometry import bev_iou
+from conductor.sim.simulator import LocaleSimulator
+from conductor.sim.traffic import Vehicle
+
+PUBLISH_S = 0.1
+GRID_HALF_M = 51.2  # the edge's fusion grid around the RSU (the world model's extent)
+FORECAST_DT = 0.1
+FORECAST_STEPS = 40
+
+
+class WorldModelSource(Protocol):
+    """A method: the world model of the scene now, and when it reaches the ego."""
+
+    def publish(self, sim: LocaleSimulator, t: float) -> tuple[WorldModel, float]: ...
+
+
+@dataclass(frozen=True)
+class OracleSource:
+    """Ground truth inside the RSU's grid with constant-velocity forecasts, delivered
+    ``delay_s`` after the instant it represents (the paper's Oracle delay sweep)."""
+
+    delay_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.delay_s <= 5.0:
+            raise ConfigError(f"oracle delay must be in [0, 5] s, got {self.delay_s}")
+
+    def publish(self, sim: LocaleSimulator, t: float) -> tuple[WorldModel, float]:
+        objects = sim.objects()
+        inside = (np.abs(objects.boxes[:, 0]) < GRID_HALF_M) & (
+            np.abs(objects.boxes[:, 1]) < GRID_HALF_M
+        )
+        return ground_truth_world_model(objects, inside, t), t + self.delay_s
+
+
+def ground_truth_world_model(objects, keep: np.ndarray, t: float) -> WorldModel:
+    n = int(keep.sum())
+    boxes = objects.boxes[keep].astype(np.float32)
+    vel = objects.velocities[keep].astype(np.float32)
+    steps = (np.arange(1, FORECAST_STEPS + 1) * FORECAST_DT)[None, :, None]
+    trajs = boxes[:, None, :2] + steps * vel[:, None, :2]
+    tracks = Tracks(
+        ids=objects.ids[keep].astype(np.int64),
+        boxes=boxes,
+        velocities=vel,
+        position_var=np.zeros(n, np.float32),
+        ages=np.ones(n, np.int32),
+        hits=np.ones(n, np.int32),
+        last_observed=np.full(n, t),
+    )
+    forecast = Forecast(
+        track_ids=tracks.ids,
+        trajectories=trajs[:, None].astype(np.float32),
+        probabilities=np.ones((n, 1), np.float32),
+        source=np.full(n, int(PredictionSource.LINEAR), np.int8),
+        t_origin=t,
+        dt=FORECAST_DT,
+    )
+    return WorldModel(t, t, tracks, forecast, 0, np.zeros(1, np.int64))
+
+
+@dataclass(frozen=True)
+class Tick:
+    """One planner tick of the per-tick log."""
+
+    t: float
+    ego_s: float
+    ego_speed: float
+    accel: float
+    brake: bool
+    emergency: bool
+    conflict_track: int  # -1: none
+    conflict_ttc: float  # inf: none
+    aoi_ms: float  # age of the world model the planner used (nan: none yet)
+    threat_known: bool  # the threat is in that world model
+    gap_m: float  # ego centre to the threat's centre
+    true_ttc: float  # time-synchronised TTC on ground truth at constant speeds (inf: none)
+
+
+@dataclass
+class RunResult:
+    scenario: Scenario
+    method: str
+    ticks: list[Tick] = field(default_factory=list)
+    collision: bool = False
+    collided_with: int = -1
+    ego_id: int = -1
+    threat_id: int = -1
+    false_brakes: int = 0
+    reference_speed: float = float("nan")  # the ego's mean speed with no threat
+
+
+def _place(sim: LocaleSimulator, p: Placement, control: str, **kw) -> Vehicle:
+    m = movement_of(sim.locale, p.arm, p.turn, p.lane)
+    s = sim.traffic.stop_line(m) - p.s_to_stop - p.size[0] / 2
+    return sim.traffic.add_vehicle(m, s, p.speed, p.size, _cls(p), p.is_cav, control, **kw)
+
+
+def _cls(p: Placement):
+    from conductor.core.contracts import ObjectClass
+
+    return ObjectClass.TRUCK if p.size[0] > 7.0 else ObjectClass.CAR
+
+
+def _conflict_s(sim: LocaleSimulator, ego_m: int, threat_m: int) -> tuple[float, float]:
+    """Arc positions (ego, threat) of the point where the two centre lines cross."""
+    a, b = sim.traffic.path_points(ego_m), sim.traffic.path_points(threat_m)
+    ra, rb = Route(a), Route(b)
+    sa = np.linspace(0.0, ra.length, int(ra.length * 10))
+    sb = np.linspace(0.0, rb.length, int(rb.length * 10))
+    pa, pb = ra.at(sa), rb.at(sb)
+    d = np.hypot(pa[:, None, 0] - pb[None, :, 0], pa[:, None, 1] - pb[None, :, 1])
+    i, j = np.unravel_index(int(np.argmin(d)), d.shape)
+    if d[i, j] > 1.0:
+        raise ConfigError("the ego's and the threat's paths do not cross")
+    return float(sa[i]), float(sb[j])
+
+
+def _free_arrival(
+    scenario: Scenario, planner_cfg: PlannerConfig, s_target: float
+) -> tuple[float, float]:
+    """(time the ego reaches ``s_target`` driving alone, its mean speed to the exit)."""
+    sim = LocaleSimulator(scenario.sim, scenario.seed)
+    ego = _place(sim, scenario.ego, "commanded", v_desired=planner_cfg.target_speed)
+    route = Route(sim.traffic.path_points(ego.movement))
+    planner = Planner(route, planner_cfg, (scenario.ego.size[0], scenario.ego.size[1]))
+    arrival, speeds = np.nan, []
+    while sim.traffic.t < scenario.duration_s and ego in sim.traffic.vehicles:
+        d = planner.decide(sim.traffic.t, EgoState(ego.s, ego.v, sim.traffic.speed_cap(ego)), [])
+        ego.command = d.accel
+        speeds.append(ego.v)
+        if np.isnan(arrival) and ego.s >= s_target:
+            arrival = sim.traffic.t
+        sim.traffic.step()
+    if np.isnan(arrival):
+        raise ConfigError("the ego never reaches the conflict point within the run")
+    return float(arrival), float(np.mean(speeds))
+
+
+def run(
+    scenario: Scenario,
+    source: WorldModelSource,
+    method: str,
+    planner_cfg: PlannerConfig | None = None,
+) -> RunResult:
+    """One closed-loop run of ``scenario`` with the world models of ``source``."""
+    planner_cfg = planner_cfg or PlannerConfig()
+    probe = LocaleSimulator(scenario.sim, scenario.seed)
+    ego_m = movement_of(probe.locale, scenario.ego.arm, scenario.ego.turn, scenario.ego.lane)
+    threat_m = movement_of(
+        probe.locale, scenario.threat.arm, scenario.threat.turn, scenario.threat.lane
+    )
+    s_ego_c, s_threat_c = _conflict_s(probe, ego_m, threat_m)
+    ego_start = probe.traffic.stop_line(ego_m) - scenario.ego.s_to_stop - scenario.ego.size[0] / 2
+    t_ego, v_ref = _free_arrival(scenario, planner_cfg, s_ego_c)
+    del probe
+
+    sim = LocaleSimulator(scenario.sim, scenario.seed)
+    ego = _place(sim, scenario.ego, "commanded", v_desired=planner_cfg.target_speed)
+    assert abs(ego.s - ego_start) < 1e-6
+    for q in scenario.queued:
+        _place(sim, q, "idm")
+    for o in scenario.occluders:
+        _place(sim, o, "scripted")
+    t_meet = t_ego + scenario.threat_offset_s
+    s0 = s_threat_c - scenario.threat.speed * t_meet
+    threat: Vehicle | None = None
+    threat_spawn_t = 0.0 if s0 >= 0.0 else -s0 / scenario.threat.speed
+
+    route = Route(sim.traffic.path_points(ego_m))
+    planner = Planner(route, planner_cfg, (scenario.ego.size[0], scenario.ego.size[1]))
+    result = RunResult(scenario, method, ego_id=ego.id, reference_speed=v_ref)
+    pending: deque[tuple[float, WorldModel]] = deque()
+    held: WorldModel | None = None
+    next_publish = 0.0
+    ticks = int(round(scenario.duration_s / planner_cfg.tick_s))
+    for _ in range(ticks):
+        t = sim.traffic.t
+        if threat is None and t >= threat_spawn_t - 1e-9:
+            threat = sim.traffic.add_vehicle(
+                threat_m, max(s0, 0.0), scenario.threat.speed, scenario.threat.size,
+                _cls(scenario.threat), False, "scripted",
+            )  # fmt: skip
+            result.threat_id = threat.id
+        if t >= next_publish - 1e-9:
+            pending.append(source.publish(sim, t)[::-1])  # (delivered at, world model)
+            next_publish += PUBLISH_S
+        while pending and pending[0][0] <= t + 1e-9:
+            held = pending.popleft()[1]
+        obstacles = from_world_model(held, exclude={ego.id}) if held is not None else []
+        state = EgoState(ego.s, ego.v, sim.traffic.speed_cap(ego))
+        decision = planner.decide(t, state, obstacles)
+        ego.command = decision.accel
+        objects = sim.objects()
+        result.ticks.append(_tick(t, ego, threat, decision, held, objects, route, planner))
+        if decision.brake and decision.conflict is not None:
+            if not _has_counterpart(decision.conflict.where, objects, ego.id):
+                result.false_brakes += 1
+        hit = _collision(objects, ego.id)
+        if hit >= 0:
+            result.collision, result.collided_with = True, hit
+            break
+        if ego not in sim.traffic.vehicles or ego.s > s_ego_c + 25.0:
+            break
+        sim.traffic.step()
+    return result
+
+
+def _tick(t, ego, threat, decision, held, objects, route, planner) -> Tick:
+    c = decision.conflict
+    known = held is not None and threat is not None and bool((held.tracks.ids == threat.id).any())
+    gap, true_ttc = np.inf, np.inf
+    if threat is not None:
+        row = np.flatnonzero(objects.ids == threat.id)
+        if len(row):
+            xy = objects.boxes[row[0], :2].astype(float)
+            gap = float(np.hypot(*(xy - route.at(ego.s))))
+            true_ttc = _true_ttc(t, ego, objects, row[0], planner)
+    return Tick(
+        t=float(t),
+        ego_s=float(ego.s),
+        ego_speed=float(ego.v),
+        accel=float(decision.accel),
+        brake=decision.brake,
+        emergency=decision.emergency,
+        conflict_track=-1 if c is None else c.track_id,
+        conflict_ttc=np.inf if c is None else c.ttc,
+        aoi_ms=np.nan if held is None else 1e3 * (t - held.t_represent),
+        threat_known=known,
+        gap_m=gap,
+        true_ttc=true_ttc,
+    )
+
+
+def _true_ttc(t, ego, objects, row, planner: Planner) -> float:
+    """When ego (at its current speed along its route) and threat (at its velocity)
+    first come within the planner's footprint margin, on ground truth; inf if never."""
+    c = planner.config
+    tau = np.arange(0.0, c.horizon_s + 1e-9, c.step_s)
+    box = objects.boxes[row].astype(float)
+    path = box[:2] + tau[:, None] * objects.velocities[row, :2]
+    truth = Obstacle(-1, t, c.step_s, path[None], True, (box[3], box[4]), box[6])
+    hit = planner.first_conflict(t, EgoState(ego.s, ego.v), [truth], (tau, ego.s + ego.v * tau))
+    return float("inf") if hit is None else hit.ttc
+
+
+def _collision(objects, ego_id: int) -> int:
+    """The id of an object whose footprint overlaps the ego's (-1: none)."""
+    row = np.flatnonzero(objects.ids == ego_id)
+    if not len(row):
+        return -1
+    others = np.flatnonzero(objects.ids != ego_id)
+    if not len(others):
+        return -1
+    iou = bev_iou(objects.boxes[row], objects.boxes[others])[0]
+    hit = np.flatnonzero(iou > 0.0)
+    return int(objects.ids[others[hit[0]]]) if len(hit) else -1
+
+
+MATCH_RADIUS_M = 2.0
+
+
+def _has_counterpart(where: tuple[float, float], objects, ego_id: int) -> bool:
+    """A braked-for obstacle is real when a ground-truth object is near where the
+    planner expected it: within the match radius of its position at the conflict, at
+    some point of that object's own constant-velocity path over the TTC window."""
+    others = objects.ids != ego_id
+    if not others.any():
+        return False
+    xy = objects.boxes[others, :2].astype(float)
+    vel = objects.velocities[others, :2].astype(float)
+    tau = np.arange(0.0, 2.0 + 1e-9, 0.05)
+    path = xy[:, None] + tau[None, :, None] * vel[:, None]
+    return bool((np.hypot(*(path - np.asarray(where)).transpose(2, 0, 1)) < MATCH_RADIUS_M).any())

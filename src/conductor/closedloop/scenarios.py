@@ -1,0 +1,141 @@
+"""Closed-loop scenarios (NHTSA pre-crash typology) on junctions the simulator builds.
+
+**LTAP/OD** (paper Fig. 6): a 4-way junction, the RSU on the NE pole (the locale
+frame's origin). The ego comes from the south and turns left (west) on a protected
+left arrow; a non-connected vehicle eastbound at 13 m/s runs its red light through
+the ego's path. Seeds vary when the threat would reach the conflict point, within
+``threat_window_s`` of the ego's own arrival there (so without braking they meet),
+and the queued CAVs' positions in their lanes. *Visibility* ``occluded``: vehicles
+stopped on the threat's approach and parked at its south curb stand on the diagonal
+sight lines (``tests/closedloop`` checks that they block the ego's and the RSU's
+view of the threat); ``clear``: none. *Load*: ``load`` CAVs queued at the red lights
+of the east and north approaches, uplinking to the edge.
+
+Times: the run's t = 0 is the start of the left arrow; everything is placed at
+t = 0 (no warm-up, no random arrivals), so a scenario is exactly reproducible from
+its seed. SCP and blind overtake are not built yet (issue #21).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Literal
+
+import numpy as np
+
+from conductor.core.errors import ConfigError
+from conductor.sim.config import GeometryConfig, SimConfig, TrafficConfig
+from conductor.sim.locale_map import LocaleMap, Turn
+
+Visibility = Literal["occluded", "clear"]
+
+# compass index of an arm before rotation (LocaleMap.arm_ids)
+EAST, NORTH, WEST, SOUTH = 0, 1, 2, 3
+CAR = (4.6, 1.9, 1.55)
+VAN = (5.3, 2.05, 2.2)
+TRUCK = (8.5, 2.5, 3.6)
+
+
+@dataclass(frozen=True)
+class Placement:
+    """A vehicle put on a movement: from (compass) arm, turn, lane index (0 inner)."""
+
+    arm: int
+    turn: Turn
+    lane: int
+    s_to_stop: float  # metres before the stop line (negative: past it)
+    speed: float
+    size: tuple[float, float, float] = CAR
+    is_cav: bool = False
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    visibility: Visibility
+    load: int
+    seed: int
+    sim: SimConfig
+    ego: Placement
+    threat: Placement
+    threat_offset_s: float  # threat's arrival at the conflict minus the ego's
+    queued: tuple[Placement, ...]
+    occluders: tuple[Placement, ...]  # stopped vehicles (speed 0, scripted)
+    duration_s: float
+
+
+def movement_of(locale: LocaleMap, arm: int, turn: Turn, lane: int) -> int:
+    """The id of the movement from compass ``arm`` making ``turn`` from lane ``lane``."""
+    for mv in locale.movements:
+        if (
+            locale.arm_ids[mv.approach_arm] == arm
+            and mv.turn == turn
+            and locale.lanes[mv.lanes[0]].index == lane
+        ):
+            return mv.id
+    raise ConfigError(f"no {turn} movement from arm {arm} lane {lane} in this locale")
+
+
+LTAP_GEOMETRY = GeometryConfig(
+    junction="4way",
+    layout_seed=0,
+    rotation_deg=0.0,
+    rsu_corner=0,  # NE
+    parking_occupancy=0.0,
+    parked_truck_share=0.0,
+    parking_lots=0,
+)
+# Phases of a 4-way plan: N/S through, N/S left, E/W through, E/W left. The run starts
+# as the N/S left arrow turns green and keeps it for the whole run.
+_GREEN, _YELLOW, _ALL_RED = 20.0, 3.0, 2.0
+LTAP_TRAFFIC = TrafficConfig(
+    arrival_rate=0.0,
+    cav_share=1.0,
+    green_s=_GREEN,
+    yellow_s=_YELLOW,
+    all_red_s=_ALL_RED,
+    left_green_s=60.0,
+    signal_offset_s=_GREEN + _YELLOW + _ALL_RED,
+    warmup_s=0.0,
+    dt=0.05,
+)
+THREAT_SPEED = 13.0  # m/s
+THREAT_WINDOW_S = 1.0
+
+
+def ltap(visibility: Visibility, load: int, seed: int) -> Scenario:
+    if visibility not in ("occluded", "clear"):
+        raise ConfigError(f"visibility must be occluded or clear, not {visibility!r}")
+    if load not in range(0, 13):
+        raise ConfigError(f"load must be 0..12 CAVs, got {load}")
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x17A9]))
+    ego = Placement(SOUTH, "left", 0, s_to_stop=30.0, speed=8.0, is_cav=True)
+    threat = Placement(WEST, "straight", 1, s_to_stop=0.0, speed=THREAT_SPEED)
+    # CAVs waiting at the red: east approach (both lanes), then the north through lanes
+    slots = [(EAST, "straight", lane, k) for k in range(3) for lane in (0, 1)]
+    slots += [(NORTH, "straight", lane, k) for k in range(3) for lane in (0, 1)]
+    queued = tuple(
+        Placement(arm, turn, lane, 3.0 + 7.5 * k + float(rng.uniform(0.0, 1.5)), 0.0, is_cav=True)
+        for arm, turn, lane, k in slots[:load]
+    )
+    occluders: tuple[Placement, ...] = ()
+    if visibility == "occluded":
+        # stopped at the red beside the threat's lane (inner eastbound): a van, a truck
+        # and a van, on the RSU's sight line down the west arm
+        occluders = (
+            Placement(WEST, "straight", 0, 2.5, 0.0, VAN),
+            Placement(WEST, "straight", 0, 10.5, 0.0, TRUCK),
+            Placement(WEST, "straight", 0, 20.0, 0.0, VAN),
+        )
+    offset = float(rng.uniform(-THREAT_WINDOW_S / 2, THREAT_WINDOW_S / 2))
+    sim = SimConfig(
+        name=f"ltap-{visibility}-{load}",
+        geometry=LTAP_GEOMETRY,
+        traffic=replace(LTAP_TRAFFIC, max_cavs=max(load + 1, 1)),
+    )
+    return Scenario(
+        "ltap", visibility, load, seed, sim, ego, threat, offset, queued, occluders, 12.0
+    )
+
+
+SCENARIOS = {"ltap": ltap}

@@ -1,0 +1,43 @@
+import numpy as np
+import pytest
+
+from conductor.closedloop.runner import OracleSource, run
+from conductor.closedloop.scenarios import ltap
+from conductor.core.errors import ConfigError
+
+
+def test_a_fresh_oracle_world_model_avoids_the_threat_and_a_very_late_one_does_not():
+    """LTAP/OD, clear, 4 queued CAVs: the threat runs its red towards the ego's path.
+    With the ground truth delivered at once the ego brakes, yields and goes on; with
+    it delivered 3 s late the threat is first seen when braking no longer helps."""
+    scenario = ltap("clear", 4, seed=0)
+    fresh = run(scenario, OracleSource(0.0), "oracle")
+    assert not fresh.collision and fresh.false_brakes == 0
+    ticks = fresh.ticks
+    assert any(t.brake for t in ticks)  # it had to brake ...
+    assert ticks[-1].ego_s > ticks[0].ego_s + 40.0  # ... and then went on through
+    first_known = next(t for t in ticks if t.threat_known)
+    first_brake = next(t for t in ticks if t.brake)
+    assert first_known.t <= first_brake.t
+    assert np.nanmax([t.aoi_ms for t in ticks]) < 100.0 + 1e-6  # published every 100 ms
+
+    late = run(scenario, OracleSource(3.0), "oracle")
+    assert late.collision and late.collided_with == late.threat_id
+    assert min(t.aoi_ms for t in late.ticks if np.isfinite(t.aoi_ms)) >= 3000.0 - 1e-6
+
+
+def test_without_braking_the_ego_and_the_threat_would_meet():
+    """The seeds place the threat so that the ego's free run meets it: a planner that
+    never sees it (the world model never arrives) collides on every seed tried."""
+    for seed in range(3):
+        blind = run(ltap("clear", 0, seed), OracleSource(5.0), "oracle")
+        assert blind.collision and blind.collided_with == blind.threat_id
+
+
+def test_bad_scenarios_are_config_errors():
+    with pytest.raises(ConfigError):
+        ltap("foggy", 4, 0)
+    with pytest.raises(ConfigError):
+        ltap("clear", 40, 0)
+    with pytest.raises(ConfigError):
+        OracleSource(-0.1)

@@ -262,3 +262,27 @@ def test_a_warm_start_keeps_the_whole_training_chain_on_record(tmp_path):
         ("a.pt", 3329, 0),
         ("b.pt", 3100, 1),
     ]
+
+
+def test_closedloop_run_writes_its_log_and_summary(tmp_path, capsys):
+    out = tmp_path / "cl"
+    assert main(["closedloop", "run", "--load", "0", "--seed", "2", "--out", str(out),
+                 "--json", str(tmp_path / "s.json")]) == 0  # fmt: skip
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["success"] is True and summary["collision"] is False
+    assert summary["threat_first_known_s"] <= summary["first_brake_s"]
+    log = (out / "ltap-clear-0-oracle-s2.csv").read_text().splitlines()
+    assert log[0].startswith("t,ego_s,ego_speed,accel,brake")
+    assert len(log) == summary["ticks"] + 1
+    assert "success" in capsys.readouterr().out
+
+
+def test_closedloop_methods_not_built_yet_say_so(capsys):
+    _one_line_error(capsys, ["closedloop", "run", "--method", "joint"], "not built yet")
+
+
+def test_the_oracle_sweeps_inflection_is_where_success_falls_through_half():
+    from conductor.cli.closedloop import inflection
+
+    assert inflection([0, 100, 200, 300], [1.0, 1.0, 0.6, 0.2]) == pytest.approx(225.0)
+    assert inflection([0, 100], [1.0, 0.9]) is None

@@ -13,6 +13,7 @@ from typing import Any, NoReturn
 
 from conductor import __version__
 from conductor.cli import (
+    closedloop,
     demo,
     evaluate,
     network,
@@ -26,7 +27,9 @@ from conductor.cli import (
 from conductor.cli.output import CliError
 from conductor.core.errors import ConductorError
 
-COMMANDS = (simulate, view, demo, run, train, evaluate, network, profile, reproduce)
+COMMANDS = (
+    simulate, view, demo, run, train, evaluate, network, profile, reproduce, closedloop,
+)  # fmt: skip
 DESCRIPTION = (
     "Conductor: an edge-assisted world model for connected vehicles (simulate a locale, "
     "train and evaluate its models, run and reproduce the edge service)."

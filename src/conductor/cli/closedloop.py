@@ -1,0 +1,145 @@
+"""``conductor closedloop [run|sweep]``: the ego drives on the world model (issue #21).
+
+``run``: one scenario cell with one method and seed: per-tick CSV and summary JSON
+under ``--out``. ``sweep``: the Oracle delay sweep, success against the world model's
+delay Δ over ``--seeds``, with the delay where success crosses 0.5. Built so far:
+LTAP/OD and the Oracle method; the edge methods come next (``docs/status.md``).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from conductor.cli.options import add_json, non_negative_int
+from conductor.cli.output import CliError, console, figure_table, write_json
+
+METHODS = ("oracle",)
+PLANNED = ("late", "static", "joint", "joint-paper", "ego-only", "cmp")
+
+
+def _ints(text: str) -> list[int]:
+    """``N,N,...`` or ``LO-HI`` (inclusive) or ``LO-HI:STEP``."""
+    try:
+        if "-" in text and "," not in text:
+            span, _, step = text.partition(":")
+            lo, hi = (int(x) for x in span.split("-"))
+            out = list(range(lo, hi + 1, int(step) if step else 1))
+        else:
+            out = [int(x) for x in text.split(",") if x]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected N,N,... or LO-HI[:STEP], got {text!r}"
+        ) from None
+    if not out or min(out) < 0 or len(out) > 1000:
+        raise argparse.ArgumentTypeError("need 1..1000 non-negative integers")
+    return out
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("closedloop", help="closed-loop driving on the world model")
+    p.add_argument("what", nargs="?", choices=("run", "sweep"), default="run")
+    p.add_argument("--scenario", choices=("ltap",), default="ltap")
+    p.add_argument("--visibility", choices=("occluded", "clear"), default="clear")
+    p.add_argument("--load", type=non_negative_int, default=4, help="CAVs queued (0..12)")
+    p.add_argument(
+        "--method",
+        choices=METHODS + PLANNED,
+        default="oracle",
+        help="who makes the world model (only oracle is built so far)",
+    )
+    p.add_argument("--delay-ms", type=float, default=0.0, help="run: the Oracle's delay Δ")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="run: scenario seed")
+    p.add_argument(
+        "--delays",
+        type=_ints,
+        default=list(range(0, 2501, 250)),
+        help="sweep: Oracle delays, ms (N,N,... or LO-HI:STEP)",
+    )
+    p.add_argument("--seeds", type=_ints, default=list(range(10)), help="sweep: seeds")
+    p.add_argument("--out", type=Path, default=Path("runs/closedloop"), help="output folder")
+    add_json(p)
+    p.set_defaults(handler=closedloop)
+
+
+def closedloop(args: argparse.Namespace) -> int:
+    if args.method not in METHODS:
+        raise CliError(
+            f"method {args.method!r} is not built yet (issue #21): only {', '.join(METHODS)}"
+        )
+    return _sweep(args) if args.what == "sweep" else _run(args)
+
+
+def _one(args: argparse.Namespace, delay_ms: float, seed: int):
+    from conductor.closedloop.runner import OracleSource, run
+    from conductor.closedloop.scenarios import SCENARIOS
+
+    scenario = SCENARIOS[args.scenario](args.visibility, args.load, seed)
+    return run(scenario, OracleSource(delay_ms / 1e3), args.method)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from conductor.closedloop.metrics import summary, write_ticks
+
+    result = _one(args, args.delay_ms, args.seed)
+    figures = {**summary(result), "delay_ms": args.delay_ms}
+    stem = f"{args.scenario}-{args.visibility}-{args.load}-{args.method}-s{args.seed}"
+    write_ticks(result, args.out / f"{stem}.csv")
+    write_json(args.out / f"{stem}.json", figures)
+    rows = [[k, _fmt(v)] for k, v in figures.items()]
+    console.print(figure_table(f"closedloop {stem}", ["figure", "value"], rows))
+    if args.json:
+        write_json(args.json, figures)
+    return 0
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    from conductor.closedloop.metrics import summary
+
+    rows, cells = [], []
+    for delay in args.delays:
+        runs = [summary(_one(args, float(delay), seed)) for seed in args.seeds]
+        success = float(np.mean([r["success"] for r in runs]))
+        ttc = [r["min_ttc_s"] for r in runs]
+        cells.append({"delay_ms": delay, "success": success, "runs": runs})
+        rows.append([f"{delay}", f"{success:.2f}", f"{np.median(ttc):.2f}"])
+    crossing = inflection([c["delay_ms"] for c in cells], [c["success"] for c in cells])
+    figures: dict[str, Any] = {
+        "scenario": args.scenario,
+        "visibility": args.visibility,
+        "load": args.load,
+        "seeds": args.seeds,
+        "cells": cells,
+        "inflection_ms": crossing,
+        "paper_inflection_ms": 300.0,
+    }
+    title = (
+        f"Oracle delay sweep, {args.scenario} {args.visibility} load {args.load}, "
+        f"{len(args.seeds)} seeds: success 0.5 at "
+        + ("never" if crossing is None else f"{crossing:.0f} ms")
+        + " (paper: ≈ 300 ms)"
+    )
+    console.print(figure_table(title, ["Δ (ms)", "success", "median min-TTC (s)"], rows))
+    args.out.mkdir(parents=True, exist_ok=True)
+    write_json(args.out / f"oracle-sweep-{args.scenario}-{args.visibility}.json", figures)
+    if args.json:
+        write_json(args.json, figures)
+    return 0
+
+
+def inflection(delays: list[float], success: list[float]) -> float | None:
+    """The first delay where success falls through 0.5 (linear between the cells)."""
+    for k in range(len(delays) - 1):
+        (d0, s0), (d1, s1) = (delays[k], success[k]), (delays[k + 1], success[k + 1])
+        if s0 >= 0.5 > s1:
+            return float(d0 + (s0 - 0.5) / (s0 - s1) * (d1 - d0))
+    return None
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.3f}"
+    return str(value)

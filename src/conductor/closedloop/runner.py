@@ -16,7 +16,7 @@ Joint, ego-only, the CMP-class arm) plug in as other :class:`WorldModelSource`.
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import numpy as np
@@ -232,6 +232,37 @@ def run(
             break
         sim.traffic.step()
     return result
+
+
+def threat_sight_lines(scenario: Scenario, before_stop: float) -> tuple[bool, bool]:
+    """(RSU's, ego's) line of sight to the threat blocked (the simulator's 9-line test,
+    half blocked or more), with the threat ``before_stop`` metres before its stop line
+    and the ego, queued CAVs and stopped vehicles where the scenario starts them."""
+    from conductor.sim.occlusion import line_of_sight_occluded
+
+    sim = LocaleSimulator(scenario.sim, scenario.seed)
+    ego = _place(sim, scenario.ego, "commanded")
+    for q in scenario.queued:
+        _place(sim, q, "idm")
+    for o in scenario.occluders:
+        _place(sim, o, "scripted")
+    threat = _place(sim, replace(scenario.threat, s_to_stop=before_stop), "scripted")
+    objects = sim.objects()
+    blockers = np.concatenate([objects.boxes, sim.locale.structures]).astype(np.float32)
+    row = int(np.flatnonzero(objects.ids == threat.id)[0])
+    target = objects.boxes[row : row + 1]
+    rsu = line_of_sight_occluded(
+        np.array([0.0, 0.0, sim.locale.rsu_height]), target, blockers, np.array([row])
+    )[0]
+    e = int(np.flatnonzero(objects.ids == ego.id)[0])
+    keep = np.arange(len(blockers)) != e  # the ego's sensor sits on its own roof
+    eye = np.array([objects.boxes[e, 0], objects.boxes[e, 1], EGO_SENSOR_HEIGHT_M])
+    own = np.array([row - (row > e)])
+    ego_blocked = line_of_sight_occluded(eye, target, blockers[keep], own)[0]
+    return bool(rsu), bool(ego_blocked)
+
+
+EGO_SENSOR_HEIGHT_M = 1.9
 
 
 def _tick(t, ego, threat, decision, held, objects, route, planner) -> Tick:

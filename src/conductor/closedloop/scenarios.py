@@ -5,9 +5,10 @@ frame's origin). The ego comes from the south and turns left (west) on a protect
 left arrow; a non-connected vehicle eastbound at 13 m/s runs its red light through
 the ego's path. Seeds vary when the threat would reach the conflict point, within
 ``threat_window_s`` of the ego's own arrival there (so without braking they meet),
-and the queued CAVs' positions in their lanes. *Visibility* ``occluded``: vehicles
-stopped on the threat's approach and parked at its south curb stand on the diagonal
-sight lines (``tests/closedloop`` checks that they block the ego's and the RSU's
+and the queued CAVs' positions in their lanes. *Visibility* ``occluded``: three
+vans parked at the west arm's south curb (the ego's diagonal sight line) and a van, a
+truck and a van stopped at the red in the lane beside the threat's (the RSU's sight
+line down the west arm) (``tests/closedloop`` checks that they block the ego's and the RSU's
 view of the threat); ``clear``: none. *Load*: ``load`` CAVs queued at the red lights
 of the east and north approaches, uplinking to the edge.
 
@@ -119,7 +120,12 @@ def ltap(visibility: Visibility, load: int, seed: int) -> Scenario:
         for arm, turn, lane, k in slots[:load]
     )
     occluders: tuple[Placement, ...] = ()
+    geometry = LTAP_GEOMETRY
     if visibility == "occluded":
+        # three vans parked at the west arm's south curb, on the ego's diagonal sight line
+        geometry = replace(
+            LTAP_GEOMETRY, parked_at=tuple((WEST, d, 1.0, "van") for d in (21.0, 28.0, 35.0))
+        )
         # stopped at the red beside the threat's lane (inner eastbound): a van, a truck
         # and a van, on the RSU's sight line down the west arm
         occluders = (
@@ -130,7 +136,7 @@ def ltap(visibility: Visibility, load: int, seed: int) -> Scenario:
     offset = float(rng.uniform(-THREAT_WINDOW_S / 2, THREAT_WINDOW_S / 2))
     sim = SimConfig(
         name=f"ltap-{visibility}-{load}",
-        geometry=LTAP_GEOMETRY,
+        geometry=geometry,
         traffic=replace(LTAP_TRAFFIC, max_cavs=max(load + 1, 1)),
     )
     return Scenario(

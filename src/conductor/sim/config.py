@@ -60,9 +60,19 @@ class GeometryConfig:
     parking_lots: int = 0
     parking_lot_rows: int = 3
     parking_lot_cols: int = 10
+    # Parked vehicles placed by hand (a scenario's occluders), beside the random ones:
+    # (compass arm 0 E / 1 N / 2 W / 3 S, metres from the junction centre along it,
+    # side 1 = left / -1 = right of the arm's outward direction, "car"|"van"|"truck").
+    parked_at: tuple[tuple[int, float, float, str], ...] = ()
 
     def __post_init__(self) -> None:
         _require(self.lanes_per_direction in (1, 2, 3), "lanes_per_direction must be 1..3")
+        _require(len(self.parked_at) <= 64, "parked_at holds at most 64 vehicles")
+        for arm, dist, side, cls in self.parked_at:
+            _require(arm in (0, 1, 2, 3), "parked_at: arm must be 0..3 (E, N, W, S)")
+            _require(side in (-1.0, 1.0), "parked_at: side must be 1 or -1")
+            _require(cls in ("car", "van", "truck"), "parked_at: class must be car, van or truck")
+            _require(0.0 <= dist <= 1000.0, "parked_at: distance must be in [0, 1000] m")
         _require(self.lane_width > 2.5, "lane_width must exceed 2.5 m")
         _require(
             self.junction_half >= self.lanes_per_direction * self.lane_width + 2.0,

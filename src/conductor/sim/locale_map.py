@@ -15,6 +15,7 @@ from typing import Literal
 import numpy as np
 
 from conductor.core.contracts import ObjectClass
+from conductor.core.errors import ConfigError
 from conductor.core.geometry import bev_iou
 from conductor.sim.config import GeometryConfig
 
@@ -199,6 +200,10 @@ def build_locale(
 
     structures = _buildings(config, arms, rng)
     parked, parked_classes = _parking(config, arms, structures, rng)
+    if config.parked_at:
+        placed, placed_classes = _placed_parking(config, arms, compass)
+        parked = np.concatenate([parked.reshape(-1, 7), placed]).astype(np.float32)
+        parked_classes = np.concatenate([parked_classes, placed_classes]).astype(np.int8)
 
     # RSU pole at a curb corner between arm k and the next arm counter-clockwise.
     k = config.rsu_corner % len(arms)
@@ -292,6 +297,26 @@ def _parked_class(config: GeometryConfig, rng: np.random.Generator) -> ObjectCla
     if u < config.parked_truck_share + 0.15:
         return ObjectClass.VAN
     return ObjectClass.CAR
+
+
+def _placed_parking(
+    config: GeometryConfig, arms: np.ndarray, compass: tuple[int, ...]
+) -> tuple[np.ndarray, np.ndarray]:
+    """``config.parked_at``: each at its curb, as the random strips park them."""
+    strip = config.lanes_per_direction * config.lane_width + 1.25
+    names = {"car": ObjectClass.CAR, "van": ObjectClass.VAN, "truck": ObjectClass.TRUCK}
+    boxes, classes = [], []
+    for arm, dist, side, name in config.parked_at:
+        if arm not in compass:
+            raise ConfigError(f"parked_at: this junction has no arm {arm}")
+        u = arms[compass.index(arm)]
+        n = np.array([-u[1], u[0]])
+        ln, wd, ht = _PARKED_SIZES[names[name]]
+        c = u * dist + n * side * strip
+        yaw = float(np.arctan2(u[1], u[0])) + (0.0 if side < 0 else np.pi)
+        boxes.append([c[0], c[1], ht / 2, ln, wd, ht, yaw])
+        classes.append(int(names[name]))
+    return np.asarray(boxes, np.float32), np.asarray(classes, np.int8)
 
 
 def _parking(

@@ -17,7 +17,9 @@ side"), every 50 ms tick:
    conflict distance. (The authors check centres within 2 m, which lets a stopped
    crossing car overlap the ego's bonnet; footprints do not.)
 3. **Brake** when TTC < ``ttc_brake_s``: the deceleration that stops ``buffer_m`` short
-   of the conflict point, at least ``min_brake`` and at most ``rss_decel``.
+   of where the ego's footprint would first touch the obstacle's path (the conflict
+   *zone*, not the meeting point: an ego that slows meets the obstacle earlier in
+   its path), at least ``min_brake`` and at most ``rss_decel``.
 4. **RSS-style emergency latch** (ρ = 0.1 s response, 6 m/s² braking, 1 m buffer): when
    the conflict lies within the RSS stopping distance v·ρ + v²/(2·6) + 1 m, brake at
    ``rss_decel`` and hold it for max(20 ticks, TTC / tick) ticks; the latch ends
@@ -35,6 +37,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from conductor.core.errors import ConfigError
+
+ZONE_STEP_M = 0.25  # resolution of where the ego would enter an obstacle's path
 
 
 @dataclass(frozen=True)
@@ -156,7 +160,9 @@ class EgoState:
 class Conflict:
     track_id: int
     ttc: float  # s from now
-    distance: float  # along the route, from the ego's centre
+    # along the route from the ego's centre to where its footprint first touches the
+    # obstacle's path (any time over the horizon): where braking must stop it short of
+    distance: float
     edge: bool
     where: tuple[float, float]  # the obstacle's position at the conflict
 
@@ -228,8 +234,19 @@ class Planner:
             if best is None or tau[j] < best.ttc:
                 mode = int(np.argmax(close[:, j]))
                 where = (float(pos[mode, j, 0]), float(pos[mode, j, 1]))
-                best = Conflict(ob.track_id, float(tau[j]), float(s[j] - ego.s), ob.edge, where)
+                zone = self._zone_entry(ego.s, float(s[j]), discs[mode], ego_r + r + c.margin_m)
+                best = Conflict(ob.track_id, float(tau[j]), zone - ego.s, ob.edge, where)
         return best
+
+    def _zone_entry(self, s0: float, s_hit: float, path_discs: np.ndarray, reach: float) -> float:
+        """The first arc position in [s0, s_hit] where the ego's footprint comes within
+        ``reach`` of any of an obstacle's (n, 3, 2) discs along its path."""
+        grid = np.append(np.arange(s0, s_hit, ZONE_STEP_M), s_hit)
+        discs, _ = _discs(self.route.at(grid), self.route.headings(grid), self.ego_size)
+        flat = path_discs.reshape(-1, 2)
+        gaps = np.linalg.norm(discs[:, :, None] - flat[None, None], axis=-1)  # (g, 3, n·3)
+        inside = (gaps < reach).any(axis=(1, 2))
+        return float(grid[int(np.argmax(inside))]) if inside.any() else s_hit
 
     def _target(self, ego: EgoState) -> float:
         c = self.config

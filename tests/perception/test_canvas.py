@@ -87,3 +87,28 @@ def test_training_turns_keep_the_locale_grids_aligned():
             spreads.append(np.ptp(np.unwrap(headings)))
     assert spreads and max(spreads) > 0.5
     assert sensor_turns("sensor", reported, np.random.default_rng(0), 0.0) is None
+
+
+def test_a_locale_canvas_training_step_fuses_grids_that_share_their_axes(tiny_config, monkeypatch):
+    from conductor.perception import training
+    from conductor.perception.training import TrainConfig
+
+    frame = next(LocaleSimulator(tiny_config, 0).frames(0.1))
+    model = _small("locale")
+    seen = []
+    real = model.fuse_maps
+
+    def spy(maps, mask, psm, poses, rsu_pose):
+        seen.append([yaw_of(p) for p in poses])
+        return real(maps, mask, psm, poses, rsu_pose)
+
+    monkeypatch.setattr(model, "fuse_maps", spy)
+    cfg = TrainConfig(max_cavs=4, yaw_aug_share=1.0, pose_aug_share=0.0)
+    for seed in range(4):
+        loss = training.training_step(model, frame, np.random.default_rng(seed), cfg)
+        assert torch.isfinite(loss)
+    multi = [yaws for yaws in seen if len(yaws) > 1]
+    assert multi  # some steps fused CAVs
+    for yaws in multi:  # one common heading per step (the scene turned in all grids)
+        assert np.ptp(np.unwrap(yaws)) == pytest.approx(0.0, abs=1e-6)
+    assert np.ptp([yaws[0] for yaws in seen]) > 0.1  # ... and it differs between steps

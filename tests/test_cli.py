@@ -278,7 +278,7 @@ def test_closedloop_run_writes_its_log_and_summary(tmp_path, capsys):
 
 
 def test_closedloop_methods_not_built_yet_say_so(capsys):
-    _one_line_error(capsys, ["closedloop", "run", "--method", "joint"], "not built yet")
+    _one_line_error(capsys, ["closedloop", "run", "--method", "cmp"], "not built yet")
 
 
 def test_the_oracle_sweeps_inflection_is_where_success_falls_through_half():

@@ -41,3 +41,32 @@ def test_bad_scenarios_are_config_errors():
         ltap("clear", 40, 0)
     with pytest.raises(ConfigError):
         OracleSource(-0.1)
+
+
+def test_an_edge_method_drives_on_the_pipelines_world_models(scene):
+    """The edge path end to end on a tiny world and untrained tiny models: every
+    100 ms the simulator senses, the contributors encode, the engine runs the policy's
+    pipeline, and the ego reads world models whose age is the composed AoI."""
+    from dataclasses import replace
+
+    from conductor.closedloop.edge_source import EdgeSource
+    from conductor.edge.engine import ReplayEngine
+    from conductor.eval.edge_setup import build_pipeline
+    from conductor.network.aoi import AoIModel
+    from conductor.sim.config import CAV_LIDAR, RSU_LIDAR
+
+    _, _, model, predictor = scene
+    base = ltap("clear", 2, seed=0)
+    coarse = replace(
+        base.sim,
+        rsu_lidar=replace(RSU_LIDAR, channels=16, azimuth_steps=256),
+        cav_lidar=replace(CAV_LIDAR, channels=16, azimuth_steps=256),
+    )
+    scenario = replace(base, sim=coarse, duration_s=1.0)
+    pipeline = build_pipeline(model, predictor, "static-all", 0, timing="modelled")
+    source = EdgeSource(model, ReplayEngine(pipeline, np.random.default_rng(0), AoIModel()))
+    result = run(scenario, source, "static")
+    assert source.published >= 8  # one update per 100 ms (a cycle may be skipped)
+    used = [t.aoi_ms for t in result.ticks if np.isfinite(t.aoi_ms)]
+    assert used and min(used) > 0.0  # never fresher than the composed pipeline allows
+    assert len(result.ticks) == 20 or result.collision

@@ -3,7 +3,8 @@
 ``run``: one scenario cell with one method and seed: per-tick CSV and summary JSON
 under ``--out``. ``sweep``: the Oracle delay sweep, success against the world model's
 delay Δ over ``--seeds``, with the delay where success crosses 0.5. Built so far:
-LTAP/OD and the Oracle method; the edge methods come next (``docs/status.md``).
+LTAP/OD with the Oracle and the edge methods (Static, Joint, Algorithm 1); late fusion,
+ego-only and the CMP-class arm are next (``docs/status.md``).
 """
 
 from __future__ import annotations
@@ -17,8 +18,8 @@ import numpy as np
 from conductor.cli.options import add_json, non_negative_int
 from conductor.cli.output import CliError, console, figure_table, write_json
 
-METHODS = ("oracle",)
-PLANNED = ("late", "static", "joint", "joint-paper", "ego-only", "cmp")
+METHODS = ("oracle", "static", "joint", "joint-paper")
+PLANNED = ("late", "ego-only", "cmp")
 
 
 def _ints(text: str) -> list[int]:
@@ -49,7 +50,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--method",
         choices=METHODS + PLANNED,
         default="oracle",
-        help="who makes the world model (only oracle is built so far)",
+        help="who makes the world model: the Oracle (ground truth, delay --delay-ms) or "
+        "the edge running a policy (static = every contributor, no control); late, "
+        "ego-only and cmp are not built yet",
     )
     p.add_argument("--delay-ms", type=float, default=0.0, help="run: the Oracle's delay Δ")
     p.add_argument("--seed", type=non_negative_int, default=0, help="run: scenario seed")
@@ -74,11 +77,16 @@ def closedloop(args: argparse.Namespace) -> int:
 
 
 def _one(args: argparse.Namespace, delay_ms: float, seed: int):
+    from conductor.closedloop.edge_source import edge_source
     from conductor.closedloop.runner import OracleSource, run
     from conductor.closedloop.scenarios import SCENARIOS
 
     scenario = SCENARIOS[args.scenario](args.visibility, args.load, seed)
-    return run(scenario, OracleSource(delay_ms / 1e3), args.method)
+    if args.method == "oracle":
+        source = OracleSource(delay_ms / 1e3)
+    else:
+        source = edge_source(args.method, scenario.sim, seed)
+    return run(scenario, source, args.method)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -99,6 +107,8 @@ def _run(args: argparse.Namespace) -> int:
 def _sweep(args: argparse.Namespace) -> int:
     from conductor.closedloop.metrics import summary
 
+    if args.method != "oracle":
+        raise CliError("sweep is the Oracle delay sweep: --method oracle")
     rows, cells = [], []
     for delay in args.delays:
         runs = [summary(_one(args, float(delay), seed)) for seed in args.seeds]

@@ -20,14 +20,22 @@ MERGE_RADIUS_M = 4.0
 ROLL_OUT_S = 4.0  # how far a track without a forecast is rolled forward
 
 
-def from_world_model(wm: WorldModel, exclude: set[int] | None = None) -> list[Obstacle]:
-    """One obstacle per track of ``wm`` (``exclude``: track ids to leave out, e.g. the
-    ego's own)."""
+SELF_RADIUS_M = 2.5  # a track this close to the ego's own position is the ego
+
+
+def from_world_model(
+    wm: WorldModel, exclude: set[int] | None = None, self_xy: np.ndarray | None = None
+) -> list[Obstacle]:
+    """One obstacle per track of ``wm``, leaving out ``exclude`` (track ids) and the
+    tracks within ``SELF_RADIUS_M`` of ``self_xy`` (the ego where it was at the world
+    model's represent time: an edge's tracker does not know which track is the ego)."""
     fc, tracks = wm.forecast, wm.tracks
     row_of = {int(t): i for i, t in enumerate(fc.track_ids)}
     out = []
     for i, tid in enumerate(tracks.ids.tolist()):
         if exclude and tid in exclude:
+            continue
+        if self_xy is not None and np.hypot(*(tracks.boxes[i, :2] - self_xy)) < SELF_RADIUS_M:
             continue
         xy = tracks.boxes[i, :2].astype(np.float64)
         shape = dict(

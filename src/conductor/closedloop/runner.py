@@ -34,12 +34,15 @@ PUBLISH_S = 0.1
 GRID_HALF_M = 51.2  # the edge's fusion grid around the RSU (the world model's extent)
 FORECAST_DT = 0.1
 FORECAST_STEPS = 40
+FREE_RUN_S = 30.0  # how long the no-threat reference run may take to cross
 
 
 class WorldModelSource(Protocol):
     """A method: the world model of the scene now, and when it reaches the ego."""
 
-    def publish(self, sim: LocaleSimulator, t: float) -> tuple[WorldModel, float]: ...
+    def publish(self, sim: LocaleSimulator, t: float) -> tuple[WorldModel, float] | None:
+        """The world model of now and when it reaches the ego (None: none reaches it)."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -153,7 +156,7 @@ def _free_arrival(
     route = Route(sim.traffic.path_points(ego.movement))
     planner = Planner(route, planner_cfg, (scenario.ego.size[0], scenario.ego.size[1]))
     arrival, speeds = np.nan, []
-    while sim.traffic.t < scenario.duration_s and ego in sim.traffic.vehicles:
+    while sim.traffic.t < max(scenario.duration_s, FREE_RUN_S) and ego in sim.traffic.vehicles:
         d = planner.decide(sim.traffic.t, EgoState(ego.s, ego.v, sim.traffic.speed_cap(ego)), [])
         ego.command = d.accel
         speeds.append(ego.v)
@@ -200,6 +203,7 @@ def run(
     result = RunResult(scenario, method, ego_id=ego.id, reference_speed=v_ref)
     pending: deque[tuple[float, WorldModel]] = deque()
     held: WorldModel | None = None
+    trace: dict[int, np.ndarray] = {}  # the ego's position per tick index (its own track)
     next_publish = 0.0
     ticks = int(round(scenario.duration_s / planner_cfg.tick_s))
     for _ in range(ticks):
@@ -210,12 +214,20 @@ def run(
                 _cls(scenario.threat), False, "scripted",
             )  # fmt: skip
             result.threat_id = threat.id
+        trace[int(round(t / planner_cfg.tick_s))] = route.at(ego.s)
         if t >= next_publish - 1e-9:
-            pending.append(source.publish(sim, t)[::-1])  # (delivered at, world model)
+            out = source.publish(sim, t)
+            if out is not None:
+                pending.append((out[1], out[0]))  # (delivered at, world model)
             next_publish += PUBLISH_S
-        while pending and pending[0][0] <= t + 1e-9:
-            held = pending.popleft()[1]
-        obstacles = from_world_model(held, exclude={ego.id}) if held is not None else []
+        for arrival, wm in sorted(pending, key=lambda p: p[0]):
+            if arrival <= t + 1e-9 and (held is None or wm.t_represent > held.t_represent):
+                held = wm
+        pending = deque(p for p in pending if p[0] > t + 1e-9)
+        obstacles = []
+        if held is not None:
+            here = trace.get(int(round(held.t_represent / planner_cfg.tick_s)))
+            obstacles = from_world_model(held, exclude={ego.id}, self_xy=here)
         state = EgoState(ego.s, ego.v, sim.traffic.speed_cap(ego))
         decision = planner.decide(t, state, obstacles)
         ego.command = decision.accel

@@ -210,9 +210,7 @@ def training_step(
         reported = [reported[0]] + [perturb_pose(r, sigma, rng) for r in reported[1:]]
     turns = sensor_turns(model.config.canvas, reported, rng, cfg.yaw_aug_share)
     if turns is not None:
-        turned = [
-            turn_sensor(c, p, float(y)) for c, p, y in zip(clouds, poses, turns, strict=True)
-        ]
+        turned = [turn_sensor(c, p, float(y)) for c, p, y in zip(clouds, poses, turns, strict=True)]
         # the same turn of the sensor frame, applied to what each agent believes
         reported = [
             r @ invert_pose(p) @ tp for r, p, (_, tp) in zip(reported, poses, turned, strict=True)

@@ -55,6 +55,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "ego-only and cmp are not built yet",
     )
     p.add_argument("--delay-ms", type=float, default=0.0, help="run: the Oracle's delay Δ")
+    p.add_argument(
+        "--oracle-seen-only",
+        action="store_true",
+        help="the Oracle holds only objects some agent has a line of sight to",
+    )
     p.add_argument("--seed", type=non_negative_int, default=0, help="run: scenario seed")
     p.add_argument(
         "--delays",
@@ -83,7 +88,7 @@ def _one(args: argparse.Namespace, delay_ms: float, seed: int):
 
     scenario = SCENARIOS[args.scenario](args.visibility, args.load, seed)
     if args.method == "oracle":
-        source = OracleSource(delay_ms / 1e3)
+        source = OracleSource(delay_ms / 1e3, args.oracle_seen_only)
     else:
         source = edge_source(args.method, scenario.sim, seed)
     return run(scenario, source, args.method)
@@ -122,6 +127,7 @@ def _sweep(args: argparse.Namespace) -> int:
         "visibility": args.visibility,
         "load": args.load,
         "seeds": args.seeds,
+        "oracle_seen_only": args.oracle_seen_only,
         "cells": cells,
         "inflection_ms": crossing,
         "paper_inflection_ms": 300.0,
@@ -134,7 +140,8 @@ def _sweep(args: argparse.Namespace) -> int:
     )
     console.print(figure_table(title, ["Δ (ms)", "success", "median min-TTC (s)"], rows))
     args.out.mkdir(parents=True, exist_ok=True)
-    write_json(args.out / f"oracle-sweep-{args.scenario}-{args.visibility}.json", figures)
+    seen = "-seen" if args.oracle_seen_only else ""
+    write_json(args.out / f"oracle-sweep-{args.scenario}-{args.visibility}{seen}.json", figures)
     if args.json:
         write_json(args.json, figures)
     return 0

@@ -35,6 +35,7 @@ GRID_HALF_M = 51.2  # the edge's fusion grid around the RSU (the world model's e
 FORECAST_DT = 0.1
 FORECAST_STEPS = 40
 FREE_RUN_S = 30.0  # how long the no-threat reference run may take to cross
+CLEAR_AFTER_M = 25.0  # a run ends when the ego is this far past the crossing point
 
 
 class WorldModelSource(Protocol):
@@ -48,9 +49,13 @@ class WorldModelSource(Protocol):
 @dataclass(frozen=True)
 class OracleSource:
     """Ground truth inside the RSU's grid with constant-velocity forecasts, delivered
-    ``delay_s`` after the instant it represents (the paper's Oracle delay sweep)."""
+    ``delay_s`` after the instant it represents (the paper's Oracle delay sweep).
+    ``seen_only``: only the objects at least one cooperating agent (the RSU, every CAV)
+    has a line of sight to (the simulator's 9-line test): perfect perception of what
+    the sensors cover, rather than of everything."""
 
     delay_s: float = 0.0
+    seen_only: bool = False
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.delay_s <= 5.0:
@@ -61,7 +66,30 @@ class OracleSource:
         inside = (np.abs(objects.boxes[:, 0]) < GRID_HALF_M) & (
             np.abs(objects.boxes[:, 1]) < GRID_HALF_M
         )
+        if self.seen_only:
+            inside &= seen_by_any_agent(sim, objects)
         return ground_truth_world_model(objects, inside, t), t + self.delay_s
+
+
+def seen_by_any_agent(sim: LocaleSimulator, objects) -> np.ndarray:
+    """(M,) objects with a clear line of sight from the RSU or any CAV's roof."""
+    from conductor.sim.occlusion import line_of_sight_occluded
+
+    blockers = np.concatenate([objects.boxes, sim.locale.structures]).astype(np.float32)
+    rows = np.arange(len(objects.ids))
+    eyes = [(np.array([0.0, 0.0, sim.locale.rsu_height]), -1)]
+    eyes += [
+        (np.array([objects.boxes[r, 0], objects.boxes[r, 1], EGO_SENSOR_HEIGHT_M]), r)
+        for r in np.flatnonzero(objects.is_cav)
+    ]
+    seen = np.zeros(len(rows), bool)
+    for eye, own in eyes:
+        keep = np.arange(len(blockers)) != own
+        index = np.where(rows > own, rows - 1, rows) if own >= 0 else rows
+        look = rows != own
+        blocked = line_of_sight_occluded(eye, objects.boxes[look], blockers[keep], index[look])
+        seen[look] |= ~blocked
+    return seen
 
 
 def ground_truth_world_model(objects, keep: np.ndarray, t: float) -> WorldModel:
@@ -150,13 +178,16 @@ def _conflict_s(sim: LocaleSimulator, ego_m: int, threat_m: int) -> tuple[float,
 def _free_arrival(
     scenario: Scenario, planner_cfg: PlannerConfig, s_target: float
 ) -> tuple[float, float]:
-    """(time the ego reaches ``s_target`` driving alone, its mean speed to the exit)."""
+    """(time the ego reaches ``s_target`` driving alone, its mean speed until it has
+    left the conflict by ``CLEAR_AFTER_M``, where a run ends)."""
     sim = LocaleSimulator(scenario.sim, scenario.seed)
     ego = _place(sim, scenario.ego, "commanded", v_desired=planner_cfg.target_speed)
     route = Route(sim.traffic.path_points(ego.movement))
     planner = Planner(route, planner_cfg, (scenario.ego.size[0], scenario.ego.size[1]))
     arrival, speeds = np.nan, []
     while sim.traffic.t < max(scenario.duration_s, FREE_RUN_S) and ego in sim.traffic.vehicles:
+        if ego.s > s_target + CLEAR_AFTER_M:
+            break
         d = planner.decide(sim.traffic.t, EgoState(ego.s, ego.v, sim.traffic.speed_cap(ego)), [])
         ego.command = d.accel
         speeds.append(ego.v)
@@ -240,7 +271,7 @@ def run(
         if hit >= 0:
             result.collision, result.collided_with = True, hit
             break
-        if ego not in sim.traffic.vehicles or ego.s > s_ego_c + 25.0:
+        if ego not in sim.traffic.vehicles or ego.s > s_ego_c + CLEAR_AFTER_M:
             break
         sim.traffic.step()
     return result

@@ -70,3 +70,20 @@ def test_an_edge_method_drives_on_the_pipelines_world_models(scene):
     used = [t.aoi_ms for t in result.ticks if np.isfinite(t.aoi_ms)]
     assert used and min(used) > 0.0  # never fresher than the composed pipeline allows
     assert len(result.ticks) == 20 or result.collision
+
+
+def test_a_recorded_run_animates_one_frame_per_two_ticks(tmp_path):
+    from dataclasses import replace
+
+    from PIL import Image
+
+    from conductor.closedloop.animation import animate
+
+    scenario = replace(ltap("occluded", 2, seed=1), duration_s=1.0)
+    result = run(scenario, OracleSource(0.3), "oracle", record=True)
+    assert len(result.snapshots) == len(result.ticks) == 20
+    assert any(len(s.forecasts) for s in result.snapshots[6:])  # world models arrived
+    path = animate(result, tmp_path / "run.gif")
+    assert Image.open(path).n_frames == 10
+    with pytest.raises(ConfigError):
+        animate(run(scenario, OracleSource(0.3), "oracle"), tmp_path / "x.gif")

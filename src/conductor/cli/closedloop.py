@@ -69,6 +69,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--seeds", type=_ints, default=list(range(10)), help="sweep: seeds")
     p.add_argument("--out", type=Path, default=Path("runs/closedloop"), help="output folder")
+    p.add_argument("--no-animation", action="store_true", help="run: skip the animated BEV (GIF)")
     add_json(p)
     p.set_defaults(handler=closedloop)
 
@@ -81,7 +82,7 @@ def closedloop(args: argparse.Namespace) -> int:
     return _sweep(args) if args.what == "sweep" else _run(args)
 
 
-def _one(args: argparse.Namespace, delay_ms: float, seed: int):
+def _one(args: argparse.Namespace, delay_ms: float, seed: int, record: bool = False):
     from conductor.closedloop.edge_source import edge_source
     from conductor.closedloop.runner import OracleSource, run
     from conductor.closedloop.scenarios import SCENARIOS
@@ -91,16 +92,20 @@ def _one(args: argparse.Namespace, delay_ms: float, seed: int):
         source = OracleSource(delay_ms / 1e3, args.oracle_seen_only)
     else:
         source = edge_source(args.method, scenario.sim, seed)
-    return run(scenario, source, args.method)
+    return run(scenario, source, args.method, record=record)
 
 
 def _run(args: argparse.Namespace) -> int:
     from conductor.closedloop.metrics import summary, write_ticks
 
-    result = _one(args, args.delay_ms, args.seed)
+    result = _one(args, args.delay_ms, args.seed, record=not args.no_animation)
     figures = {**summary(result), "delay_ms": args.delay_ms}
     stem = f"{args.scenario}-{args.visibility}-{args.load}-{args.method}-s{args.seed}"
     write_ticks(result, args.out / f"{stem}.csv")
+    if not args.no_animation:
+        from conductor.closedloop.animation import animate
+
+        figures["animation"] = str(animate(result, args.out / f"{stem}.gif"))
     write_json(args.out / f"{stem}.json", figures)
     rows = [[k, _fmt(v)] for k, v in figures.items()]
     console.print(figure_table(f"closedloop {stem}", ["figure", "value"], rows))

@@ -147,6 +147,20 @@ class RunResult:
     threat_id: int = -1
     false_brakes: int = 0
     reference_speed: float = float("nan")  # the ego's mean speed with no threat
+    # with ``record``: what each tick looked like, for the animated BEV
+    snapshots: list[Snapshot] = field(default_factory=list)
+    structures: np.ndarray = field(default_factory=lambda: np.zeros((0, 7), np.float32))
+    route: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """One tick for the animation: the ground truth and what the planner used."""
+
+    ids: np.ndarray  # (M,) object ids
+    boxes: np.ndarray  # (M, 7)
+    tracks: np.ndarray  # (T, 2) the world model's track positions (its represent time)
+    forecasts: tuple[np.ndarray, ...]  # each obstacle's checked modes, (m, n, 2)
 
 
 def _place(sim: LocaleSimulator, p: Placement, control: str, **kw) -> Vehicle:
@@ -204,8 +218,10 @@ def run(
     source: WorldModelSource,
     method: str,
     planner_cfg: PlannerConfig | None = None,
+    record: bool = False,
 ) -> RunResult:
-    """One closed-loop run of ``scenario`` with the world models of ``source``."""
+    """One closed-loop run of ``scenario`` with the world models of ``source``
+    (``record``: keep a snapshot per tick for the animation)."""
     planner_cfg = planner_cfg or PlannerConfig()
     probe = LocaleSimulator(scenario.sim, scenario.seed)
     ego_m = movement_of(probe.locale, scenario.ego.arm, scenario.ego.turn, scenario.ego.lane)
@@ -232,6 +248,9 @@ def run(
     route = Route(sim.traffic.path_points(ego_m))
     planner = Planner(route, planner_cfg, (scenario.ego.size[0], scenario.ego.size[1]))
     result = RunResult(scenario, method, ego_id=ego.id, reference_speed=v_ref)
+    if record:
+        result.structures = sim.locale.structures.copy()
+        result.route = route.polyline.copy()
     pending: deque[tuple[float, WorldModel]] = deque()
     held: WorldModel | None = None
     trace: dict[int, np.ndarray] = {}  # the ego's position per tick index (its own track)
@@ -264,6 +283,16 @@ def run(
         ego.command = decision.accel
         objects = sim.objects()
         result.ticks.append(_tick(t, ego, threat, decision, held, objects, route, planner))
+        if record:
+            tau = np.arange(0.0, planner_cfg.horizon_s + 1e-9, 0.5)
+            result.snapshots.append(
+                Snapshot(
+                    objects.ids.copy(),
+                    objects.boxes.copy(),
+                    np.zeros((0, 2)) if held is None else held.tracks.boxes[:, :2].copy(),
+                    tuple(ob.positions(t + tau, planner_cfg.modes) for ob in obstacles),
+                )
+            )
         if decision.brake and decision.conflict is not None:
             if not _has_counterpart(decision.conflict.where, objects, ego.id):
                 result.false_brakes += 1

@@ -1,7 +1,7 @@
 import pytest
 
 from conductor.core.errors import ConfigError
-from conductor.perception.dataset import HELD_OUT_SWEEP, training_runs
+from conductor.perception.dataset import FIRST_HELD_OUT_SWEEP, training_runs
 
 
 def test_the_training_split_takes_as_many_sweep_geometries_as_asked():
@@ -14,4 +14,4 @@ def test_the_training_split_takes_as_many_sweep_geometries_as_asked():
         "realistic-sweep-001",
     ]
     with pytest.raises(ConfigError, match="sweep_locales"):
-        training_runs(sweep_locales=HELD_OUT_SWEEP + 1)  # would train on held-out geometries
+        training_runs(sweep_locales=FIRST_HELD_OUT_SWEEP + 1)  # would train on held-out geometries

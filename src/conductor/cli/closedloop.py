@@ -84,10 +84,11 @@ def closedloop(args: argparse.Namespace) -> int:
 
 def _one(args: argparse.Namespace, delay_ms: float, seed: int, record: bool = False):
     from conductor.closedloop.edge_source import edge_source
-    from conductor.closedloop.runner import OracleSource, run
+    from conductor.closedloop.runner import OracleSource, WorldModelSource, run
     from conductor.closedloop.scenarios import SCENARIOS
 
     scenario = SCENARIOS[args.scenario](args.visibility, args.load, seed)
+    source: WorldModelSource
     if args.method == "oracle":
         source = OracleSource(delay_ms / 1e3, args.oracle_seen_only)
     else:

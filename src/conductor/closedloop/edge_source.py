@@ -17,6 +17,7 @@ import numpy as np
 
 from conductor.core.contracts import WorldModel
 from conductor.edge.engine import ReplayEngine
+from conductor.edge.timer import Timing
 from conductor.network.aoi import AoIModel
 from conductor.perception.encoded import EncodedFrame
 from conductor.perception.model import WorldFusion
@@ -48,7 +49,7 @@ class EdgeSource:
         return world, world.t_represent + (aoi.total - aoi.consume) / 1e3
 
 
-def edge_source(method: str, sim_config, seed: int, timing: str = "modelled") -> EdgeSource:
+def edge_source(method: str, sim_config, seed: int, timing: Timing = "modelled") -> EdgeSource:
     """The shipped models, the policy's pipeline and the default network model."""
     from conductor.eval.edge_setup import build_pipeline, shipped_models
 

@@ -38,20 +38,18 @@ def from_world_model(
         if self_xy is not None and np.hypot(*(tracks.boxes[i, :2] - self_xy)) < SELF_RADIUS_M:
             continue
         xy = tracks.boxes[i, :2].astype(np.float64)
-        shape = dict(
-            size=(float(tracks.boxes[i, 3]), float(tracks.boxes[i, 4])),
-            yaw=float(tracks.boxes[i, 6]),
-        )
+        size = (float(tracks.boxes[i, 3]), float(tracks.boxes[i, 4]))
+        yaw = float(tracks.boxes[i, 6])
         row = row_of.get(tid)
         if row is not None and fc.trajectories.shape[2] > 0:
             order = np.argsort(-fc.probabilities[row], kind="stable")
             trajs = fc.trajectories[row, order].astype(np.float64)
             modes = np.concatenate([np.broadcast_to(xy, (len(trajs), 1, 2)), trajs], axis=1)
-            out.append(Obstacle(tid, fc.t_origin, fc.dt, modes, True, **shape))
+            out.append(Obstacle(tid, fc.t_origin, fc.dt, modes, True, size, yaw))
         else:
             steps = np.arange(int(ROLL_OUT_S / fc.dt) + 1)[:, None] * fc.dt
             modes = (xy + steps * tracks.velocities[i, :2].astype(np.float64))[None]
-            out.append(Obstacle(tid, fc.t_origin, fc.dt, modes, True, **shape))
+            out.append(Obstacle(tid, fc.t_origin, fc.dt, modes, True, size, yaw))
     return out
 
 

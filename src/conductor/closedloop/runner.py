@@ -77,9 +77,9 @@ def seen_by_any_agent(sim: LocaleSimulator, objects) -> np.ndarray:
 
     blockers = np.concatenate([objects.boxes, sim.locale.structures]).astype(np.float32)
     rows = np.arange(len(objects.ids))
-    eyes = [(np.array([0.0, 0.0, sim.locale.rsu_height]), -1)]
+    eyes: list[tuple[np.ndarray, int]] = [(np.array([0.0, 0.0, sim.locale.rsu_height]), -1)]
     eyes += [
-        (np.array([objects.boxes[r, 0], objects.boxes[r, 1], EGO_SENSOR_HEIGHT_M]), r)
+        (np.array([objects.boxes[r, 0], objects.boxes[r, 1], EGO_SENSOR_HEIGHT_M]), int(r))
         for r in np.flatnonzero(objects.is_cav)
     ]
     seen = np.zeros(len(rows), bool)

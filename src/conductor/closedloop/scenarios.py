@@ -113,6 +113,7 @@ def ltap(visibility: Visibility, load: int, seed: int) -> Scenario:
     ego = Placement(SOUTH, "left", 0, s_to_stop=30.0, speed=8.0, is_cav=True)
     threat = Placement(WEST, "straight", 1, s_to_stop=0.0, speed=THREAT_SPEED)
     # CAVs waiting at the red: east approach (both lanes), then the north through lanes
+    slots: list[tuple[int, Turn, int, int]]
     slots = [(EAST, "straight", lane, k) for k in range(3) for lane in (0, 1)]
     slots += [(NORTH, "straight", lane, k) for k in range(3) for lane in (0, 1)]
     queued = tuple(

@@ -32,7 +32,7 @@ class RunSpec:
     seconds: float
 
 
-HELD_OUT_SWEEP = 100  # sweep geometries from here on are never trained on
+FIRST_HELD_OUT_SWEEP = 100  # sweep geometries from here on are never trained on
 
 
 def training_runs(
@@ -42,8 +42,10 @@ def training_runs(
     simulator's world (``presets.in_world``; the realistic one records under its own
     names, so the two never share a frame store); ``sweep_locales``: how many sweep
     geometries (0 .. n-1, all below the held-out ones)."""
-    if not 0 <= sweep_locales <= HELD_OUT_SWEEP:
-        raise ConfigError(f"sweep_locales must be in [0, {HELD_OUT_SWEEP}], got {sweep_locales}")
+    if not 0 <= sweep_locales <= FIRST_HELD_OUT_SWEEP:
+        raise ConfigError(
+            f"sweep_locales must be in [0, {FIRST_HELD_OUT_SWEEP}], got {sweep_locales}"
+        )
     tag = "" if world == "ideal" else f"{world}-"
 
     def w(config: SimConfig) -> SimConfig:

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from conductor.cli.options import add_json, non_negative_int
+from conductor.cli.options import add_json, add_threads, non_negative_int
 from conductor.cli.output import CliError, console, figure_table, write_json
 
 METHODS = ("oracle", "static", "joint", "joint-paper")
@@ -70,11 +70,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seeds", type=_ints, default=list(range(10)), help="sweep: seeds")
     p.add_argument("--out", type=Path, default=Path("runs/closedloop"), help="output folder")
     p.add_argument("--no-animation", action="store_true", help="run: skip the animated BEV (GIF)")
+    add_threads(p)
     add_json(p)
     p.set_defaults(handler=closedloop)
 
 
 def closedloop(args: argparse.Namespace) -> int:
+    import torch
+
+    torch.set_num_threads(args.threads)
     if args.method not in METHODS:
         raise CliError(
             f"method {args.method!r} is not built yet (issue #21): only {', '.join(METHODS)}"

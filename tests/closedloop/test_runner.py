@@ -87,3 +87,25 @@ def test_a_recorded_run_animates_one_frame_per_two_ticks(tmp_path):
     assert Image.open(path).n_frames == 10
     with pytest.raises(ConfigError):
         animate(run(scenario, OracleSource(0.3), "oracle"), tmp_path / "x.gif")
+
+
+def test_the_threat_is_found_in_a_world_model_by_position_when_ids_differ():
+    """An edge's tracker numbers its own tracks: the Oracle's world models with every
+    id shifted still show when the threat is first known, and at the same tick."""
+    from dataclasses import replace
+
+    class Renumbered:
+        def __init__(self, inner):
+            self.inner = inner
+
+        def publish(self, sim, t):
+            wm, at = self.inner.publish(sim, t)
+            tracks = replace(wm.tracks, ids=wm.tracks.ids + 10_000)
+            forecast = replace(wm.forecast, track_ids=wm.forecast.track_ids + 10_000)
+            return replace(wm, tracks=tracks, forecast=forecast), at
+
+    scenario = replace(ltap("clear", 0, seed=4), duration_s=4.0)
+    plain = run(scenario, OracleSource(0.2), "oracle")
+    shifted = run(scenario, Renumbered(OracleSource(0.2)), "oracle")
+    first = [next(t.t for t in r.ticks if t.threat_known) for r in (plain, shifted)]
+    assert first[0] == pytest.approx(first[1])

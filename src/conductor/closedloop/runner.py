@@ -282,7 +282,9 @@ def run(
         decision = planner.decide(t, state, obstacles)
         ego.command = decision.accel
         objects = sim.objects()
-        result.ticks.append(_tick(t, ego, threat, decision, held, objects, route, planner))
+        result.ticks.append(
+            _tick(t, ego, threat, decision, held, objects, route, planner, sim.traffic)
+        )
         if record:
             tau = np.arange(0.0, planner_cfg.horizon_s + 1e-9, 0.5)
             result.snapshots.append(
@@ -337,9 +339,9 @@ def threat_sight_lines(scenario: Scenario, before_stop: float) -> tuple[bool, bo
 EGO_SENSOR_HEIGHT_M = 1.9
 
 
-def _tick(t, ego, threat, decision, held, objects, route, planner) -> Tick:
+def _tick(t, ego, threat, decision, held, objects, route, planner, traffic) -> Tick:
     c = decision.conflict
-    known = held is not None and threat is not None and bool((held.tracks.ids == threat.id).any())
+    known = held is not None and threat is not None and _holds(held, threat, t, traffic)
     gap, true_ttc = np.inf, np.inf
     if threat is not None:
         row = np.flatnonzero(objects.ids == threat.id)
@@ -361,6 +363,21 @@ def _tick(t, ego, threat, decision, held, objects, route, planner) -> Tick:
         gap_m=gap,
         true_ttc=true_ttc,
     )
+
+
+def _holds(held: WorldModel, threat: Vehicle, t: float, traffic) -> bool:
+    """The world model has a track of the threat: its ground-truth id (the Oracle's), or
+    one within ``MATCH_RADIUS_M`` of where the threat was at the represent time (an
+    edge's tracker numbers its own tracks; the threat keeps its speed, so where it
+    was is exact)."""
+    if (held.tracks.ids == threat.id).any():
+        return True
+    if not len(held.tracks.ids):
+        return False
+    back = threat.v * (t - held.t_represent)
+    x, y, _ = traffic.path(threat.movement).pose(threat.s - back)
+    d = np.hypot(held.tracks.boxes[:, 0] - x, held.tracks.boxes[:, 1] - y)
+    return bool(d.min() < MATCH_RADIUS_M)
 
 
 def _true_ttc(t, ego, objects, row, planner: Planner) -> float:

@@ -28,20 +28,10 @@ def test_in_the_occluded_cell_nobody_sees_the_threat_until_it_is_close():
     """The union of the agents' lines of sight (the RSU, the queued CAVs, the ego): the
     occluded cell hides the threat 25 m out and shows it 8 m out; the clear cell
     shows it at both."""
-    from dataclasses import replace
-
-    from conductor.closedloop.runner import _place, seen_by_any_agent
-    from conductor.sim.simulator import LocaleSimulator
+    from conductor.closedloop.runner import seen_by_any_agent, staged
 
     def seen(visibility, before_stop):
-        scenario = ltap(visibility, 4, 0)
-        sim = LocaleSimulator(scenario.sim, 0)
-        _place(sim, scenario.ego, "commanded")
-        for p in scenario.queued:
-            _place(sim, p, "idm")
-        for p in scenario.occluders:
-            _place(sim, p, "scripted")
-        threat = _place(sim, replace(scenario.threat, s_to_stop=before_stop), "scripted")
+        sim, _, threat = staged(ltap(visibility, 4, 0), before_stop)
         objects = sim.objects()
         return bool(seen_by_any_agent(sim, objects)[objects.ids == threat.id][0])
 

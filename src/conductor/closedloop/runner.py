@@ -308,12 +308,9 @@ def run(
     return result
 
 
-def threat_sight_lines(scenario: Scenario, before_stop: float) -> tuple[bool, bool]:
-    """(RSU's, ego's) line of sight to the threat blocked (the simulator's 9-line test,
-    half blocked or more), with the threat ``before_stop`` metres before its stop line
-    and the ego, queued CAVs and stopped vehicles where the scenario starts them."""
-    from conductor.sim.occlusion import line_of_sight_occluded
-
+def staged(scenario: Scenario, before_stop: float) -> tuple[LocaleSimulator, Vehicle, Vehicle]:
+    """The scenario's world at its start, with the threat ``before_stop`` metres before
+    its stop line: (simulator, ego, threat)."""
     sim = LocaleSimulator(scenario.sim, scenario.seed)
     ego = _place(sim, scenario.ego, "commanded")
     for q in scenario.queued:
@@ -321,6 +318,16 @@ def threat_sight_lines(scenario: Scenario, before_stop: float) -> tuple[bool, bo
     for o in scenario.occluders:
         _place(sim, o, "scripted")
     threat = _place(sim, replace(scenario.threat, s_to_stop=before_stop), "scripted")
+    return sim, ego, threat
+
+
+def threat_sight_lines(scenario: Scenario, before_stop: float) -> tuple[bool, bool]:
+    """(RSU's, ego's) line of sight to the threat blocked (the simulator's 9-line test,
+    half blocked or more), with the threat ``before_stop`` metres before its stop line
+    and the ego, queued CAVs and stopped vehicles where the scenario starts them."""
+    from conductor.sim.occlusion import line_of_sight_occluded
+
+    sim, ego, threat = staged(scenario, before_stop)
     objects = sim.objects()
     blockers = np.concatenate([objects.boxes, sim.locale.structures]).astype(np.float32)
     row = int(np.flatnonzero(objects.ids == threat.id)[0])

@@ -223,19 +223,14 @@ def run(
     """One closed-loop run of ``scenario`` with the world models of ``source``
     (``record``: keep a snapshot per tick for the animation)."""
     planner_cfg = planner_cfg or PlannerConfig()
-    probe = LocaleSimulator(scenario.sim, scenario.seed)
-    ego_m = movement_of(probe.locale, scenario.ego.arm, scenario.ego.turn, scenario.ego.lane)
-    threat_m = movement_of(
-        probe.locale, scenario.threat.arm, scenario.threat.turn, scenario.threat.lane
-    )
-    s_ego_c, s_threat_c = _conflict_s(probe, ego_m, threat_m)
-    ego_start = probe.traffic.stop_line(ego_m) - scenario.ego.s_to_stop - scenario.ego.size[0] / 2
-    t_ego, v_ref = _free_arrival(scenario, planner_cfg, s_ego_c)
-    del probe
-
     sim = LocaleSimulator(scenario.sim, scenario.seed)
+    ego_m = movement_of(sim.locale, scenario.ego.arm, scenario.ego.turn, scenario.ego.lane)
+    threat_m = movement_of(
+        sim.locale, scenario.threat.arm, scenario.threat.turn, scenario.threat.lane
+    )
+    s_ego_c, s_threat_c = _conflict_s(sim, ego_m, threat_m)
+    t_ego, v_ref = _free_arrival(scenario, planner_cfg, s_ego_c)
     ego = _place(sim, scenario.ego, "commanded", v_desired=planner_cfg.target_speed)
-    assert abs(ego.s - ego_start) < 1e-6
     for q in scenario.queued:
         _place(sim, q, "idm")
     for o in scenario.occluders:

@@ -122,3 +122,19 @@ def test_bad_routes_and_obstacles_are_config_errors():
         Obstacle(1, 0.0, 0.1, np.zeros((2, 3)))
     with pytest.raises(ConfigError):
         Obstacle(1, 0.0, 0.0, np.zeros((1, 3, 2)))
+
+
+def test_what_would_meet_the_ego_from_behind_is_not_braked_for():
+    """An obstacle overtaking from behind onto the ego's footprint, or one held just
+    behind its rear bumper (e.g. a lagging track of the ego itself): braking cannot
+    avoid it and is not the ego's duty (RSS), so neither is a conflict; the same
+    obstacles ahead are."""
+    ego = EgoState(50.0, 5.0)
+    t = np.arange(0.0, 5.0, 0.1)
+    gaining = Obstacle(9, 0.0, 0.1, np.stack([44.0 + 8.0 * t, np.zeros_like(t)], axis=1)[None])
+    lagging = held(46.9, track_id=4)  # centre 3.1 m behind the ego's, rear bumper at 47.7
+    planner = Planner(STRAIGHT, CONSTANT)
+    assert planner.first_conflict(0.0, ego, [gaining]) is None
+    assert planner.first_conflict(0.0, ego, [lagging]) is None
+    ahead = planner.first_conflict(0.0, ego, [held(60.0)])
+    assert ahead is not None and ahead.distance > 0

@@ -47,29 +47,85 @@ def test_an_edge_method_drives_on_the_pipelines_world_models(scene):
     """The edge path end to end on a tiny world and untrained tiny models: every
     100 ms the simulator senses, the contributors encode, the engine runs the policy's
     pipeline, and the ego reads world models whose age is the composed AoI."""
-    from dataclasses import replace
 
     from conductor.closedloop.edge_source import EdgeSource
+    from conductor.closedloop.sensing import SweepEncoder
     from conductor.edge.engine import ReplayEngine
     from conductor.eval.edge_setup import build_pipeline
     from conductor.network.aoi import AoIModel
-    from conductor.sim.config import CAV_LIDAR, RSU_LIDAR
 
     _, _, model, predictor = scene
-    base = ltap("clear", 2, seed=0)
+    scenario = _tiny_ltap()
+    encoder = SweepEncoder(model)
+
+    def once():
+        pipeline = build_pipeline(model, predictor, "static-all", 0, timing="modelled")
+        engine = ReplayEngine(pipeline, np.random.default_rng(0), AoIModel())
+        source = EdgeSource(encoder, engine)
+        return source, run(scenario, source, "static")
+
+    source, result = once()
+    assert source.published >= 8  # one update per 100 ms (a cycle may be skipped)
+    used = [t.aoi_ms for t in result.ticks if np.isfinite(t.aoi_ms)]
+    assert used and min(used) > 0.0  # never fresher than the composed pipeline allows
+    assert len(result.ticks) == 20 or result.collision
+    # the same run again on the shared encoder: every sweep is a memo hit, same run
+    misses = encoder.misses
+    _, again = once()
+    assert encoder.misses == misses and encoder.hits >= misses
+    assert again.ticks == result.ticks
+
+
+def _tiny_ltap(visibility="clear", load=2, seed=0, duration_s=1.0):
+    from dataclasses import replace
+
+    from conductor.sim.config import CAV_LIDAR, RSU_LIDAR
+
+    base = ltap(visibility, load, seed)
     coarse = replace(
         base.sim,
         rsu_lidar=replace(RSU_LIDAR, channels=16, azimuth_steps=256),
         cav_lidar=replace(CAV_LIDAR, channels=16, azimuth_steps=256),
     )
-    scenario = replace(base, sim=coarse, duration_s=1.0)
+    return replace(base, sim=coarse, duration_s=duration_s)
+
+
+@pytest.mark.parametrize("method", ["late", "ego-only"])
+def test_object_level_methods_publish_every_planner_tick_from_their_agents(scene, method):
+    """Late fusion merges every agent's own boxes at the edge every 50 ms; ego-only
+    tracks the ego's alone, on board: its world models list only the ego, their age
+    the detector's and the tracking and prediction time (no radio)."""
+    from conductor.closedloop.late_source import LateSource
+    from conductor.closedloop.sensing import SweepEncoder
+    from conductor.eval.edge_setup import build_pipeline
+    from conductor.network.aoi import AoIModel
+
+    _, _, model, predictor = scene
+    scenario = _tiny_ltap()
     pipeline = build_pipeline(model, predictor, "static-all", 0, timing="modelled")
-    source = EdgeSource(model, ReplayEngine(pipeline, np.random.default_rng(0), AoIModel()))
-    result = run(scenario, source, "static")
-    assert source.published >= 8  # one update per 100 ms (a cycle may be skipped)
-    used = [t.aoi_ms for t in result.ticks if np.isfinite(t.aoi_ms)]
-    assert used and min(used) > 0.0  # never fresher than the composed pipeline allows
+    seen: list = []
+    source = LateSource(
+        SweepEncoder(model), pipeline, AoIModel(), np.random.default_rng(0), method == "ego-only"
+    )
+    publish = source.publish
+
+    def spy(sim, t, ego_id):
+        out = publish(sim, t, ego_id)
+        if out is not None:
+            seen.append((t, ego_id, out))
+        return out
+
+    source.publish = spy  # type: ignore[method-assign]
+    result = run(scenario, source, method)
     assert len(result.ticks) == 20 or result.collision
+    assert len(seen) >= 15  # ≈ every 50 ms tick (a lost list or downlink may skip one)
+    for t, ego_id, (world, arrives) in seen:
+        assert world.t_represent == pytest.approx(t) and arrives > t
+        ids = world.selected_ids.tolist()
+        if method == "ego-only":
+            assert ids == [ego_id] and arrives - t < 0.15  # detector + tracking + prediction
+        else:
+            assert len(ids) >= 2 and len(set(ids)) == len(ids)
 
 
 def test_a_recorded_run_animates_one_frame_per_two_ticks(tmp_path):
@@ -95,11 +151,16 @@ def test_the_threat_is_found_in_a_world_model_by_position_when_ids_differ():
     from dataclasses import replace
 
     class Renumbered:
+        period_s = 0.1
+
         def __init__(self, inner):
             self.inner = inner
 
-        def publish(self, sim, t):
-            wm, at = self.inner.publish(sim, t)
+        def own_detections(self):
+            return None
+
+        def publish(self, sim, t, ego_id):
+            wm, at = self.inner.publish(sim, t, ego_id)
             tracks = replace(wm.tracks, ids=wm.tracks.ids + 10_000)
             forecast = replace(wm.forecast, track_ids=wm.forecast.track_ids + 10_000)
             return replace(wm, tracks=tracks, forecast=forecast), at
@@ -109,3 +170,31 @@ def test_the_threat_is_found_in_a_world_model_by_position_when_ids_differ():
     shifted = run(scenario, Renumbered(OracleSource(0.2)), "oracle")
     first = [next(t.t for t in r.ticks if t.threat_known) for r in (plain, shifted)]
     assert first[0] == pytest.approx(first[1])
+
+
+def test_a_brake_is_false_only_when_no_real_object_matches_what_was_braked_for():
+    """A track of a real vehicle whose forecast puts the conflict 3.5 m off that
+    vehicle's lane is still a brake for something real; a phantom 4 m from the
+    nearest (parked) vehicle and moving through it is not."""
+    from types import SimpleNamespace
+
+    from conductor.closedloop.planner import Obstacle
+    from conductor.closedloop.runner import _has_counterpart
+
+    boxes = np.zeros((3, 7), np.float32)
+    boxes[:, 3:6] = (4.6, 1.9, 1.5)
+    boxes[0, :2] = (0.0, 0.0)  # the ego
+    boxes[1, :2] = (-20.0, -14.0)  # the threat, east at 13 m/s
+    boxes[2, :2] = (-43.0, -10.0)  # parked
+    vel = np.zeros((3, 3), np.float32)
+    vel[1, 0] = 13.0
+    objects = SimpleNamespace(ids=np.array([1, 2, 3]), boxes=boxes, velocities=vel)
+    t = 5.0
+    steps = np.arange(30)[:, None] * 0.1
+    # the threat's track, 0.2 s old, drifting north in its forecast
+    track = (-22.6 + 13.0 * steps[:, 0], -14.0 + 2.0 * steps[:, 0])
+    real = Obstacle(8, t - 0.2, 0.1, np.stack(track, axis=1)[None])
+    where = (-9.6, -10.5)  # 3.5 m north of where the threat will be
+    assert _has_counterpart(real, where, t, objects, ego_id=1)
+    phantom = Obstacle(9, t - 0.1, 0.1, (np.array([-47.0, -10.0]) + steps * [6.0, 0.3])[None])
+    assert not _has_counterpart(phantom, (-32.0, -9.2), t, objects, ego_id=1)

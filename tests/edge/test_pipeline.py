@@ -204,3 +204,32 @@ def test_step_builds_no_autograd_graph(scene):
     decoded = [model.decode(m.payload) for m in messages[0]]
     fused = model.fuse_decoded(decoded, [m.pose for m in messages[0]], messages[0][0].pose)
     assert fused.grad_fn is None and not fused.requires_grad
+
+
+def test_a_late_fusion_update_tracks_and_predicts_merged_boxes_with_the_same_stages(scene):
+    """Object-level boxes of two agents: after min_hits updates a moving car is a
+    track with a fresh forecast; the world model lists the merged agents; only the
+    stages that ran carry a (modelled) time; older boxes are a TimeOrderError."""
+    from conductor.core.contracts import Detections
+    from conductor.core.errors import TimeOrderError
+
+    pipe = _pipeline(scene, "static-all", timing="modelled")
+    box = np.array([[10.0, 5.0, 0.8, 4.6, 1.9, 1.5, 0.0]], np.float32)
+    for k in range(5):
+        t = 0.1 * k
+        moved = box.copy()
+        moved[0, 0] += 8.0 * t
+        det = Detections(moved, np.array([0.9], np.float32), np.zeros(1, np.int8), t)
+        result = pipe.step_merged(det, now=t + 0.05, merged_ids=[0, 7])
+    world = result.world
+    assert len(world.tracks) == 1 and world.tracks.velocities[0, 0] > 4.0
+    assert result.decision.fresh == 1 and world.forecast.source[0] == PredictionSource.FRESH
+    assert world.selected_ids.tolist() == [0, 7] and world.k_cav == 1
+    tm = result.timings
+    assert tm.fuse == tm.detect == tm.filter == tm.decode == 0.0
+    assert tm.track > 0 and tm.predict > 0
+    back = wire.deserialize(result.payload)
+    np.testing.assert_array_equal(back.world.tracks.ids, world.tracks.ids)
+    stale = Detections(box, np.array([0.9], np.float32), np.zeros(1, np.int8), 0.2)
+    with pytest.raises(TimeOrderError):
+        pipe.step_merged(stale, now=0.3, merged_ids=[0])

@@ -3,8 +3,8 @@
 ``run``: one scenario cell with one method and seed: per-tick CSV and summary JSON
 under ``--out``. ``sweep``: the Oracle delay sweep, success against the world model's
 delay Δ over ``--seeds``, with the delay where success crosses 0.5. Built so far:
-LTAP/OD with the Oracle and the edge methods (Static, Joint, Algorithm 1); late fusion,
-ego-only and the CMP-class arm are next (``docs/status.md``).
+LTAP/OD with the Oracle, the feature-level edge (Static, Joint, Algorithm 1), late
+fusion and ego-only; the CMP-class arm is next (``docs/status.md``).
 """
 
 from __future__ import annotations
@@ -15,11 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from conductor.cli.options import add_json, add_threads, non_negative_int
+from conductor.cli.options import add_json, add_threads, non_negative_int, positive_int
 from conductor.cli.output import CliError, console, figure_table, write_json
-
-METHODS = ("oracle", "static", "joint", "joint-paper")
-PLANNED = ("late", "ego-only", "cmp")
+from conductor.closedloop.methods import METHODS, PLANNED
 
 
 def _ints(text: str) -> list[int]:
@@ -40,9 +38,26 @@ def _ints(text: str) -> list[int]:
     return out
 
 
+def _visibilities(text: str) -> list[str]:
+    out = [v for v in text.split(",") if v]
+    if not out or any(v not in ("occluded", "clear") for v in out):
+        raise argparse.ArgumentTypeError(f"visibilities are occluded and clear, got {text!r}")
+    return out
+
+
+def _methods(text: str) -> list[str]:
+    out = [m for m in text.split(",") if m]
+    bad = [m for m in out if m not in METHODS]
+    if not out or bad:
+        raise argparse.ArgumentTypeError(
+            f"unknown or unbuilt methods {bad or text!r}: known {', '.join(METHODS)}"
+        )
+    return out
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("closedloop", help="closed-loop driving on the world model")
-    p.add_argument("what", nargs="?", choices=("run", "sweep"), default="run")
+    p.add_argument("what", nargs="?", choices=("run", "sweep", "matrix"), default="run")
     p.add_argument("--scenario", choices=("ltap",), default="ltap")
     p.add_argument("--visibility", choices=("occluded", "clear"), default="clear")
     p.add_argument("--load", type=non_negative_int, default=4, help="CAVs queued (0..12)")
@@ -50,9 +65,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--method",
         choices=METHODS + PLANNED,
         default="oracle",
-        help="who makes the world model: the Oracle (ground truth, delay --delay-ms) or "
-        "the edge running a policy (static = every contributor, no control); late, "
-        "ego-only and cmp are not built yet",
+        help="who makes the world model: the Oracle (ground truth, delay --delay-ms), "
+        "the feature-level edge running a policy (static = every contributor, no "
+        "control; joint; joint-paper = Algorithm 1), late fusion (per-agent boxes "
+        "merged at the edge), or the ego alone; cmp is not built yet",
     )
     p.add_argument("--delay-ms", type=float, default=0.0, help="run: the Oracle's delay Δ")
     p.add_argument(
@@ -68,6 +84,24 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="sweep: Oracle delays, ms (N,N,... or LO-HI:STEP)",
     )
     p.add_argument("--seeds", type=_ints, default=list(range(10)), help="sweep: seeds")
+    p.add_argument(
+        "--visibilities",
+        type=_visibilities,
+        default=["clear", "occluded"],
+        help="matrix: visibility cells (comma-separated)",
+    )
+    p.add_argument(
+        "--loads", type=_ints, default=[4, 12], help="matrix: load cells, CAVs (N,N,...)"
+    )
+    p.add_argument(
+        "--methods",
+        type=_methods,
+        default=["late", "static", "joint"],
+        help="matrix: methods (comma-separated; oracle runs with --delay-ms)",
+    )
+    p.add_argument(
+        "--workers", type=positive_int, default=1, help="matrix: processes (each --threads)"
+    )
     p.add_argument("--out", type=Path, default=Path("runs/closedloop"), help="output folder")
     p.add_argument("--no-animation", action="store_true", help="run: skip the animated BEV (GIF)")
     add_threads(p)
@@ -83,20 +117,18 @@ def closedloop(args: argparse.Namespace) -> int:
         raise CliError(
             f"method {args.method!r} is not built yet (issue #21): only {', '.join(METHODS)}"
         )
+    if args.what == "matrix":
+        return _matrix(args)
     return _sweep(args) if args.what == "sweep" else _run(args)
 
 
 def _one(args: argparse.Namespace, delay_ms: float, seed: int, record: bool = False):
-    from conductor.closedloop.edge_source import edge_source
-    from conductor.closedloop.runner import OracleSource, WorldModelSource, run
+    from conductor.closedloop.methods import make_source
+    from conductor.closedloop.runner import run
     from conductor.closedloop.scenarios import SCENARIOS
 
     scenario = SCENARIOS[args.scenario](args.visibility, args.load, seed)
-    source: WorldModelSource
-    if args.method == "oracle":
-        source = OracleSource(delay_ms / 1e3, args.oracle_seen_only)
-    else:
-        source = edge_source(args.method, scenario.sim, seed)
+    source = make_source(args.method, scenario, delay_ms, args.oracle_seen_only)
     return run(scenario, source, args.method, record=record)
 
 
@@ -152,6 +184,78 @@ def _sweep(args: argparse.Namespace) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     seen = "-seen" if args.oracle_seen_only else ""
     write_json(args.out / f"oracle-sweep-{args.scenario}-{args.visibility}{seen}.json", figures)
+    if args.json:
+        write_json(args.json, figures)
+    return 0
+
+
+def _matrix(args: argparse.Namespace) -> int:
+    from conductor.closedloop.matrix import Task, cell_figures, run_matrix
+    from conductor.closedloop.scenarios import SCENARIOS
+
+    for load in args.loads:  # a bad cell fails before any run starts
+        SCENARIOS[args.scenario]("clear", load, 0)
+    tasks = [
+        Task(args.scenario, vis, load, seed, tuple(args.methods), args.delay_ms)
+        for vis in args.visibilities
+        for load in args.loads
+        for seed in args.seeds
+    ]
+
+    def done(task: Task, runs: list[dict[str, Any]]) -> None:
+        line = ", ".join(f"{r['method']} {'ok' if r['success'] else 'FAIL'}" for r in runs)
+        console.print(f"{task.visibility} load {task.load} seed {task.seed}: {line}")
+
+    results = run_matrix(tasks, args.workers, args.threads, on_done=done)
+    cells: list[dict[str, Any]] = []
+    rows = []
+    for vis in args.visibilities:
+        for load in args.loads:
+            for method in args.methods:
+                runs = [
+                    r
+                    for task, task_runs in zip(tasks, results, strict=True)
+                    if task.visibility == vis and task.load == load
+                    for r in task_runs
+                    if r["method"] == method
+                ]
+                fig = cell_figures(runs)
+                cells.append(
+                    {"visibility": vis, "load": load, "method": method, **fig, "summaries": runs}
+                )
+                aoi = fig["aoi_p95_median_ms"]
+                rows.append(
+                    [
+                        vis,
+                        str(load),
+                        method,
+                        f"{fig['success']:.2f}",
+                        f"{fig['collisions']}/{fig['false_brake_runs']}/{fig['slow_runs']}",
+                        f"{fig['min_ttc_median_s']:.2f}",
+                        "-" if aoi is None else f"{aoi:.0f}",
+                    ]
+                )
+    figures: dict[str, Any] = {
+        "scenario": args.scenario,
+        "seeds": args.seeds,
+        "visibilities": args.visibilities,
+        "loads": args.loads,
+        "methods": args.methods,
+        "cells": cells,
+    }
+    title = f"closed-loop matrix, {args.scenario}, {len(args.seeds)} seeds per cell"
+    header = [
+        "visibility",
+        "load",
+        "method",
+        "success",
+        "coll/false-brake/slow",
+        "min-TTC med (s)",
+        "AoI p95 med (ms)",
+    ]
+    console.print(figure_table(title, header, rows))
+    args.out.mkdir(parents=True, exist_ok=True)
+    write_json(args.out / f"matrix-{args.scenario}.json", figures)
     if args.json:
         write_json(args.json, figures)
     return 0

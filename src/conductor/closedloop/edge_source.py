@@ -15,12 +15,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from conductor.core.contracts import WorldModel
+from conductor.closedloop.late_source import LateSource
+from conductor.closedloop.sensing import SweepEncoder, sense
+from conductor.core.contracts import Detections, WorldModel
 from conductor.edge.engine import ReplayEngine
 from conductor.edge.timer import Timing
 from conductor.network.aoi import AoIModel
 from conductor.perception.encoded import EncodedFrame
-from conductor.perception.model import WorldFusion
 from conductor.sim.simulator import LocaleSimulator
 
 # closed-loop method → the edge policy it runs (eval.edge_setup / control.policy)
@@ -29,15 +30,21 @@ EDGE_POLICIES = {"static": "static-all", "joint": "joint", "joint-paper": "joint
 
 @dataclass
 class EdgeSource:
-    model: WorldFusion
+    encoder: SweepEncoder
     engine: ReplayEngine
+    period_s: float = 0.1  # the edge's cycle
     published: int = 0
     lost: int = 0
+    _own: Detections | None = None
 
-    def publish(self, sim: LocaleSimulator, t: float) -> tuple[WorldModel, float] | None:
-        frame = sim.sense()
-        messages = tuple(self.model.message_of(s)[0] for s in frame.agents)
-        update = self.engine.cycle(EncodedFrame(frame, messages))
+    def publish(
+        self, sim: LocaleSimulator, t: float, ego_id: int
+    ) -> tuple[WorldModel, float] | None:
+        frame = sense(sim)
+        sensed = self.encoder.encode(frame)
+        ego = [s for s, a in zip(sensed, frame.agents, strict=True) if a.agent.agent_id == ego_id]
+        self._own = ego[0].detections if ego else None
+        update = self.engine.cycle(EncodedFrame(frame, tuple(s.message for s in sensed)))
         if update is None:
             return None
         self.published += 1
@@ -48,12 +55,42 @@ class EdgeSource:
         world = update.result.world
         return world, world.t_represent + (aoi.total - aoi.consume) / 1e3
 
+    def own_detections(self) -> Detections | None:
+        """The ego's own boxes from its latest sweep (its forward pass for the uplink)."""
+        return self._own
 
-def edge_source(method: str, sim_config, seed: int, timing: Timing = "modelled") -> EdgeSource:
-    """The shipped models, the policy's pipeline and the default network model."""
+
+def edge_source(
+    method: str,
+    sim_config,
+    seed: int,
+    timing: Timing = "modelled",
+    encoder: SweepEncoder | None = None,
+) -> EdgeSource:
+    """The shipped models, the policy's pipeline and the default network model;
+    ``encoder``: share one sweep memo across the methods of a cell and seed."""
     from conductor.eval.edge_setup import build_pipeline, shipped_models
 
     model, predictor = shipped_models(sim_config, seed)
     pipeline = build_pipeline(model, predictor, EDGE_POLICIES[method], seed, timing=timing)
     engine = ReplayEngine(pipeline, np.random.default_rng([seed, 0xED6E]), AoIModel())
-    return EdgeSource(model, engine)
+    return EdgeSource(encoder or SweepEncoder(model), engine)
+
+
+def late_source(
+    method: str,
+    sim_config,
+    seed: int,
+    timing: Timing = "modelled",
+    encoder: SweepEncoder | None = None,
+) -> LateSource:
+    """Late fusion ("late") or ego-only ("ego-only"): the shipped models, the edge's
+    tracker and prediction (every moving track fresh), the default network model."""
+    from conductor.eval.edge_setup import build_pipeline, shipped_models
+
+    model, predictor = shipped_models(sim_config, seed)
+    pipeline = build_pipeline(model, predictor, "static-all", seed, timing=timing)
+    rng = np.random.default_rng([seed, 0x1A7E])
+    return LateSource(
+        encoder or SweepEncoder(model), pipeline, AoIModel(), rng, ego_only=method == "ego-only"
+    )

@@ -63,6 +63,8 @@ def from_detections(det: Detections, first_id: int = -1) -> list[Obstacle]:
             1.0,
             det.boxes[k, :2].astype(np.float64)[None, None],
             edge=False,
+            size=(float(det.boxes[k, 3]), float(det.boxes[k, 4])),
+            yaw=float(det.boxes[k, 6]),
         )
         for k in range(len(det.boxes))
     ]

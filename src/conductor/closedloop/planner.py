@@ -215,18 +215,22 @@ class Planner:
         plan: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> Conflict | None:
         """The earliest time-synchronised conflict of the go plan (or of ``plan``: sample
-        times from now and arc positions) with any obstacle mode."""
+        times from now and arc positions) with any obstacle mode whose centre is then
+        not behind the ego's rear bumper."""
         c = self.config
         tau, s = self.go_plan(ego) if plan is None else plan
-        ego_discs, ego_r = _discs(
-            self.route.at(s)[None], self.route.headings(s)[None], self.ego_size
-        )  # (1, n, 3, 2)
+        ego_xy, ego_heading = self.route.at(s), self.route.headings(s)
+        ego_discs, ego_r = _discs(ego_xy[None], ego_heading[None], self.ego_size)  # (1, n, 3, 2)
+        axis = np.stack([np.cos(ego_heading), np.sin(ego_heading)], axis=-1)  # (n, 2)
         best: Conflict | None = None
         for ob in obstacles:
             pos = ob.positions(t_now + tau, c.modes)  # (m, n, 2)
             discs, r = _discs(pos, ob.headings(pos), ob.size)
             gaps = np.linalg.norm(ego_discs[:, :, :, None] - discs[:, :, None], axis=-1)
-            close = (gaps < ego_r + r + c.margin_m).any(axis=(2, 3))  # (m, n)
+            # what would meet the ego from behind its rear bumper is not the ego's to
+            # avoid by braking (RSS puts it on the one behind)
+            ahead = np.einsum("mnk,nk->mn", pos - ego_xy[None], axis) > -self.ego_size[0] / 2
+            close = (gaps < ego_r + r + c.margin_m).any(axis=(2, 3)) & ahead  # (m, n)
             hit = close.any(axis=0)
             if not hit.any():
                 continue

@@ -8,9 +8,13 @@ the ego's acceleration; the scenario's threat keeps its speed, the rest of the
 traffic follows the simulator's IDM. The run ends at the scenario's duration, at a
 collision, or when the ego has left the junction.
 
-Built so far (issue #21): the Oracle method (ground truth inside the RSU's grid,
-constant-velocity forecasts) on LTAP/OD. The edge methods (late fusion, Static,
-Joint, ego-only, the CMP-class arm) plug in as other :class:`WorldModelSource`.
+Methods are :class:`WorldModelSource`: the Oracle (ground truth inside the RSU's
+grid, constant-velocity forecasts) here; the feature-level edge (Static, Joint,
+Algorithm 1) in :mod:`~conductor.closedloop.edge_source`; late fusion and ego-only
+in :mod:`~conductor.closedloop.late_source`. The planner checks the union of the
+delivered world model and the ego's own detections of its latest sweep
+(:func:`~conductor.closedloop.obstacles.merge`), which the feature-level methods
+compute anyway (the ego's forward pass for its uplink).
 """
 
 from __future__ import annotations
@@ -21,10 +25,15 @@ from typing import Protocol
 
 import numpy as np
 
-from conductor.closedloop.obstacles import from_world_model
+from conductor.closedloop.obstacles import (
+    SELF_RADIUS_M,
+    from_detections,
+    from_world_model,
+    merge,
+)
 from conductor.closedloop.planner import EgoState, Obstacle, Planner, PlannerConfig, Route
 from conductor.closedloop.scenarios import Placement, Scenario, movement_of
-from conductor.core.contracts import Forecast, PredictionSource, Tracks, WorldModel
+from conductor.core.contracts import Detections, Forecast, PredictionSource, Tracks, WorldModel
 from conductor.core.errors import ConfigError
 from conductor.core.geometry import bev_iou
 from conductor.sim.simulator import LocaleSimulator
@@ -41,8 +50,19 @@ CLEAR_AFTER_M = 25.0  # a run ends when the ego is this far past the crossing po
 class WorldModelSource(Protocol):
     """A method: the world model of the scene now, and when it reaches the ego."""
 
-    def publish(self, sim: LocaleSimulator, t: float) -> tuple[WorldModel, float] | None:
+    @property
+    def period_s(self) -> float:
+        """How often it publishes, seconds."""
+        ...
+
+    def publish(
+        self, sim: LocaleSimulator, t: float, ego_id: int
+    ) -> tuple[WorldModel, float] | None:
         """The world model of now and when it reaches the ego (None: none reaches it)."""
+        ...
+
+    def own_detections(self) -> Detections | None:
+        """The ego's own boxes from the sweep of the last publish (None: none)."""
         ...
 
 
@@ -56,12 +76,16 @@ class OracleSource:
 
     delay_s: float = 0.0
     seen_only: bool = False
+    period_s: float = PUBLISH_S
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.delay_s <= 5.0:
             raise ConfigError(f"oracle delay must be in [0, 5] s, got {self.delay_s}")
 
-    def publish(self, sim: LocaleSimulator, t: float) -> tuple[WorldModel, float]:
+    def own_detections(self) -> Detections | None:
+        return None  # the Oracle's world model is ground truth: nothing to add
+
+    def publish(self, sim: LocaleSimulator, t: float, ego_id: int) -> tuple[WorldModel, float]:
         objects = sim.objects()
         inside = (np.abs(objects.boxes[:, 0]) < GRID_HALF_M) & (
             np.abs(objects.boxes[:, 1]) < GRID_HALF_M
@@ -219,9 +243,11 @@ def run(
     method: str,
     planner_cfg: PlannerConfig | None = None,
     record: bool = False,
+    own_view: bool = True,
 ) -> RunResult:
     """One closed-loop run of ``scenario`` with the world models of ``source``
-    (``record``: keep a snapshot per tick for the animation)."""
+    (``record``: keep a snapshot per tick for the animation; ``own_view``: the
+    planner adds the ego's own detections to the world model's tracks)."""
     planner_cfg = planner_cfg or PlannerConfig()
     sim = LocaleSimulator(scenario.sim, scenario.seed)
     ego_m = movement_of(sim.locale, scenario.ego.arm, scenario.ego.turn, scenario.ego.lane)
@@ -248,6 +274,8 @@ def run(
         result.route = route.polyline.copy()
     pending: deque[tuple[float, WorldModel]] = deque()
     held: WorldModel | None = None
+    own: Detections | None = None  # the ego's own boxes, usable from the next tick
+    own_next: Detections | None = None
     trace: dict[int, np.ndarray] = {}  # the ego's position per tick index (its own track)
     next_publish = 0.0
     ticks = int(round(scenario.duration_s / planner_cfg.tick_s))
@@ -260,11 +288,13 @@ def run(
             )  # fmt: skip
             result.threat_id = threat.id
         trace[int(round(t / planner_cfg.tick_s))] = route.at(ego.s)
+        own, own_next = own_next if own_next is not None else own, None
         if t >= next_publish - 1e-9:
-            out = source.publish(sim, t)
+            out = source.publish(sim, t, ego.id)
             if out is not None:
                 pending.append((out[1], out[0]))  # (delivered at, world model)
-            next_publish += PUBLISH_S
+            own_next = source.own_detections() if own_view else None
+            next_publish += source.period_s
         for arrival, wm in sorted(pending, key=lambda p: p[0]):
             if arrival <= t + 1e-9 and (held is None or wm.t_represent > held.t_represent):
                 held = wm
@@ -273,6 +303,8 @@ def run(
         if held is not None:
             here = trace.get(int(round(held.t_represent / planner_cfg.tick_s)))
             obstacles = from_world_model(held, exclude={ego.id}, self_xy=here)
+        if own is not None:
+            obstacles = merge(obstacles, _not_ego(from_detections(own), trace, ego, planner_cfg), t)
         state = EgoState(ego.s, ego.v, sim.traffic.speed_cap(ego))
         decision = planner.decide(t, state, obstacles)
         ego.command = decision.accel
@@ -290,8 +322,10 @@ def run(
                     tuple(ob.positions(t + tau, planner_cfg.modes) for ob in obstacles),
                 )
             )
-        if decision.brake and decision.conflict is not None:
-            if not _has_counterpart(decision.conflict.where, objects, ego.id):
+        c = decision.conflict
+        if decision.brake and c is not None:
+            braked_for = next(ob for ob in obstacles if ob.track_id == c.track_id)
+            if not _has_counterpart(braked_for, c.where, t, objects, ego.id):
                 result.false_brakes += 1
         hit = _collision(objects, ego.id)
         if hit >= 0:
@@ -301,6 +335,17 @@ def run(
             break
         sim.traffic.step()
     return result
+
+
+def _not_ego(local: list[Obstacle], trace, ego, cfg: PlannerConfig) -> list[Obstacle]:
+    """The ego's own boxes less any of itself (a detector can see its own roof)."""
+    out = []
+    for ob in local:
+        here = trace.get(int(round(ob.t0 / cfg.tick_s)), None)
+        xy = ob.positions(np.array([ob.t0]), 1)[0, 0]
+        if here is None or np.hypot(*(xy - here)) >= SELF_RADIUS_M:
+            out.append(ob)
+    return out
 
 
 def staged(scenario: Scenario, before_stop: float) -> tuple[LocaleSimulator, Vehicle, Vehicle]:
@@ -410,15 +455,22 @@ def _collision(objects, ego_id: int) -> int:
 MATCH_RADIUS_M = 2.0
 
 
-def _has_counterpart(where: tuple[float, float], objects, ego_id: int) -> bool:
-    """A braked-for obstacle is real when a ground-truth object is near where the
-    planner expected it: within the match radius of its position at the conflict, at
-    some point of that object's own constant-velocity path over the TTC window."""
+def _has_counterpart(obstacle: Obstacle, where, t: float, objects, ego_id: int) -> bool:
+    """A braked-for obstacle is real when a ground-truth object matches it: within the
+    match radius of the obstacle where it was at its own time and where it is now
+    (ground truth taken back along its velocity to the obstacle's time), or near the
+    conflict point at some instant of that object's constant-velocity path over the
+    TTC window (a real object the world model placed late or early)."""
     others = objects.ids != ego_id
     if not others.any():
         return False
     xy = objects.boxes[others, :2].astype(float)
     vel = objects.velocities[others, :2].astype(float)
+    times = np.array([min(obstacle.t0, t), t])
+    seen = obstacle.positions(times, 1)[0]  # (2, 2): at its own time, now
+    truth = xy[:, None] + (times - t)[None, :, None] * vel[:, None]  # (M, 2, 2)
+    if (np.hypot(*(truth - seen[None]).transpose(2, 0, 1)) < MATCH_RADIUS_M).any():
+        return True
     tau = np.arange(0.0, 2.0 + 1e-9, 0.05)
     path = xy[:, None] + tau[None, :, None] * vel[:, None]
     return bool((np.hypot(*(path - np.asarray(where)).transpose(2, 0, 1)) < MATCH_RADIUS_M).any())

@@ -189,6 +189,37 @@ class EdgePipeline:
             )
         return StepResult(world, payload, timings, decision, detections)
 
+    def step_merged(
+        self, detections: Detections, now: float, merged_ids: Sequence[int]
+    ) -> StepResult:
+        """Late fusion's update: ``detections`` are the own boxes of the contributors
+        ``merged_ids`` (at least one) merged at the object level, which replaces
+        decode, filter, fuse and detect; tracking,
+        this policy's prediction and serialization are the same as :meth:`step`'s. The
+        timings hold only the stages that ran (modelled: the profile's track, predict,
+        serialize and overhead terms at this update's load). Raises TimeOrderError
+        for detections older than the last update's."""
+        with torch.inference_mode():
+            timer = self.timer
+            timer.begin()
+            t = float(detections.t_sense)
+            tracks = self.tracker.update(detections, t)
+            timer.lap("track")
+            ids = np.array(merged_ids, np.int64)
+            k = len(ids) - 1
+            load = Load(len(ids), self.controller.m_prev, k, len(tracks))
+            forecast, counts = self._predict(tracks, t, timer.pre_prediction_ms(load), [])
+            timer.lap("predict")
+            world = WorldModel(t, max(float(now), t), tracks, forecast, k, ids)
+            scores = self._track_scores(tracks, detections)
+            payload = wire.serialize(world, self.sequence, scores, self.wire_format)
+            timer.lap("serialize")
+            self.sequence += 1
+            ran = timer.timings(replace(load, fresh=counts["fresh"]))
+            timings = replace(ran, filter=0.0, decode=0.0, fuse=0.0, detect=0.0)
+            decision = Decision(k, tuple(int(i) for i in ids), 0.0, 0.0, **counts, rejected=0)
+            return StepResult(world, payload, timings, decision, detections)
+
     def _observe_recipients(self, accepted: list[FeatureMessage], now: float) -> None:
         """The fastest CAV's speed sets the AoI bound Z the controller plans against."""
         for m in accepted[1:]:

@@ -121,9 +121,12 @@ class LocaleSimulator:
             self.traffic.step()
         return frame
 
-    def sense(self) -> Frame:
+    def sense(self, rng: np.random.Generator | None = None) -> Frame:
         """The frame at the current scene time (every agent's sweep, the ground truth),
-        without advancing the traffic (the closed loop moves it in its own ticks)."""
+        without advancing the traffic (the closed loop moves it in its own ticks).
+        ``rng``: the generator of this frame's sensor noise (default: the simulator's
+        own stream, which makes each sweep depend on how many came before)."""
+        lidar_rng = self._lidar_rng if rng is None else rng
         t = self.traffic.t
         objects = self.objects()
         agents = self._cooperating_agents(objects)
@@ -156,11 +159,11 @@ class LocaleSimulator:
                     agent, scene = self._earlier(agent, objects, own_row, blockers, motion, lag)
                 origin = agent.pose[:3, 3]
                 yaw = float(np.arctan2(agent.pose[1, 0], agent.pose[0, 0]))
-                hits = sensor.cast(origin, yaw, scene[keep], blocker_ids[keep], self._lidar_rng)
+                hits = sensor.cast(origin, yaw, scene[keep], blocker_ids[keep], lidar_rng)
                 if self.effects is None:
-                    intensity = self._intensity(hits, sensor)
+                    intensity = self._intensity(hits, sensor, lidar_rng)
                 else:
-                    hits, intensity = self.effects.apply(hits, sensor, origin, yaw, self._lidar_rng)
+                    hits, intensity = self.effects.apply(hits, sensor, origin, yaw, lidar_rng)
                 cloud = sensor.to_cloud(hits, t - lag, intensity)
                 ids, counts = np.unique(cloud.hit_id, return_counts=True)
                 for hid, cnt in zip(ids, counts, strict=True):
@@ -250,7 +253,8 @@ class LocaleSimulator:
             )
         return agents
 
-    def _intensity(self, hits: RayHits, sensor: LidarSensor) -> np.ndarray:
+    @staticmethod
+    def _intensity(hits: RayHits, sensor: LidarSensor, rng: np.random.Generator) -> np.ndarray:
         base = np.where(
             hits.hit_id == GROUND_ID,
             _REFLECTIVITY["ground"],
@@ -261,7 +265,7 @@ class LocaleSimulator:
             ),
         )
         falloff = 1.0 - 0.4 * hits.range / sensor.config.max_range
-        noise = self._lidar_rng.normal(0.0, 0.03, size=hits.range.shape)
+        noise = rng.normal(0.0, 0.03, size=hits.range.shape)
         return np.clip(base * falloff + noise, 0.0, 1.0).astype(np.float32)
 
     def _ground_truth(

@@ -1,0 +1,103 @@
+"""The closed-loop method matrix (paper Fig. 7): success per (visibility, load, method).
+
+One task is one scenario cell and seed: every method runs on it in turn, sharing one
+:class:`~conductor.closedloop.sensing.SweepEncoder` (their runs sense the same
+sweeps until the ego first acts differently). Tasks run in ``workers`` processes
+(spawned, each with ``threads`` torch threads); results come back as the runs'
+summaries, in task order whatever the finishing order.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from multiprocessing import get_context
+from typing import Any
+
+import numpy as np
+
+from conductor.core.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class Task:
+    scenario: str
+    visibility: str
+    load: int
+    seed: int
+    methods: tuple[str, ...]
+    oracle_delay_ms: float = 0.0
+
+
+def run_task(task: Task) -> list[dict[str, Any]]:
+    """Every method of ``task`` on its scenario cell and seed: their summaries."""
+    from conductor.closedloop.methods import make_source
+    from conductor.closedloop.metrics import summary
+    from conductor.closedloop.runner import run
+    from conductor.closedloop.scenarios import SCENARIOS
+    from conductor.closedloop.sensing import SweepEncoder
+    from conductor.eval.edge_setup import shipped_models
+
+    scenario = SCENARIOS[task.scenario](task.visibility, task.load, task.seed)  # type: ignore[arg-type]
+    encoder = None
+    if any(m != "oracle" for m in task.methods):  # the Oracle needs no perception
+        encoder = SweepEncoder(shipped_models(scenario.sim, scenario.seed)[0])
+    out = []
+    for method in task.methods:
+        source = make_source(method, scenario, task.oracle_delay_ms, encoder=encoder)
+        out.append(summary(run(scenario, source, method)))
+    return out
+
+
+def _init_worker(threads: int) -> None:
+    import torch
+
+    torch.set_num_threads(threads)
+
+
+def run_matrix(
+    tasks: Sequence[Task],
+    workers: int = 1,
+    threads: int = 1,
+    on_done: Callable[[Task, list[dict[str, Any]]], None] | None = None,
+) -> list[list[dict[str, Any]]]:
+    """Each task's summaries, in task order (``on_done`` sees each as it finishes)."""
+    if workers < 1 or threads < 1:
+        raise ConfigError("workers and threads must be >= 1")
+    if workers == 1:
+        _init_worker(threads)
+        results = []
+        for task in tasks:
+            results.append(run_task(task))
+            if on_done:
+                on_done(task, results[-1])
+        return results
+    ctx = get_context("spawn")  # torch and fork do not mix
+    with ProcessPoolExecutor(workers, ctx, initializer=_init_worker, initargs=(threads,)) as pool:
+        futures = [pool.submit(run_task, t) for t in tasks]
+        results = []
+        for task, fut in zip(tasks, futures, strict=True):
+            results.append(fut.result())
+            if on_done:
+                on_done(task, results[-1])
+        return results
+
+
+def cell_figures(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """One (cell, method)'s figures over its seeds."""
+    ttc = np.array([r["min_ttc_s"] for r in runs], float)
+    aoi = [r["aoi_p95_ms"] for r in runs if r["aoi_p95_ms"] is not None]
+    known = [r["threat_first_known_s"] for r in runs if r["threat_first_known_s"] is not None]
+    finite = ttc[np.isfinite(ttc)]
+    return {
+        "runs": len(runs),
+        "success": float(np.mean([r["success"] for r in runs])) if runs else float("nan"),
+        "collisions": int(sum(r["collision"] for r in runs)),
+        "false_brake_runs": int(sum(r["false_brakes"] > 0 for r in runs)),
+        "slow_runs": int(sum(r["mean_speed"] < 0.6 * r["reference_speed"] for r in runs)),
+        "min_ttc_median_s": float(np.median(finite)) if finite.size else float("inf"),
+        "aoi_p95_median_ms": float(np.median(aoi)) if aoi else None,
+        "threat_known_median_s": float(np.median(known)) if known else None,
+        "seeds": [r["seed"] for r in runs],
+    }

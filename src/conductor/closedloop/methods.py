@@ -1,0 +1,37 @@
+"""The closed loop's methods by name: who makes the world model the ego drives on."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from conductor.core.errors import ConfigError
+
+if TYPE_CHECKING:  # the CLI imports the names without the simulator
+    from conductor.closedloop.runner import WorldModelSource
+    from conductor.closedloop.scenarios import Scenario
+    from conductor.closedloop.sensing import SweepEncoder
+
+# oracle: ground truth (delay Δ); static/joint/joint-paper: the feature-level edge;
+# late: per-agent detection + object-level merge at the edge; ego-only: no cooperation
+METHODS = ("oracle", "late", "static", "joint", "joint-paper", "ego-only")
+PLANNED = ("cmp",)
+
+
+def make_source(
+    method: str,
+    scenario: Scenario,
+    delay_ms: float = 0.0,
+    oracle_seen_only: bool = False,
+    encoder: SweepEncoder | None = None,
+) -> WorldModelSource:
+    """``encoder``: one sweep memo shared by the runs of one scenario cell and seed."""
+    from conductor.closedloop.edge_source import EDGE_POLICIES, edge_source, late_source
+    from conductor.closedloop.runner import OracleSource
+
+    if method == "oracle":
+        return OracleSource(delay_ms / 1e3, oracle_seen_only)
+    if method in EDGE_POLICIES:
+        return edge_source(method, scenario.sim, scenario.seed, encoder=encoder)
+    if method in ("late", "ego-only"):
+        return late_source(method, scenario.sim, scenario.seed, encoder=encoder)
+    raise ConfigError(f"unknown closed-loop method {method!r} (known: {', '.join(METHODS)})")

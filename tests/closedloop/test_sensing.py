@@ -1,0 +1,73 @@
+import numpy as np
+
+from conductor.closedloop.runner import staged
+from conductor.closedloop.scenarios import ltap
+from conductor.closedloop.sensing import SweepEncoder, sense
+
+
+def _coarse(scenario):
+    from dataclasses import replace
+
+    from conductor.sim.config import CAV_LIDAR, RSU_LIDAR
+
+    sim = replace(
+        scenario.sim,
+        rsu_lidar=replace(RSU_LIDAR, channels=16, azimuth_steps=256),
+        cav_lidar=replace(CAV_LIDAR, channels=16, azimuth_steps=256),
+    )
+    return replace(scenario, sim=sim)
+
+
+def test_a_sweep_depends_on_the_scene_at_its_tick_not_on_the_sweeps_before_it():
+    """Two runs of one scenario, one sensing every tick and one every other tick: their
+    common ticks give identical sweeps; the next tick's sweep differs (its own noise)."""
+    scenario = _coarse(ltap("clear", 1, seed=3))
+    every, _, _ = staged(scenario, 40.0)
+    other, _, _ = staged(scenario, 40.0)
+    a = [sense(every)]
+    every.traffic.step()
+    a.append(sense(every))
+    every.traffic.step()
+    a.append(sense(every))
+    b0 = sense(other)
+    other.traffic.step()
+    other.traffic.step()
+    b2 = sense(other)
+    for x, y in ((a[0], b0), (a[2], b2)):
+        for sx, sy in zip(x.agents, y.agents, strict=True):
+            assert np.array_equal(sx.cloud.xyz, sy.cloud.xyz)
+            assert np.array_equal(sx.cloud.intensity, sy.cloud.intensity)
+    assert not np.array_equal(a[0].agents[0].cloud.xyz, a[1].agents[0].cloud.xyz)
+
+
+def test_the_encoder_runs_each_distinct_sweep_once(scene):
+    _, _, model, _ = scene
+    scenario = _coarse(ltap("clear", 1, seed=3))
+    sim, _, _ = staged(scenario, 40.0)
+    encoder = SweepEncoder(model)
+    frame = sense(sim)
+    first = encoder.encode(frame)
+    assert encoder.misses == len(frame.agents) and encoder.hits == 0
+    again = encoder.encode(sense(sim))  # the same tick: the same sweeps
+    assert encoder.hits == len(frame.agents)
+    for x, y in zip(first, again, strict=True):
+        assert x is y
+    sim.traffic.step()
+    moved = encoder.encode(sense(sim))
+    assert encoder.misses == 2 * len(frame.agents)
+    assert moved[0].message.t_sense > first[0].message.t_sense
+    # each agent's own boxes are those of its own forward pass, in the locale frame
+    for s, scan in zip(first, frame.agents, strict=True):
+        assert s.message.agent_id == scan.agent.agent_id
+        assert s.detections.t_sense == scan.cloud.t_sense
+
+
+def test_the_memo_is_bounded(scene):
+    _, _, model, _ = scene
+    scenario = _coarse(ltap("clear", 0, seed=3))
+    sim, _, _ = staged(scenario, 40.0)
+    encoder = SweepEncoder(model, max_entries=3)
+    for _ in range(3):
+        encoder.encode(sense(sim))
+        sim.traffic.step()
+    assert len(encoder._memo) == 3 and encoder.misses == 3 * 2

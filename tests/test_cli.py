@@ -277,8 +277,10 @@ def test_closedloop_run_writes_its_log_and_summary(tmp_path, capsys):
     assert "success" in capsys.readouterr().out
 
 
-def test_closedloop_methods_not_built_yet_say_so(capsys):
-    _one_line_error(capsys, ["closedloop", "run", "--method", "cmp"], "not built yet")
+def test_closedloop_bad_matrix_options_are_one_line_errors(capsys):
+    _one_line_error(capsys, ["closedloop", "matrix", "--methods", "late,psychic"], "psychic")
+    _one_line_error(capsys, ["closedloop", "matrix", "--visibilities", "foggy"], "foggy")
+    _one_line_error(capsys, ["closedloop", "matrix", "--loads", "40"], "load")
 
 
 def test_the_oracle_sweeps_inflection_is_where_success_falls_through_half():

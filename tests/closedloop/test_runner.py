@@ -26,12 +26,18 @@ def test_a_fresh_oracle_world_model_avoids_the_threat_and_a_very_late_one_does_n
     assert min(t.aoi_ms for t in late.ticks if np.isfinite(t.aoi_ms)) >= 3000.0 - 1e-6
 
 
-def test_without_braking_the_ego_and_the_threat_would_meet():
+@pytest.mark.parametrize("name", ["ltap", "scp"])
+def test_without_braking_the_ego_and_the_threat_would_meet(name):
     """The seeds place the threat so that the ego's free run meets it: a planner that
-    never sees it (the world model never arrives) collides on every seed tried."""
+    never sees it (the world model never arrives) collides on every seed tried, and
+    one that sees it at once does not."""
+    from conductor.closedloop.scenarios import SCENARIOS
+
     for seed in range(3):
-        blind = run(ltap("clear", 0, seed), OracleSource(5.0), "oracle")
+        blind = run(SCENARIOS[name]("clear", 0, seed), OracleSource(5.0), "oracle")
         assert blind.collision and blind.collided_with == blind.threat_id
+    seeing = run(SCENARIOS[name]("clear", 0, 0), OracleSource(0.0), "oracle")
+    assert not seeing.collision
 
 
 def test_bad_scenarios_are_config_errors():
@@ -198,3 +204,32 @@ def test_a_brake_is_false_only_when_no_real_object_matches_what_was_braked_for()
     assert _has_counterpart(real, where, t, objects, ego_id=1)
     phantom = Obstacle(9, t - 0.1, 0.1, (np.array([-47.0, -10.0]) + steps * [6.0, 0.3])[None])
     assert not _has_counterpart(phantom, (-32.0, -9.2), t, objects, ego_id=1)
+
+
+def test_the_cmp_arm_fuses_the_egos_neighbours_on_its_own_canvas(scene):
+    """Per-AV fusion: the ego anchors, the RSU is never fused, the world model is the
+    ego's own (no downlink: younger than the edge's cycle plus the radio)."""
+    from conductor.closedloop.cmp_source import CmpSource
+    from conductor.closedloop.sensing import SweepEncoder
+
+    _, _, model, predictor = scene
+    scenario = _tiny_ltap(load=2)
+    source = CmpSource(SweepEncoder(model), predictor, seed=0)
+    seen = []
+    publish = source.publish
+
+    def spy(sim, t, ego_id):
+        out = publish(sim, t, ego_id)
+        if out is not None:
+            seen.append((ego_id, out))
+        return out
+
+    source.publish = spy  # type: ignore[method-assign]
+    result = run(scenario, source, "cmp")
+    assert len(result.ticks) == 20 or result.collision
+    assert len(seen) >= 8
+    rsu = 0
+    for ego_id, (world, arrives) in seen:
+        ids = world.selected_ids.tolist()
+        assert ids[0] == ego_id and rsu not in ids and len(ids) == 3  # the ego + 2 CAVs
+        assert arrives > world.t_represent

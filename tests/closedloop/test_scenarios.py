@@ -1,27 +1,30 @@
 import pytest
 
 from conductor.closedloop.runner import threat_sight_lines
-from conductor.closedloop.scenarios import ltap
+from conductor.closedloop.scenarios import SCENARIOS, ltap
 
 
+@pytest.mark.parametrize("name", ["ltap", "scp"])
 @pytest.mark.parametrize("before_stop", [35.0, 25.0, 15.0, 8.0])
-def test_the_occluders_block_the_rsu_and_the_ego_only_in_the_occluded_cell(before_stop):
+def test_the_occluders_block_the_rsu_and_the_ego_only_in_the_occluded_cell(name, before_stop):
     """The threat inside the edge's grid on its way to the junction: in the occluded
     cell the stopped queue hides it from the RSU and the parked vans from the ego; in
     the clear cell the RSU sees it all the way and the ego from 25 m out."""
-    rsu, ego = threat_sight_lines(ltap("occluded", 4, 0), before_stop)
+    make = SCENARIOS[name]
+    rsu, ego = threat_sight_lines(make("occluded", 4, 0), before_stop)
     assert rsu and ego
-    rsu, ego = threat_sight_lines(ltap("clear", 4, 0), before_stop)
+    rsu, ego = threat_sight_lines(make("clear", 4, 0), before_stop)
     assert not rsu
     assert not ego or before_stop > 25.0
 
 
-def test_the_seed_moves_the_threat_within_its_window_and_the_queue_within_its_lanes():
-    a, b = ltap("clear", 12, 1), ltap("clear", 12, 2)
+@pytest.mark.parametrize("name", ["ltap", "scp"])
+def test_the_seed_moves_the_threat_within_its_window_and_the_queue_within_its_lanes(name):
+    a, b = SCENARIOS[name]("clear", 12, 1), SCENARIOS[name]("clear", 12, 2)
     assert a.threat_offset_s != b.threat_offset_s
     assert abs(a.threat_offset_s) <= 0.5 and abs(b.threat_offset_s) <= 0.5
     assert len(a.queued) == 12 and a.queued != b.queued
-    assert ltap("clear", 12, 1) == a  # reproducible from its seed
+    assert SCENARIOS[name]("clear", 12, 1) == a  # reproducible from its seed
 
 
 def test_in_the_occluded_cell_nobody_sees_the_threat_until_it_is_close():

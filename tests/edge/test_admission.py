@@ -173,3 +173,27 @@ def test_random_hostile_mixes_leave_the_honest_run_untouched(scene, seed):
         np.testing.assert_array_equal(b.world.tracks.boxes, a.world.tracks.boxes)
         assert b.timings == a.timings and b.payload == a.payload
         prev = msgs
+
+
+def test_a_per_vehicle_canvas_anchors_on_a_cav_and_refuses_an_rsu_claim():
+    """anchor_kind CAV: the configured vehicle anchors; a message with its id but the
+    RSU kind, or the RSU kind from another id, is a false anchor claim."""
+    import numpy as np
+
+    from conductor.core.contracts import AgentKind, FeatureMessage
+    from conductor.edge.admission import Admission, AdmissionConfig
+
+    adm = Admission(AdmissionConfig(rsu_id=1007, anchor_kind=AgentKind.CAV))
+    pose = np.eye(4)
+    msgs = [
+        FeatureMessage(1007, AgentKind.CAV, 1.0, pose, b"a"),
+        FeatureMessage(1009, AgentKind.CAV, 1.0, pose, b"b"),
+        FeatureMessage(0, AgentKind.RSU, 1.0, pose, b"c"),
+    ]
+    out = adm.admit(msgs, 1.05, lambda payload: payload)
+    assert [m.agent_id for m in out.messages] == [1007, 1009]
+    assert adm.rejected["false_rsu"] == 1
+    forged = [FeatureMessage(1007, AgentKind.RSU, 1.1, pose, b"a")]
+    with pytest.raises(NoAnchorError):
+        adm.admit(forged, 1.15, lambda payload: payload)
+    assert adm.rejected["false_rsu"] == 2

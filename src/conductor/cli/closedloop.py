@@ -3,8 +3,9 @@
 ``run``: one scenario cell with one method and seed: per-tick CSV and summary JSON
 under ``--out``. ``sweep``: the Oracle delay sweep, success against the world model's
 delay Δ over ``--seeds``, with the delay where success crosses 0.5. Built so far:
-LTAP/OD with the Oracle, the feature-level edge (Static, Joint, Algorithm 1), late
-fusion and ego-only; the CMP-class arm is next (``docs/status.md``).
+LTAP/OD and SCP with the Oracle, the feature-level edge (Static, Joint, Algorithm 1),
+late fusion, ego-only and the CMP-class per-AV arm. ``matrix``: every method on every
+(visibility, load, seed) cell, in ``--workers`` processes.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import numpy as np
 
 from conductor.cli.options import add_json, add_threads, non_negative_int, positive_int
 from conductor.cli.output import CliError, console, figure_table, write_json
-from conductor.closedloop.methods import METHODS, PLANNED
+from conductor.closedloop.methods import METHODS
 
 
 def _ints(text: str) -> list[int]:
@@ -58,17 +59,23 @@ def _methods(text: str) -> list[str]:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("closedloop", help="closed-loop driving on the world model")
     p.add_argument("what", nargs="?", choices=("run", "sweep", "matrix"), default="run")
-    p.add_argument("--scenario", choices=("ltap",), default="ltap")
+    p.add_argument(
+        "--scenario",
+        choices=("ltap", "scp"),
+        default="ltap",
+        help="LTAP/OD (left turn across the threat's path) or SCP (straight crossing)",
+    )
     p.add_argument("--visibility", choices=("occluded", "clear"), default="clear")
     p.add_argument("--load", type=non_negative_int, default=4, help="CAVs queued (0..12)")
     p.add_argument(
         "--method",
-        choices=METHODS + PLANNED,
+        choices=METHODS,
         default="oracle",
         help="who makes the world model: the Oracle (ground truth, delay --delay-ms), "
         "the feature-level edge running a policy (static = every contributor, no "
         "control; joint; joint-paper = Algorithm 1), late fusion (per-agent boxes "
-        "merged at the edge), or the ego alone; cmp is not built yet",
+        "merged at the edge), the ego alone (ego-only), or the ego fusing its "
+        "neighbours on its own canvas (cmp: V2V, no RSU)",
     )
     p.add_argument("--delay-ms", type=float, default=0.0, help="run: the Oracle's delay Δ")
     p.add_argument(
@@ -113,10 +120,6 @@ def closedloop(args: argparse.Namespace) -> int:
     import torch
 
     torch.set_num_threads(args.threads)
-    if args.method not in METHODS:
-        raise CliError(
-            f"method {args.method!r} is not built yet (issue #21): only {', '.join(METHODS)}"
-        )
     if args.what == "matrix":
         return _matrix(args)
     return _sweep(args) if args.what == "sweep" else _run(args)

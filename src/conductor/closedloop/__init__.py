@@ -1,6 +1,9 @@
 """The closed loop (issue #21): vehicles that drive on the world model.
 
-In progress: the ego's planner (``planner``) and what it checks (``obstacles``); the
-runner on one simulated clock, the scenarios, methods and metrics are not built yet
-(``docs/status.md``).
+``planner`` (the ego's) and what it checks (``obstacles``); ``scenarios`` (LTAP/OD,
+SCP); ``runner`` (one simulated 20 Hz clock); the methods (``methods``: the Oracle,
+the feature-level edge in ``edge_source``, late fusion and ego-only in
+``late_source``, the CMP-class per-AV arm in ``cmp_source``) on one perception
+(``sensing``); ``metrics``, ``matrix`` and ``animation``. Still missing: blind
+overtake and reproduce's closed-loop section (``docs/status.md``).
 """

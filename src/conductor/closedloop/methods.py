@@ -12,9 +12,9 @@ if TYPE_CHECKING:  # the CLI imports the names without the simulator
     from conductor.closedloop.sensing import SweepEncoder
 
 # oracle: ground truth (delay Δ); static/joint/joint-paper: the feature-level edge;
-# late: per-agent detection + object-level merge at the edge; ego-only: no cooperation
-METHODS = ("oracle", "late", "static", "joint", "joint-paper", "ego-only")
-PLANNED = ("cmp",)
+# late: per-agent detection + object-level merge at the edge; ego-only: no cooperation;
+# cmp: the ego fuses its neighbours on its own canvas (V2V, no RSU, no edge)
+METHODS = ("oracle", "late", "static", "joint", "joint-paper", "ego-only", "cmp")
 
 
 def make_source(
@@ -34,4 +34,11 @@ def make_source(
         return edge_source(method, scenario.sim, scenario.seed, encoder=encoder)
     if method in ("late", "ego-only"):
         return late_source(method, scenario.sim, scenario.seed, encoder=encoder)
+    if method == "cmp":
+        from conductor.closedloop.cmp_source import CmpSource
+        from conductor.closedloop.sensing import SweepEncoder
+        from conductor.eval.edge_setup import shipped_models
+
+        model, predictor = shipped_models(scenario.sim, scenario.seed)
+        return CmpSource(encoder or SweepEncoder(model), predictor, scenario.seed)
     raise ConfigError(f"unknown closed-loop method {method!r} (known: {', '.join(METHODS)})")

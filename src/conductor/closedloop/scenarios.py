@@ -14,7 +14,12 @@ of the east and north approaches, uplinking to the edge.
 
 Times: the run's t = 0 is the start of the left arrow; everything is placed at
 t = 0 (no warm-up, no random arrivals), so a scenario is exactly reproducible from
-its seed. SCP and blind overtake are not built yet (issue #21).
+its seed.
+
+**SCP** (straight crossing paths): the same junction, threat and occluders; the ego
+goes straight through from the south on the N/S green, CAVs queue at the east
+approach's red and in the north approach's left-turn lane. Blind overtake is not
+built yet (issue #21).
 """
 
 from __future__ import annotations
@@ -105,17 +110,46 @@ THREAT_WINDOW_S = 1.0
 
 
 def ltap(visibility: Visibility, load: int, seed: int) -> Scenario:
-    if visibility not in ("occluded", "clear"):
-        raise ConfigError(f"visibility must be occluded or clear, not {visibility!r}")
-    if load not in range(0, 13):
-        raise ConfigError(f"load must be 0..12 CAVs, got {load}")
-    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x17A9]))
+    """LTAP/OD: the ego turns left from the south on its arrow; CAVs queue at the red
+    lights of the east and north approaches."""
     ego = Placement(SOUTH, "left", 0, s_to_stop=30.0, speed=8.0, is_cav=True)
-    threat = Placement(WEST, "straight", 1, s_to_stop=0.0, speed=THREAT_SPEED)
-    # CAVs waiting at the red: east approach (both lanes), then the north through lanes
-    slots: list[tuple[int, Turn, int, int]]
     slots = [(EAST, "straight", lane, k) for k in range(3) for lane in (0, 1)]
     slots += [(NORTH, "straight", lane, k) for k in range(3) for lane in (0, 1)]
+    return _crossing("ltap", visibility, load, seed, ego, slots, LTAP_TRAFFIC)
+
+
+# SCP: the run starts as the N/S through phase turns green and keeps it
+SCP_TRAFFIC = replace(LTAP_TRAFFIC, green_s=60.0, left_green_s=20.0, signal_offset_s=0.0)
+
+
+def scp(visibility: Visibility, load: int, seed: int) -> Scenario:
+    """SCP (straight crossing paths): the ego goes straight through from the south on
+    the N/S green; the same threat crosses from the west through its red, behind the
+    same parked row and stopped queue; CAVs queue at the east approach's red and in
+    the north approach's left-turn lane (its arrow is red)."""
+    ego = Placement(SOUTH, "straight", 1, s_to_stop=30.0, speed=8.0, is_cav=True)
+    slots = [(EAST, "straight", lane, k) for k in range(4) for lane in (0, 1)]
+    slots += [(NORTH, "left", 0, k) for k in range(4)]
+    return _crossing("scp", visibility, load, seed, ego, slots, SCP_TRAFFIC)
+
+
+def _crossing(
+    name: str,
+    visibility: Visibility,
+    load: int,
+    seed: int,
+    ego: Placement,
+    slots: list[tuple[int, Turn, int, int]],
+    traffic: TrafficConfig,
+) -> Scenario:
+    """A threat eastbound through its red across the ego's path at the LTAP junction
+    (NE RSU); ``slots`` (arm, turn, lane, queue position) for the ``load`` CAVs."""
+    if visibility not in ("occluded", "clear"):
+        raise ConfigError(f"visibility must be occluded or clear, not {visibility!r}")
+    if load not in range(0, len(slots) + 1):
+        raise ConfigError(f"load must be 0..{len(slots)} CAVs, got {load}")
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x17A9]))
+    threat = Placement(WEST, "straight", 1, s_to_stop=0.0, speed=THREAT_SPEED)
     queued = tuple(
         Placement(arm, turn, lane, 3.0 + 7.5 * k + float(rng.uniform(0.0, 1.5)), 0.0, is_cav=True)
         for arm, turn, lane, k in slots[:load]
@@ -136,13 +170,11 @@ def ltap(visibility: Visibility, load: int, seed: int) -> Scenario:
         )
     offset = float(rng.uniform(-THREAT_WINDOW_S / 2, THREAT_WINDOW_S / 2))
     sim = SimConfig(
-        name=f"ltap-{visibility}-{load}",
+        name=f"{name}-{visibility}-{load}",
         geometry=geometry,
-        traffic=replace(LTAP_TRAFFIC, max_cavs=max(load + 1, 1)),
+        traffic=replace(traffic, max_cavs=max(load + 1, 1)),
     )
-    return Scenario(
-        "ltap", visibility, load, seed, sim, ego, threat, offset, queued, occluders, 12.0
-    )
+    return Scenario(name, visibility, load, seed, sim, ego, threat, offset, queued, occluders, 12.0)
 
 
-SCENARIOS = {"ltap": ltap}
+SCENARIOS = {"ltap": ltap, "scp": scp}

@@ -6,8 +6,9 @@ The edge keeps its own notion of time, the cycle clock ``now`` handed to ``step`
 
 * ``unknown_agent``: a list of known agents is configured and its id is not on it;
 * ``false_rsu``: it claims the RSU role (``kind = RSU``) from an id that is not the
-  locale's configured RSU id, or it carries the RSU's id without the RSU kind. The RSU
-  is a role given by configuration (later by a key), not a claim in a message;
+  locale's configured RSU id, or it carries the anchor's id without the anchor's kind
+  (``anchor_kind``: the RSU, or a CAV anchoring its own per-vehicle canvas). The
+  anchor is a role given by configuration (later by a key), not a claim in a message;
 * ``future``: its ``t_sense`` lies beyond ``now + max_skew_s``;
 * ``stale``: its ``t_sense`` lies before ``now - max_age_s``;
 * ``late``: its ``t_sense`` is not after the last update's ``t_represent``: it shows a
@@ -48,6 +49,9 @@ class AdmissionConfig:
     max_age_s: float = 0.5  # oldest t_sense accepted, behind the cycle clock
     max_skew_s: float = 0.05  # newest t_sense accepted, ahead of the cycle clock
     known_agents: frozenset[int] | None = None  # None: any id may contribute
+    # the anchor's kind: the RSU for the edge; a CAV for a per-vehicle (CMP-class)
+    # canvas, whose anchor (``rsu_id``) is that vehicle
+    anchor_kind: AgentKind = AgentKind.RSU
 
     def __post_init__(self) -> None:
         for name in ("max_age_s", "max_skew_s"):
@@ -121,7 +125,10 @@ class Admission:
         cfg = self.config
         if cfg.known_agents is not None and m.agent_id not in cfg.known_agents:
             return "unknown_agent"
-        if (m.kind == AgentKind.RSU) != (m.agent_id == cfg.rsu_id):
+        if m.agent_id == cfg.rsu_id:
+            if m.kind != cfg.anchor_kind:
+                return "false_rsu"
+        elif m.kind == AgentKind.RSU:
             return "false_rsu"
         if m.t_sense > hi:
             return "future"

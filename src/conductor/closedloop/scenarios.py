@@ -113,6 +113,7 @@ def ltap(visibility: Visibility, load: int, seed: int) -> Scenario:
     """LTAP/OD: the ego turns left from the south on its arrow; CAVs queue at the red
     lights of the east and north approaches."""
     ego = Placement(SOUTH, "left", 0, s_to_stop=30.0, speed=8.0, is_cav=True)
+    slots: list[tuple[int, Turn, int, int]]
     slots = [(EAST, "straight", lane, k) for k in range(3) for lane in (0, 1)]
     slots += [(NORTH, "straight", lane, k) for k in range(3) for lane in (0, 1)]
     return _crossing("ltap", visibility, load, seed, ego, slots, LTAP_TRAFFIC)
@@ -128,6 +129,7 @@ def scp(visibility: Visibility, load: int, seed: int) -> Scenario:
     same parked row and stopped queue; CAVs queue at the east approach's red and in
     the north approach's left-turn lane (its arrow is red)."""
     ego = Placement(SOUTH, "straight", 1, s_to_stop=30.0, speed=8.0, is_cav=True)
+    slots: list[tuple[int, Turn, int, int]]
     slots = [(EAST, "straight", lane, k) for k in range(4) for lane in (0, 1)]
     slots += [(NORTH, "left", 0, k) for k in range(4)]
     return _crossing("scp", visibility, load, seed, ego, slots, SCP_TRAFFIC)

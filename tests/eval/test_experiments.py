@@ -41,6 +41,12 @@ TINY = Size(
     beyond_k=(1,),
     controller_frames=16,
     slowdown_at=12,
+    closedloop_seeds=1,
+    closedloop_geometries=("ltap",),
+    closedloop_cells=(("clear", 0),),
+    closedloop_methods=("oracle",),
+    oracle_seeds=1,
+    oracle_delays_ms=(0, 3000),
     config_a=_coarse(LOCALE_A, 6),
     config_b=_coarse(LOCALE_B, 5),
     sweep_config=_coarse(LOCALE_B, 3),
@@ -70,6 +76,17 @@ def test_the_controller_studies_compare_like_with_like(results):
     assert len(errors) == 16 and max(errors[:12]) < 1e-9  # modelled times: an exact model
     assert errors[12] == pytest.approx(0.5 / 1.5)  # the first slowed update: a surprise
     assert errors[-1] < errors[12] / 2  # ... then absorbed
+
+
+def test_the_closed_loop_reports_its_matrix_and_the_oracle_sweep(results):
+    """The ego on a fresh Oracle world model succeeds; 3 s late it does not, so the
+    sweep's success falls through 0.5 between the two delays."""
+    cl = results["closed_loop"]
+    assert cl.summary["ltap_clear_0_oracle_success"] == 1.0
+    sweep = {r["delay_ms"]: r["success"] for r in cl.rows if r["kind"] == "oracle-sweep"}
+    assert sweep == {0: 1.0, 3000: 0.0}
+    assert 0.0 < cl.summary["ltap_oracle_inflection_ms"] < 3000.0
+    assert cl.paper["ltap_oracle_inflection_ms"] == 300.0
 
 
 def test_the_hindsight_reference_is_the_best_compliant_fixed_configuration():

@@ -74,7 +74,8 @@ def reproduce(args: argparse.Namespace) -> int:
         tasks: dict[str, Any] = {}
 
         def on_progress(phase: str, done: int, total: int) -> None:
-            label = {"encode": "simulating + encoding", "cells": "policy runs"}[phase]
+            labels = {"encode": "simulating + encoding", "cells": "policy runs"}
+            label = labels.get(phase, phase)
             if phase not in tasks:
                 tasks[phase] = bar.add_task(label, total=total)
             bar.update(tasks[phase], completed=done)

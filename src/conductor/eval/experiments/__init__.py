@@ -1,7 +1,9 @@
 """The paper's evaluation (§5), one module per result; each returns data, not plots.
 
 Every module has ``NAME``, ``cells(size, profile)`` (the policy runs it needs) and
-``build(size, results, profile)`` (an :class:`ExperimentResult` from those runs).
+``build(size, results, profile)`` (an :class:`ExperimentResult` from those runs);
+``closed_loop`` instead has ``direct(size, profile, workers, threads, on_progress)``:
+its runs are closed-loop simulations, not replays of encoded scenarios.
 Cells shared by several results (e.g. Joint on locale-a) run once. ``run`` does one
 experiment serially; :mod:`conductor.eval.experiments.runner` runs many on a pool.
 """
@@ -17,6 +19,7 @@ from conductor.eval.experiments import (
     aoi,
     beyond_locale,
     cliff,
+    closed_loop,
     co_tenant,
     compliance,
     controller_hindsight,
@@ -42,6 +45,7 @@ EXPERIMENTS: dict[str, ModuleType] = {
         controller_hindsight,
         network_stress,
         co_tenant,
+        closed_loop,
     )
 }
 

@@ -63,11 +63,40 @@ def _hindsight(res: ExperimentResult, ax) -> None:
     ax.legend(fontsize=7)
 
 
+def _closed_loop(res: ExperimentResult, axes) -> None:
+    """Fig. 8: success against the AoI the planner saw, per cell and method (marker
+    size: load; the shaded side is past the bound); the Oracle sweep beside it."""
+    matrix = _by(res.rows, "kind", "matrix")
+    markers = "os^Dv<>"
+    methods = list(dict.fromkeys(r["method"] for r in matrix))
+    loads = sorted({r["load"] for r in matrix}) or [0]
+    for i, method in enumerate(methods):
+        sel = _by(matrix, "method", method)
+        axes[0].scatter(
+            [r["aoi_p95_median_ms"] for r in sel],
+            [r["success"] for r in sel],
+            s=[30 + 60 * loads.index(r["load"]) for r in sel],
+            marker=markers[i % len(markers)],
+            label=method,
+            alpha=0.7,
+        )
+    axes[0].axvspan(AOI_BOUND_MS, max(AOI_BOUND_MS * 1.5, axes[0].get_xlim()[1]), color="r",
+                    alpha=0.08)  # fmt: skip
+    axes[0].set_xlabel("AoI p95 the planner saw, median over seeds (ms)")
+    axes[0].set_ylabel("success")
+    axes[0].set_ylim(-0.05, 1.05)
+    axes[0].legend(fontsize=7)
+    sweep = _by(res.rows, "kind", "oracle-sweep")
+    _lines(axes[1], sweep, "geometry", "delay_ms", "success", "Oracle delay Δ (ms)", "success")
+    axes[1].axhline(0.5, color="gray", ls=":", lw=1)
+    axes[1].set_ylim(-0.05, 1.05)
+
+
 def plot(res: ExperimentResult, path: Path) -> Path | None:
     """Draw ``res`` to ``path``; None when it has no rows to draw."""
     if not res.rows:
         return None
-    panels = {"selector_quality": 3, "aoi": 2}.get(res.name, 1)
+    panels = {"selector_quality": 3, "aoi": 2, "closed_loop": 2}.get(res.name, 1)
     fig, axes = plt.subplots(1, panels, figsize=(5 * panels if panels > 1 else 6, 4))
     ax0 = axes[0] if panels > 1 else axes
     name = res.name
@@ -160,6 +189,8 @@ def plot(res: ExperimentResult, path: Path) -> Path | None:
         ax0.set_ylabel("AoI <= 300 ms")
         ax0.set_ylim(0, 1.05)
         ax0.legend(fontsize=7)
+    elif name == "closed_loop":
+        _closed_loop(res, axes)
     elif name == "co_tenant":
         for policy in dict.fromkeys(r["policy"] for r in res.rows):
             rows = [r for r in res.rows if r["policy"] == policy]

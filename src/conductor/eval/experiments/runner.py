@@ -50,8 +50,10 @@ def run_experiments(
     from conductor.eval.experiments import experiment
 
     modules = [experiment(n) for n in names]
+    # a module with ``direct`` runs its own tasks (the closed loop's simulations)
+    pooled = [m for m in modules if not hasattr(m, "direct")]
     specs: list[CellSpec] = []
-    for m in modules:
+    for m in pooled:
         for spec in m.cells(size, profile):
             if spec not in specs:
                 specs.append(spec)
@@ -60,7 +62,11 @@ def run_experiments(
     with tempfile.TemporaryDirectory(prefix="conductor-cells-") as tmp:
         cache = cache_dir or Path(tmp)
         results = _execute(scenarios, specs, cache, workers, threads, on_progress)
-    return {m.NAME: m.build(size, results, profile) for m in modules}
+    built = {m.NAME: m.build(size, results, profile) for m in pooled}
+    for m in modules:
+        if hasattr(m, "direct"):
+            built[m.NAME] = m.direct(size, profile, workers, threads, on_progress)
+    return {m.NAME: built[m.NAME] for m in modules}
 
 
 def _execute(scenarios, specs, cache: Path, workers: int, threads: int, on_progress):

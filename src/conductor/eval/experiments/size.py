@@ -39,6 +39,19 @@ class Size:
     controller_sweep: int = 1  # sweep locales in the hindsight comparison
     slowdown_at: int = 20  # the co-tenant study: the update the 1.5x slowdown starts at
     world: str = DEFAULT_WORLD  # the simulated world of the study locales and the sweep
+    # the closed loop (issue #21): report seeds from closedloop_seed (dev seeds: 0-9)
+    closedloop_seed: int = 100
+    closedloop_seeds: int = 10
+    closedloop_geometries: tuple[str, ...] = ("ltap", "scp")
+    closedloop_cells: tuple[tuple[str, int], ...] = (
+        ("clear", 4),
+        ("occluded", 4),
+        ("clear", 12),
+        ("occluded", 12),
+    )
+    closedloop_methods: tuple[str, ...] = ("late", "static", "joint", "joint-paper", "cmp")
+    oracle_seeds: int = 10
+    oracle_delays_ms: tuple[int, ...] = tuple(range(0, 3001, 250))
     # Tests replace the locales with tiny hand-built ones.
     config_a: SimConfig | None = None
     config_b: SimConfig | None = None
@@ -93,6 +106,12 @@ QUICK = Size(
     controller_frames=60,
     controller_sweep=1,
     slowdown_at=20,
+    closedloop_seeds=2,
+    closedloop_geometries=("ltap",),
+    closedloop_cells=(("clear", 4), ("occluded", 12)),
+    closedloop_methods=("late", "static", "joint"),
+    oracle_seeds=4,
+    oracle_delays_ms=tuple(range(0, 3001, 500)),
 )
 FULL = Size(
     "full",

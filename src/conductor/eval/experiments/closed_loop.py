@@ -1,0 +1,168 @@
+"""The closed loop (paper §5.10–5.11: Figs. 7–8, Table 6, the Oracle delay sweep).
+
+Unlike the other results this one replays nothing: every run is a closed-loop
+simulation in which the ego drives on the method's world model
+(:mod:`conductor.closedloop`), so it runs its own tasks (``direct``) on the same
+worker pool size. Reported on the closed loop's report seeds (``Size.closedloop_seed``
+on; the planner and the scenarios were developed on seeds 0–9):
+
+- the method matrix: success and median min-TTC per (geometry, visibility, load,
+  method) with the median AoI p95 the planner saw (Figs. 7–8, Table 6 for the
+  occluded-stressed cells; the CMP-class arm where it is among the methods);
+- the Oracle delay sweep per geometry (clear cell, load 4): success against Δ and the
+  delay where it falls through 0.5 (the paper reads Z = 300 ms there).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from conductor.eval.experiments.result import ExperimentResult
+from conductor.eval.experiments.size import Size
+
+NAME = "closed_loop"
+ORACLE_LOAD = 4
+# Fig. 7 (LTAP/OD) and Table 6 where the paper states a number: success per cell
+PAPER: dict[str, float] = {
+    "ltap_clear_4_late_success": 1.0,
+    "ltap_clear_4_static_success": 1.0,
+    "ltap_clear_4_joint_success": 1.0,
+    "ltap_occluded_4_late_success": 0.40,
+    "ltap_occluded_4_static_success": 1.0,
+    "ltap_occluded_4_joint_success": 1.0,
+    "ltap_clear_12_static_success": 0.20,
+    "ltap_occluded_12_late_success": 0.40,
+    "ltap_occluded_12_static_success": 0.10,
+    "ltap_occluded_12_joint_success": 0.90,
+    "scp_occluded_12_late_success": 0.30,
+    "scp_occluded_12_static_success": 0.10,
+    "scp_occluded_12_joint_success": 0.90,
+    "scp_clear_12_static_success": 0.10,
+    "scp_clear_12_joint_success": 0.90,
+    "ltap_oracle_inflection_ms": 300.0,
+    "scp_oracle_inflection_ms": 300.0,
+}
+
+
+def tasks(size: Size) -> tuple[list, list]:
+    """(matrix tasks, Oracle-sweep tasks) of this size."""
+    from conductor.closedloop.matrix import Task
+
+    seeds = range(size.closedloop_seed, size.closedloop_seed + size.closedloop_seeds)
+    matrix = [
+        Task(geometry, vis, load, seed, size.closedloop_methods)
+        for geometry in size.closedloop_geometries
+        for vis, load in size.closedloop_cells
+        for seed in seeds
+    ]
+    oracle_seeds = range(size.closedloop_seed, size.closedloop_seed + size.oracle_seeds)
+    sweep = [
+        Task(geometry, "clear", ORACLE_LOAD, seed, ("oracle",), float(delay))
+        for geometry in size.closedloop_geometries
+        for delay in size.oracle_delays_ms
+        for seed in oracle_seeds
+    ]
+    return matrix, sweep
+
+
+def direct(
+    size: Size,
+    profile: str,
+    workers: int = 1,
+    threads: int = 1,
+    on_progress: Callable[[str, int, int], None] | None = None,
+) -> ExperimentResult:
+    from conductor.closedloop.matrix import run_matrix
+
+    matrix, sweep = tasks(size)
+    everything = matrix + sweep
+    done = [0]
+
+    def tick(_task, _runs) -> None:
+        done[0] += 1
+        if on_progress:
+            on_progress("closed loop", done[0], len(everything))
+
+    results = run_matrix(everything, workers, threads, on_done=tick)
+    return summarize(size, matrix, results[: len(matrix)], sweep, results[len(matrix) :])
+
+
+def summarize(
+    size: Size, matrix: list, matrix_runs: list, sweep: list, sweep_runs: list
+) -> ExperimentResult:
+    from conductor.cli.closedloop import inflection
+    from conductor.closedloop.matrix import cell_figures
+
+    rows: list[dict[str, Any]] = []
+    summary: dict[str, float] = {}
+    for geometry in size.closedloop_geometries:
+        for vis, load in size.closedloop_cells:
+            for method in size.closedloop_methods:
+                runs = [
+                    r
+                    for task, task_runs in zip(matrix, matrix_runs, strict=True)
+                    if (task.scenario, task.visibility, task.load) == (geometry, vis, load)
+                    for r in task_runs
+                    if r["method"] == method
+                ]
+                fig = cell_figures(runs)
+                key = f"{geometry}_{vis}_{load}_{method}"
+                summary[f"{key}_success"] = fig["success"]
+                summary[f"{key}_min_ttc_s"] = fig["min_ttc_median_s"]
+                aoi = fig["aoi_p95_median_ms"]
+                rows.append(
+                    {
+                        "kind": "matrix",
+                        "geometry": geometry,
+                        "visibility": vis,
+                        "load": load,
+                        "method": method,
+                        "success": fig["success"],
+                        "collisions": fig["collisions"],
+                        "false_brake_runs": fig["false_brake_runs"],
+                        "slow_runs": fig["slow_runs"],
+                        "min_ttc_median_s": fig["min_ttc_median_s"],
+                        "aoi_p95_median_ms": np.nan if aoi is None else aoi,
+                        "runs": fig["runs"],
+                    }
+                )
+        delays = list(size.oracle_delays_ms)
+        success = []
+        for delay in delays:
+            runs = [
+                r
+                for task, task_runs in zip(sweep, sweep_runs, strict=True)
+                if task.scenario == geometry and task.oracle_delay_ms == float(delay)
+                for r in task_runs
+            ]
+            s = float(np.mean([r["success"] for r in runs])) if runs else float("nan")
+            success.append(s)
+            rows.append(
+                {"kind": "oracle-sweep", "geometry": geometry, "delay_ms": delay, "success": s}
+            )
+        crossing = inflection([float(d) for d in delays], success)
+        summary[f"{geometry}_oracle_inflection_ms"] = np.nan if crossing is None else crossing
+    first, last = size.closedloop_seed, size.closedloop_seed + size.closedloop_seeds - 1
+    return ExperimentResult(
+        NAME,
+        "Closed loop (Figs. 7-8, Table 6, the Oracle delay sweep)",
+        rows,
+        summary,
+        paper={k: v for k, v in PAPER.items() if k in summary},
+        notes=[
+            f"Report seeds {first}-{last} ({size.closedloop_seeds} per cell; the planner and "
+            "the scenarios were developed on seeds 0-9). Success = no collision, no false "
+            "brake, mean speed >= 60 % of the ego's no-threat run. Methods: "
+            + ", ".join(size.closedloop_methods)
+            + "; cells (visibility, load): "
+            + ", ".join(f"{v} {n}" for v, n in size.closedloop_cells)
+            + ".",
+            f"Oracle sweep: clear cell, load {ORACLE_LOAD}, {size.oracle_seeds} seeds per "
+            "delay; the inflection is where success falls through 0.5 (paper: Z = 300 ms).",
+            "Re-run on other seeds: conductor closedloop matrix --seeds A-B "
+            "(and closedloop sweep for the Oracle).",
+        ],
+    )

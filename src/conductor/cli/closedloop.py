@@ -206,7 +206,7 @@ def _matrix(args: argparse.Namespace) -> int:
     ]
 
     def done(task: Task, runs: list[dict[str, Any]]) -> None:
-        line = ", ".join(f"{r['method']} {'ok' if r['success'] else 'FAIL'}" for r in runs)
+        line = ", ".join(f"{r['method']} {_outcome(r)}" for r in runs)
         console.print(f"{task.visibility} load {task.load} seed {task.seed}: {line}")
 
     results = run_matrix(tasks, args.workers, args.threads, on_done=done)
@@ -262,6 +262,24 @@ def _matrix(args: argparse.Namespace) -> int:
     if args.json:
         write_json(args.json, figures)
     return 0
+
+
+def _outcome(r: dict[str, Any]) -> str:
+    """ok, or why not: collision / false brake / slow (min-TTC in brackets)."""
+    from conductor.closedloop.metrics import SPEED_SHARE
+
+    if r["success"]:
+        return f"ok ({r['min_ttc_s']:.1f} s)"
+    why = [
+        w
+        for w, bad in (
+            ("collision", r["collision"]),
+            ("false brake", r["false_brakes"] > 0),
+            ("slow", r["mean_speed"] < SPEED_SHARE * r["reference_speed"]),
+        )
+        if bad
+    ]
+    return f"FAIL {'+'.join(why)} ({r['min_ttc_s']:.1f} s)"
 
 
 def inflection(delays: list[float], success: list[float]) -> float | None:

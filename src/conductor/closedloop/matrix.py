@@ -86,6 +86,8 @@ def run_matrix(
 
 def cell_figures(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """One (cell, method)'s figures over its seeds."""
+    from conductor.closedloop.metrics import SPEED_SHARE
+
     ttc = np.array([r["min_ttc_s"] for r in runs], float)
     aoi = [r["aoi_p95_ms"] for r in runs if r["aoi_p95_ms"] is not None]
     known = [r["threat_first_known_s"] for r in runs if r["threat_first_known_s"] is not None]
@@ -95,7 +97,7 @@ def cell_figures(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "success": float(np.mean([r["success"] for r in runs])) if runs else float("nan"),
         "collisions": int(sum(r["collision"] for r in runs)),
         "false_brake_runs": int(sum(r["false_brakes"] > 0 for r in runs)),
-        "slow_runs": int(sum(r["mean_speed"] < 0.6 * r["reference_speed"] for r in runs)),
+        "slow_runs": int(sum(r["mean_speed"] < SPEED_SHARE * r["reference_speed"] for r in runs)),
         "min_ttc_median_s": float(np.median(finite)) if finite.size else float("inf"),
         "aoi_p95_median_ms": float(np.median(aoi)) if aoi else None,
         "threat_known_median_s": float(np.median(known)) if known else None,

@@ -56,22 +56,27 @@ def pillarize(xyz: np.ndarray, intensity: np.ndarray, grid: BevGrid) -> Pillars:
     cell = cell[order]
     pts = pts[order]
     inten = inten[order]
-    cells, start, counts = np.unique(cell, return_index=True, return_counts=True)
+    start = np.flatnonzero(np.r_[True, cell[1:] != cell[:-1]])  # cell is sorted
+    cells = cell[start]
+    counts = np.diff(np.r_[start, len(cell)])
     pillar = np.repeat(np.arange(len(cells)), counts)
     rank = np.arange(len(cell)) - start[pillar]
     kept = rank < grid.max_points
     pillar, rank, pts, inten = pillar[kept], rank[kept], pts[kept], inten[kept]
     n_kept = np.minimum(counts, grid.max_points)
-    mean = np.zeros((len(cells), 3), np.float64)
-    np.add.at(mean, pillar, pts)
+    mean = np.stack(  # per-pillar sums in input order (as np.add.at, ~10x faster)
+        [np.bincount(pillar, weights=pts[:, k], minlength=len(cells)) for k in range(3)], axis=1
+    )
     mean /= n_kept[:, None]
     centre_x = -grid.half_extent + ((cells % size) + 0.5) * grid.voxel
     centre_y = -grid.half_extent + ((cells // size) + 0.5) * grid.voxel
+    per_point = np.empty((len(pts), N_FEATURES), np.float32)
+    per_point[:, 0:3] = pts
+    per_point[:, 3] = inten
+    per_point[:, 4:7] = pts - mean[pillar]
+    per_point[:, 7] = pts[:, 0] - centre_x[pillar]
+    per_point[:, 8] = pts[:, 1] - centre_y[pillar]
+    per_point[:, 9] = pts[:, 2] - (grid.z_min + grid.z_max) / 2
     feats = np.zeros((len(cells), grid.max_points, N_FEATURES), np.float32)
-    feats[pillar, rank, 0:3] = pts
-    feats[pillar, rank, 3] = inten
-    feats[pillar, rank, 4:7] = pts - mean[pillar]
-    feats[pillar, rank, 7] = pts[:, 0] - centre_x[pillar]
-    feats[pillar, rank, 8] = pts[:, 1] - centre_y[pillar]
-    feats[pillar, rank, 9] = pts[:, 2] - (grid.z_min + grid.z_max) / 2
+    feats[pillar, rank] = per_point
     return Pillars(feats, n_kept.astype(np.int32), cells.astype(np.int64))

@@ -64,10 +64,10 @@ def pillarize(xyz: np.ndarray, intensity: np.ndarray, grid: BevGrid) -> Pillars:
     kept = rank < grid.max_points
     pillar, rank, pts, inten = pillar[kept], rank[kept], pts[kept], inten[kept]
     n_kept = np.minimum(counts, grid.max_points)
-    mean = np.stack(  # per-pillar sums in input order (as np.add.at, ~10x faster)
+    sums = np.stack(  # per-pillar sums in input order (as np.add.at, ~10x faster)
         [np.bincount(pillar, weights=pts[:, k], minlength=len(cells)) for k in range(3)], axis=1
-    )
-    mean /= n_kept[:, None]
+    ).astype(np.float64)
+    mean = sums / n_kept[:, None]
     centre_x = -grid.half_extent + ((cells % size) + 0.5) * grid.voxel
     centre_y = -grid.half_extent + ((cells // size) + 0.5) * grid.voxel
     per_point = np.empty((len(pts), N_FEATURES), np.float32)

@@ -107,7 +107,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="matrix: methods (comma-separated; oracle runs with --delay-ms)",
     )
     p.add_argument(
-        "--workers", type=positive_int, default=1, help="matrix: processes (each --threads)"
+        "--workers",
+        type=positive_int,
+        default=1,
+        help="matrix, sweep: processes (each with --threads torch threads)",
     )
     p.add_argument("--out", type=Path, default=Path("runs/closedloop"), help="output folder")
     p.add_argument("--no-animation", action="store_true", help="run: skip the animated BEV (GIF)")
@@ -155,13 +158,28 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from conductor.closedloop.metrics import summary
+    from conductor.closedloop.matrix import Task, run_matrix
 
     if args.method != "oracle":
         raise CliError("sweep is the Oracle delay sweep: --method oracle")
+    tasks = [
+        Task(
+            args.scenario,
+            args.visibility,
+            args.load,
+            seed,
+            ("oracle",),
+            float(d),
+            args.oracle_seen_only,
+        )  # fmt: skip
+        for d in args.delays
+        for seed in args.seeds
+    ]
+    done = run_matrix(tasks, args.workers, args.threads)
+    runs_of = {(t.oracle_delay_ms, t.seed): r[0] for t, r in zip(tasks, done, strict=True)}
     rows, cells = [], []
     for delay in args.delays:
-        runs = [summary(_one(args, float(delay), seed)) for seed in args.seeds]
+        runs = [runs_of[(float(delay), seed)] for seed in args.seeds]
         success = float(np.mean([r["success"] for r in runs]))
         ttc = [r["min_ttc_s"] for r in runs]
         cells.append({"delay_ms": delay, "success": success, "runs": runs})

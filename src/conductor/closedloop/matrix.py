@@ -28,6 +28,7 @@ class Task:
     seed: int
     methods: tuple[str, ...]
     oracle_delay_ms: float = 0.0
+    oracle_seen_only: bool = False
 
 
 def run_task(task: Task) -> list[dict[str, Any]]:
@@ -45,7 +46,9 @@ def run_task(task: Task) -> list[dict[str, Any]]:
         encoder = SweepEncoder(shipped_models(scenario.sim, scenario.seed)[0])
     out = []
     for method in task.methods:
-        source = make_source(method, scenario, task.oracle_delay_ms, encoder=encoder)
+        source = make_source(
+            method, scenario, task.oracle_delay_ms, task.oracle_seen_only, encoder=encoder
+        )
         out.append(summary(run(scenario, source, method)))
     return out
 

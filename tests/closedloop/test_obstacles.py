@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from conductor.closedloop.obstacles import from_detections, from_world_model, merge
 from conductor.core.contracts import Detections, Forecast, Tracks, WorldModel
@@ -53,3 +54,24 @@ def test_the_edge_wins_within_four_metres_of_a_local_detection():
     assert sorted(o.track_id for o in merged) == [-2, 4, 9]
     # local detections are held where they were seen
     np.testing.assert_allclose(local[1].positions(np.array([5.0]), 2)[0, 0], [30.0, 0.0])
+
+
+def test_a_vanished_track_is_remembered_on_its_last_forecast_for_a_while():
+    """The threat's track is replaced by a new, slow one: the old forecast stays
+    beside it for memory_s, then goes; a track that is still there is not doubled."""
+    from conductor.closedloop.obstacles import ObstacleMemory
+    from conductor.closedloop.planner import Obstacle
+
+    def moving(tid, t0, x0, v):
+        steps = np.arange(40)[:, None] * 0.1
+        return Obstacle(tid, t0, 0.1, (np.array([x0, 0.0]) + steps * [v, 0.0])[None])
+
+    memory = ObstacleMemory(memory_s=1.0)
+    parked = Obstacle(3, 0.0, 1.0, np.array([[[5.0, 5.0]]]))
+    first = memory.recall([moving(18, 0.0, -30.0, 12.5), parked], 0.0)
+    assert [o.track_id for o in first] == [18, 3]
+    later = memory.recall([moving(19, 0.5, -24.0, 5.0), parked], 0.5)
+    assert sorted(o.track_id for o in later) == [3, 18, 19]
+    remembered = next(o for o in later if o.track_id == 18)
+    assert remembered.positions(np.array([0.5]), 1)[0, 0, 0] == pytest.approx(-30.0 + 6.25)
+    assert sorted(o.track_id for o in memory.recall([parked], 1.2)) == [3, 19]  # 18 forgotten

@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -53,9 +55,12 @@ def test_an_old_forecast_is_read_as_far_ahead_as_it_is_old():
 
 def test_a_far_conflict_brakes_gently_and_a_near_one_latches_the_emergency_brake():
     cfg = PlannerConfig(target_speed=15.0)
-    far = Planner(STRAIGHT, cfg).decide(0.0, EgoState(0.0, 15.0), [held(28.0)])
+    far = Planner(STRAIGHT, cfg).decide(0.0, EgoState(0.0, 15.0), [held(31.0)])
     assert far.brake and not far.emergency
-    # stop 1 m short of the conflict point, 2 m before the obstacle's centre
+    # stop 1 m short of the conflict zone (the obstacle's footprint widened by the
+    # zone margin)
+    reach = 2 * np.hypot(4.6 / 6, 1.9 / 2) + cfg.margin_m + cfg.zone_margin_m
+    assert far.conflict.distance == pytest.approx(31.0 - 4.6 / 3 - reach - 4.6 / 3, abs=0.3)
     assert -far.accel == pytest.approx(15.0**2 / (2 * (far.conflict.distance - 1.0)))
     assert far.conflict.ttc < 2.0
 
@@ -138,3 +143,18 @@ def test_what_would_meet_the_ego_from_behind_is_not_braked_for():
     assert planner.first_conflict(0.0, ego, [lagging]) is None
     ahead = planner.first_conflict(0.0, ego, [held(60.0)])
     assert ahead is not None and ahead.distance > 0
+
+
+def test_the_ego_stops_short_of_the_forecast_path_by_the_zone_margin():
+    """A crossing vehicle whose forecast may be off sideways: the brake aims
+    zone_margin_m further back along the route than the forecast path's edge."""
+    ego = EgoState(0.0, 10.0)
+    tight = Planner(STRAIGHT, replace(CONSTANT, zone_margin_m=0.0))
+    wide = Planner(STRAIGHT, CONSTANT)
+    near, far = (p.first_conflict(0.0, ego, [crossing(0.0, 1.5)]) for p in (wide, tight))
+    assert near.ttc == far.ttc  # the conflict itself is the same
+    assert far.distance - near.distance == pytest.approx(CONSTANT.zone_margin_m, abs=0.3)
+    assert (
+        tight.decide(0.0, ego, [crossing(0.0, 1.5)]).accel
+        > wide.decide(0.0, ego, [crossing(0.0, 1.5)]).accel
+    )  # it brakes harder to stop further back

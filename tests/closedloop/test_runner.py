@@ -179,9 +179,9 @@ def test_the_threat_is_found_in_a_world_model_by_position_when_ids_differ():
 
 
 def test_a_brake_is_false_only_when_no_real_object_matches_what_was_braked_for():
-    """A track of a real vehicle whose forecast puts the conflict 3.5 m off that
-    vehicle's lane is still a brake for something real; a phantom 4 m from the
-    nearest (parked) vehicle and moving through it is not."""
+    """A track of a real vehicle, 2.6 m off its centre and with a forecast that puts
+    the conflict 3.5 m off its lane, is still a brake for something real; a phantom
+    more than 2 m from every footprint is not, even "moving" through a parked car."""
     from types import SimpleNamespace
 
     from conductor.closedloop.planner import Obstacle
@@ -198,11 +198,11 @@ def test_a_brake_is_false_only_when_no_real_object_matches_what_was_braked_for()
     t = 5.0
     steps = np.arange(30)[:, None] * 0.1
     # the threat's track, 0.2 s old, drifting north in its forecast
-    track = (-22.6 + 13.0 * steps[:, 0], -14.0 + 2.0 * steps[:, 0])
+    track = (-25.0 + 13.0 * steps[:, 0], -13.0 + 2.0 * steps[:, 0])
     real = Obstacle(8, t - 0.2, 0.1, np.stack(track, axis=1)[None])
     where = (-9.6, -10.5)  # 3.5 m north of where the threat will be
     assert _has_counterpart(real, where, t, objects, ego_id=1)
-    phantom = Obstacle(9, t - 0.1, 0.1, (np.array([-47.0, -10.0]) + steps * [6.0, 0.3])[None])
+    phantom = Obstacle(9, t - 0.1, 0.1, (np.array([-50.0, -10.0]) + steps * [6.0, 0.3])[None])
     assert not _has_counterpart(phantom, (-32.0, -9.2), t, objects, ego_id=1)
 
 

@@ -82,3 +82,38 @@ def merge(
         ob for ob in local if np.hypot(*(edge_xy - ob.positions(now, 1)[0, 0]).T).min() > radius
     ]
     return [*edge, *kept]
+
+
+MEMORY_S = 1.0  # how long the planner keeps an obstacle whose track has vanished
+
+
+class ObstacleMemory:
+    """The planner's short memory of tracks that vanished from the world model.
+
+    A fast vehicle passing behind a stopped queue flickers in and out of the agents'
+    views; the edge's tracker then easily swaps its track for a new one whose
+    velocity starts from zero and needs several updates to converge (dev seed 0 of
+    the occluded LTAP/OD cell, Static: the threat's track was replaced 0.6 s before
+    the crossing by one at 5 m/s, whose forecast no longer reached the ego's path
+    until TTC 0.8 s). Absence of a track is not evidence of absence, and a new track
+    is not yet evidence of a new velocity, so an edge obstacle whose track is gone is
+    kept on its last forecast for ``memory_s`` beside whatever replaced it (the check
+    is conservative: two forecasts of one vehicle can only add conflicts)."""
+
+    def __init__(self, memory_s: float = MEMORY_S) -> None:
+        self.memory_s = memory_s
+        self._last: dict[int, tuple[float, Obstacle]] = {}  # track id -> (last seen, obstacle)
+
+    def recall(self, current: list[Obstacle], t_now: float) -> list[Obstacle]:
+        """``current`` plus the remembered obstacles not in it."""
+        for ob in current:
+            if ob.edge:
+                self._last[ob.track_id] = (t_now, ob)
+        here = {ob.track_id for ob in current}
+        kept = []
+        for tid, (seen, ob) in list(self._last.items()):
+            if t_now - seen > self.memory_s:
+                del self._last[tid]
+            elif tid not in here:
+                kept.append(ob)
+        return [*current, *kept]

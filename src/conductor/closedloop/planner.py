@@ -17,9 +17,10 @@ side"), every 50 ms tick:
    conflict distance. (The authors check centres within 2 m, which lets a stopped
    crossing car overlap the ego's bonnet; footprints do not.)
 3. **Brake** when TTC < ``ttc_brake_s``: the deceleration that stops ``buffer_m`` short
-   of where the ego's footprint would first touch the obstacle's path (the conflict
-   *zone*, not the meeting point: an ego that slows meets the obstacle earlier in
-   its path), at least ``min_brake`` and at most ``rss_decel``.
+   of where the ego's footprint would first come within ``zone_margin_m`` of the
+   obstacle's forecast path (the conflict *zone*, not the meeting point: an ego that
+   slows meets the obstacle earlier in its path; and a forecast errs sideways), at
+   least ``min_brake`` and at most ``rss_decel``.
 4. **RSS-style emergency latch** (ρ = 0.1 s response, 6 m/s² braking, 1 m buffer): when
    the conflict lies within the RSS stopping distance v·ρ + v²/(2·6) + 1 m, brake at
    ``rss_decel`` and hold it for max(20 ticks, TTC / tick) ticks; the latch ends
@@ -53,6 +54,11 @@ class PlannerConfig:
     ttc_brake_s: float = 2.0
     min_brake: float = 2.0  # the softest brake once TTC < ttc_brake_s
     buffer_m: float = 1.0  # RSS buffer; the brake stops this short of the conflict
+    # The conflict zone is the obstacle's forecast path widened by this much: forecasts
+    # err sideways (dev seed 0: a threat's forecast put its lane 2.5 m off where it
+    # crossed, and stopping short of the forecast's path left the ego's bonnet in the
+    # true one).
+    zone_margin_m: float = 2.5
     rss_response_s: float = 0.1
     rss_decel: float = 6.0
     latch_min_ticks: int = 20
@@ -66,8 +72,8 @@ class PlannerConfig:
                 raise ConfigError(f"PlannerConfig.{name} must be positive")
         if self.min_brake > self.rss_decel:
             raise ConfigError("PlannerConfig.min_brake must not exceed rss_decel")
-        if self.margin_m < 0:
-            raise ConfigError("PlannerConfig.margin_m must be ≥ 0")
+        if self.margin_m < 0 or self.zone_margin_m < 0:
+            raise ConfigError("PlannerConfig.margin_m and zone_margin_m must be ≥ 0")
         if self.modes < 1 or self.latch_min_ticks < 0 or self.latch_exit_growing_ticks < 1:
             raise ConfigError("PlannerConfig: modes ≥ 1, latch ticks ≥ 0, growing ticks ≥ 1")
 
@@ -238,7 +244,8 @@ class Planner:
             if best is None or tau[j] < best.ttc:
                 mode = int(np.argmax(close[:, j]))
                 where = (float(pos[mode, j, 0]), float(pos[mode, j, 1]))
-                zone = self._zone_entry(ego.s, float(s[j]), discs[mode], ego_r + r + c.margin_m)
+                reach = ego_r + r + c.margin_m + c.zone_margin_m
+                zone = self._zone_entry(ego.s, float(s[j]), discs[mode], reach)
                 best = Conflict(ob.track_id, float(tau[j]), zone - ego.s, ob.edge, where)
         return best
 

@@ -27,6 +27,7 @@ import numpy as np
 
 from conductor.closedloop.obstacles import (
     SELF_RADIUS_M,
+    ObstacleMemory,
     from_detections,
     from_world_model,
     merge,
@@ -274,6 +275,7 @@ def run(
         result.route = route.polyline.copy()
     pending: deque[tuple[float, WorldModel]] = deque()
     held: WorldModel | None = None
+    memory = ObstacleMemory()
     own: Detections | None = None  # the ego's own boxes, usable from the next tick
     own_next: Detections | None = None
     trace: dict[int, np.ndarray] = {}  # the ego's position per tick index (its own track)
@@ -303,6 +305,7 @@ def run(
         if held is not None:
             here = trace.get(int(round(held.t_represent / planner_cfg.tick_s)))
             obstacles = from_world_model(held, exclude={ego.id}, self_xy=here)
+        obstacles = memory.recall(obstacles, t)
         if own is not None:
             obstacles = merge(obstacles, _not_ego(from_detections(own), trace, ego, planner_cfg), t)
         state = EgoState(ego.s, ego.v, sim.traffic.speed_cap(ego))
@@ -456,21 +459,32 @@ MATCH_RADIUS_M = 2.0
 
 
 def _has_counterpart(obstacle: Obstacle, where, t: float, objects, ego_id: int) -> bool:
-    """A braked-for obstacle is real when a ground-truth object matches it: within the
-    match radius of the obstacle where it was at its own time and where it is now
-    (ground truth taken back along its velocity to the obstacle's time), or near the
-    conflict point at some instant of that object's constant-velocity path over the
-    TTC window (a real object the world model placed late or early)."""
+    """A braked-for obstacle is real when a ground-truth object matches it: the
+    obstacle where it was at its own time, or where it is now, lies within the match
+    radius of that object's footprint (ground truth taken back along its velocity to
+    the obstacle's time); or the conflict point lies within the match radius of the
+    object's footprint at some instant of its constant-velocity path over the TTC
+    window (a real object the world model placed late or early)."""
     others = objects.ids != ego_id
     if not others.any():
         return False
-    xy = objects.boxes[others, :2].astype(float)
+    boxes = objects.boxes[others].astype(float)
     vel = objects.velocities[others, :2].astype(float)
     times = np.array([min(obstacle.t0, t), t])
     seen = obstacle.positions(times, 1)[0]  # (2, 2): at its own time, now
-    truth = xy[:, None] + (times - t)[None, :, None] * vel[:, None]  # (M, 2, 2)
-    if (np.hypot(*(truth - seen[None]).transpose(2, 0, 1)) < MATCH_RADIUS_M).any():
-        return True
-    tau = np.arange(0.0, 2.0 + 1e-9, 0.05)
-    path = xy[:, None] + tau[None, :, None] * vel[:, None]
-    return bool((np.hypot(*(path - np.asarray(where)).transpose(2, 0, 1)) < MATCH_RADIUS_M).any())
+    for k in range(2):
+        if (_footprint_distance(seen[k], boxes, vel * (times[k] - t)) < MATCH_RADIUS_M).any():
+            return True
+    for tau in np.arange(0.0, 2.0 + 1e-9, 0.05):
+        if (_footprint_distance(np.asarray(where, float), boxes, vel * tau) < MATCH_RADIUS_M).any():
+            return True
+    return False
+
+
+def _footprint_distance(point: np.ndarray, boxes: np.ndarray, shift: np.ndarray) -> np.ndarray:
+    """(M,) distance from ``point`` to each box's footprint moved by ``shift`` (M, 2)."""
+    d = point - (boxes[:, :2] + shift)
+    c, s = np.cos(boxes[:, 6]), np.sin(boxes[:, 6])
+    lon = np.abs(d[:, 0] * c + d[:, 1] * s) - boxes[:, 3] / 2
+    lat = np.abs(-d[:, 0] * s + d[:, 1] * c) - boxes[:, 4] / 2
+    return np.hypot(np.maximum(lon, 0.0), np.maximum(lat, 0.0))

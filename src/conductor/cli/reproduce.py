@@ -24,7 +24,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         "missing) or a file",
     )
     p.add_argument("--out", type=Path, default=Path("report"), help="report folder")
-    p.add_argument("--only", help="comma-separated experiment names (default: all)")
+    p.add_argument("--only", help="comma-separated experiment names (default: all but closed_loop)")
+    p.add_argument(
+        "--closed-loop",
+        action="store_true",
+        help="also run the closed loop (Figs. 7-8, Table 6, the Oracle sweep; quick: "
+        "about 35 min on 2 cores, full: many hours)",
+    )
     p.add_argument(
         "--seed",
         type=seed_value,
@@ -52,12 +58,14 @@ def reproduce(args: argparse.Namespace) -> int:
     import torch
 
     from conductor.control.cost_model import profile as load_profile
-    from conductor.eval.experiments import EXPERIMENTS, experiment
+    from conductor.eval.experiments import DEFAULT_EXPERIMENTS, experiment
     from conductor.eval.experiments.report import write_report
     from conductor.eval.experiments.runner import run_experiments
     from conductor.eval.experiments.size import FULL, QUICK
 
-    names = [n.strip() for n in args.only.split(",")] if args.only else list(EXPERIMENTS)
+    names = [n.strip() for n in args.only.split(",")] if args.only else list(DEFAULT_EXPERIMENTS)
+    if args.closed_loop and "closed_loop" not in names:
+        names.append("closed_loop")
     for n in names:
         experiment(n)  # validate early
     profile_name = resolve_profile(args.profile, args.world)

@@ -50,6 +50,12 @@ EXPERIMENTS: dict[str, ModuleType] = {
 }
 
 
+# What ``reproduce`` runs unless told otherwise: the closed loop is opt-in
+# (``--closed-loop`` or ``--only closed_loop``) while its runs cost more than the
+# issue's budget (docs/status.md, issue 21).
+DEFAULT_EXPERIMENTS: tuple[str, ...] = tuple(n for n in EXPERIMENTS if n != "closed_loop")
+
+
 def experiment(name: str) -> ModuleType:
     try:
         return EXPERIMENTS[name]

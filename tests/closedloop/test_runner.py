@@ -26,7 +26,7 @@ def test_a_fresh_oracle_world_model_avoids_the_threat_and_a_very_late_one_does_n
     assert min(t.aoi_ms for t in late.ticks if np.isfinite(t.aoi_ms)) >= 3000.0 - 1e-6
 
 
-@pytest.mark.parametrize("name", ["ltap", "scp"])
+@pytest.mark.parametrize("name", ["ltap", "scp", "overtake"])
 def test_without_braking_the_ego_and_the_threat_would_meet(name):
     """The seeds place the threat so that the ego's free run meets it: a planner that
     never sees it (the world model never arrives) collides on every seed tried, and

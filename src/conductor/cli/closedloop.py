@@ -61,9 +61,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("what", nargs="?", choices=("run", "sweep", "matrix"), default="run")
     p.add_argument(
         "--scenario",
-        choices=("ltap", "scp"),
+        choices=("ltap", "scp", "overtake"),
         default="ltap",
-        help="LTAP/OD (left turn across the threat's path) or SCP (straight crossing)",
+        help="LTAP/OD (left turn across the threat's path), SCP (straight crossing) or "
+        "overtake (blind overtake through the oncoming lane)",
     )
     p.add_argument("--visibility", choices=("occluded", "clear"), default="clear")
     p.add_argument("--load", type=non_negative_int, default=4, help="CAVs queued (0..12)")

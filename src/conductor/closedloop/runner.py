@@ -194,24 +194,39 @@ def _place(sim: LocaleSimulator, p: Placement, control: str, **kw) -> Vehicle:
     return sim.traffic.add_vehicle(m, s, p.speed, p.size, _cls(p), p.is_cav, control, **kw)
 
 
+def _place_ego(sim: LocaleSimulator, scenario: Scenario, **kw) -> tuple[Vehicle, Route]:
+    """The ego (commanded) and its route: its movement's centre line, moved by the
+    scenario's lateral offset where it has one."""
+    ego = _place(sim, scenario.ego, "commanded", **kw)
+    if scenario.ego_lateral:
+        stop = sim.traffic.stop_line(ego.movement)
+        knots = np.array([stop + k for k, _ in scenario.ego_lateral])
+        ego.lateral = (knots, np.array([o for _, o in scenario.ego_lateral]))
+    return ego, Route(sim.traffic.path_points(ego.movement, ego.lateral))
+
+
 def _cls(p: Placement):
     from conductor.core.contracts import ObjectClass
 
     return ObjectClass.TRUCK if p.size[0] > 7.0 else ObjectClass.CAR
 
 
-def _conflict_s(sim: LocaleSimulator, ego_m: int, threat_m: int) -> tuple[float, float]:
-    """Arc positions (ego, threat) of the point where the two centre lines cross."""
-    a, b = sim.traffic.path_points(ego_m), sim.traffic.path_points(threat_m)
-    ra, rb = Route(a), Route(b)
+def _conflict_s(sim: LocaleSimulator, route: Route, threat_m: int) -> tuple[float, float]:
+    """Arc positions (ego's route, threat) of the first point where the ego's route
+    meets the threat's centre line (crosses it, or joins it head-on)."""
+    ra, rb = route, Route(sim.traffic.path_points(threat_m))
     sa = np.linspace(0.0, ra.length, int(ra.length * 10))
     sb = np.linspace(0.0, rb.length, int(rb.length * 10))
     pa, pb = ra.at(sa), rb.at(sb)
     d = np.hypot(pa[:, None, 0] - pb[None, :, 0], pa[:, None, 1] - pb[None, :, 1])
-    i, j = np.unravel_index(int(np.argmin(d)), d.shape)
-    if d[i, j] > 1.0:
+    gap = d.min(axis=1)
+    near = gap <= 1.0
+    if not near.any():
         raise ConfigError("the ego's and the threat's paths do not cross")
-    return float(sa[i]), float(sb[j])
+    first = int(np.argmax(near))  # where the ego's route first meets the threat's path
+    run = first + int(np.argmin(near[first:])) if not near[first:].all() else len(near)
+    i = first + int(np.argmin(gap[first:run]))  # the closest point of that meeting
+    return float(sa[i]), float(sb[int(np.argmin(d[i]))])
 
 
 def _free_arrival(
@@ -220,8 +235,7 @@ def _free_arrival(
     """(time the ego reaches ``s_target`` driving alone, its mean speed until it has
     left the conflict by ``CLEAR_AFTER_M``, where a run ends)."""
     sim = LocaleSimulator(scenario.sim, scenario.seed)
-    ego = _place(sim, scenario.ego, "commanded", v_desired=planner_cfg.target_speed)
-    route = Route(sim.traffic.path_points(ego.movement))
+    ego, route = _place_ego(sim, scenario, v_desired=planner_cfg.target_speed)
     planner = Planner(route, planner_cfg, (scenario.ego.size[0], scenario.ego.size[1]))
     arrival, speeds = np.nan, []
     while sim.traffic.t < max(scenario.duration_s, FREE_RUN_S) and ego in sim.traffic.vehicles:
@@ -251,13 +265,12 @@ def run(
     planner adds the ego's own detections to the world model's tracks)."""
     planner_cfg = planner_cfg or PlannerConfig()
     sim = LocaleSimulator(scenario.sim, scenario.seed)
-    ego_m = movement_of(sim.locale, scenario.ego.arm, scenario.ego.turn, scenario.ego.lane)
     threat_m = movement_of(
         sim.locale, scenario.threat.arm, scenario.threat.turn, scenario.threat.lane
     )
-    s_ego_c, s_threat_c = _conflict_s(sim, ego_m, threat_m)
+    ego, route = _place_ego(sim, scenario, v_desired=planner_cfg.target_speed)
+    s_ego_c, s_threat_c = _conflict_s(sim, route, threat_m)
     t_ego, v_ref = _free_arrival(scenario, planner_cfg, s_ego_c)
-    ego = _place(sim, scenario.ego, "commanded", v_desired=planner_cfg.target_speed)
     for q in scenario.queued:
         _place(sim, q, "idm")
     for o in scenario.occluders:
@@ -267,7 +280,6 @@ def run(
     threat: Vehicle | None = None
     threat_spawn_t = 0.0 if s0 >= 0.0 else -s0 / scenario.threat.speed
 
-    route = Route(sim.traffic.path_points(ego_m))
     planner = Planner(route, planner_cfg, (scenario.ego.size[0], scenario.ego.size[1]))
     result = RunResult(scenario, method, ego_id=ego.id, reference_speed=v_ref)
     if record:
@@ -355,7 +367,7 @@ def staged(scenario: Scenario, before_stop: float) -> tuple[LocaleSimulator, Veh
     """The scenario's world at its start, with the threat ``before_stop`` metres before
     its stop line: (simulator, ego, threat)."""
     sim = LocaleSimulator(scenario.sim, scenario.seed)
-    ego = _place(sim, scenario.ego, "commanded")
+    ego, _ = _place_ego(sim, scenario)
     for q in scenario.queued:
         _place(sim, q, "idm")
     for o in scenario.occluders:

@@ -18,8 +18,12 @@ its seed.
 
 **SCP** (straight crossing paths): the same junction, threat and occluders; the ego
 goes straight through from the south on the N/S green, CAVs queue at the east
-approach's red and in the north approach's left-turn lane. Blind overtake is not
-built yet (issue #21).
+approach's red and in the north approach's left-turn lane.
+
+**Blind overtake**: on the north approach a broken-down truck (and a van beside it)
+block the ego's lanes; the ego overtakes through the oncoming lane (a lateral offset
+along its movement, ``Scenario.ego_lateral``), where a non-connected car comes north
+across the junction, hidden from the ego by the truck.
 """
 
 from __future__ import annotations
@@ -40,6 +44,7 @@ EAST, NORTH, WEST, SOUTH = 0, 1, 2, 3
 CAR = (4.6, 1.9, 1.55)
 VAN = (5.3, 2.05, 2.2)
 TRUCK = (8.5, 2.5, 3.6)
+BUS = (12.0, 2.55, 3.2)
 
 
 @dataclass(frozen=True)
@@ -68,6 +73,9 @@ class Scenario:
     queued: tuple[Placement, ...]
     occluders: tuple[Placement, ...]  # stopped vehicles (speed 0, scripted)
     duration_s: float
+    # the ego's offset to the left of its movement's centre line: (metres past its
+    # stop line, offset) knots, linear between them (the overtake); () none
+    ego_lateral: tuple[tuple[float, float], ...] = ()
 
 
 def movement_of(locale: LocaleMap, arm: int, turn: Turn, lane: int) -> int:
@@ -179,4 +187,59 @@ def _crossing(
     return Scenario(name, visibility, load, seed, sim, ego, threat, offset, queued, occluders, 12.0)
 
 
-SCENARIOS = {"ltap": ltap, "scp": scp}
+LANE_M = 3.5  # lane width of the built junctions (locale_map)
+TRUCK_BEFORE_STOP_M = 30.0  # the broken-down truck's centre, before the ego's stop line
+
+
+def overtake(visibility: Visibility, load: int, seed: int) -> Scenario:
+    """Blind overtake: on the north approach a truck stands broken down in the inner
+    southbound lane with a van stopped beside it; the ego (southbound, N/S green)
+    overtakes them through the oncoming inner lane, where a non-connected car comes
+    north at 13 m/s across the junction — hidden from the ego by the truck.
+    *occluded*: a bus at its stop in the oncoming car's outer lane also hides it from
+    the RSU (NE pole) until 12 m before its stop line (it still crosses the junction
+    in the RSU's view, ≈ 2.5 s before the meeting). CAVs queue at the east and west
+    approaches' red."""
+    if visibility not in ("occluded", "clear"):
+        raise ConfigError(f"visibility must be occluded or clear, not {visibility!r}")
+    slots: list[tuple[int, Turn, int, int]]
+    slots = [(EAST, "straight", lane, k) for k in range(4) for lane in (0, 1)]
+    slots += [(WEST, "straight", lane, k) for k in range(2) for lane in (0, 1)]
+    if load not in range(0, len(slots) + 1):
+        raise ConfigError(f"load must be 0..{len(slots)} CAVs, got {load}")
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x0E7A]))
+    queued = tuple(
+        Placement(arm, turn, lane, 3.0 + 7.5 * k + float(rng.uniform(0.0, 1.5)), 0.0, is_cav=True)
+        for arm, turn, lane, k in slots[:load]
+    )
+    ego = Placement(NORTH, "straight", 0, s_to_stop=75.0, speed=8.0, is_cav=True)
+    threat = Placement(SOUTH, "straight", 0, s_to_stop=0.0, speed=THREAT_SPEED)
+    at = TRUCK_BEFORE_STOP_M - TRUCK[0] / 2  # s_to_stop of the truck's front
+    blockers: tuple[Placement, ...] = (
+        Placement(NORTH, "straight", 0, at, 0.0, TRUCK),
+        Placement(NORTH, "straight", 1, TRUCK_BEFORE_STOP_M - VAN[0] / 2, 0.0, VAN),
+    )
+    if visibility == "occluded":
+        blockers += (Placement(SOUTH, "straight", 1, 6.0, 0.0, BUS),)
+    # knots in metres past the ego's stop line: out into the oncoming lane over 6 m,
+    # level 8 m behind the truck, back 3 m past its front
+    back, front = TRUCK_BEFORE_STOP_M + TRUCK[0] / 2, TRUCK_BEFORE_STOP_M - TRUCK[0] / 2
+    lateral = (
+        (-(back + 14.0), 0.0),
+        (-(back + 8.0), LANE_M),
+        (-(front - 3.0), LANE_M),
+        (-(front - 9.0), 0.0),
+    )
+    offset = float(rng.uniform(-THREAT_WINDOW_S / 2, THREAT_WINDOW_S / 2))
+    sim = SimConfig(
+        name=f"overtake-{visibility}-{load}",
+        geometry=LTAP_GEOMETRY,
+        traffic=replace(SCP_TRAFFIC, max_cavs=max(load + 1, 1)),
+    )
+    return Scenario(
+        "overtake", visibility, load, seed, sim, ego, threat, offset, queued, blockers, 12.0,
+        lateral,
+    )  # fmt: skip
+
+
+SCENARIOS = {"ltap": ltap, "scp": scp, "overtake": overtake}

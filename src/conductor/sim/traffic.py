@@ -60,6 +60,24 @@ class _Path:
 COMMAND_DECEL = 9.0  # m/s², the hardest braking any vehicle can do
 
 
+def offset_pose(
+    path: _Path, s: float, lateral: tuple[np.ndarray, np.ndarray] | None
+) -> tuple[float, float, float]:
+    """The pose at arc position ``s``, moved ``lateral`` metres to the left of the
+    centre line (heading turned by the offset's slope)."""
+    x, y, yaw = path.pose(s)
+    if lateral is None:
+        return x, y, yaw
+    knots, offsets = lateral
+    d = float(np.interp(s, knots, offsets, left=0.0, right=0.0))
+    ds = 0.5
+    slope = (
+        float(np.interp(s + ds, knots, offsets, left=0.0, right=0.0))
+        - float(np.interp(s - ds, knots, offsets, left=0.0, right=0.0))
+    ) / (2 * ds)
+    return x - d * np.sin(yaw), y + d * np.cos(yaw), yaw + float(np.arctan(slope))
+
+
 class Vehicle:
     """One simulated vehicle (mutable traffic state)."""
 
@@ -77,6 +95,7 @@ class Vehicle:
         "committed",
         "control",
         "command",
+        "lateral",
     )
 
     def __init__(
@@ -104,6 +123,10 @@ class Vehicle:
         # "scripted": it keeps its speed whatever is ahead (a threat that does not yield).
         self.control = "idm"
         self.command = 0.0
+        # (s knots, offsets): metres to the left of the movement's centre line at arc
+        # position s (linear between knots, 0 outside): a commanded vehicle leaving
+        # its lane, e.g. an overtake through the oncoming lane. None: on the line.
+        self.lateral: tuple[np.ndarray, np.ndarray] | None = None
 
 
 @dataclass(frozen=True)
@@ -179,7 +202,7 @@ class Traffic:
         boxes = np.zeros((n, 7), np.float32)
         vel = np.zeros((n, 3), np.float32)
         for k, veh in enumerate(self.vehicles):
-            x, y, yaw = self._paths[veh.movement].pose(veh.s)
+            x, y, yaw = offset_pose(self._paths[veh.movement], veh.s, veh.lateral)
             boxes[k] = (x, y, veh.height / 2, veh.length, veh.width, veh.height, yaw)
             vel[k, :2] = (veh.v * np.cos(yaw), veh.v * np.sin(yaw))
         return TrafficState(
@@ -358,9 +381,17 @@ class Traffic:
     def path_length(self, movement: int) -> float:
         return float(self._paths[movement].length)
 
-    def path_points(self, movement: int) -> np.ndarray:
-        """(P, 2) the movement's centre line, approach lane → connector → exit."""
-        return self._paths[movement].points.copy()
+    def path_points(
+        self, movement: int, lateral: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> np.ndarray:
+        """(P, 2) the movement's centre line, approach lane → connector → exit
+        (``lateral``: moved to the left as a vehicle with that offset drives it,
+        sampled every 0.5 m)."""
+        path = self._paths[movement]
+        if lateral is None:
+            return path.points.copy()
+        s = np.append(np.arange(0.0, path.length, 0.5), path.length)
+        return np.array([offset_pose(path, float(v), lateral)[:2] for v in s])
 
     def stop_line(self, movement: int) -> float:
         """Arc position of the movement's stop line."""

@@ -42,7 +42,7 @@ class Size:
     # the closed loop (issue #21): report seeds from closedloop_seed (dev seeds: 0-9)
     closedloop_seed: int = 100
     closedloop_seeds: int = 10
-    closedloop_geometries: tuple[str, ...] = ("ltap", "scp")
+    closedloop_geometries: tuple[str, ...] = ("ltap", "scp", "overtake")
     closedloop_cells: tuple[tuple[str, int], ...] = (
         ("clear", 4),
         ("occluded", 4),

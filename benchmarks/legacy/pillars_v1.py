@@ -3,26 +3,10 @@ per-pillar sums with ``np.add.at`` and ten scattered feature writes."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from conductor.perception.grid import BevGrid
-
-N_FEATURES = 10
-
-
-@dataclass(frozen=True)
-class Pillars:
-    """features: (P, max_points, 10) float32; counts: (P,) int32; cells: (P,) int64
-    flat cell index row * size + col of each pillar."""
-
-    features: np.ndarray
-    counts: np.ndarray
-    cells: np.ndarray
-
-    def __len__(self) -> int:
-        return int(self.cells.shape[0])
+from conductor.perception.pillars import N_FEATURES, Pillars
 
 
 def pillarize(xyz: np.ndarray, intensity: np.ndarray, grid: BevGrid) -> Pillars:

@@ -69,10 +69,7 @@ def edge_source(
 ) -> EdgeSource:
     """The shipped models, the policy's pipeline and the default network model;
     ``encoder``: share one sweep memo across the methods of a cell and seed."""
-    from conductor.eval.edge_setup import build_pipeline, shipped_models
-
-    model, predictor = shipped_models(sim_config, seed)
-    pipeline = build_pipeline(model, predictor, EDGE_POLICIES[method], seed, timing=timing)
+    model, pipeline = _shipped_pipeline(EDGE_POLICIES[method], sim_config, seed, timing)
     engine = ReplayEngine(pipeline, np.random.default_rng([seed, 0xED6E]), AoIModel())
     return EdgeSource(encoder or SweepEncoder(model), engine)
 
@@ -86,11 +83,16 @@ def late_source(
 ) -> LateSource:
     """Late fusion ("late") or ego-only ("ego-only"): the shipped models, the edge's
     tracker and prediction (every moving track fresh), the default network model."""
-    from conductor.eval.edge_setup import build_pipeline, shipped_models
-
-    model, predictor = shipped_models(sim_config, seed)
-    pipeline = build_pipeline(model, predictor, "static-all", seed, timing=timing)
+    model, pipeline = _shipped_pipeline("static-all", sim_config, seed, timing)
     rng = np.random.default_rng([seed, 0x1A7E])
     return LateSource(
         encoder or SweepEncoder(model), pipeline, AoIModel(), rng, ego_only=method == "ego-only"
     )
+
+
+def _shipped_pipeline(policy: str, sim_config, seed: int, timing: Timing):
+    """(shipped perception, an edge pipeline running ``policy`` with the shipped models)."""
+    from conductor.eval.edge_setup import build_pipeline, shipped_models
+
+    model, predictor = shipped_models(sim_config, seed)
+    return model, build_pipeline(model, predictor, policy, seed, timing=timing)

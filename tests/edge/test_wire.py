@@ -128,6 +128,8 @@ def _raw(world, **edits):
         ({"decision.k_cav": -1}, "k_cav"),
         ({"resolution_cm": 101}, "resolution"),
         ({"decision.selected_ids": [0, 0, 1]}, "repeat"),
+        ({"decision.next_selected_ids": [1001, 1001]}, "next-selected"),
+        ({"decision.next_selected_ids": [-3]}, "next-selected"),
     ],
 )
 def test_invalid_contents_are_wire_errors(edits, fragment):
@@ -319,3 +321,11 @@ def test_the_checked_in_module_is_what_protoc_makes_of_the_proto_file(tmp_path):
     text = (src / proto).read_text()
     body = re.search(r"message WorldModel \{(.*?)\n\}", text, re.S).group(1)
     assert fields == set(re.findall(r"(\w+)\s*=\s*\d+;", body))
+
+
+def test_the_next_selected_ids_of_the_selective_uplink_round_trip():
+    w = _world(3)
+    asked = replace(w, next_selected_ids=np.array([1003, 1001], np.int64))
+    got = wire.deserialize(wire.serialize(asked, 4)).world
+    assert got.next_selected_ids.tolist() == [1003, 1001]
+    assert wire.deserialize(wire.serialize(w, 4)).world.next_selected_ids.size == 0

@@ -144,3 +144,21 @@ def test_smoothing_spreads_confidence():
     conf = codec.smoothed_confidence(psm)
     assert conf[4, 4] > conf[4, 5] > conf[4, 6] > 0
     assert conf[0, 0] == 0
+
+
+def test_a_psm_only_message_keeps_the_psm_within_half_a_step_and_no_features():
+    feats, psm = _maps()
+    psm[0, 0, :] = np.linspace(0, 1, SIDE)
+    psm += np.random.default_rng(3).uniform(0, 0.05, psm.shape).astype(np.float32)  # sensor noise
+    full = encode(feats, psm, CodecConfig(threshold=0.05, max_cells=10_000))
+    for step in (1, 8):
+        lean = codec.psm_only(full, step)
+        out = decode(lean, LIMITS)
+        assert out.cells.size == 0 and not out.mask.any()
+        ref = decode(full, LIMITS).psm_q.astype(int)
+        assert np.abs(out.psm_q.astype(int) - ref).max() <= step // 2
+    assert len(codec.psm_only(full, 8)) < len(codec.psm_only(full, 1)) < len(full)
+    with pytest.raises(CodecError):
+        codec.psm_only(full[:-3])
+    with pytest.raises(CodecError, match="step"):
+        codec.psm_only(full, 0)

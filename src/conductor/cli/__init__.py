@@ -20,6 +20,7 @@ from conductor.cli import (
     profile,
     reproduce,
     run,
+    service,
     simulate,
     train,
     view,
@@ -29,6 +30,7 @@ from conductor.core.errors import ConductorError
 
 COMMANDS = (
     simulate, view, demo, run, train, evaluate, network, profile, reproduce, closedloop,
+    service,
 )  # fmt: skip
 DESCRIPTION = (
     "Conductor: an edge-assisted world model for connected vehicles (simulate a locale, "

@@ -457,6 +457,8 @@ class WorldModel:
     t_represent: the scene time it reflects (oldest ``t_sense`` among fused inputs).
     t_publish: when the edge published it. AoI = t_consume − t_represent.
     k_cav: CAV contributors fused. selected_ids: (K,) int64 agent ids fused (RSU first).
+    next_selected_ids: the CAVs the edge asks for their full feature message next cycle
+    (the selective uplink: the others send only PSM + pose); empty when not used.
     """
 
     t_represent: float
@@ -465,9 +467,11 @@ class WorldModel:
     forecast: Forecast
     k_cav: int
     selected_ids: np.ndarray
+    next_selected_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
     def __post_init__(self) -> None:
         check_array(self.selected_ids, "WorldModel.selected_ids", (None,), np.int64)
+        check_array(self.next_selected_ids, "WorldModel.next_selected_ids", (None,), np.int64)
         if self.t_publish < self.t_represent:
             raise ContractError("WorldModel: t_publish precedes t_represent")
         freeze_fields(self)

@@ -10,7 +10,7 @@ per-stage timings and the controller's decision.
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -74,6 +74,9 @@ class Decision:
     deadline_ms: float = float("nan")  # D_t the controller planned this update with
     bound_ms: float = float("nan")  # Z: the tightest recipient's AoI bound
     cost_error: float = float("nan")  # the stage model's relative error on this update
+    # The CAVs the selector chose this update (selective uplink: asked for full features
+    # next cycle); equal to selected_ids[1:] unless some chosen CAV sent only its PSM.
+    requested_ids: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -131,13 +134,25 @@ class EdgePipeline:
     def rsu_id(self) -> int:
         return self.admission.config.rsu_id
 
-    def step(self, messages: Sequence[FeatureMessage], now: float) -> StepResult:
+    def step(
+        self,
+        messages: Sequence[FeatureMessage],
+        now: float,
+        fusable: Collection[int] | None = None,
+    ) -> StepResult:
         """One update from this cycle's messages at cycle clock ``now``. Raises
-        NoAnchorError (or TimeOrderError for a bad clock) before changing any state."""
-        with torch.inference_mode():
-            return self._step(messages, now)
+        NoAnchorError (or TimeOrderError for a bad clock) before changing any state.
 
-    def _step(self, messages: Sequence[FeatureMessage], now: float) -> StepResult:
+        ``fusable``: the CAV ids whose message carries features (selective uplink: the
+        others sent PSM + pose only); the selector still chooses among every CAV, the
+        update fuses the chosen ones that are fusable, and the world model asks the
+        chosen ones for features next cycle. None: every message is fusable."""
+        with torch.inference_mode():
+            return self._step(messages, now, fusable)
+
+    def _step(
+        self, messages: Sequence[FeatureMessage], now: float, fusable: Collection[int] | None
+    ) -> StepResult:
         timer = self.timer
         timer.begin()
         admitted = self.admission.admit(messages, now, self.perception.decode)
@@ -145,7 +160,11 @@ class EdgePipeline:
         self._observe_recipients(accepted, now)
         timer.lap("decode")
         deadline_ms = self.controller.deadline_ms
-        selected, plan_ms, budget_ms = self._filter(decoded, accepted)
+        chosen, plan_ms, budget_ms = self._filter(decoded, accepted)
+        requested = tuple(int(accepted[i].agent_id) for i in chosen[1:])
+        selected = [
+            i for i in chosen if i == 0 or fusable is None or accepted[i].agent_id in fusable
+        ]
         timer.lap("filter")
         fused = self._fuse(decoded, accepted, selected)
         timer.lap("fuse")
@@ -163,7 +182,8 @@ class EdgePipeline:
         ids = tuple(int(accepted[i].agent_id) for i in selected)
         t_publish = max(float(now), t_represent)
         fused_ids = np.array(ids, np.int64)
-        world = WorldModel(t_represent, t_publish, tracks, forecast, load.k_cav, fused_ids)
+        asked = np.array(requested, np.int64)
+        world = WorldModel(t_represent, t_publish, tracks, forecast, load.k_cav, fused_ids, asked)
         scores = self._track_scores(tracks, detections)
         payload = wire.serialize(world, self.sequence, scores, self.wire_format)
         timer.lap("serialize")
@@ -177,7 +197,7 @@ class EdgePipeline:
         decision = Decision(
             load.k_cav, ids, plan_ms, budget_ms, **counts, rejected=rejected,
             deadline_ms=deadline_ms, bound_ms=ctl.network.bound_ms,
-            cost_error=ctl.last_cost_error,
+            cost_error=ctl.last_cost_error, requested_ids=requested,
         )  # fmt: skip
         if (plan := self._plan) is not None:
             decision = replace(
@@ -217,7 +237,9 @@ class EdgePipeline:
             self.sequence += 1
             ran = timer.timings(replace(load, fresh=counts["fresh"]))
             timings = replace(ran, filter=0.0, decode=0.0, fuse=0.0, detect=0.0)
-            decision = Decision(k, tuple(int(i) for i in ids), 0.0, 0.0, **counts, rejected=0)
+            decision = Decision(
+                k, tuple(int(i) for i in ids), 0.0, 0.0, **counts, rejected=0, requested_ids=()
+            )
             return StepResult(world, payload, timings, decision, detections)
 
     def _observe_recipients(self, accepted: list[FeatureMessage], now: float) -> None:

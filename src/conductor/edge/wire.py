@@ -162,6 +162,7 @@ def serialize(
     )
     head.decision.k_cav = world.k_cav
     head.decision.selected_ids.extend(world.selected_ids.tolist())
+    head.decision.next_selected_ids.extend(world.next_selected_ids.tolist())
     traj, probs = forecast.trajectories, forecast.probabilities
     keep = (probs > 0) & np.isfinite(traj).all(axis=(2, 3))  # padding of single-mode rows
     keep &= (forecast.source != _STATIONARY)[:, None]
@@ -352,6 +353,9 @@ def deserialize(data: bytes, limits: WireLimits = WireLimits()) -> Published:
         f"k_cav {k_cav} with {len(selected)} selected ids",
     )
     _require(_distinct(selected), "selected ids repeat")
+    asked = np.array(msg.decision.next_selected_ids, np.int64)
+    _require(len(asked) < limits.max_selected, f"{len(asked)} next-selected ids")
+    _require(_distinct(asked) and _within(asked, 0, 2**32 - 1), "next-selected ids invalid")
     # Paths back in metres: two running sums over each path's (x + iy) waypoints
     # (exact: every partial sum is an integer below 2**53).
     start = np.cumsum(counts) - counts
@@ -379,7 +383,7 @@ def deserialize(data: bytes, limits: WireLimits = WireLimits()) -> Published:
             last_observed, labels.astype(np.int8),
         )  # fmt: skip
         forecast = Forecast(ids.copy(), traj, probs, source.astype(np.int8), t_rep, dt)
-        world = WorldModel(t_rep, t_pub, tracks, forecast, k_cav, selected)
+        world = WorldModel(t_rep, t_pub, tracks, forecast, k_cav, selected, asked)
     except ConductorError as exc:
         raise WireError(f"invalid world model: {exc}") from None
     return Published(world, int(msg.sequence), existence)

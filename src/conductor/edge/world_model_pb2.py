@@ -24,7 +24,7 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n conductor/edge/world_model.proto\x12\x0c\x63onductor.v2\"/\n\x08\x44\x65\x63ision\x12\r\n\x05k_cav\x18\x01 \x01(\x05\x12\x14\n\x0cselected_ids\x18\x02 \x03(\x03\"\xe7\x01\n\x07Objects\x12\n\n\x02id\x18\x01 \x03(\x03\x12\x16\n\x0e\x63lassification\x18\x02 \x03(\x05\x12\x1d\n\x15\x65xistence_probability\x18\x03 \x03(\x02\x12\x0b\n\x03\x62ox\x18\x04 \x03(\x02\x12\x10\n\x08velocity\x18\x05 \x03(\x02\x12\x19\n\x11position_variance\x18\x06 \x03(\x02\x12\x0b\n\x03\x61ge\x18\x07 \x03(\x05\x12\x0c\n\x04hits\x18\x08 \x03(\x05\x12\x15\n\rlast_observed\x18\t \x03(\x01\x12\x19\n\x11prediction_source\x18\n \x03(\x05\x12\x12\n\npath_count\x18\x0b \x03(\r\"*\n\x05Paths\x12\x12\n\nconfidence\x18\x01 \x03(\x02\x12\r\n\x05xy_cm\x18\x02 \x03(\x11\"\x8a\x02\n\nWorldModel\x12\x0f\n\x07version\x18\x01 \x01(\r\x12\x10\n\x08sequence\x18\x02 \x01(\x04\x12\x13\n\x0bt_represent\x18\x03 \x01(\x01\x12\x11\n\tt_publish\x18\x04 \x01(\x01\x12\x11\n\ttime_step\x18\x05 \x01(\x02\x12\x11\n\twaypoints\x18\x06 \x01(\r\x12(\n\x08\x64\x65\x63ision\x18\x07 \x01(\x0b\x32\x16.conductor.v2.Decision\x12&\n\x07objects\x18\x08 \x01(\x0b\x32\x15.conductor.v2.Objects\x12\"\n\x05paths\x18\t \x01(\x0b\x32\x13.conductor.v2.Paths\x12\x15\n\rresolution_cm\x18\n \x01(\rb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n conductor/edge/world_model.proto\x12\x0c\x63onductor.v2\"J\n\x08\x44\x65\x63ision\x12\r\n\x05k_cav\x18\x01 \x01(\x05\x12\x14\n\x0cselected_ids\x18\x02 \x03(\x03\x12\x19\n\x11next_selected_ids\x18\x03 \x03(\x03\"\xe7\x01\n\x07Objects\x12\n\n\x02id\x18\x01 \x03(\x03\x12\x16\n\x0e\x63lassification\x18\x02 \x03(\x05\x12\x1d\n\x15\x65xistence_probability\x18\x03 \x03(\x02\x12\x0b\n\x03\x62ox\x18\x04 \x03(\x02\x12\x10\n\x08velocity\x18\x05 \x03(\x02\x12\x19\n\x11position_variance\x18\x06 \x03(\x02\x12\x0b\n\x03\x61ge\x18\x07 \x03(\x05\x12\x0c\n\x04hits\x18\x08 \x03(\x05\x12\x15\n\rlast_observed\x18\t \x03(\x01\x12\x19\n\x11prediction_source\x18\n \x03(\x05\x12\x12\n\npath_count\x18\x0b \x03(\r\"*\n\x05Paths\x12\x12\n\nconfidence\x18\x01 \x03(\x02\x12\r\n\x05xy_cm\x18\x02 \x03(\x11\"\x8a\x02\n\nWorldModel\x12\x0f\n\x07version\x18\x01 \x01(\r\x12\x10\n\x08sequence\x18\x02 \x01(\x04\x12\x13\n\x0bt_represent\x18\x03 \x01(\x01\x12\x11\n\tt_publish\x18\x04 \x01(\x01\x12\x11\n\ttime_step\x18\x05 \x01(\x02\x12\x11\n\twaypoints\x18\x06 \x01(\r\x12(\n\x08\x64\x65\x63ision\x18\x07 \x01(\x0b\x32\x16.conductor.v2.Decision\x12&\n\x07objects\x18\x08 \x01(\x0b\x32\x15.conductor.v2.Objects\x12\"\n\x05paths\x18\t \x01(\x0b\x32\x13.conductor.v2.Paths\x12\x15\n\rresolution_cm\x18\n \x01(\rb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -32,11 +32,11 @@ _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'conductor.edge.world_model_
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
   _globals['_DECISION']._serialized_start=50
-  _globals['_DECISION']._serialized_end=97
-  _globals['_OBJECTS']._serialized_start=100
-  _globals['_OBJECTS']._serialized_end=331
-  _globals['_PATHS']._serialized_start=333
-  _globals['_PATHS']._serialized_end=375
-  _globals['_WORLDMODEL']._serialized_start=378
-  _globals['_WORLDMODEL']._serialized_end=644
+  _globals['_DECISION']._serialized_end=124
+  _globals['_OBJECTS']._serialized_start=127
+  _globals['_OBJECTS']._serialized_end=358
+  _globals['_PATHS']._serialized_start=360
+  _globals['_PATHS']._serialized_end=402
+  _globals['_WORLDMODEL']._serialized_start=405
+  _globals['_WORLDMODEL']._serialized_end=671
 # @@protoc_insertion_point(module_scope)

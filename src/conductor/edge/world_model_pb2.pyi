@@ -7,12 +7,14 @@ from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
 DESCRIPTOR: _descriptor.FileDescriptor
 
 class Decision(_message.Message):
-    __slots__ = ("k_cav", "selected_ids")
+    __slots__ = ("k_cav", "selected_ids", "next_selected_ids")
     K_CAV_FIELD_NUMBER: _ClassVar[int]
     SELECTED_IDS_FIELD_NUMBER: _ClassVar[int]
+    NEXT_SELECTED_IDS_FIELD_NUMBER: _ClassVar[int]
     k_cav: int
     selected_ids: _containers.RepeatedScalarFieldContainer[int]
-    def __init__(self, k_cav: _Optional[int] = ..., selected_ids: _Optional[_Iterable[int]] = ...) -> None: ...
+    next_selected_ids: _containers.RepeatedScalarFieldContainer[int]
+    def __init__(self, k_cav: _Optional[int] = ..., selected_ids: _Optional[_Iterable[int]] = ..., next_selected_ids: _Optional[_Iterable[int]] = ...) -> None: ...
 
 class Objects(_message.Message):
     __slots__ = ("id", "classification", "existence_probability", "box", "velocity", "position_variance", "age", "hits", "last_observed", "prediction_source", "path_count")

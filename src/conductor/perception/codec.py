@@ -190,6 +190,36 @@ def encode(features: np.ndarray, psm: np.ndarray, cfg: CodecConfig = CodecConfig
     return _HEADER.pack(MAGIC, VERSION, c, a, h, w, len(cells), zlib.crc32(body)) + body
 
 
+def psm_only(message: bytes, step: int = 8) -> bytes:
+    """The same message without its feature cells: header and PSM only, the PSM rounded
+    to multiples of ``step``/255 (1: exact; 8, the default, keeps every value within
+    0.016, far finer than the selector's thresholds of 0.1 to 0.5, and shrinks the PSM
+    from ~5.8 KB to ~0.7 KB on locale-a). What an unselected contributor sends under the
+    selective uplink: the edge still selects on its PSM. ``message`` is one this
+    contributor encoded (CodecError if it does not parse)."""
+    if not (isinstance(step, int) and 1 <= step <= 64):
+        raise CodecError(f"PSM step must be an integer in [1, 64], got {step}")
+    if len(message) < _HEADER.size:
+        raise CodecError("truncated message")
+    magic, version, c, a, h, w, n, crc = _HEADER.unpack_from(message)
+    if magic != MAGIC or version != VERSION:
+        raise CodecError("not a Conductor feature message of this version")
+    body_in = memoryview(message)[_HEADER.size :]
+    if zlib.crc32(body_in) != crc:
+        raise CodecError("message body fails its CRC-32")
+    index_bytes = 2 if h * w <= 65536 else 4
+    psm_bytes = a * h * w
+    expected = n * (index_bytes + 2 * c) + psm_bytes
+    body = zlib.decompressobj().decompress(body_in, expected + 1)
+    if len(body) != expected:
+        raise CodecError(f"message body inflates to {len(body)} bytes, expected {expected}")
+    psm = np.frombuffer(body, np.uint8, offset=expected - psm_bytes)
+    if step > 1:
+        psm = np.minimum(np.rint(psm / step) * step, 255).astype(np.uint8)
+    out = zlib.compress(psm.tobytes(), 6)
+    return _HEADER.pack(MAGIC, VERSION, c, a, h, w, 0, zlib.crc32(out)) + out
+
+
 def decode(message: bytes, limits: CodecLimits = CodecLimits()) -> Decoded:
     """Inverse of :func:`encode` for a message of ``limits``' grid; raises
     :class:`CodecError` on anything else, having allocated at most about the

@@ -1,0 +1,370 @@
+"""The edge as a service: ``keys``, ``serve``, ``contribute``, ``listen`` and ``live``.
+
+Every process binds or connects on 127.0.0.1 only unless ``--allow-remote`` is given;
+each prints a table at the end (SIGINT/SIGTERM or ``--seconds``) and writes the same
+figures with ``--json FILE``. Logs are JSON lines on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+
+from conductor.cli.options import (
+    add_json,
+    add_threads,
+    non_negative,
+    positive_int,
+    seed_value,
+    unit_interval,
+)
+from conductor.cli.output import CliError, console, figure_table, write_json
+from conductor.control.policy import POLICIES
+from conductor.service.ops import DEFAULT_DOWNLINK, DEFAULT_UPLINK
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    _keys(sub)
+    _serve(sub)
+    _contribute(sub)
+    _listen(sub)
+    _live(sub)
+
+
+# --------------------------------------------------------------------- parsers
+def _endpoints(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--uplink", default=DEFAULT_UPLINK, help="contributors -> edge (PUSH/PULL)")
+    p.add_argument("--downlink", default=DEFAULT_DOWNLINK, help="edge -> recipients (PUB/SUB)")
+    p.add_argument(
+        "--allow-remote", action="store_true", help="accept endpoints beyond the loopback"
+    )
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seconds", type=non_negative, help="stop after this long (default: a signal)")
+    p.add_argument("--quiet", action="store_true", help="log only warnings and the summary")
+    add_json(p)
+
+
+def _keys(sub) -> None:
+    p = sub.add_parser("keys", help="generate per-contributor HMAC keys")
+    p.add_argument("--dir", type=Path, required=True, help="key folder")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--agents", help="agent ids, e.g. 0,1000-1099")
+    g.add_argument("--recording", type=Path, help="every agent of a recording")
+    p.add_argument("--overwrite", action="store_true", help="replace existing key files")
+    p.set_defaults(handler=keys)
+
+
+def _serve(sub) -> None:
+    p = sub.add_parser("serve", help="run the edge service (receive, fuse, publish at 10 Hz)")
+    p.add_argument("--recording", type=Path, required=True, help="the locale (its map and world)")
+    p.add_argument("--policy", choices=list(POLICIES), default="joint", help="controller policy")
+    p.add_argument("--profile", default="paper-a10", help="cost profile (name or JSON file)")
+    p.add_argument("--deadline", type=non_negative, default=130.0, help="D, ms")
+    p.add_argument("--keys", type=Path, help="key folder (required unless --insecure)")
+    p.add_argument("--insecure", action="store_true", help="accept unsigned messages")
+    p.add_argument("--radio", choices=("on", "off"), default="on", help="emulate uplink delay/loss")
+    p.add_argument(
+        "--cycle-offset-ms", type=non_negative, default=60.0, help="cycle close after sensing"
+    )
+    p.add_argument("--metrics-port", type=int, help="Prometheus metrics on 127.0.0.1:PORT")
+    p.add_argument("--ready-file", type=Path, help="touch this file once serving")
+    p.add_argument("--seed", type=seed_value, default=0, help="radio emulation seed")
+    _endpoints(p)
+    _common(p)
+    add_threads(p)
+    p.set_defaults(handler=serve)
+
+
+def _contribute(sub) -> None:
+    p = sub.add_parser("contribute", help="one RSU or CAV (or --all) uplinking at 10 Hz")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--agent", type=int, help="agent id")
+    g.add_argument(
+        "--all", action="store_true", help="every agent of the recording, one process each"
+    )
+    p.add_argument("--recording", type=Path, required=True, help="recorded locale to replay")
+    p.add_argument("--keys", type=Path, help="key folder (omit: send unsigned)")
+    p.add_argument("--epoch", type=float, default=0.0, help="wall time of scene frame 0")
+    p.add_argument("--no-loop", action="store_true", help="stop at the end of the recording")
+    p.add_argument(
+        "--uplink-mode", choices=("selective", "full"), default="selective",
+        help="selective: features only when the world model asks; full: always",
+    )  # fmt: skip
+    p.add_argument("--clock-offset", type=float, default=0.0, help="fault: clock ahead, s")
+    p.add_argument("--rate-multiplier", type=positive_int, default=1, help="fault: flood ×N")
+    p.add_argument("--duplicate", type=unit_interval, default=0.0, help="fault: P(duplicate)")
+    p.add_argument("--reorder", type=unit_interval, default=0.0, help="fault: P(reorder)")
+    p.add_argument("--seed", type=seed_value, default=0, help="backbone-time and fault seed")
+    _endpoints(p)
+    _common(p)
+    p.set_defaults(handler=contribute)
+
+
+def _listen(sub) -> None:
+    p = sub.add_parser("listen", help="one recipient: AoI, compliance and gaps per update")
+    p.add_argument(
+        "--radio", choices=("on", "off"), default="on", help="emulate downlink delay/loss"
+    )
+    p.add_argument("--log", type=Path, help="per-update CSV")
+    p.add_argument("--tracks-out", type=Path, help="per-update track ids and centres (.npz)")
+    p.add_argument("--stall", action="store_true", help="fault: subscribe and never read")
+    p.add_argument("--seed", type=seed_value, default=0)
+    _endpoints(p)
+    _common(p)
+    p.set_defaults(handler=listen)
+
+
+def _live(sub) -> None:
+    p = sub.add_parser("live", help="start a whole locale: edge, listener, every contributor")
+    p.add_argument("--recording", type=Path, required=True, help="recorded locale to replay")
+    p.add_argument("--contributors", type=positive_int, help="at most this many agents (RSU first)")
+    p.add_argument("--policy", choices=list(POLICIES), default="joint")
+    p.add_argument("--profile", default="paper-a10")
+    p.add_argument("--uplink-mode", choices=("selective", "full"), default="selective")
+    p.add_argument("--radio", choices=("on", "off"), default="on")
+    p.add_argument("--out", type=Path, default=Path("runs/live"), help="logs and summaries")
+    p.add_argument("--seconds", type=non_negative, default=20.0, help="run time after start-up")
+    add_json(p)
+    p.set_defaults(handler=live)
+
+
+# --------------------------------------------------------------------- handlers
+def _agent_ids(text: str) -> list[int]:
+    out: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        try:
+            if "-" in part:
+                lo, hi = (int(x) for x in part.split("-", 1))
+                if hi < lo or hi - lo > 100000:
+                    raise ValueError
+                out.extend(range(lo, hi + 1))
+            elif part:
+                out.append(int(part))
+        except ValueError:
+            raise CliError(f"--agents: bad id or range {part!r}") from None
+    if not out:
+        raise CliError("--agents is empty")
+    return out
+
+
+def _recording_agents(recording: Path) -> list[int]:
+    from conductor.sim.recording import Recording
+
+    rec = Recording(recording)
+    ids: set[int] = set()
+    for k in range(len(rec)):
+        ids.update(int(s.agent.agent_id) for s in rec.frame(k).agents)
+    return sorted(ids)
+
+
+def keys(args) -> int:
+    from conductor.service.keys import generate
+
+    agents = _agent_ids(args.agents) if args.agents else _recording_agents(args.recording)
+    paths = generate(args.dir, agents, args.overwrite)
+    console.print(f"wrote {len(paths)} keys to {args.dir} (mode 0600)")
+    return 0
+
+
+def _stop(args):
+    from conductor.service.ops import JsonLog, StopFlag, check_endpoint
+
+    check_endpoint(args.uplink, args.allow_remote)
+    check_endpoint(args.downlink, args.allow_remote)
+    return StopFlag(args.seconds), JsonLog(args.command, level="quiet" if args.quiet else "info")
+
+
+def ensure_store(recording: Path, on_progress=None) -> None:
+    """Encode the recording's messages once (the contributors' own compute)."""
+    from conductor.eval.edge_setup import shipped_perception
+    from conductor.perception.model import weights_for
+    from conductor.service import replay
+    from conductor.sim.presets import world_of
+    from conductor.sim.recording import Recording
+
+    world = world_of(Recording(recording).config)
+    if not replay.is_current(recording, weights_for(world)):
+        console.print(f"encoding {recording} with the shipped {world} weights (once)")
+        replay.encode_recording(
+            recording, shipped_perception(world), weights_for(world), on_progress
+        )
+
+
+def serve(args) -> int:
+    import numpy as np
+    import torch
+
+    from conductor.control.cost_model import profile as load_profile
+    from conductor.eval.edge_setup import build_pipeline, shipped_models
+    from conductor.service.edge_core import EdgeCore, ServiceConfig
+    from conductor.service.envelope import GateConfig
+    from conductor.service.keys import Keyring
+    from conductor.service.server import EdgeServer, ServeConfig
+    from conductor.sim.recording import Recording
+
+    stop, log = _stop(args)
+    if args.keys is None and not args.insecure:
+        raise CliError("serve needs --keys DIR (or --insecure to accept unsigned messages)")
+    torch.set_num_threads(args.threads)
+    load_profile(args.profile)
+    keyring = Keyring.from_folder(args.keys) if args.keys else None
+    rec = Recording(args.recording)
+    model, predictor = shipped_models(rec.config, rec.seed)
+    pipeline = build_pipeline(
+        model, predictor, args.policy, args.seed, args.profile, args.deadline, "measured"
+    )
+    cfg = ServiceConfig(
+        cycle_offset_s=args.cycle_offset_ms / 1e3,
+        radio=args.radio == "on",
+        gate=GateConfig(require_signature=not args.insecure),
+    )
+    core = EdgeCore(pipeline, keyring, np.random.default_rng(args.seed), cfg, clock=time.time)
+    serve_cfg = ServeConfig(
+        args.uplink, args.downlink, args.metrics_port, ready_file=args.ready_file
+    )
+    server = EdgeServer(core, serve_cfg, log)
+    summary = server.run(stop)
+    _print("serve", summary, [
+        ("published", "world models published"), ("missed_ticks", "ticks missed (overrun)"),
+        ("k_cav_mean", "K*_cav, mean"), ("active_contributors", "active contributors at stop"),
+    ], [("cycle_ms", "edge cycle"), ("upstream_ms", "sense -> published (upstream)")],
+       extra={"rejected": summary["rejected"], "skipped": summary["skipped"]})  # fmt: skip
+    _write(args, "serve", summary)
+    return 0
+
+
+def contribute(args) -> int:
+    from conductor.service import replay
+    from conductor.service.contributor import Contributor, ContributorConfig
+    from conductor.service.keys import key_path, load_key
+
+    if args.all:
+        return _contribute_all(args)
+    stop, log = _stop(args)
+    meta = replay.read_meta(args.recording)
+    agent = replay.AgentReplay.load(args.recording, args.agent)
+    key = load_key(key_path(args.keys, args.agent)) if args.keys else None
+    cfg = ContributorConfig(
+        args.uplink, args.downlink, args.epoch, not args.no_loop,
+        args.uplink_mode == "selective", clock_offset_s=args.clock_offset,
+        rate_multiplier=args.rate_multiplier, duplicate=args.duplicate, reorder=args.reorder,
+        seed=args.seed,
+    )  # fmt: skip
+    summary = Contributor(agent, meta, key, cfg, log).run(stop)
+    _write(args, "contribute", summary)
+    if not args.quiet:
+        console.print(f"agent {args.agent}: sent {summary['sent']}, bytes {summary['bytes']}")
+    return 0
+
+
+def _contribute_all(args) -> int:
+    from conductor.service import replay
+    from conductor.service.launcher import Locale, epoch_now, terminate_on_signal
+
+    ensure_store(args.recording)
+    meta = replay.read_meta(args.recording)
+    folder = (args.json.parent if args.json else Path("runs/contributors")) / "contributors"
+    locale = Locale(folder, args.uplink, args.downlink)
+    epoch = args.epoch or epoch_now()
+    extra = ["--recording", str(args.recording), "--epoch", repr(epoch), "--quiet",
+             "--uplink-mode", args.uplink_mode]  # fmt: skip
+    if args.keys:
+        extra += ["--keys", str(args.keys)]
+    if args.seconds is not None:
+        extra += ["--seconds", str(args.seconds)]
+    for a in meta.agents:
+        locale.contribute(a, *extra).start()
+    terminate_on_signal(locale)
+    try:
+        for c in locale.children:
+            c.wait(args.seconds + 30 if args.seconds is not None else 1e9)
+    except KeyboardInterrupt:
+        locale.stop_all()
+    sent = sum(sum((c.summary() or {}).get("sent", {}).values()) for c in locale.children)
+    console.print(f"{len(locale.children)} contributors stopped; {sent} frames sent")
+    _write(args, "contribute", {"contributors": len(locale.children), "sent": sent})
+    return 0
+
+
+def listen(args) -> int:
+    from conductor.service.listener import ListenConfig, Listener
+
+    stop, log = _stop(args)
+    cfg = ListenConfig(
+        args.downlink, args.radio == "on", stall=args.stall, seed=args.seed, log=args.log,
+        tracks_out=args.tracks_out,
+    )  # fmt: skip
+    summary = Listener(cfg, log).run(stop)
+    _print("listen", summary, [
+        ("updates", "world models decoded"), ("compliance", "AoI <= bound, share"),
+        ("k_cav_mean", "K*_cav, mean"), ("tracks_mean", "tracks, mean"),
+    ], [("aoi_ms", "AoI sense -> decoded"), ("inter_update_ms", "between updates")],
+       extra={"counts": summary["counts"]})  # fmt: skip
+    _write(args, "listen", summary)
+    return 0
+
+
+def live(args) -> int:
+    from conductor.service.live import LiveConfig, run_live
+
+    cfg = LiveConfig(
+        args.recording, args.out, args.seconds, args.policy, args.profile, args.uplink_mode,
+        args.radio, args.contributors,
+    )  # fmt: skip
+    summary = run_live(cfg, ensure_store, on_phase=lambda m: console.print(m))
+    listener = summary.get("listener") or {}
+    edge = summary.get("edge") or {}
+    rows = [
+        ["contributors", str(summary["contributors"])],
+        ["world models published", str(edge.get("published", "-"))],
+        ["ticks missed", str(edge.get("missed_ticks", "-"))],
+        ["AoI p50 / p95 ms (sense -> decoded)",
+         f"{listener.get('aoi_ms', {}).get('p50', math.nan):.0f} / "
+         f"{listener.get('aoi_ms', {}).get('p95', math.nan):.0f}"],
+        ["AoI <= 300 ms", f"{listener.get('compliance', math.nan):.3f}"],
+        ["K*_cav mean", f"{edge.get('k_cav_mean', math.nan):.2f}"],
+        ["uplink bytes per cycle", f"{summary.get('uplink_bytes_per_cycle', math.nan):.0f}"],
+    ]  # fmt: skip
+    console.print(figure_table(f"live {args.recording} ({args.seconds:g} s)", ["", "value"], rows))
+    console.print(f"logs and summaries: {args.out}")
+    _write(args, "live", summary)
+    return 0
+
+
+# --------------------------------------------------------------------- output
+def _print(title, summary, scalars, dists, extra=None) -> None:
+    rows = [[label, _fmt(summary.get(key))] for key, label in scalars]
+    for key, label in dists:
+        d = summary.get(key) or {}
+        spread = " / ".join(_fmt(d.get(q)) for q in ("p50", "p95", "max"))
+        rows.append([f"{label}, p50 / p95 / max ms", spread])
+    for name, counts in (extra or {}).items():
+        rows.append([name, json.dumps(counts, sort_keys=True) if counts else "none"])
+    console.print(figure_table(title, ["", "value"], rows))
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return "nan" if not math.isfinite(v) else f"{v:.3g}" if abs(v) < 10 else f"{v:.0f}"
+    return str(v)
+
+
+def _write(args, command: str, summary: dict) -> None:
+    if args.json:
+        write_json(args.json, {"command": command, **_finite(summary)})
+
+
+def _finite(v):
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {str(k): _finite(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_finite(x) for x in v]
+    return v

@@ -1,0 +1,188 @@
+"""The edge service's logic without sockets: intake (gate + radio) and one cycle.
+
+:class:`EdgeCore` is what ``conductor serve`` runs, split so a test can drive it
+frame by frame on a hand-made clock:
+
+- ``intake(frame, t_recv)`` (the receiving thread): the :class:`~conductor.service.
+  envelope.Gate` checks the frame before any payload byte is decoded; an accepted
+  frame gets its uplink draw from the radio emulation and waits in a bounded
+  :class:`~conductor.service.radio.DelayLine` until its emulated arrival.
+- ``cycle(now)`` (the cycle thread, 10 Hz on the serve loop's monotonic clock): the
+  frames that have arrived enter the jitter buffer (stale, duplicate and out-of-order
+  ones are dropped there and counted), the buffer is drained, and one
+  ``EdgePipeline.step`` runs on what it released, with the CAVs whose frames carry
+  features as the fusable set (the selective uplink). A cycle with no RSU message
+  publishes nothing and changes nothing.
+
+Membership: an agent with no accepted frame for ``drop_after_s`` is dropped (logged);
+its next valid frame re-admits it. The gate's replay state is kept across a drop, so a
+restarted contributor must continue its sequence numbers upward, which the
+contributor's wall-clock sequence does without stored state.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from conductor.core.errors import ConfigError, TimeOrderError
+from conductor.edge.admission import NoAnchorError
+from conductor.edge.jitter_buffer import JitterBuffer, JitterConfig
+from conductor.edge.pipeline import EdgePipeline, StepResult
+from conductor.network.aoi import AoIModel
+from conductor.service.envelope import Envelope, Gate, GateConfig, Rejected
+from conductor.service.keys import Keyring
+from conductor.service.radio import DelayLine, UplinkRadio
+
+
+@dataclass(frozen=True)
+class ServiceConfig:
+    cycle_s: float = 0.1
+    # The cycle of the sense tick k·cycle_s closes at k·cycle_s + cycle_offset_s: the
+    # uplink's delay at the table's load plus the encoder's, so most messages are in.
+    cycle_offset_s: float = 0.06
+    radio: bool = True  # emulate the uplink's delay and loss at the edge's receiver
+    drop_after_s: float = 1.0  # an agent silent this long is dropped from the locale
+    pending_capacity: int = 1024  # frames waiting for their emulated arrival
+    gate: GateConfig = field(default_factory=GateConfig)
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.cycle_s) and 0.01 <= self.cycle_s <= 10.0):
+            raise ConfigError("cycle_s must lie in [0.01, 10] s")
+        if not (0.0 <= self.cycle_offset_s < self.cycle_s):
+            raise ConfigError("cycle_offset_s must lie in [0, cycle_s)")
+        if not (math.isfinite(self.drop_after_s) and self.drop_after_s > 0):
+            raise ConfigError("drop_after_s must be > 0")
+
+
+@dataclass(frozen=True)
+class Arrived:
+    envelope: Envelope
+    t_recv: float  # wall clock when the socket delivered it
+
+
+@dataclass(frozen=True)
+class CycleOutcome:
+    now: float
+    result: StepResult | None
+    skipped: str | None  # why nothing was published
+    messages: int  # drained from the jitter buffer
+    fused_bytes: int
+    upstream_ms: float  # t_represent → world model serialized (NaN when skipped)
+    events: tuple[tuple[str, int], ...]  # ("joined" | "dropped", agent id)
+
+
+@dataclass
+class EdgeCore:
+    pipeline: EdgePipeline
+    keyring: Keyring | None
+    rng: np.random.Generator
+    config: ServiceConfig = field(default_factory=ServiceConfig)
+    network: AoIModel = field(default_factory=AoIModel)
+    clock: Callable[[], float] | None = None  # wall clock for upstream ages (None: now)
+
+    def __post_init__(self) -> None:
+        cfg = self.config
+        self.gate = Gate(self.keyring, cfg.gate)
+        self.radio = UplinkRadio(self.rng, self.network.uplink, cfg.radio, self.network.rsu_wired)
+        self.pending: DelayLine[Arrived] = DelayLine(cfg.pending_capacity)
+        self.buffer = JitterBuffer(JitterConfig(rsu_id=self.pipeline.rsu_id))
+        self.counts: Counter = Counter()
+        self.bytes_in: Counter = Counter()  # accepted bytes by message type
+        self._arrived: dict[tuple[int, float], Arrived] = {}
+        self._last_seen: dict[int, float] = {}
+        self._active: set[int] = set()
+
+    # ---------------------------------------------------------------- intake
+    def intake(self, frame: bytes, t_recv: float) -> str:
+        """Check one frame and schedule its emulated arrival; returns "accepted",
+        "radio_lost", "backlog_full" or the gate's rejection reason."""
+        self.counts["received"] += 1
+        try:
+            env = self.gate.check(frame, t_recv)
+        except Rejected as exc:
+            return exc.reason
+        delay = self.radio.delay_s(
+            max(1, len(self._active)), env.size, env.message.agent_id == self.pipeline.rsu_id
+        )
+        if delay is None:
+            self.counts["radio_lost"] += 1
+            return "radio_lost"
+        if not self.pending.push(Arrived(env, t_recv), t_recv + delay):
+            return "backlog_full"
+        self.bytes_in[env.msg_type.name] += env.size
+        self.counts["accepted"] += 1
+        return "accepted"
+
+    # ---------------------------------------------------------------- one cycle
+    def cycle(self, now: float) -> CycleOutcome:
+        fusable: set[int] = set()
+        for release, item in self.pending.pop_ready(now):
+            msg = item.envelope.message
+            if self.buffer.push(msg, release, now):
+                self._arrived[(msg.agent_id, msg.t_sense)] = item
+        try:
+            messages = self.buffer.drain(now)
+        except TimeOrderError:
+            return CycleOutcome(now, None, "clock_backwards", 0, 0, math.nan, ())
+        events = self._membership(messages, now)
+        by_key: dict[tuple[int, float], Arrived] = {}
+        for m in messages:
+            got = self._arrived.get((m.agent_id, m.t_sense))
+            if got is not None:
+                by_key[(m.agent_id, m.t_sense)] = got
+                if got.envelope.has_features:
+                    fusable.add(m.agent_id)
+        self._arrived = {k: v for k, v in self._arrived.items() if k[1] >= now - 1.0}
+        if not any(m.agent_id == self.pipeline.rsu_id for m in messages):
+            return CycleOutcome(now, None, "no_rsu_message", len(messages), 0, math.nan, events)
+        try:
+            result = self.pipeline.step(messages, now, fusable)
+        except NoAnchorError:
+            return CycleOutcome(
+                now, None, "no_valid_rsu_message", len(messages), 0, math.nan, events
+            )
+        except TimeOrderError:
+            return CycleOutcome(now, None, "clock_backwards", len(messages), 0, math.nan, events)
+        t_done = self.clock() if self.clock is not None else now + result.timings.total / 1e3
+        upstream = (t_done - result.world.t_represent) * 1e3
+        down, consume, drop = self.network.delivery(
+            upstream, max(1, len(self._active) - 1), self.rng
+        )
+        estimate = upstream + down + self.network.deserialize_ms + consume + drop
+        self.pipeline.controller.observe_delivery(estimate, result.timings.total)
+        fused = set(result.decision.selected_ids)
+        fused_bytes = sum(it.envelope.size for (a, _), it in by_key.items() if a in fused)
+        return CycleOutcome(now, result, None, len(messages), fused_bytes, upstream, events)
+
+    def _membership(self, messages, now: float) -> tuple[tuple[str, int], ...]:
+        events = []
+        for m in messages:
+            if m.agent_id not in self._active:
+                self._active.add(m.agent_id)
+                events.append(("joined", m.agent_id))
+            self._last_seen[m.agent_id] = now
+        for agent in sorted(self._active):
+            if now - self._last_seen[agent] > self.config.drop_after_s:
+                self._active.discard(agent)
+                del self._last_seen[agent]
+                events.append(("dropped", agent))
+        return tuple(events)
+
+    @property
+    def active(self) -> frozenset[int]:
+        return frozenset(self._active)
+
+    def rejected(self) -> Counter:
+        """Every rejection so far by reason: the gate's, the radio's, the jitter
+        buffer's and the pipeline's admission (prefixed by where it happened)."""
+        out: Counter = Counter()
+        out.update({f"gate.{k}": v for k, v in self.gate.rejected.items()})
+        out.update({f"pending.{k}": v for k, v in self.pending.dropped.items()})
+        out.update({f"jitter.{k}": v for k, v in self.buffer.dropped.items()})
+        out.update({f"admission.{k}": v for k, v in self.pipeline.rejected.items()})
+        return out

@@ -1,0 +1,156 @@
+"""One whole service run as processes: ``conductor live`` and the service benchmark.
+
+Starts the edge (waits until it serves), the recipients, then one process per
+contributor on one shared epoch; runs for ``seconds``; injects the configured faults
+(kill and restart a share of the CAV contributors, a contributor whose clock runs
+ahead, recipients that never read, a message flood, duplicated and reordered frames);
+stops everything with SIGTERM and gathers every process's JSON summary.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from conductor.core.errors import ConfigError
+from conductor.service import replay
+from conductor.service.keys import generate
+from conductor.service.launcher import Child, Locale, epoch_now, wait_for
+
+
+@dataclass(frozen=True)
+class LiveConfig:
+    recording: Path
+    out: Path
+    seconds: float = 20.0
+    policy: str = "joint"
+    profile: str = "paper-a10"
+    uplink_mode: str = "selective"
+    radio: str = "on"
+    contributors: int | None = None  # at most this many agents, the RSU first
+    threads: int = 2
+    startup_timeout_s: float = 180.0
+    kill_fraction: float = 0.0  # of the CAV contributors, SIGKILLed at kill_at_s ...
+    kill_at_s: float = 0.0
+    restart_after_s: float = 0.0  # ... and restarted this much later (0: never)
+    skewed: int = 0  # contributors whose clock runs skew_s ahead
+    skew_s: float = 2.0
+    stalled_listeners: int = 0
+    flood_multiplier: int = 1  # every contributor sends each tick this many times
+    duplicate: float = 0.0
+    reorder: float = 0.0
+    metrics_port: int | None = None
+
+    def __post_init__(self) -> None:
+        if not (self.seconds > 0 and math.isfinite(self.seconds)):
+            raise ConfigError("a live run needs a finite positive duration")
+        if not 0.0 <= self.kill_fraction <= 1.0:
+            raise ConfigError("kill_fraction must lie in [0, 1]")
+
+
+def choose_agents(recording: Path, limit: int | None) -> list[int]:
+    """The RSU, then the CAVs present in the most frames (ties: lower id)."""
+    meta = replay.read_meta(recording)
+    present = {a: len(replay.AgentReplay.load(recording, a).frames) for a in meta.agents}
+    rsu = [a for a in meta.agents if a == 0]
+    cavs = sorted((a for a in meta.agents if a != 0), key=lambda a: (-present[a], a))
+    agents = rsu + cavs
+    return agents[:limit] if limit else agents
+
+
+def run_live(cfg: LiveConfig, ensure_store=None, on_phase=None) -> dict:
+    say = on_phase or (lambda _msg: None)
+    if ensure_store is not None:
+        ensure_store(cfg.recording)
+    agents = choose_agents(cfg.recording, cfg.contributors)
+    if shutil.os.path.exists(cfg.out):  # type: ignore[attr-defined]
+        shutil.rmtree(cfg.out)
+    keys = cfg.out / "keys"
+    generate(keys, agents)
+    locale = Locale(cfg.out)
+    ready = cfg.out / "edge.ready"
+    edge_args = [
+        "--recording", str(cfg.recording), "--policy", cfg.policy, "--profile", cfg.profile,
+        "--keys", str(keys), "--ready-file", str(ready), "--radio", cfg.radio, "--quiet",
+        "--threads", str(cfg.threads),
+    ]  # fmt: skip
+    if cfg.metrics_port is not None:
+        edge_args += ["--metrics-port", str(cfg.metrics_port)]
+    edge = locale.serve(*edge_args)
+    edge.start()
+    say("waiting for the edge to load its models")
+    wait_for(ready, "the edge", cfg.startup_timeout_s, edge)
+    listener = locale.listen("listener", "--radio", cfg.radio, "--quiet",
+                             "--log", str(cfg.out / "listener.csv"))  # fmt: skip
+    listener.start()
+    for i in range(cfg.stalled_listeners):
+        locale.listen(f"stalled-{i}", "--stall", "--quiet").start()
+    epoch = epoch_now()
+    common = ["--recording", str(cfg.recording), "--keys", str(keys), "--epoch", repr(epoch),
+              "--uplink-mode", cfg.uplink_mode, "--quiet"]  # fmt: skip
+    cavs = [a for a in agents if a != 0]
+    skewed = set(cavs[-cfg.skewed :]) if cfg.skewed else set()
+    contributors: dict[int, Child] = {}
+    for a in agents:
+        extra = list(common)
+        if a in skewed:
+            extra += ["--clock-offset", str(cfg.skew_s)]
+        if cfg.flood_multiplier > 1:
+            extra += ["--rate-multiplier", str(cfg.flood_multiplier)]
+        if cfg.duplicate:
+            extra += ["--duplicate", str(cfg.duplicate), "--seed", str(a)]
+        if cfg.reorder:
+            extra += ["--reorder", str(cfg.reorder), "--seed", str(a)]
+        contributors[a] = locale.contribute(a, *extra)
+        contributors[a].start()
+    say(f"{len(agents)} contributors started")
+    victims = cavs[: int(round(cfg.kill_fraction * len(cavs)))] if cfg.kill_fraction else []
+    t0 = time.monotonic()
+    killed = restarted = False
+    try:
+        while (elapsed := time.monotonic() - t0) < cfg.seconds:
+            if victims and not killed and elapsed >= cfg.kill_at_s:
+                for a in victims:
+                    contributors[a].kill()
+                killed = True
+                say(f"killed {len(victims)} contributors")
+            if (
+                killed and not restarted and cfg.restart_after_s > 0
+                and elapsed >= cfg.kill_at_s + cfg.restart_after_s
+            ):  # fmt: skip
+                for a in victims:
+                    contributors[a] = locale.contribute(a, *common, name=f"agent-{a}-restart")
+                    contributors[a].start()
+                restarted = True
+                say(f"restarted {len(victims)} contributors")
+            if not edge.alive:
+                break
+            time.sleep(0.1)
+    finally:
+        for c in contributors.values():
+            c.stop()
+        time.sleep(0.5)
+        locale.stop_all()
+    edge_summary = edge.summary()
+    listener_summary = listener.summary()
+    sent = [c.summary() for c in locale.children if c.name.startswith("agent-")]
+    published = (edge_summary or {}).get("published") or 0
+    bytes_in = (edge_summary or {}).get("bytes_in") or {}
+    return {
+        "config": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()},
+        "contributors": len(agents),
+        "victims": victims,
+        "skewed": sorted(skewed),
+        "edge_alive_at_end": edge_summary is not None,
+        "edge": edge_summary,
+        "listener": listener_summary,
+        "stalled": [c.summary() for c in locale.children if c.name.startswith("stalled-")],
+        "contributor_summaries": [s for s in sent if s],
+        "uplink_bytes_per_cycle": sum(bytes_in.values()) / published if published else math.nan,
+        "uplink_bytes_by_type_per_cycle": {k: v / published for k, v in bytes_in.items()}
+        if published
+        else {},
+    }

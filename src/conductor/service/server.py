@@ -1,0 +1,275 @@
+"""``conductor serve``: the edge as a process.
+
+Two threads around one :class:`~conductor.service.edge_core.EdgeCore`:
+
+- the receiver drains the PULL socket (many contributors to one edge; RCVHWM bounds
+  what waits in the socket, MAXMSGSIZE drops absurd frames in libzmq itself) and hands
+  each frame to ``EdgeCore.intake`` (gate, radio, bounded delay line);
+- the cycle loop ticks at ``cycle_s`` on the monotonic clock, phase-locked to the
+  sense grid (tick k at wall time k·cycle_s + cycle_offset_s, measured once against
+  the monotonic clock, so a wall-clock jump cannot stall or double a cycle). It runs
+  ``EdgeCore.cycle`` and publishes the world model with one non-blocking PUB send:
+  one send reaches every subscriber (the multicast property), and SNDHWM drops for a
+  subscriber that stops reading instead of stalling the edge. A cycle that overruns
+  its period skips the ticks it missed (counted) instead of queueing them.
+
+Metrics (``prometheus_client``, opt-in ``metrics_port``, bound to 127.0.0.1): stage
+times, K*_cav, the edge's AoI estimate, cycle time, rejects by reason, queue depths,
+publishes, active contributors. Logs: one JSON object per line on stderr. SIGINT or
+SIGTERM stops both threads after the current cycle and prints a final summary.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from conductor.service.edge_core import EdgeCore
+from conductor.service.ops import (
+    DEFAULT_DOWNLINK,
+    DEFAULT_UPLINK,
+    JsonLog,
+    StopFlag,
+    percentiles,
+)
+
+STAGES = ("filter", "decode", "fuse", "detect", "track", "predict", "serialize")
+
+
+@dataclass(frozen=True)
+class ServeConfig:
+    uplink: str = DEFAULT_UPLINK
+    downlink: str = DEFAULT_DOWNLINK
+    metrics_port: int | None = None
+    rcvhwm: int = 1000
+    sndhwm: int = 4
+    max_cycles: int | None = None
+    ready_file: Path | None = None  # touched once the sockets are bound
+
+
+class Metrics:
+    """The Prometheus series of one edge (its own registry)."""
+
+    def __init__(self, port: int | None) -> None:
+        from prometheus_client import CollectorRegistry, Gauge, Histogram
+        from prometheus_client import Counter as Total
+
+        self.registry = CollectorRegistry()
+        r = self.registry
+        self.stage = Gauge("conductor_stage_ms", "last update's stage time", ["stage"], registry=r)
+        self.cycle = Histogram(
+            "conductor_cycle_ms", "edge compute per update", registry=r,
+            buckets=(10, 25, 50, 75, 100, 130, 160, 200, 300, 500, 1000),
+        )  # fmt: skip
+        self.aoi = Histogram(
+            "conductor_aoi_estimate_ms", "edge-side AoI estimate per update", registry=r,
+            buckets=(50, 100, 150, 200, 250, 300, 400, 600, 1000),
+        )  # fmt: skip
+        self.k_cav = Gauge("conductor_k_cav", "CAVs fused in the last update", registry=r)
+        self.tracks = Gauge("conductor_tracks", "tracks in the last world model", registry=r)
+        self.active = Gauge("conductor_active_contributors", "agents heard recently", registry=r)
+        self.queue = Gauge("conductor_queue_depth", "frames waiting", ["queue"], registry=r)
+        self.rejects = Total(
+            "conductor_rejected", "frames and messages refused", ["reason"], registry=r
+        )
+        self.published = Total("conductor_published", "world models published", registry=r)
+        self.skipped = Total(
+            "conductor_skipped", "cycles without a publish", ["reason"], registry=r
+        )
+        self.received = Total("conductor_received", "frames received", registry=r)
+        self._seen: Counter = Counter()
+        self.port = None
+        if port is not None:
+            from prometheus_client import start_http_server
+
+            server, _thread = start_http_server(port, addr="127.0.0.1", registry=r)
+            self.port = server.server_port
+            self._server = server
+
+    def rejected(self, totals: Counter) -> None:
+        for reason, n in totals.items():
+            if n > self._seen[reason]:
+                self.rejects.labels(reason).inc(n - self._seen[reason])
+                self._seen[reason] = n
+
+    def close(self) -> None:
+        if getattr(self, "_server", None) is not None:
+            self._server.shutdown()
+
+
+@dataclass
+class EdgeServer:
+    core: EdgeCore
+    config: ServeConfig = field(default_factory=ServeConfig)
+    log: JsonLog = field(default_factory=lambda: JsonLog("edge"))
+
+    def __post_init__(self) -> None:
+        self.cycle_ms: list[float] = []
+        self.aoi_estimate_ms: list[float] = []
+        self.k_cav: list[int] = []
+        self.skipped: Counter = Counter()
+        self.missed_ticks = 0
+        self.published = 0
+        self.publish_failed = 0
+        self.bytes_per_cycle: list[int] = []
+        self.fused_bytes: list[int] = []
+        self.rss_mb: list[float] = []
+        self._errors = 0
+
+    # ---------------------------------------------------------------- threads
+    def _receive(self, pull, stop: StopFlag, metrics: Metrics) -> None:
+        import zmq
+
+        while not stop:
+            try:
+                if not pull.poll(50):
+                    continue
+                for _ in range(10000):  # bounded batch, then look at the stop flag again
+                    try:
+                        frame = pull.recv(zmq.NOBLOCK, copy=True)
+                    except zmq.Again:
+                        break
+                    self.core.intake(frame, time.time())
+                    metrics.received.inc()
+            except zmq.ZMQError as exc:  # a closing context, or an OS error
+                if stop:
+                    break
+                self._errors += 1
+                self.log("receive_error", warn=True, error=str(exc))
+                time.sleep(0.01)
+
+    def run(self, stop: StopFlag) -> dict:
+        import zmq
+
+        cfg = self.config
+        core = self.core
+        period = core.config.cycle_s
+        offset = core.config.cycle_offset_s
+        metrics = Metrics(cfg.metrics_port)
+        ctx: zmq.Context = zmq.Context.instance()
+        pull = ctx.socket(zmq.PULL)
+        pull.setsockopt(zmq.RCVHWM, cfg.rcvhwm)
+        pull.setsockopt(zmq.MAXMSGSIZE, 4 * core.config.gate.max_frame_bytes)
+        pull.setsockopt(zmq.LINGER, 0)
+        pull.bind(cfg.uplink)
+        pub = ctx.socket(zmq.PUB)
+        pub.setsockopt(zmq.SNDHWM, cfg.sndhwm)
+        pub.setsockopt(zmq.LINGER, 0)
+        pub.bind(cfg.downlink)
+        if cfg.ready_file is not None:
+            cfg.ready_file.parent.mkdir(parents=True, exist_ok=True)
+            cfg.ready_file.touch()
+        receiver = threading.Thread(target=self._receive, args=(pull, stop, metrics), daemon=True)
+        receiver.start()
+        wall0, mono0 = time.time(), time.monotonic()
+        first = (math.floor((wall0 - offset) / period) + 1) * period + offset
+        k = 0
+        self.log(
+            "start", uplink=cfg.uplink, downlink=cfg.downlink, metrics_port=metrics.port,
+            cycle_s=period, cycle_offset_s=offset, radio=core.config.radio,
+            policy=core.pipeline.policy.name, keys=len(core.keyring) if core.keyring else 0,
+        )  # fmt: skip
+        started = time.monotonic()
+        try:
+            while not stop and (cfg.max_cycles is None or k < cfg.max_cycles):
+                tick_mono = mono0 + (first - wall0) + k * period
+                if stop.wait(tick_mono - time.monotonic()):
+                    break
+                now = wall0 + (tick_mono - mono0)  # the tick's wall time, from the monotonic clock
+                self._one_cycle(now, pub, metrics)
+                k += 1
+                behind = time.monotonic() - (mono0 + (first - wall0) + k * period)
+                if behind > 0:  # overran: skip the ticks already missed
+                    skip = int(behind // period) + 1 if behind >= period else 0
+                    self.missed_ticks += skip
+                    k += skip
+        finally:
+            stop.set()
+            receiver.join(timeout=2.0)
+            pull.close(0)
+            pub.close(0)
+            metrics.close()
+        summary = self.summary(time.monotonic() - started, stop.signal or "time")
+        self.log("summary", **summary)
+        return summary
+
+    def _one_cycle(self, now: float, pub, metrics: Metrics) -> None:
+        import zmq
+
+        core = self.core
+        t0 = time.monotonic()
+        out = core.cycle(now)
+        for event, agent in out.events:
+            self.log(f"contributor_{event}", agent=agent)
+        if out.result is None:
+            self.skipped[out.skipped or "unknown"] += 1
+            metrics.skipped.labels(out.skipped or "unknown").inc()
+        else:
+            res = out.result
+            try:
+                pub.send(res.payload, zmq.NOBLOCK)
+                self.published += 1
+                metrics.published.inc()
+            except zmq.ZMQError:
+                self.publish_failed += 1
+            compute = (time.monotonic() - t0) * 1e3
+            self.cycle_ms.append(compute)
+            self.k_cav.append(res.decision.k_cav)
+            self.aoi_estimate_ms.append(out.upstream_ms)
+            self.fused_bytes.append(out.fused_bytes)
+            metrics.cycle.observe(compute)
+            metrics.aoi.observe(out.upstream_ms)
+            metrics.k_cav.set(res.decision.k_cav)
+            metrics.tracks.set(len(res.world.tracks))
+            for stage in STAGES:
+                metrics.stage.labels(stage).set(getattr(res.timings, stage))
+        metrics.active.set(len(core.active))
+        metrics.queue.labels("pending").set(len(core.pending))
+        metrics.queue.labels("jitter").set(len(core.buffer))
+        metrics.rejected(core.rejected())
+        if len(self.cycle_ms) % 50 == 1:
+            self.rss_mb.append(_rss_mb())
+
+    def summary(self, seconds: float, stopped_by: str) -> dict:
+        core = self.core
+        rss = self.rss_mb or [math.nan]
+        return {
+            "seconds": seconds,
+            "published": self.published,
+            "publish_failed": self.publish_failed,
+            "skipped": dict(self.skipped),
+            "missed_ticks": self.missed_ticks,
+            "cycle_ms": percentiles(self.cycle_ms),
+            "upstream_ms": percentiles(self.aoi_estimate_ms),
+            "k_cav_mean": float(np.mean(self.k_cav)) if self.k_cav else math.nan,
+            "counts": dict(core.counts),
+            "rejected": dict(core.rejected()),
+            "bytes_in": dict(core.bytes_in),
+            "fused_bytes_per_update": _mean(self.fused_bytes),
+            "active_contributors": len(core.active),
+            "rss_mb": {"first": rss[0], "max": max(rss), "last": rss[-1]},
+            "receive_errors": self._errors,
+            "stopped_by": stopped_by,
+        }
+
+
+def _mean(values: list) -> float:
+    return float(np.mean(values)) if values else math.nan
+
+
+def _rss_mb() -> float:
+    """Resident set size of this process, MB (Linux /proc; NaN elsewhere)."""
+    try:
+        with open("/proc/self/statm") as fh:
+            pages = int(fh.read().split()[1])
+        import os
+
+        return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except (OSError, ValueError, IndexError):
+        return math.nan

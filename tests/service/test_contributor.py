@@ -1,0 +1,46 @@
+"""A contributor's sequence survives restarts; its selective uplink fails open."""
+
+import time
+
+import numpy as np
+
+from conductor.core.contracts import Forecast, Tracks, WorldModel
+from conductor.edge import wire
+from conductor.service.contributor import Selection, Sequencer
+
+
+def _world(asked):
+    tracks = Tracks(
+        np.zeros(0, np.int64), np.zeros((0, 7), np.float32), np.zeros((0, 3), np.float32),
+        np.zeros(0, np.float32), np.zeros(0, np.int32), np.zeros(0, np.int32),
+        np.zeros(0, np.float64), np.zeros(0, np.int8),
+    )  # fmt: skip
+    fc = Forecast(
+        np.zeros(0, np.int64), np.zeros((0, 6, 50, 2), np.float32), np.zeros((0, 6), np.float32),
+        np.zeros(0, np.int8), 10.0, 0.1,
+    )  # fmt: skip
+    w = WorldModel(10.0, 10.1, tracks, fc, 0, np.array([0]), np.array(asked, np.int64))
+    return wire.serialize(w, 1)
+
+
+def test_sequence_numbers_keep_rising_across_a_restart():
+    a = Sequencer()
+    first = [a.next() for _ in range(100)]
+    assert all(y > x for x, y in zip(first, first[1:], strict=False))
+    time.sleep(0.01)  # a restart takes longer than the 100 µs a burst ran ahead
+    restarted = Sequencer()  # a new process: no stored state
+    assert restarted.next() > first[-1]
+
+
+def test_selection_follows_the_newest_world_model_and_fails_open():
+    sel = Selection(1001, timeout_s=0.5)
+    assert sel.wants_features(100.0)  # nothing heard yet: send features
+    sel.observe(_world([1000]), 100.0)
+    assert not sel.wants_features(100.1)
+    sel.observe(_world([1001, 1000]), 100.2)
+    assert sel.wants_features(100.3)
+    sel.observe(_world([]), 100.4)
+    assert not sel.wants_features(100.5)
+    assert sel.wants_features(101.0)  # the edge went quiet: fail open
+    sel.observe(b"garbage", 101.1)
+    assert sel.unreadable == 1 and sel.heard == 3

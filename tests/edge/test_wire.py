@@ -329,3 +329,16 @@ def test_the_next_selected_ids_of_the_selective_uplink_round_trip():
     got = wire.deserialize(wire.serialize(asked, 4)).world
     assert got.next_selected_ids.tolist() == [1003, 1001]
     assert wire.deserialize(wire.serialize(w, 4)).world.next_selected_ids.size == 0
+
+
+def test_the_header_reader_matches_the_full_decode_and_refuses_garbage():
+    w = replace(_world(40), next_selected_ids=np.array([1002], np.int64))
+    data = wire.serialize(w, 17)
+    head = wire.read_header(data)
+    full = wire.deserialize(data)
+    assert head.sequence == full.sequence == 17 and head.k_cav == 2
+    assert head.t_represent == full.world.t_represent
+    assert head.selected_ids.tolist() == [0, 1001, 1002] and head.next_selected_ids.tolist() == [1002]
+    for bad in (b"", b"\x28\xb5\x2f\xfd" + bytes(20), data[:-4]):
+        with pytest.raises(wire.WireError):
+            wire.read_header(bad)

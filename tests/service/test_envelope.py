@@ -80,7 +80,7 @@ def test_each_rejection_reason(keys):
     gate.check(seal(keys[1000], _msg(), 30), NOW)  # the burst of 2 is now spent
     assert _reason(gate, seal(keys[1000], _msg(), 31)) == "rate_limited"
     gate.check(seal(keys[1000], _msg(t=NOW + 0.05), 32), NOW + 0.15)  # refilled at 10 Hz
-    assert set(gate.rejected) | {"bad_pose"} == set(REASONS)
+    assert set(gate.rejected) | {"bad_pose", "too_many_agents"} == set(REASONS)
 
 
 def test_rejected_frames_do_not_change_the_state_an_honest_frame_meets(gate, keys):
@@ -141,3 +141,11 @@ def test_random_and_mutated_frames_only_ever_raise_rejected(gate, keys):
         except Rejected:
             pass
     assert gate.accepted <= 1  # only the unmutated frame (if a mutation was a no-op)
+
+
+def test_without_keys_the_gate_remembers_a_bounded_number_of_agents():
+    gate = Gate(None, GateConfig(require_signature=False, max_agents=3))
+    for agent in (1, 2, 3):
+        gate.check(seal(None, _msg(agent=agent), 1), NOW)
+    assert _reason(gate, seal(None, _msg(agent=4), 1)) == "too_many_agents"
+    gate.check(seal(None, _msg(agent=2, t=NOW - 0.01), 2), NOW)  # known agents go on

@@ -64,15 +64,21 @@ def _serve(sub) -> None:
     p.add_argument("--recording", type=Path, required=True, help="the locale (its map and world)")
     p.add_argument("--policy", choices=list(POLICIES), default="joint", help="controller policy")
     p.add_argument("--profile", default="paper-a10", help="cost profile (name or JSON file)")
-    p.add_argument("--deadline", type=non_negative, default=130.0, help="D, ms")
+    p.add_argument("--deadline", type=non_negative, default=130.0, help="D, ms (capped below)")
+    p.add_argument(
+        "--compute-cap-ms", type=non_negative, default=85.0,
+        help="the most compute D_t may plan per cycle: a live edge must finish inside its "
+        "100 ms period (the offline engine has no such limit)",
+    )  # fmt: skip
     p.add_argument("--keys", type=Path, help="key folder (required unless --insecure)")
     p.add_argument("--insecure", action="store_true", help="accept unsigned messages")
     p.add_argument("--radio", choices=("on", "off"), default="on", help="emulate uplink delay/loss")
     p.add_argument(
-        "--cycle-offset-ms", type=non_negative, default=60.0, help="cycle close after sensing"
+        "--cycle-offset-ms", type=non_negative, default=85.0, help="cycle close after sensing"
     )
     p.add_argument("--metrics-port", type=int, help="Prometheus metrics on 127.0.0.1:PORT")
     p.add_argument("--ready-file", type=Path, help="touch this file once serving")
+    p.add_argument("--cycle-log", type=Path, help="per-tick CSV: published, skipped or missed")
     p.add_argument("--seed", type=seed_value, default=0, help="radio emulation seed")
     _endpoints(p)
     _common(p)
@@ -217,8 +223,9 @@ def serve(args) -> int:
     rec = Recording(args.recording)
     model, predictor = shipped_models(rec.config, rec.seed)
     pipeline = build_pipeline(
-        model, predictor, args.policy, args.seed, args.profile, args.deadline, "measured"
-    )
+        model, predictor, args.policy, args.seed, args.profile, args.deadline, "measured",
+        controller=live_controller(args.policy, args.deadline, args.compute_cap_ms),
+    )  # fmt: skip
     cfg = ServiceConfig(
         cycle_offset_s=args.cycle_offset_ms / 1e3,
         radio=args.radio == "on",
@@ -226,8 +233,9 @@ def serve(args) -> int:
     )
     core = EdgeCore(pipeline, keyring, np.random.default_rng(args.seed), cfg, clock=time.time)
     serve_cfg = ServeConfig(
-        args.uplink, args.downlink, args.metrics_port, ready_file=args.ready_file
-    )
+        args.uplink, args.downlink, args.metrics_port, ready_file=args.ready_file,
+        cycle_log=args.cycle_log,
+    )  # fmt: skip
     server = EdgeServer(core, serve_cfg, log)
     summary = server.run(stop)
     _print("serve", summary, [
@@ -237,6 +245,23 @@ def serve(args) -> int:
        extra={"rejected": summary["rejected"], "skipped": summary["skipped"]})  # fmt: skip
     _write(args, "serve", summary)
     return 0
+
+
+def live_controller(policy: str, deadline_ms: float, cap_ms: float):
+    """The policy's controller with D (and the network-adaptive D_t's range) capped at
+    ``cap_ms``: compute planned past the cycle period would overrun every cycle."""
+    from dataclasses import replace
+
+    from conductor.control.deadline import DeadlineConfig
+    from conductor.control.policy import policy as policy_of
+    from conductor.eval.edge_setup import controller_config
+
+    if cap_ms <= 0:
+        raise CliError("--compute-cap-ms must be > 0")
+    d = min(deadline_ms, cap_ms)
+    cfg = controller_config(policy_of(policy), d)
+    lo = min(DeadlineConfig().min_ms, d)
+    return replace(cfg, deadline=DeadlineConfig(initial_ms=d, min_ms=lo, max_ms=cap_ms))
 
 
 def contribute(args) -> int:

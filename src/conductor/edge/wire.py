@@ -298,6 +298,41 @@ def _sections(raw: bytes, limits: WireLimits) -> tuple[Message, bytes]:
     return msg, b"".join(raw[a:b] for number, a, b in spans if number == _PATHS_FIELD)
 
 
+@dataclass(frozen=True)
+class Header:
+    """A world model's header and decision without its objects (what a contributor
+    needs for the selective uplink)."""
+
+    sequence: int
+    t_represent: float
+    k_cav: int
+    selected_ids: np.ndarray
+    next_selected_ids: np.ndarray
+
+
+def read_header(data: bytes, limits: WireLimits = WireLimits()) -> Header:
+    """The header fields of a world model, skipping objects and paths (a fraction of a
+    full :func:`deserialize`); WireError on anything that is not a world model."""
+    raw = inflate(data, limits.max_bytes)
+    try:
+        spans = field_spans(raw, _MAX_FIELDS)
+    except ValueError as exc:
+        raise WireError(f"not a world model ({exc})") from None
+    head = b"".join(raw[a:b] for n, a, b in spans if n not in (_OBJECTS_FIELD, _PATHS_FIELD))
+    size = sum(b - a for n, a, b in spans if n == _DECISION_FIELD)
+    _require(size <= 20 * limits.max_selected + 1024, "decision too large")
+    msg = world_model_pb2.WorldModel()
+    _parse(msg, head)
+    _require(msg.version == WIRE_VERSION, f"unsupported world-model version {msg.version}")
+    _require(bool(np.isfinite(msg.t_represent)), "non-finite t_represent")
+    asked = np.array(msg.decision.next_selected_ids, np.int64)
+    _require(len(asked) < limits.max_selected, f"{len(asked)} next-selected ids")
+    selected = np.array(msg.decision.selected_ids, np.int64)
+    return Header(
+        int(msg.sequence), float(msg.t_represent), int(msg.decision.k_cav), selected, asked
+    )
+
+
 def _paths(fields: bytes, n_paths: int, steps: int) -> Message:
     most = n_paths * (5 + 2 * steps * _SINT32_BYTES) + 1024
     _require(len(fields) <= most, f"paths take {len(fields)} bytes for {n_paths} paths")

@@ -90,14 +90,14 @@ class Selection:
     unreadable: int = 0
 
     def observe(self, payload: bytes, t: float) -> None:
-        from conductor.edge.wire import WireError, deserialize
+        from conductor.edge.wire import WireError, read_header
 
         try:
-            published = deserialize(payload)
+            header = read_header(payload)
         except WireError:
             self.unreadable += 1
             return
-        self.asked = self.agent_id in set(published.world.next_selected_ids.tolist())
+        self.asked = self.agent_id in set(header.next_selected_ids.tolist())
         self.t_heard = t
         self.heard += 1
 

@@ -23,12 +23,13 @@ contributor's wall-clock sequence does without stored state.
 from __future__ import annotations
 
 import math
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from conductor.core.contracts import AgentKind
 from conductor.core.errors import ConfigError, TimeOrderError
 from conductor.edge.admission import NoAnchorError
 from conductor.edge.jitter_buffer import JitterBuffer, JitterConfig
@@ -42,9 +43,10 @@ from conductor.service.radio import DelayLine, UplinkRadio
 @dataclass(frozen=True)
 class ServiceConfig:
     cycle_s: float = 0.1
-    # The cycle of the sense tick k·cycle_s closes at k·cycle_s + cycle_offset_s: the
-    # uplink's delay at the table's load plus the encoder's, so most messages are in.
-    cycle_offset_s: float = 0.06
+    # The cycle of the sense tick k·cycle_s closes at k·cycle_s + cycle_offset_s: about
+    # the p99 of encoder + uplink at N = 24 on the modelled radio (measured: 84 ms), so
+    # the RSU's frame is rarely late (a cycle without it cannot publish).
+    cycle_offset_s: float = 0.085
     radio: bool = True  # emulate the uplink's delay and loss at the edge's receiver
     drop_after_s: float = 1.0  # an agent silent this long is dropped from the locale
     pending_capacity: int = 1024  # frames waiting for their emulated arrival
@@ -95,6 +97,8 @@ class EdgeCore:
         self.bytes_in: Counter = Counter()  # accepted bytes by message type
         self._arrived: dict[tuple[int, float], Arrived] = {}
         self._last_seen: dict[int, float] = {}
+        # (is RSU, age at receipt, age at emulated arrival) of recent accepted frames, ms
+        self.ages: deque[tuple[bool, float, float]] = deque(maxlen=20_000)
         self._active: set[int] = set()
 
     # ---------------------------------------------------------------- intake
@@ -116,6 +120,8 @@ class EdgeCore:
             return "backlog_full"
         self.bytes_in[env.msg_type.name] += env.size
         self.counts["accepted"] += 1
+        age = (t_recv - env.message.t_sense) * 1e3
+        self.ages.append((env.message.kind == AgentKind.RSU, age, age + delay * 1e3))
         return "accepted"
 
     # ---------------------------------------------------------------- one cycle
@@ -177,6 +183,18 @@ class EdgeCore:
     def active(self) -> frozenset[int]:
         return frozenset(self._active)
 
+    def age_summary(self) -> dict:
+        """Sense-to-receipt and sense-to-arrival ages of recent frames, RSU and CAVs, ms."""
+        out = {}
+        for name, rsu in (("rsu", True), ("cav", False)):
+            rows = np.array([(a, b) for r, a, b in self.ages if r == rsu]).reshape(-1, 2)
+            out[name] = {
+                "received_p50_ms": _q(rows[:, 0], 50), "received_p95_ms": _q(rows[:, 0], 95),
+                "arrived_p50_ms": _q(rows[:, 1], 50), "arrived_p95_ms": _q(rows[:, 1], 95),
+                "arrived_p99_ms": _q(rows[:, 1], 99),
+            }  # fmt: skip
+        return out
+
     def rejected(self) -> Counter:
         """Every rejection so far by reason: the gate's, the radio's, the jitter
         buffer's and the pipeline's admission (prefixed by where it happened)."""
@@ -186,3 +204,7 @@ class EdgeCore:
         out.update({f"jitter.{k}": v for k, v in self.buffer.dropped.items()})
         out.update({f"admission.{k}": v for k, v in self.pipeline.rejected.items()})
         return out
+
+
+def _q(a: np.ndarray, q: float) -> float:
+    return float(np.percentile(a, q)) if a.size else math.nan

@@ -20,7 +20,9 @@ order, counting each rejection under its reason:
 id), ``replayed`` (sequence not newer than the agent's last accepted one),
 ``out_of_window`` (sense time older than ``max_age_s`` or more than ``future_s`` ahead
 of the edge's clock), ``bad_pose`` (non-finite or not a rigid transform) and
-``rate_limited`` (more than the agent's token bucket allows: flooding by a key holder).
+``rate_limited`` (more than the agent's token bucket allows: flooding by a key holder),
+``too_many_agents`` (a new agent id beyond ``max_agents``: without keys, random ids
+could otherwise grow the gate's memory).
 Only a frame that passes every check changes the gate's state (the agent's sequence
 and bucket), so a rejected frame never affects what the next honest one sees.
 """
@@ -58,6 +60,7 @@ REASONS = (
     "out_of_window",
     "bad_pose",
     "rate_limited",
+    "too_many_agents",
 )
 
 
@@ -120,6 +123,7 @@ class GateConfig:
     require_signature: bool = True
     rate_hz: float = 15.0  # token bucket per agent: sustained rate ...
     burst: float = 4.0  # ... and burst (the contributors send at 10 Hz)
+    max_agents: int = 4096  # agents whose sequence and bucket are remembered
 
     def __post_init__(self) -> None:
         if not (isinstance(self.max_frame_bytes, int) and self.max_frame_bytes > HEADER.size):
@@ -146,6 +150,7 @@ class Gate:
     config: GateConfig = field(default_factory=GateConfig)
     rejected: Counter = field(default_factory=Counter)
     accepted: int = 0
+    accepted_by_agent: Counter = field(default_factory=Counter)  # keyed agents only
 
     def __post_init__(self) -> None:
         if self.keyring is None and self.config.require_signature:
@@ -164,6 +169,7 @@ class Gate:
             self.rejected[exc.reason] += 1
             raise
         self.accepted += 1
+        self.accepted_by_agent[env.message.agent_id] += 1
         return env
 
     def _check(self, frame: bytes, now: float) -> Envelope:
@@ -209,6 +215,8 @@ class Gate:
             message = FeatureMessage(agent, AgentKind(kind), t, pose, payload)
         except ContractError as exc:
             raise Rejected("bad_pose", str(exc)) from None
+        if last is None and len(self._sequence) >= cfg.max_agents:
+            raise Rejected("too_many_agents", f"already {cfg.max_agents} agents remembered")
         self._take_token(agent, now)
         self._sequence[agent] = seq
         return Envelope(MsgType(mtype), message, seq, size)

@@ -40,13 +40,16 @@ class Child:
     json_path: Path
     log_path: Path
     proc: subprocess.Popen | None = None
+    nice: int = 0  # added niceness (the contributors stand for other machines)
 
     def start(self) -> None:
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         log = self.log_path.open("ab")
+        nice = self.nice
         self.proc = subprocess.Popen(
             [*self.argv, "--json", str(self.json_path)],
             stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            preexec_fn=(lambda: os.nice(nice)) if nice else None,
         )  # fmt: skip
         log.close()
 
@@ -93,10 +96,11 @@ class Locale:
         self.uplink = self.uplink or f"tcp://127.0.0.1:{free_port()}"
         self.downlink = self.downlink or f"tcp://127.0.0.1:{free_port()}"
 
-    def add(self, name: str, *args: str) -> Child:
+    def add(self, name: str, *args: str, nice: int = 0) -> Child:
         child = Child(
-            name, command(*args), self.folder / f"{name}.json", self.folder / f"{name}.log"
-        )
+            name, command(*args), self.folder / f"{name}.json", self.folder / f"{name}.log",
+            nice=nice,
+        )  # fmt: skip
         self.children.append(child)
         return child
 
@@ -105,13 +109,13 @@ class Locale:
             "edge", "serve", "--uplink", self.uplink, "--downlink", self.downlink, *args
         )
 
-    def listen(self, name: str = "listener", *args: str) -> Child:
-        return self.add(name, "listen", "--downlink", self.downlink, *args)
+    def listen(self, name: str = "listener", *args: str, nice: int = 0) -> Child:
+        return self.add(name, "listen", "--downlink", self.downlink, *args, nice=nice)
 
-    def contribute(self, agent: int, *args: str, name: str | None = None) -> Child:
+    def contribute(self, agent: int, *args: str, name: str | None = None, nice: int = 0) -> Child:
         return self.add(
             name or f"agent-{agent}", "contribute", "--agent", str(agent),
-            "--uplink", self.uplink, "--downlink", self.downlink, *args,
+            "--uplink", self.uplink, "--downlink", self.downlink, *args, nice=nice,
         )  # fmt: skip
 
     def stop_all(self, grace_s: float = 20.0) -> None:

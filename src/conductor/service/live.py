@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import shutil
+import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -31,7 +32,7 @@ class LiveConfig:
     uplink_mode: str = "selective"
     radio: str = "on"
     contributors: int | None = None  # at most this many agents, the RSU first
-    threads: int = 2
+    threads: int = 1  # the edge's torch threads: one core stays for the receiver and the rest
     startup_timeout_s: float = 180.0
     kill_fraction: float = 0.0  # of the CAV contributors, SIGKILLed at kill_at_s ...
     kill_at_s: float = 0.0
@@ -43,6 +44,12 @@ class LiveConfig:
     duplicate: float = 0.0
     reorder: float = 0.0
     metrics_port: int | None = None
+    keep_tracks: bool = False  # the listener writes its tracks (listener-tracks.npz)
+    spare_keys: tuple[int, ...] = ()  # keys issued to agents no contributor runs as
+    warmup_s: float = 20.0  # after the contributors start, before ``seconds`` count
+    # added niceness of the contributors and recipients (0: measured best, they need
+    # prompt wake-ups more than CPU; docs/benchmarks.md)
+    others_nice: int = 0
 
     def __post_init__(self) -> None:
         if not (self.seconds > 0 and math.isfinite(self.seconds)):
@@ -61,7 +68,9 @@ def choose_agents(recording: Path, limit: int | None) -> list[int]:
     return agents[:limit] if limit else agents
 
 
-def run_live(cfg: LiveConfig, ensure_store=None, on_phase=None) -> dict:
+def run_live(cfg: LiveConfig, ensure_store=None, on_phase=None, while_running=None) -> dict:
+    """The run's summaries. ``while_running(locale, keys, agents)`` runs in a thread once
+    every contributor is started (the benchmark's attacker); it must end by itself."""
     say = on_phase or (lambda _msg: None)
     if ensure_store is not None:
         ensure_store(cfg.recording)
@@ -69,13 +78,13 @@ def run_live(cfg: LiveConfig, ensure_store=None, on_phase=None) -> dict:
     if shutil.os.path.exists(cfg.out):  # type: ignore[attr-defined]
         shutil.rmtree(cfg.out)
     keys = cfg.out / "keys"
-    generate(keys, agents)
+    generate(keys, agents + [a for a in cfg.spare_keys if a not in agents])
     locale = Locale(cfg.out)
     ready = cfg.out / "edge.ready"
     edge_args = [
         "--recording", str(cfg.recording), "--policy", cfg.policy, "--profile", cfg.profile,
         "--keys", str(keys), "--ready-file", str(ready), "--radio", cfg.radio, "--quiet",
-        "--threads", str(cfg.threads),
+        "--threads", str(cfg.threads), "--cycle-log", str(cfg.out / "edge-cycles.csv"),
     ]  # fmt: skip
     if cfg.metrics_port is not None:
         edge_args += ["--metrics-port", str(cfg.metrics_port)]
@@ -83,11 +92,13 @@ def run_live(cfg: LiveConfig, ensure_store=None, on_phase=None) -> dict:
     edge.start()
     say("waiting for the edge to load its models")
     wait_for(ready, "the edge", cfg.startup_timeout_s, edge)
-    listener = locale.listen("listener", "--radio", cfg.radio, "--quiet",
-                             "--log", str(cfg.out / "listener.csv"))  # fmt: skip
+    listen_args = ["--radio", cfg.radio, "--quiet", "--log", str(cfg.out / "listener.csv")]
+    if cfg.keep_tracks:
+        listen_args += ["--tracks-out", str(cfg.out / "listener-tracks.npz")]
+    listener = locale.listen("listener", *listen_args, nice=cfg.others_nice)
     listener.start()
     for i in range(cfg.stalled_listeners):
-        locale.listen(f"stalled-{i}", "--stall", "--quiet").start()
+        locale.listen(f"stalled-{i}", "--stall", "--quiet", nice=cfg.others_nice).start()
     epoch = epoch_now()
     common = ["--recording", str(cfg.recording), "--keys", str(keys), "--epoch", repr(epoch),
               "--uplink-mode", cfg.uplink_mode, "--quiet"]  # fmt: skip
@@ -100,29 +111,38 @@ def run_live(cfg: LiveConfig, ensure_store=None, on_phase=None) -> dict:
             extra += ["--clock-offset", str(cfg.skew_s)]
         if cfg.flood_multiplier > 1:
             extra += ["--rate-multiplier", str(cfg.flood_multiplier)]
-        if cfg.duplicate:
-            extra += ["--duplicate", str(cfg.duplicate), "--seed", str(a)]
-        if cfg.reorder:
+        if cfg.duplicate and a != 0:  # the CAVs' radio duplicates and reorders; the RSU's
+            extra += ["--duplicate", str(cfg.duplicate), "--seed", str(a)]  # is the anchor
+        if cfg.reorder and a != 0:
             extra += ["--reorder", str(cfg.reorder), "--seed", str(a)]
-        contributors[a] = locale.contribute(a, *extra)
+        contributors[a] = locale.contribute(a, *extra, nice=cfg.others_nice)
         contributors[a].start()
-    say(f"{len(agents)} contributors started")
+    say(f"{len(agents)} contributors started; {cfg.warmup_s:g} s of warm-up")
+    time.sleep(cfg.warmup_s)
+    measure_from = time.time()
     victims = cavs[: int(round(cfg.kill_fraction * len(cavs)))] if cfg.kill_fraction else []
+    helper = None
+    if while_running is not None:
+        helper = threading.Thread(target=while_running, args=(locale, keys, agents), daemon=True)
+        helper.start()
     t0 = time.monotonic()
     killed = restarted = False
+    kill_wall = math.nan
     try:
         while (elapsed := time.monotonic() - t0) < cfg.seconds:
             if victims and not killed and elapsed >= cfg.kill_at_s:
                 for a in victims:
                     contributors[a].kill()
-                killed = True
+                killed, kill_wall = True, time.time()
                 say(f"killed {len(victims)} contributors")
             if (
                 killed and not restarted and cfg.restart_after_s > 0
                 and elapsed >= cfg.kill_at_s + cfg.restart_after_s
             ):  # fmt: skip
                 for a in victims:
-                    contributors[a] = locale.contribute(a, *common, name=f"agent-{a}-restart")
+                    contributors[a] = locale.contribute(
+                        a, *common, name=f"agent-{a}-restart", nice=cfg.others_nice
+                    )
                     contributors[a].start()
                 restarted = True
                 say(f"restarted {len(victims)} contributors")
@@ -130,6 +150,9 @@ def run_live(cfg: LiveConfig, ensure_store=None, on_phase=None) -> dict:
                 break
             time.sleep(0.1)
     finally:
+        measure_to = time.time()
+        if helper is not None:
+            helper.join(timeout=60)
         for c in contributors.values():
             c.stop()
         time.sleep(0.5)
@@ -142,6 +165,11 @@ def run_live(cfg: LiveConfig, ensure_store=None, on_phase=None) -> dict:
     return {
         "config": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()},
         "contributors": len(agents),
+        "agents": agents,
+        "epoch": epoch,
+        "measure_from": measure_from,
+        "measure_to": measure_to,
+        "kill_wall_time": kill_wall,
         "victims": victims,
         "skewed": sorted(skewed),
         "edge_alive_at_end": edge_summary is not None,

@@ -102,7 +102,7 @@ class StopFlag:
 def percentiles(values: list[float] | Any, qs=(50, 95, 99)) -> dict[str, float]:
     import numpy as np
 
-    a = np.asarray(values, float)
+    a = np.asarray(list(values) if not hasattr(values, "__array__") else values, float)
     a = a[np.isfinite(a)]
     if a.size == 0:
         return {f"p{q}": math.nan for q in qs} | {"max": math.nan, "mean": math.nan}

@@ -22,9 +22,10 @@ SIGTERM stops both threads after the current cycle and prints a final summary.
 from __future__ import annotations
 
 import math
+import sys
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -39,6 +40,8 @@ from conductor.service.ops import (
     percentiles,
 )
 
+BATCH = 512  # frames taken from the socket per receive batch
+HISTORY = 200_000  # per-update records kept (5.5 h at 10 Hz)
 STAGES = ("filter", "decode", "fuse", "detect", "track", "predict", "serialize")
 
 
@@ -51,6 +54,7 @@ class ServeConfig:
     sndhwm: int = 4
     max_cycles: int | None = None
     ready_file: Path | None = None  # touched once the sockets are bound
+    cycle_log: Path | None = None  # one CSV row per tick: published, skipped or missed
 
 
 class Metrics:
@@ -110,33 +114,41 @@ class EdgeServer:
     log: JsonLog = field(default_factory=lambda: JsonLog("edge"))
 
     def __post_init__(self) -> None:
-        self.cycle_ms: list[float] = []
-        self.aoi_estimate_ms: list[float] = []
-        self.k_cav: list[int] = []
+        # per-update records for the summary: the newest HISTORY (days of 10 Hz stay bounded)
+        self.cycle_ms: deque[float] = deque(maxlen=HISTORY)
+        self.aoi_estimate_ms: deque[float] = deque(maxlen=HISTORY)
+        self.k_cav: deque[int] = deque(maxlen=HISTORY)
         self.skipped: Counter = Counter()
         self.missed_ticks = 0
         self.published = 0
         self.publish_failed = 0
-        self.bytes_per_cycle: list[int] = []
-        self.fused_bytes: list[int] = []
-        self.rss_mb: list[float] = []
+        self.fused_bytes: deque[int] = deque(maxlen=HISTORY)
+        self.rss_mb: deque[float] = deque(maxlen=HISTORY)
         self._errors = 0
+        self.ticks: deque[tuple[float, str, float, int, float, int]] = deque(maxlen=HISTORY)
 
     # ---------------------------------------------------------------- threads
     def _receive(self, pull, stop: StopFlag, metrics: Metrics) -> None:
+        """Drain the socket in batches: every frame already queued when ``poll`` returns
+        is stamped with that instant before any is checked, so the receive time of the
+        last of 24 simultaneous frames does not include the gate's work on the other 23
+        (nor the GIL's turns with the cycle thread)."""
         import zmq
 
         while not stop:
             try:
                 if not pull.poll(50):
                     continue
-                for _ in range(10000):  # bounded batch, then look at the stop flag again
+                t_recv = time.time()
+                batch = []
+                for _ in range(BATCH):
                     try:
-                        frame = pull.recv(zmq.NOBLOCK, copy=True)
+                        batch.append(pull.recv(zmq.NOBLOCK, copy=True))
                     except zmq.Again:
                         break
-                    self.core.intake(frame, time.time())
-                    metrics.received.inc()
+                for frame in batch:
+                    self.core.intake(frame, t_recv)
+                metrics.received.inc(len(batch))
             except zmq.ZMQError as exc:  # a closing context, or an OS error
                 if stop:
                     break
@@ -165,6 +177,7 @@ class EdgeServer:
         if cfg.ready_file is not None:
             cfg.ready_file.parent.mkdir(parents=True, exist_ok=True)
             cfg.ready_file.touch()
+        sys.setswitchinterval(0.001)  # the receiver gets the GIL within 1 ms, not 5
         receiver = threading.Thread(target=self._receive, args=(pull, stop, metrics), daemon=True)
         receiver.start()
         wall0, mono0 = time.time(), time.monotonic()
@@ -187,6 +200,10 @@ class EdgeServer:
                 behind = time.monotonic() - (mono0 + (first - wall0) + k * period)
                 if behind > 0:  # overran: skip the ticks already missed
                     skip = int(behind // period) + 1 if behind >= period else 0
+                    for j in range(skip):
+                        self.ticks.append(
+                            (now + (j + 1) * period, "missed", math.nan, 0, math.nan, 0)
+                        )
                     self.missed_ticks += skip
                     k += skip
         finally:
@@ -197,7 +214,17 @@ class EdgeServer:
             metrics.close()
         summary = self.summary(time.monotonic() - started, stop.signal or "time")
         self.log("summary", **summary)
+        if cfg.cycle_log is not None:
+            self.write_cycle_log(cfg.cycle_log)
         return summary
+
+    def write_cycle_log(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with path.open("w") as fh:
+            fh.write("t,outcome,compute_ms,k_cav,upstream_ms,messages\n")
+            for row in self.ticks:
+                fh.write(",".join(f"{v:.6f}" if isinstance(v, float) else str(v) for v in row))
+                fh.write("\n")
 
     def _one_cycle(self, now: float, pub, metrics: Metrics) -> None:
         import zmq
@@ -210,6 +237,8 @@ class EdgeServer:
         if out.result is None:
             self.skipped[out.skipped or "unknown"] += 1
             metrics.skipped.labels(out.skipped or "unknown").inc()
+            why = out.skipped or "unknown"
+            self.ticks.append((now, why, (time.monotonic() - t0) * 1e3, 0, math.nan, out.messages))
         else:
             res = out.result
             try:
@@ -223,6 +252,9 @@ class EdgeServer:
             self.k_cav.append(res.decision.k_cav)
             self.aoi_estimate_ms.append(out.upstream_ms)
             self.fused_bytes.append(out.fused_bytes)
+            self.ticks.append(
+                (now, "published", compute, res.decision.k_cav, out.upstream_ms, out.messages)
+            )
             metrics.cycle.observe(compute)
             metrics.aoi.observe(out.upstream_ms)
             metrics.k_cav.set(res.decision.k_cav)
@@ -248,18 +280,20 @@ class EdgeServer:
             "cycle_ms": percentiles(self.cycle_ms),
             "upstream_ms": percentiles(self.aoi_estimate_ms),
             "k_cav_mean": float(np.mean(self.k_cav)) if self.k_cav else math.nan,
-            "counts": dict(core.counts),
+            "counts": dict(core.counts) | {"gate_accepted": core.gate.accepted},
+            "accepted_by_agent": {str(a): n for a, n in core.gate.accepted_by_agent.items()},
             "rejected": dict(core.rejected()),
             "bytes_in": dict(core.bytes_in),
             "fused_bytes_per_update": _mean(self.fused_bytes),
             "active_contributors": len(core.active),
+            "frame_ages": core.age_summary(),
             "rss_mb": {"first": rss[0], "max": max(rss), "last": rss[-1]},
             "receive_errors": self._errors,
             "stopped_by": stopped_by,
         }
 
 
-def _mean(values: list) -> float:
+def _mean(values) -> float:
     return float(np.mean(values)) if values else math.nan
 
 

@@ -8,6 +8,8 @@ Scenarios (``--scenario``, several allowed; each stops by itself):
   p95 beside the offline composer's (``ReplayEngine`` over the same messages, profile
   and policy; its AoI less the consume lag and drop penalty, which the listener does
   not have). Also scrapes the Prometheus endpoint once.
+- ``offline``: the offline composer's figures alone; ``uplink-full``: a fault-free run
+  with every CAV sending features every cycle (the selective uplink's reference).
 - ``kill-restart``: SIGKILL 30 % of the CAV contributors, restart them 10 s later:
   missed publishes, and track-id switches against ground truth before / during /
   after, beside the same windows of a fault-free run.
@@ -41,7 +43,17 @@ from conductor.cli.service import ensure_store, live_controller
 from conductor.core.provenance import write_figures
 from conductor.service.live import LiveConfig, run_live
 
-SCENARIOS = ("baseline", "kill-restart", "stalled", "skewed", "dup-reorder", "overload", "security")
+SCENARIOS = (
+    "offline",
+    "uplink-full",
+    "baseline",
+    "kill-restart",
+    "stalled",
+    "skewed",
+    "dup-reorder",
+    "overload",
+    "security",
+)
 
 
 def _say(msg: str) -> None:
@@ -80,12 +92,19 @@ def offline_aoi(recording: Path, agents: list[int], policy: str, profile: str) -
     total = np.array([r.aoi_ms for r in rows])
     decoded = total - np.array([r.aoi_consume_ms + r.aoi_drop_ms for r in rows])
     edge = np.array([r.edge_ms for r in rows])
+    # The composer starts the edge when the last fused message is in (the paper's
+    # assumption); a clock-driven edge starts at its cycle phase (85 ms after sensing)
+    # if that is later: the same AoI with that wait added.
+    arrived = np.array([r.aoi_backbone_ms + r.aoi_uplink_ms for r in rows])
+    phased = decoded + np.maximum(0.0, 85.0 - arrived)
     return {
         "updates": len(rows),
         "aoi_p50_ms": float(np.percentile(total, 50)),
         "aoi_p95_ms": float(np.percentile(total, 95)),
         "sense_to_decoded_p50_ms": float(np.percentile(decoded, 50)),
         "sense_to_decoded_p95_ms": float(np.percentile(decoded, 95)),
+        "with_cycle_phase_p50_ms": float(np.percentile(phased, 50)),
+        "with_cycle_phase_p95_ms": float(np.percentile(phased, 95)),
         "edge_p95_ms": float(np.percentile(edge, 95)),
         "k_cav_mean": float(np.mean([r.k_cav for r in rows])),
     }
@@ -253,6 +272,13 @@ def _edge(s: dict) -> dict:
 
 
 def scenario(args, name: str) -> dict:
+    if name == "offline":  # the offline composer alone (the baseline includes it)
+        from conductor.service.live import choose_agents
+
+        agents = choose_agents(args.recording, args.contributors)
+        return offline_aoi(args.recording, agents, args.policy, args.profile)
+    if name == "uplink-full":  # every CAV sends features: the selective uplink's reference
+        return _edge(_live(args, name, uplink_mode="full"))
     if name == "baseline":
         port = _free_port()
         scrape: dict = {}
@@ -281,6 +307,8 @@ def scenario(args, name: str) -> dict:
         li = out["window"]["aoi_p95_ms"]
         off = out["offline"]["sense_to_decoded_p95_ms"]
         out["aoi_p95_vs_offline"] = li / off if li else None
+        phased = out["offline"]["with_cycle_phase_p95_ms"]
+        out["aoi_p95_vs_offline_with_cycle_phase"] = li / phased if li else None
         return out
     if name == "kill-restart":
         clean = _live(args, "kill-restart-clean")
@@ -357,6 +385,9 @@ def main() -> None:
     p.add_argument("--out", type=Path, default=Path("runs/bench-service"))
     p.add_argument("--json", help="also write the figures as JSON here")
     args = p.parse_args()
+    import torch
+
+    torch.set_num_threads(args.threads)  # the offline composer's edge as the live one's
     ensure_store(args.recording)
     results = {}
     for name in args.scenario or SCENARIOS:

@@ -338,7 +338,9 @@ def test_the_header_reader_matches_the_full_decode_and_refuses_garbage():
     full = wire.deserialize(data)
     assert head.sequence == full.sequence == 17 and head.k_cav == 2
     assert head.t_represent == full.world.t_represent
-    assert head.selected_ids.tolist() == [0, 1001, 1002] and head.next_selected_ids.tolist() == [1002]
+    assert head.selected_ids.tolist() == [0, 1001, 1002] and head.next_selected_ids.tolist() == [
+        1002
+    ]
     for bad in (b"", b"\x28\xb5\x2f\xfd" + bytes(20), data[:-4]):
         with pytest.raises(wire.WireError):
             wire.read_header(bad)

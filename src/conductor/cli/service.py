@@ -41,6 +41,10 @@ def _endpoints(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--allow-remote", action="store_true", help="accept endpoints beyond the loopback"
     )
+    p.add_argument(
+        "--curve", type=Path, metavar="DIR",
+        help="encrypt both links with CurveZMQ (DIR from `conductor keys --curve`)",
+    )  # fmt: skip
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -56,6 +60,7 @@ def _keys(sub) -> None:
     g.add_argument("--agents", help="agent ids, e.g. 0,1000-1099")
     g.add_argument("--recording", type=Path, help="every agent of a recording")
     p.add_argument("--overwrite", action="store_true", help="replace existing key files")
+    p.add_argument("--curve", action="store_true", help="also the edge's CurveZMQ key pair")
     p.set_defaults(handler=keys)
 
 
@@ -175,6 +180,11 @@ def keys(args) -> int:
     agents = _agent_ids(args.agents) if args.agents else _recording_agents(args.recording)
     paths = generate(args.dir, agents, args.overwrite)
     console.print(f"wrote {len(paths)} keys to {args.dir} (mode 0600)")
+    if args.curve:
+        from conductor.service.curve import write_server_keys
+
+        secret, public = write_server_keys(args.dir, args.overwrite)
+        console.print(f"wrote the edge's CURVE key pair: {secret} (secret), {public} (public)")
     return 0
 
 
@@ -218,6 +228,11 @@ def serve(args) -> int:
     if args.keys is None and not args.insecure:
         raise CliError("serve needs --keys DIR (or --insecure to accept unsigned messages)")
     torch.set_num_threads(args.threads)
+    from threadpoolctl import threadpool_limits
+
+    # numpy's OpenBLAS pool spins a helper thread after each small matrix product: at
+    # its default of one thread per core it took ~0.7 of a core from a 2-core edge
+    threadpool_limits(limits=args.threads, user_api="blas")
     load_profile(args.profile)
     keyring = Keyring.from_folder(args.keys) if args.keys else None
     rec = Recording(args.recording)
@@ -234,7 +249,7 @@ def serve(args) -> int:
     core = EdgeCore(pipeline, keyring, np.random.default_rng(args.seed), cfg, clock=time.time)
     serve_cfg = ServeConfig(
         args.uplink, args.downlink, args.metrics_port, ready_file=args.ready_file,
-        cycle_log=args.cycle_log,
+        cycle_log=args.cycle_log, curve=args.curve,
     )  # fmt: skip
     server = EdgeServer(core, serve_cfg, log)
     summary = server.run(stop)
@@ -279,7 +294,7 @@ def contribute(args) -> int:
         args.uplink, args.downlink, args.epoch, not args.no_loop,
         args.uplink_mode == "selective", clock_offset_s=args.clock_offset,
         rate_multiplier=args.rate_multiplier, duplicate=args.duplicate, reorder=args.reorder,
-        seed=args.seed,
+        seed=args.seed, curve=args.curve,
     )  # fmt: skip
     summary = Contributor(agent, meta, key, cfg, log).run(stop)
     _write(args, "contribute", summary)
@@ -301,6 +316,8 @@ def _contribute_all(args) -> int:
              "--uplink-mode", args.uplink_mode]  # fmt: skip
     if args.keys:
         extra += ["--keys", str(args.keys)]
+    if args.curve:
+        extra += ["--curve", str(args.curve)]
     if args.seconds is not None:
         extra += ["--seconds", str(args.seconds)]
     for a in meta.agents:
@@ -323,7 +340,7 @@ def listen(args) -> int:
     stop, log = _stop(args)
     cfg = ListenConfig(
         args.downlink, args.radio == "on", stall=args.stall, seed=args.seed, log=args.log,
-        tracks_out=args.tracks_out,
+        tracks_out=args.tracks_out, curve=args.curve,
     )  # fmt: skip
     summary = Listener(cfg, log).run(stop)
     _print("listen", summary, [

@@ -27,6 +27,7 @@ import math
 import time
 from collections import Counter
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -55,6 +56,7 @@ class ContributorConfig:
     duplicate: float = 0.0
     reorder: float = 0.0
     seed: int = 0
+    curve: Path | None = None  # folder with edge.curve.pub: encrypted links (CurveZMQ)
 
     def __post_init__(self) -> None:
         if not (1 <= self.rate_multiplier <= 100):
@@ -128,6 +130,10 @@ class Contributor:
         push = ctx.socket(zmq.PUSH)
         push.setsockopt(zmq.SNDHWM, cfg.sndhwm)
         push.setsockopt(zmq.LINGER, 0)
+        if cfg.curve is not None:
+            from conductor.service.curve import secure_client
+
+            secure_client(push, cfg.curve)
         push.connect(cfg.uplink)
         sub = None
         is_rsu = self.replay.kind == AgentKind.RSU
@@ -136,6 +142,10 @@ class Contributor:
             sub.setsockopt(zmq.CONFLATE, 1)
             sub.setsockopt(zmq.LINGER, 0)
             sub.setsockopt(zmq.SUBSCRIBE, b"")
+            if cfg.curve is not None:
+                from conductor.service.curve import secure_client
+
+                secure_client(sub, cfg.curve)
             sub.connect(cfg.downlink)
         period = 1.0 / self.meta.frame_rate
         epoch = cfg.epoch or math.floor(time.time() * self.meta.frame_rate) / self.meta.frame_rate

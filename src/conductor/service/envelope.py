@@ -19,10 +19,11 @@ order, counting each rejection under its reason:
 ``spoofed_id`` (a valid tag of another agent's key: an agent claiming someone else's
 id), ``replayed`` (sequence not newer than the agent's last accepted one),
 ``out_of_window`` (sense time older than ``max_age_s`` or more than ``future_s`` ahead
-of the edge's clock), ``bad_pose`` (non-finite or not a rigid transform) and
-``rate_limited`` (more than the agent's token bucket allows: flooding by a key holder),
-``too_many_agents`` (a new agent id beyond ``max_agents``: without keys, random ids
-could otherwise grow the gate's memory).
+of the edge's clock), ``too_many_agents`` (a new agent id beyond ``max_agents``: without
+keys, random ids could otherwise grow the gate's memory), ``rate_limited`` (more than
+the agent's token bucket allows: flooding by a key holder; checked before the pose is
+parsed, so refusing a flood costs little) and ``bad_pose`` (non-finite or not a rigid
+transform).
 Only a frame that passes every check changes the gate's state (the agent's sequence
 and bucket), so a rejected frame never affects what the next honest one sees.
 """
@@ -209,25 +210,26 @@ class Gate:
             raise Rejected("replayed", f"agent {agent} sequence {seq} <= {last}")
         if not (math.isfinite(t) and now - cfg.max_age_s <= t <= now + cfg.future_s):
             raise Rejected("out_of_window", f"agent {agent} sensed at {t:.3f}, edge at {now:.3f}")
+        if last is None and len(self._sequence) >= cfg.max_agents:
+            raise Rejected("too_many_agents", f"already {cfg.max_agents} agents remembered")
+        bucket = self._refill(agent, now)  # before the pose: a flood costs little
+        if bucket.tokens < 1.0:
+            raise Rejected("rate_limited", f"agent {agent} above {cfg.rate_hz:g} Hz")
         pose = np.frombuffer(frame, "<f8", 16, HEADER.size).reshape(4, 4).astype(np.float64)
         payload = bytes(frame[HEADER.size + POSE_BYTES : HEADER.size + body_len])
         try:
             message = FeatureMessage(agent, AgentKind(kind), t, pose, payload)
         except ContractError as exc:
             raise Rejected("bad_pose", str(exc)) from None
-        if last is None and len(self._sequence) >= cfg.max_agents:
-            raise Rejected("too_many_agents", f"already {cfg.max_agents} agents remembered")
-        self._take_token(agent, now)
+        bucket.tokens -= 1.0
         self._sequence[agent] = seq
         return Envelope(MsgType(mtype), message, seq, size)
 
-    def _take_token(self, agent: int, now: float) -> None:
+    def _refill(self, agent: int, now: float) -> _Bucket:
         cfg = self.config
         b = self._buckets.get(agent)
         if b is None:
             b = self._buckets[agent] = _Bucket(cfg.burst, now)
         b.tokens = min(cfg.burst, b.tokens + max(0.0, now - b.t) * cfg.rate_hz)
         b.t = max(b.t, now)
-        if b.tokens < 1.0:
-            raise Rejected("rate_limited", f"agent {agent} above {cfg.rate_hz:g} Hz")
-        b.tokens -= 1.0
+        return b

@@ -37,6 +37,7 @@ class ListenConfig:
     seed: int = 0
     log: Path | None = None  # per-update CSV
     tracks_out: Path | None = None  # per-update track ids and centres (.npz)
+    curve: Path | None = None  # folder with edge.curve.pub: an encrypted downlink
 
 
 @dataclass(frozen=True)
@@ -77,6 +78,10 @@ class Listener:
         sub.setsockopt(zmq.RCVHWM, cfg.rcvhwm)
         sub.setsockopt(zmq.LINGER, 0)
         sub.setsockopt(zmq.SUBSCRIBE, b"")
+        if cfg.curve is not None:
+            from conductor.service.curve import secure_client
+
+            secure_client(sub, cfg.curve)
         sub.connect(cfg.downlink)
         self.log("start", downlink=cfg.downlink, radio=cfg.radio, stall=cfg.stall)
         try:

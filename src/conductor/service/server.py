@@ -43,6 +43,7 @@ from conductor.service.ops import (
 BATCH = 512  # frames taken from the socket per receive batch
 HISTORY = 200_000  # per-update records kept (5.5 h at 10 Hz)
 STAGES = ("filter", "decode", "fuse", "detect", "track", "predict", "serialize")
+NO_STAGES = (math.nan,) * len(STAGES)
 
 
 @dataclass(frozen=True)
@@ -55,6 +56,7 @@ class ServeConfig:
     max_cycles: int | None = None
     ready_file: Path | None = None  # touched once the sockets are bound
     cycle_log: Path | None = None  # one CSV row per tick: published, skipped or missed
+    curve: Path | None = None  # folder with edge.curve: encrypt both links (CurveZMQ)
 
 
 class Metrics:
@@ -125,23 +127,28 @@ class EdgeServer:
         self.fused_bytes: deque[int] = deque(maxlen=HISTORY)
         self.rss_mb: deque[float] = deque(maxlen=HISTORY)
         self._errors = 0
-        self.ticks: deque[tuple[float, str, float, int, float, int]] = deque(maxlen=HISTORY)
+        self.ticks: deque[tuple] = deque(maxlen=HISTORY)
 
     # ---------------------------------------------------------------- threads
     def _receive(self, pull, stop: StopFlag, metrics: Metrics) -> None:
-        """Drain the socket in batches: every frame already queued when ``poll`` returns
-        is stamped with that instant before any is checked, so the receive time of the
-        last of 24 simultaneous frames does not include the gate's work on the other 23
-        (nor the GIL's turns with the cycle thread)."""
+        """Drain the socket in batches: every frame already queued when the first one
+        is received is stamped with that instant before any is checked, so the receive
+        time of the last of 24 simultaneous frames does not include the gate's work on
+        the other 23 (nor the GIL's turns with the cycle thread)."""
         import zmq
 
         while not stop:
             try:
-                if not pull.poll(50):
+                try:
+                    # a blocking receive (RCVTIMEO) waits in libzmq without the GIL; a
+                    # poll loop would spin on wake-ups without a message (as when
+                    # peers die) and starve the cycle thread
+                    first = pull.recv(copy=True)
+                except zmq.Again:
                     continue
                 t_recv = time.time()
-                batch = []
-                for _ in range(BATCH):
+                batch = [first]
+                for _ in range(BATCH - 1):
                     try:
                         batch.append(pull.recv(zmq.NOBLOCK, copy=True))
                     except zmq.Again:
@@ -169,10 +176,16 @@ class EdgeServer:
         pull.setsockopt(zmq.RCVHWM, cfg.rcvhwm)
         pull.setsockopt(zmq.MAXMSGSIZE, 4 * core.config.gate.max_frame_bytes)
         pull.setsockopt(zmq.LINGER, 0)
-        pull.bind(cfg.uplink)
+        pull.setsockopt(zmq.RCVTIMEO, 50)  # the receiver looks at the stop flag this often
         pub = ctx.socket(zmq.PUB)
         pub.setsockopt(zmq.SNDHWM, cfg.sndhwm)
         pub.setsockopt(zmq.LINGER, 0)
+        if cfg.curve is not None:
+            from conductor.service.curve import secure_server
+
+            secure_server(pull, cfg.curve)
+            secure_server(pub, cfg.curve)
+        pull.bind(cfg.uplink)
         pub.bind(cfg.downlink)
         if cfg.ready_file is not None:
             cfg.ready_file.parent.mkdir(parents=True, exist_ok=True)
@@ -202,7 +215,7 @@ class EdgeServer:
                     skip = int(behind // period) + 1 if behind >= period else 0
                     for j in range(skip):
                         self.ticks.append(
-                            (now + (j + 1) * period, "missed", math.nan, 0, math.nan, 0)
+                            (now + (j + 1) * period, "missed", math.nan, 0, math.nan, 0, *NO_STAGES)
                         )
                     self.missed_ticks += skip
                     k += skip
@@ -221,7 +234,7 @@ class EdgeServer:
     def write_cycle_log(self, path: Path) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         with path.open("w") as fh:
-            fh.write("t,outcome,compute_ms,k_cav,upstream_ms,messages\n")
+            fh.write("t,outcome,compute_ms,k_cav,upstream_ms,messages," + ",".join(STAGES) + "\n")
             for row in self.ticks:
                 fh.write(",".join(f"{v:.6f}" if isinstance(v, float) else str(v) for v in row))
                 fh.write("\n")
@@ -238,7 +251,9 @@ class EdgeServer:
             self.skipped[out.skipped or "unknown"] += 1
             metrics.skipped.labels(out.skipped or "unknown").inc()
             why = out.skipped or "unknown"
-            self.ticks.append((now, why, (time.monotonic() - t0) * 1e3, 0, math.nan, out.messages))
+            self.ticks.append(
+                (now, why, (time.monotonic() - t0) * 1e3, 0, math.nan, out.messages, *NO_STAGES)
+            )
         else:
             res = out.result
             try:
@@ -252,9 +267,11 @@ class EdgeServer:
             self.k_cav.append(res.decision.k_cav)
             self.aoi_estimate_ms.append(out.upstream_ms)
             self.fused_bytes.append(out.fused_bytes)
+            stages = tuple(float(getattr(res.timings, st)) for st in STAGES)
             self.ticks.append(
-                (now, "published", compute, res.decision.k_cav, out.upstream_ms, out.messages)
-            )
+                (now, "published", compute, res.decision.k_cav, out.upstream_ms, out.messages,
+                 *stages)
+            )  # fmt: skip
             metrics.cycle.observe(compute)
             metrics.aoi.observe(out.upstream_ms)
             metrics.k_cav.set(res.decision.k_cav)

@@ -399,14 +399,6 @@ def _fmt(v) -> str:
 
 def _write(args, command: str, summary: dict) -> None:
     if args.json:
-        write_json(args.json, {"command": command, **_finite(summary)})
+        from conductor.service.ops import jsonable
 
-
-def _finite(v):
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {str(k): _finite(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_finite(x) for x in v]
-    return v
+        write_json(args.json, {"command": command, **jsonable(summary)})

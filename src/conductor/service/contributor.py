@@ -36,7 +36,13 @@ from conductor.core.errors import ConfigError
 from conductor.network.delay_table import lognormal_from_mean_p95
 from conductor.service.envelope import MsgType, seal
 from conductor.service.keys import AgentKey
-from conductor.service.ops import DEFAULT_DOWNLINK, DEFAULT_UPLINK, JsonLog, StopFlag
+from conductor.service.ops import (
+    DEFAULT_DOWNLINK,
+    DEFAULT_UPLINK,
+    JsonLog,
+    StopFlag,
+    client_socket,
+)
 from conductor.service.replay import AgentReplay, StoreMeta
 
 
@@ -126,27 +132,11 @@ class Contributor:
         import zmq
 
         cfg = self.config
-        ctx: zmq.Context = zmq.Context.instance()
-        push = ctx.socket(zmq.PUSH)
-        push.setsockopt(zmq.SNDHWM, cfg.sndhwm)
-        push.setsockopt(zmq.LINGER, 0)
-        if cfg.curve is not None:
-            from conductor.service.curve import secure_client
-
-            secure_client(push, cfg.curve)
-        push.connect(cfg.uplink)
+        push = client_socket(zmq.PUSH, cfg.uplink, cfg.curve, SNDHWM=cfg.sndhwm)
         sub = None
         is_rsu = self.replay.kind == AgentKind.RSU
         if cfg.selective and not is_rsu:
-            sub = ctx.socket(zmq.SUB)
-            sub.setsockopt(zmq.CONFLATE, 1)
-            sub.setsockopt(zmq.LINGER, 0)
-            sub.setsockopt(zmq.SUBSCRIBE, b"")
-            if cfg.curve is not None:
-                from conductor.service.curve import secure_client
-
-                secure_client(sub, cfg.curve)
-            sub.connect(cfg.downlink)
+            sub = client_socket(zmq.SUB, cfg.downlink, cfg.curve, CONFLATE=1)
         period = 1.0 / self.meta.frame_rate
         epoch = cfg.epoch or math.floor(time.time() * self.meta.frame_rate) / self.meta.frame_rate
         k = max(0, math.ceil((time.time() - epoch) / period))

@@ -23,7 +23,13 @@ from pathlib import Path
 import numpy as np
 
 from conductor.network.aoi import AOI_BOUND_MS
-from conductor.service.ops import DEFAULT_DOWNLINK, JsonLog, StopFlag, percentiles
+from conductor.service.ops import (
+    DEFAULT_DOWNLINK,
+    JsonLog,
+    StopFlag,
+    client_socket,
+    percentiles,
+)
 from conductor.service.radio import DelayLine, DownlinkRadio
 
 
@@ -73,16 +79,7 @@ class Listener:
         import zmq
 
         cfg = self.config
-        ctx: zmq.Context = zmq.Context.instance()
-        sub = ctx.socket(zmq.SUB)
-        sub.setsockopt(zmq.RCVHWM, cfg.rcvhwm)
-        sub.setsockopt(zmq.LINGER, 0)
-        sub.setsockopt(zmq.SUBSCRIBE, b"")
-        if cfg.curve is not None:
-            from conductor.service.curve import secure_client
-
-            secure_client(sub, cfg.curve)
-        sub.connect(cfg.downlink)
+        sub = client_socket(zmq.SUB, cfg.downlink, cfg.curve, RCVHWM=cfg.rcvhwm)
         self.log("start", downlink=cfg.downlink, radio=cfg.radio, stall=cfg.stall)
         try:
             while not stop:

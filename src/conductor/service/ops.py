@@ -52,21 +52,41 @@ class JsonLog:
         if self.stream is None or (self.level == "quiet" and not warn and event != "summary"):
             return
         record = {"ts": round(time.time(), 6), "component": self.component, "event": event}
-        record.update({k: _jsonable(v) for k, v in fields.items()})
+        record.update({k: jsonable(v) for k, v in fields.items()})
         self.stream.write(json.dumps(record, allow_nan=False, default=str) + "\n")
         self.stream.flush()
 
 
-def _jsonable(v: Any) -> Any:
+def jsonable(v: Any) -> Any:
+    """``v`` with NaN/inf as None, numpy scalars as Python ones, tuples as lists."""
     if isinstance(v, float) and not math.isfinite(v):
         return None
     if isinstance(v, dict):
-        return {str(k): _jsonable(x) for k, x in v.items()}
+        return {str(k): jsonable(x) for k, x in v.items()}
     if isinstance(v, list | tuple):
-        return [_jsonable(x) for x in v]
+        return [jsonable(x) for x in v]
     if hasattr(v, "item"):
-        return _jsonable(v.item())
+        return jsonable(v.item())
     return v
+
+
+def client_socket(kind: int, endpoint: str, curve=None, **options: int):
+    """A connected ZeroMQ socket of ``kind`` (LINGER 0, ``options`` by name, e.g.
+    ``SNDHWM=8``), a CurveZMQ client of the edge when ``curve`` names its key folder."""
+    import zmq
+
+    sock: zmq.Socket = zmq.Context.instance().socket(kind)
+    sock.setsockopt(zmq.LINGER, 0)
+    for name, value in options.items():
+        sock.setsockopt(getattr(zmq, name), value)
+    if kind == zmq.SUB:
+        sock.setsockopt(zmq.SUBSCRIBE, b"")
+    if curve is not None:
+        from conductor.service.curve import secure_client
+
+        secure_client(sock, curve)
+    sock.connect(endpoint)
+    return sock
 
 
 class StopFlag:

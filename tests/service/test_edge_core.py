@@ -172,3 +172,26 @@ def test_the_radio_holds_frames_until_their_emulated_arrival(scene, setup):
     assert late.result is not None and late.result.decision.selected_ids[0] == 0
     assert core.counts["accepted"] + core.counts["radio_lost"] == len(ms)
     assert len(late.result.decision.selected_ids) == core.counts["accepted"]
+
+
+def test_a_chosen_cav_without_features_is_replaced_by_the_best_that_sent_them(scene, setup):
+    from conductor.control.selection import DISTANCE_GATE_M, eligible
+
+    frames, messages, keys = setup
+    core, seq = _core(scene, keys, name="occlusion-aware"), Seq()  # fixed K_cav = 4
+    for f, ms in zip(frames, messages, strict=True):
+        cavs = [m for m in ms if m.kind == AgentKind.CAV]
+        lean = {m.agent_id for m in cavs[::2]}
+        for m in ms:
+            msg = _shift(m, payload=codec.psm_only(m.payload) if m.agent_id in lean else None)
+            mtype = MsgType.PSM_ONLY if m.agent_id in lean else MsgType.FEATURES
+            core.intake(seal(keys[m.agent_id], msg, seq(), mtype), f.t + BASE + 0.02)
+        res = core.cycle(f.t + BASE + 0.06).result
+        rsu_xy = ms[0].pose[:2, 3]
+        ok = eligible(np.array([m.pose[:2, 3] - rsu_xy for m in cavs]), DISTANCE_GATE_M)
+        can = [m.agent_id for m, o in zip(cavs, ok, strict=True) if o and m.agent_id not in lean]
+        fused = set(res.decision.selected_ids[1:])
+        asked = set(res.world.next_selected_ids.tolist())
+        assert fused <= set(can) and len(fused) == min(4, len(can))
+        assert fused <= asked  # the fused ones keep sending, the chosen ones start
+        assert len(asked) >= len(fused)

@@ -144,9 +144,10 @@ class EdgePipeline:
         NoAnchorError (or TimeOrderError for a bad clock) before changing any state.
 
         ``fusable``: the CAV ids whose message carries features (selective uplink: the
-        others sent PSM + pose only); the selector still chooses among every CAV, the
-        update fuses the chosen ones that are fusable, and the world model asks the
-        chosen ones for features next cycle. None: every message is fusable."""
+        others sent PSM + pose only); the selector still chooses among every CAV and the
+        world model asks the chosen ones for features next cycle; when a chosen CAV sent
+        only its PSM, this update fuses the selector's choice among the fusable CAVs
+        (see ``_filter``). None: every message is fusable."""
         with torch.inference_mode():
             return self._step(messages, now, fusable)
 
@@ -160,11 +161,8 @@ class EdgePipeline:
         self._observe_recipients(accepted, now)
         timer.lap("decode")
         deadline_ms = self.controller.deadline_ms
-        chosen, plan_ms, budget_ms = self._filter(decoded, accepted)
-        requested = tuple(int(accepted[i].agent_id) for i in chosen[1:])
-        selected = [
-            i for i in chosen if i == 0 or fusable is None or accepted[i].agent_id in fusable
-        ]
+        selected, to_ask, plan_ms, budget_ms = self._filter(decoded, accepted, fusable)
+        requested = tuple(int(accepted[i].agent_id) for i in to_ask)
         timer.lap("filter")
         fused = self._fuse(decoded, accepted, selected)
         timer.lap("fuse")
@@ -251,9 +249,18 @@ class EdgePipeline:
 
     # ------------------------------------------------------------------ stages
     def _filter(
-        self, decoded: list[codec.Decoded], accepted: list[FeatureMessage]
-    ) -> tuple[list[int], float, float]:
-        """Indices into ``accepted`` to fuse (RSU first), the estimated cost and budget."""
+        self,
+        decoded: list[codec.Decoded],
+        accepted: list[FeatureMessage],
+        fusable: Collection[int] | None = None,
+    ) -> tuple[list[int], list[int], float, float]:
+        """Indices into ``accepted`` to fuse (RSU first), the CAVs to ask for features
+        next cycle, the estimated cost and the budget.
+
+        With ``fusable`` (selective uplink), a chosen CAV that sent only its PSM cannot
+        be fused this update: the selector then also chooses among the fusable CAVs
+        alone, this update fuses that choice, and both choices are asked for features
+        (so the fused set follows the selector without waiting the uplink's lag)."""
         n_cav = len(accepted) - 1
         policy = self.policy
         plan_ms = budget_ms = float("nan")
@@ -285,10 +292,12 @@ class EdgePipeline:
             k = n_cav
         else:
             k = min(policy.fixed_k, n_cav)
+        can_fuse = np.array([fusable is None or m.agent_id in fusable for m in accepted[1:]], bool)
         if fuse_all:
-            return list(range(len(accepted))), plan_ms, budget_ms
+            cavs = list(range(1, len(accepted)))
+            return [0, *(i for i in cavs if can_fuse[i - 1])], cavs, plan_ms, budget_ms
         if k == 0 or n_cav == 0:
-            return [0], plan_ms, budget_ms
+            return [0], [], plan_ms, budget_ms
 
         def detect(cavs: Sequence[int]) -> Detections:
             idx = [0, *(int(c) + 1 for c in cavs)]
@@ -303,8 +312,14 @@ class EdgePipeline:
             self.rng,
             detect,
         )
-        chosen = self.selector(ctx, k)  # type: ignore[misc]
-        return [0, *sorted(int(c) + 1 for c in chosen)], plan_ms, budget_ms
+        chosen = sorted(int(c) for c in self.selector(ctx, k))  # type: ignore[misc]
+        fuse = chosen
+        if not can_fuse[chosen].all():
+            ok_now = ok & can_fuse
+            picked = self.selector(replace(ctx, ok=ok_now), k) if ok_now.any() else []  # type: ignore[misc]  # noqa: E501
+            fuse = sorted(int(c) for c in picked)
+        asked = sorted(set(chosen) | set(fuse))
+        return [0, *(c + 1 for c in fuse)], [c + 1 for c in asked], plan_ms, budget_ms
 
     def _fuse(
         self, decoded: list[codec.Decoded], accepted: list[FeatureMessage], idx: Sequence[int]

@@ -46,6 +46,7 @@ from conductor.service.live import LiveConfig, run_live
 SCENARIOS = (
     "offline",
     "uplink-full",
+    "uplink-selective",
     "baseline",
     "kill-restart",
     "stalled",
@@ -279,6 +280,8 @@ def scenario(args, name: str) -> dict:
         return offline_aoi(args.recording, agents, args.policy, args.profile)
     if name == "uplink-full":  # every CAV sends features: the selective uplink's reference
         return _edge(_live(args, name, uplink_mode="full"))
+    if name == "uplink-selective":  # a fault-free run as the baseline, ``--fault-seconds``
+        return _edge(_live(args, name))
     if name == "baseline":
         port = _free_port()
         scrape: dict = {}

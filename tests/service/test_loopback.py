@@ -62,7 +62,7 @@ def test_three_contributors_feed_an_edge_that_publishes_to_a_recipient(recording
     edge = subprocess.Popen(
         _cli("serve", "--recording", str(folder), "--keys", str(keys), "--uplink", up,
              "--downlink", down, "--ready-file", str(ready), "--json", str(summary_path),
-             "--policy", "static-all", "--quiet", "--seconds", "60"),
+             "--policy", "static-all", "--quiet", "--seconds", "60", "--rsu-link", "wired"),
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:

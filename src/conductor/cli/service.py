@@ -79,6 +79,11 @@ def _serve(sub) -> None:
     p.add_argument("--insecure", action="store_true", help="accept unsigned messages")
     p.add_argument("--radio", choices=("on", "off"), default="on", help="emulate uplink delay/loss")
     p.add_argument(
+        "--rsu-link", choices=("radio", "wired"), default="radio",
+        help="the RSU's link to the edge: the uplink model (as offline) or a wire (no "
+        "delay or loss)",
+    )  # fmt: skip
+    p.add_argument(
         "--cycle-offset-ms", type=non_negative, default=85.0, help="cycle close after sensing"
     )
     p.add_argument("--metrics-port", type=int, help="Prometheus metrics on 127.0.0.1:PORT")
@@ -246,7 +251,10 @@ def serve(args) -> int:
         radio=args.radio == "on",
         gate=GateConfig(require_signature=not args.insecure),
     )
-    core = EdgeCore(pipeline, keyring, np.random.default_rng(args.seed), cfg, clock=time.time)
+    from conductor.network.aoi import AoIModel
+
+    network = AoIModel(rsu_wired=args.rsu_link == "wired")
+    core = EdgeCore(pipeline, keyring, np.random.default_rng(args.seed), cfg, network, time.time)
     serve_cfg = ServeConfig(
         args.uplink, args.downlink, args.metrics_port, ready_file=args.ready_file,
         cycle_log=args.cycle_log, curve=args.curve,

@@ -50,6 +50,10 @@ class LiveConfig:
     # added niceness of the contributors and recipients (0: measured best, they need
     # prompt wake-ups more than CPU; docs/benchmarks.md)
     others_nice: int = 0
+    # A restarted contributor's start-up (imports, loading its messages) is its own
+    # vehicle's compute; on this shared CPU it runs at the lowest priority so that it
+    # does not take the edge's cycles (at 0, 7 restarts cost the edge 4-15 ticks).
+    restart_nice: int = 19
 
     def __post_init__(self) -> None:
         if not (self.seconds > 0 and math.isfinite(self.seconds)):
@@ -141,7 +145,7 @@ def run_live(cfg: LiveConfig, ensure_store=None, on_phase=None, while_running=No
             ):  # fmt: skip
                 for a in victims:
                     contributors[a] = locale.contribute(
-                        a, *common, name=f"agent-{a}-restart", nice=cfg.others_nice
+                        a, *common, name=f"agent-{a}-restart", nice=cfg.restart_nice
                     )
                     contributors[a].start()
                 restarted = True

@@ -6,35 +6,16 @@ from __future__ import annotations
 import numpy as np
 
 from conductor.perception.grid import BevGrid
-from conductor.perception.pillars import N_FEATURES, Pillars
+from conductor.perception.pillars import N_FEATURES, Pillars, binned_points, empty_pillars
 
 
 def pillarize(xyz: np.ndarray, intensity: np.ndarray, grid: BevGrid) -> Pillars:
     """Group (N, 3) ground-aligned points into pillars of ``grid``."""
+    binned = binned_points(xyz, intensity, grid)  # the binning both versions share
+    if binned is None:
+        return empty_pillars(grid)
+    pts, inten, cell = binned
     size = grid.size
-    col = np.floor((xyz[:, 0] + grid.half_extent) / grid.voxel).astype(np.int64)
-    row = np.floor((xyz[:, 1] + grid.half_extent) / grid.voxel).astype(np.int64)
-    keep = (
-        (col >= 0)
-        & (col < size)
-        & (row >= 0)
-        & (row < size)
-        & (xyz[:, 2] >= grid.z_min)
-        & (xyz[:, 2] < grid.z_max)
-    )
-    if not keep.any():
-        return Pillars(
-            np.zeros((0, grid.max_points, N_FEATURES), np.float32),
-            np.zeros(0, np.int32),
-            np.zeros(0, np.int64),
-        )
-    pts = xyz[keep].astype(np.float32)
-    inten = intensity[keep].astype(np.float32)
-    cell = row[keep] * size + col[keep]
-    order = np.argsort(cell, kind="stable")
-    cell = cell[order]
-    pts = pts[order]
-    inten = inten[order]
     cells, start, counts = np.unique(cell, return_index=True, return_counts=True)
     pillar = np.repeat(np.arange(len(cells)), counts)
     rank = np.arange(len(cell)) - start[pillar]

@@ -30,8 +30,19 @@ class Pillars:
         return int(self.cells.shape[0])
 
 
-def pillarize(xyz: np.ndarray, intensity: np.ndarray, grid: BevGrid) -> Pillars:
-    """Group (N, 3) ground-aligned points into pillars of ``grid``."""
+def empty_pillars(grid: BevGrid) -> Pillars:
+    return Pillars(
+        np.zeros((0, grid.max_points, N_FEATURES), np.float32),
+        np.zeros(0, np.int32),
+        np.zeros(0, np.int64),
+    )
+
+
+def binned_points(
+    xyz: np.ndarray, intensity: np.ndarray, grid: BevGrid
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The points inside ``grid`` (float32 xyz, intensity) and their flat cell index,
+    sorted by cell (stable: input order within a cell); None when no point is inside."""
     size = grid.size
     col = np.floor((xyz[:, 0] + grid.half_extent) / grid.voxel).astype(np.int64)
     row = np.floor((xyz[:, 1] + grid.half_extent) / grid.voxel).astype(np.int64)
@@ -44,18 +55,21 @@ def pillarize(xyz: np.ndarray, intensity: np.ndarray, grid: BevGrid) -> Pillars:
         & (xyz[:, 2] < grid.z_max)
     )
     if not keep.any():
-        return Pillars(
-            np.zeros((0, grid.max_points, N_FEATURES), np.float32),
-            np.zeros(0, np.int32),
-            np.zeros(0, np.int64),
-        )
-    pts = xyz[keep].astype(np.float32)
-    inten = intensity[keep].astype(np.float32)
+        return None
     cell = row[keep] * size + col[keep]
     order = np.argsort(cell, kind="stable")
-    cell = cell[order]
-    pts = pts[order]
-    inten = inten[order]
+    pts = xyz[keep].astype(np.float32)[order]
+    inten = intensity[keep].astype(np.float32)[order]
+    return pts, inten, cell[order]
+
+
+def pillarize(xyz: np.ndarray, intensity: np.ndarray, grid: BevGrid) -> Pillars:
+    """Group (N, 3) ground-aligned points into pillars of ``grid``."""
+    binned = binned_points(xyz, intensity, grid)
+    if binned is None:
+        return empty_pillars(grid)
+    pts, inten, cell = binned
+    size = grid.size
     start = np.flatnonzero(np.r_[True, cell[1:] != cell[:-1]])  # cell is sorted
     cells = cell[start]
     counts = np.diff(np.r_[start, len(cell)])

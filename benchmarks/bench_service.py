@@ -23,6 +23,10 @@ Scenarios (``--scenario``, several allowed; each stops by itself):
 - ``security``: the locale plus an attacker on the uplink socket: ≥ 10,000
   unsigned / forged / spoofed-id / replayed frames and ≥ 100,000 random or mutated
   frames; every one must be refused and the edge keep publishing.
+- ``simulated``: ``--sim-contributors`` contributors (RSU first) that run the
+  simulator live and encode their own sweeps (``contribute --simulate``, the
+  recording's preset and ``--scene-seed``): each one's real encoder time and the
+  sweeps it skipped, the edge's publishes and the listener's AoI.
 
 Usage: python benchmarks/bench_service.py --recording DIR [--scenario NAME ...]
            [--contributors 24] [--seconds 300] [--profile local] [--json FILE]
@@ -54,6 +58,7 @@ SCENARIOS = (
     "dup-reorder",
     "overload",
     "security",
+    "simulated",
 )
 
 
@@ -217,7 +222,8 @@ def _live(args, name: str, **kw) -> dict:
     cfg = LiveConfig(
         args.recording, args.out / name, kw.pop("seconds", args.fault_seconds), args.policy,
         args.profile, contributors=kw.pop("contributors", args.contributors),
-        keep_tracks=True, others_nice=args.others_nice, threads=args.threads, **kw,
+        keep_tracks=True, others_nice=args.others_nice, threads=args.threads,
+        feature_hold_s=args.feature_hold_ms / 1e3, **kw,
     )  # fmt: skip
     _say(f"{name}: {cfg.seconds:g} s, {cfg.contributors} contributors")
     return run_live(cfg, on_phase=lambda m: _say(f"{name}: {m}"))
@@ -299,7 +305,7 @@ def scenario(args, name: str) -> dict:
         cfg = LiveConfig(
             args.recording, args.out / name, args.seconds, args.policy, args.profile,
             contributors=args.contributors, metrics_port=port, others_nice=args.others_nice,
-            threads=args.threads,
+            threads=args.threads, feature_hold_s=args.feature_hold_ms / 1e3,
         )  # fmt: skip
         _say(f"baseline: {cfg.seconds:g} s, {cfg.contributors} contributors")
         s = run_live(cfg, on_phase=lambda m: _say(f"baseline: {m}"), while_running=scraper)
@@ -361,6 +367,24 @@ def scenario(args, name: str) -> dict:
             by_agent.get(str(SPARE[0]), 0) - 1 + by_agent.get(str(SPARE[1]), 0)
         )
         return out
+    if name == "simulated":
+        from conductor.sim.recording import Recording
+
+        rec = Recording(args.recording)
+        cfg = LiveConfig(
+            None, args.out / name, args.fault_seconds, args.policy, args.profile,
+            contributors=args.sim_contributors, others_nice=args.others_nice,
+            threads=args.threads, simulate=rec.config.name, scene_seed=args.scene_seed,
+        )  # fmt: skip
+        _say(f"simulated: {cfg.seconds:g} s, {cfg.contributors} live-simulating contributors")
+        s = run_live(cfg, on_phase=lambda m: _say(f"simulated: {m}"))
+        out = _edge(s)
+        out["preset"], out["scene_seed"] = rec.config.name, args.scene_seed
+        out["contributors"] = [
+            {k: c.get(k) for k in ("agent", "sent", "compute_ms", "skipped_compute")}
+            for c in s["contributor_summaries"]
+        ]
+        return out
     raise SystemExit(f"unknown scenario {name}")
 
 
@@ -381,6 +405,9 @@ def main() -> None:
     p.add_argument("--security-seconds", type=float, default=60.0)
     p.add_argument("--attacks", type=int, default=10_000)
     p.add_argument("--fuzz", type=int, default=100_000)
+    p.add_argument("--sim-contributors", type=int, default=3, help="simulated: how many")
+    p.add_argument("--scene-seed", type=int, default=100, help="simulated: traffic seed")
+    p.add_argument("--feature-hold-ms", type=float, default=0.0, help="CAVs' feature hold")
     p.add_argument("--policy", default="joint")
     p.add_argument("--others-nice", type=int, default=0, help="contributors' niceness")
     p.add_argument("--threads", type=int, default=1, help="the edge's torch threads")

@@ -44,3 +44,15 @@ def test_selection_follows_the_newest_world_model_and_fails_open():
     assert sel.wants_features(101.0)  # the edge went quiet: fail open
     sel.observe(b"garbage", 101.1)
     assert sel.unreadable == 1 and sel.heard == 3
+
+
+def test_a_feature_hold_keeps_sending_after_the_selection_moves_on():
+    held = Selection(1001, timeout_s=0.5, hold_s=0.25)
+    plain = Selection(1001, timeout_s=0.5)
+    for sel in (held, plain):
+        sel.observe(_world([1001]), 100.0)
+        sel.observe(_world([1000]), 100.1)
+    assert held.wants_features(100.2) and not plain.wants_features(100.2)
+    held.observe(_world([1000]), 100.2)
+    assert held.wants_features(100.24)
+    assert not held.wants_features(100.3)  # 0.3 s since it was last asked

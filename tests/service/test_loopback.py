@@ -78,7 +78,7 @@ def test_three_contributors_feed_an_edge_that_publishes_to_a_recipient(recording
         workers = [threading.Thread(target=listener.run, args=(stop,))]
         contributors = []
         for a in agents:
-            c = Contributor(
+            c = Contributor.replaying(
                 replay.AgentReplay.load(folder, a), meta, load_key(key_path(keys, a)),
                 ContributorConfig(up, down, epoch_now()), quiet,
             )  # fmt: skip
@@ -126,3 +126,46 @@ def test_three_contributors_feed_an_edge_that_publishes_to_a_recipient(recording
     for c in contributors:
         assert sum(c.sent.values()) >= 30
     assert "world models published" in out
+
+
+def test_a_simulating_contributor_sends_its_own_encoded_sweeps(tmp_path):
+    from conductor.perception import codec
+    from conductor.service.envelope import Gate, GateConfig
+
+    up = f"tcp://127.0.0.1:{free_port()}"
+    pull = zmq.Context.instance().socket(zmq.PULL)
+    pull.setsockopt(zmq.LINGER, 0)
+    pull.bind(up)
+    summary = tmp_path / "c.json"
+    try:
+        done = subprocess.run(
+            _cli("contribute", "--agent", "0", "--simulate", "locale-b", "--scene-seed", "3",
+                 "--uplink", up, "--downlink", f"tcp://127.0.0.1:{free_port()}",
+                 "--seconds", "3", "--quiet", "--json", str(summary)),
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        assert done.returncode == 0, done.stderr
+        gate = Gate(None, GateConfig(max_age_s=600.0, require_signature=False, burst=100.0))
+        got = []
+        while pull.poll(500):
+            got.append(gate.check(pull.recv(), time.time()).message)
+    finally:
+        pull.close(0)
+    assert len(got) >= 3
+    limits = shipped_perception("ideal").config.codec_limits
+    for m in got:
+        assert m.agent_id == 0 and m.kind == AgentKind.RSU
+        assert len(codec.decode(m.payload, limits).cells) > 0
+    ticks = np.array([m.t_sense for m in got]) * 10.0
+    np.testing.assert_allclose(ticks, np.round(ticks), atol=1e-3)  # on the sweep grid
+    report = json.loads(summary.read_text())
+    assert report["sent"]["features"] == len(got) and report["compute_ms"]["p50"] > 0
+
+
+def test_a_recording_has_its_own_world(recording, tmp_path):
+    folder, _ = recording
+    done = subprocess.run(
+        _cli("serve", "--recording", str(folder), "--world", "realistic", "--insecure"),
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert done.returncode != 0 and "--simulate" in done.stderr

@@ -78,3 +78,28 @@ def test_rsu_only_mode_skips_cav_scans(tiny_config):
 def test_negative_duration_is_rejected(tiny_config):
     with pytest.raises(ValueError):
         next(LocaleSimulator(tiny_config, 0).frames(-1.0))
+
+
+def test_advance_moves_the_traffic_like_steps_without_sensing(tiny_config):
+    stepped = LocaleSimulator(tiny_config, 4)
+    for _ in range(3):
+        stepped.step()
+    skipped = LocaleSimulator(tiny_config, 4)
+    skipped.advance(3)
+    a, b = stepped.objects(), skipped.objects()
+    np.testing.assert_array_equal(a.ids, b.ids)
+    np.testing.assert_array_equal(a.boxes, b.boxes)
+    assert stepped.cooperating_ids() == skipped.cooperating_ids()
+    with pytest.raises(ValueError):
+        skipped.advance(-1)
+
+
+def test_sense_only_scans_one_agent(tiny_config):
+    sim = LocaleSimulator(tiny_config, 5)
+    ids = sim.cooperating_ids()
+    assert ids[0] == RSU_AGENT_ID and len(ids) >= 2
+    frame = sim.sense(np.random.default_rng(0), only=ids[1])
+    assert [s.agent.agent_id for s in frame.agents] == ids
+    swept = {s.agent.agent_id: len(s.cloud) for s in frame.agents}
+    assert swept[ids[1]] > 0
+    assert all(n == 0 for a, n in swept.items() if a != ids[1])

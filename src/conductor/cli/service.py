@@ -14,8 +14,11 @@ import time
 from pathlib import Path
 
 from conductor.cli.options import (
+    STUDY_PRESETS,
+    add_config,
     add_json,
     add_threads,
+    add_world,
     non_negative,
     positive_int,
     seed_value,
@@ -24,6 +27,7 @@ from conductor.cli.options import (
 from conductor.cli.output import CliError, console, figure_table, write_json
 from conductor.control.policy import POLICIES
 from conductor.service.ops import DEFAULT_DOWNLINK, DEFAULT_UPLINK
+from conductor.sim.presets import DEFAULT_WORLD
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -47,6 +51,19 @@ def _endpoints(p: argparse.ArgumentParser) -> None:
     )  # fmt: skip
 
 
+def _locale_options(p: argparse.ArgumentParser, recording_help: str) -> None:
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--recording", type=Path, help=recording_help)
+    g.add_argument(
+        "--simulate", choices=STUDY_PRESETS,
+        help="run the simulator live instead (every process the same locale and seed)",
+    )  # fmt: skip
+    p.add_argument(
+        "--scene-seed", type=seed_value, default=100, help="--simulate: the traffic seed"
+    )
+    add_config(p)
+
+
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seconds", type=non_negative, help="stop after this long (default: a signal)")
     p.add_argument("--quiet", action="store_true", help="log only warnings and the summary")
@@ -66,7 +83,7 @@ def _keys(sub) -> None:
 
 def _serve(sub) -> None:
     p = sub.add_parser("serve", help="run the edge service (receive, fuse, publish at 10 Hz)")
-    p.add_argument("--recording", type=Path, required=True, help="the locale (its map and world)")
+    _locale_options(p, "the recorded locale (its map and world)")
     p.add_argument("--policy", choices=list(POLICIES), default="joint", help="controller policy")
     p.add_argument("--profile", default="paper-a10", help="cost profile (name or JSON file)")
     p.add_argument("--deadline", type=non_negative, default=130.0, help="D, ms (capped below)")
@@ -100,16 +117,21 @@ def _contribute(sub) -> None:
     p = sub.add_parser("contribute", help="one RSU or CAV (or --all) uplinking at 10 Hz")
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--agent", type=int, help="agent id")
-    g.add_argument(
-        "--all", action="store_true", help="every agent of the recording, one process each"
+    g.add_argument("--all", action="store_true", help="every agent of the locale, one process each")
+    _locale_options(p, "recorded locale to replay")
+    p.add_argument(
+        "--threads", type=positive_int, default=1, help="--simulate: the encoder's torch threads"
     )
-    p.add_argument("--recording", type=Path, required=True, help="recorded locale to replay")
     p.add_argument("--keys", type=Path, help="key folder (omit: send unsigned)")
     p.add_argument("--epoch", type=float, default=0.0, help="wall time of scene frame 0")
     p.add_argument("--no-loop", action="store_true", help="stop at the end of the recording")
     p.add_argument(
         "--uplink-mode", choices=("selective", "full"), default="selective",
         help="selective: features only when the world model asks; full: always",
+    )  # fmt: skip
+    p.add_argument(
+        "--feature-hold-ms", type=non_negative, default=0.0,
+        help="selective: keep sending features this long after a world model last asked",
     )  # fmt: skip
     p.add_argument("--clock-offset", type=float, default=0.0, help="fault: clock ahead, s")
     p.add_argument("--rate-multiplier", type=positive_int, default=1, help="fault: flood ×N")
@@ -137,7 +159,15 @@ def _listen(sub) -> None:
 
 def _live(sub) -> None:
     p = sub.add_parser("live", help="start a whole locale: edge, listener, every contributor")
-    p.add_argument("--recording", type=Path, required=True, help="recorded locale to replay")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--recording", type=Path, help="recorded locale to replay")
+    g.add_argument(
+        "--simulate", choices=STUDY_PRESETS,
+        help="every contributor runs the simulator and encodes its own sweeps (real compute: "
+        "on a small machine keep --contributors low)",
+    )  # fmt: skip
+    p.add_argument("--scene-seed", type=seed_value, default=100, help="--simulate: traffic seed")
+    add_world(p)
     p.add_argument("--contributors", type=positive_int, help="at most this many agents (RSU first)")
     p.add_argument("--policy", choices=list(POLICIES), default="joint")
     p.add_argument("--profile", default="paper-a10")
@@ -227,7 +257,6 @@ def serve(args) -> int:
     from conductor.service.envelope import GateConfig
     from conductor.service.keys import Keyring
     from conductor.service.server import EdgeServer, ServeConfig
-    from conductor.sim.recording import Recording
 
     stop, log = _stop(args)
     if args.keys is None and not args.insecure:
@@ -240,8 +269,8 @@ def serve(args) -> int:
     threadpool_limits(limits=args.threads, user_api="blas")
     load_profile(args.profile)
     keyring = Keyring.from_folder(args.keys) if args.keys else None
-    rec = Recording(args.recording)
-    model, predictor = shipped_models(rec.config, rec.seed)
+    config, scene_seed = _locale(args)
+    model, predictor = shipped_models(config, scene_seed)
     pipeline = build_pipeline(
         model, predictor, args.policy, args.seed, args.profile, args.deadline, "measured",
         controller=live_controller(args.policy, args.deadline, args.compute_cap_ms),
@@ -270,6 +299,21 @@ def serve(args) -> int:
     return 0
 
 
+def _locale(args) -> tuple:
+    """(SimConfig, traffic seed) of ``--recording`` or ``--simulate``."""
+    if args.recording is not None:
+        from conductor.sim.recording import Recording
+
+        if args.config is not None or args.world != DEFAULT_WORLD:
+            raise CliError("--config and --world apply to --simulate (a recording has its own)")
+        rec = Recording(args.recording)
+        return rec.config, rec.seed
+    from conductor.cli.simulate import apply_overrides
+    from conductor.sim.presets import preset
+
+    return apply_overrides(preset(args.simulate), args.config, args.world), args.scene_seed
+
+
 def live_controller(policy: str, deadline_ms: float, cap_ms: float):
     """The policy's controller with D (and the network-adaptive D_t's range) capped at
     ``cap_ms``: compute planned past the cycle period would overrun every cycle."""
@@ -295,40 +339,75 @@ def contribute(args) -> int:
     if args.all:
         return _contribute_all(args)
     stop, log = _stop(args)
-    meta = replay.read_meta(args.recording)
-    agent = replay.AgentReplay.load(args.recording, args.agent)
     key = load_key(key_path(args.keys, args.agent)) if args.keys else None
     cfg = ContributorConfig(
         args.uplink, args.downlink, args.epoch, not args.no_loop,
         args.uplink_mode == "selective", clock_offset_s=args.clock_offset,
         rate_multiplier=args.rate_multiplier, duplicate=args.duplicate, reorder=args.reorder,
-        seed=args.seed, curve=args.curve,
+        seed=args.seed, curve=args.curve, feature_hold_s=args.feature_hold_ms / 1e3,
     )  # fmt: skip
-    summary = Contributor(agent, meta, key, cfg, log).run(stop)
+    if args.recording is not None:
+        meta = replay.read_meta(args.recording)
+        agent = replay.AgentReplay.load(args.recording, args.agent)
+        contributor = Contributor.replaying(agent, meta, key, cfg, log)
+    else:
+        contributor = Contributor(_sim_source(args), key, cfg, log)
+    summary = contributor.run(stop)
     _write(args, "contribute", summary)
     if not args.quiet:
         console.print(f"agent {args.agent}: sent {summary['sent']}, bytes {summary['bytes']}")
     return 0
 
 
+def _sim_source(args):
+    import torch
+
+    from conductor.eval.edge_setup import shipped_perception
+    from conductor.service.sim_source import SimSource
+    from conductor.sim.presets import world_of
+    from conductor.sim.simulator import LocaleSimulator
+
+    if args.agent < 0:
+        raise CliError(f"--agent must be >= 0, got {args.agent}")
+    torch.set_num_threads(args.threads)
+    config, seed = _locale(args)
+    model = shipped_perception(world_of(config))
+    return SimSource(LocaleSimulator(config, seed), args.agent, model, seed)
+
+
 def _contribute_all(args) -> int:
     from conductor.service import replay
     from conductor.service.launcher import Locale, epoch_now, terminate_on_signal
 
-    ensure_store(args.recording)
-    meta = replay.read_meta(args.recording)
+    if args.recording is not None:
+        ensure_store(args.recording)
+        agents = list(replay.read_meta(args.recording).agents)
+        source = ["--recording", str(args.recording)]
+    else:
+        # each process runs the simulator and encodes for real: on one small machine
+        # a few contributors at most keep their 10 Hz
+        from conductor.service.sim_source import simulated_agents
+
+        config, seed = _locale(args)
+        horizon = args.seconds if args.seconds is not None else 60.0
+        agents = simulated_agents(config, seed, horizon)
+        source = ["--simulate", args.simulate, "--scene-seed", str(args.scene_seed),
+                  "--world", args.world, "--threads", str(args.threads)]  # fmt: skip
+        if args.config is not None:
+            source += ["--config", str(args.config)]
+        console.print(f"{len(agents)} agents cooperate in the first seconds: one process each")
     folder = (args.json.parent if args.json else Path("runs/contributors")) / "contributors"
     locale = Locale(folder, args.uplink, args.downlink)
     epoch = args.epoch or epoch_now()
-    extra = ["--recording", str(args.recording), "--epoch", repr(epoch), "--quiet",
-             "--uplink-mode", args.uplink_mode]  # fmt: skip
+    extra = [*source, "--epoch", repr(epoch), "--quiet", "--uplink-mode", args.uplink_mode,
+             "--feature-hold-ms", repr(args.feature_hold_ms)]  # fmt: skip
     if args.keys:
         extra += ["--keys", str(args.keys)]
     if args.curve:
         extra += ["--curve", str(args.curve)]
     if args.seconds is not None:
         extra += ["--seconds", str(args.seconds)]
-    for a in meta.agents:
+    for a in agents:
         locale.contribute(a, *extra).start()
     terminate_on_signal(locale)
     try:
@@ -365,7 +444,8 @@ def live(args) -> int:
 
     cfg = LiveConfig(
         args.recording, args.out, args.seconds, args.policy, args.profile, args.uplink_mode,
-        args.radio, args.contributors,
+        args.radio, args.contributors, simulate=args.simulate, scene_seed=args.scene_seed,
+        world=args.world,
     )  # fmt: skip
     summary = run_live(cfg, ensure_store, on_phase=lambda m: console.print(m))
     listener = summary.get("listener") or {}

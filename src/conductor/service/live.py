@@ -24,12 +24,13 @@ from conductor.service.launcher import Child, Locale, epoch_now, wait_for
 
 @dataclass(frozen=True)
 class LiveConfig:
-    recording: Path
+    recording: Path | None  # the recorded locale to replay, or None with ``simulate``
     out: Path
     seconds: float = 20.0
     policy: str = "joint"
     profile: str = "paper-a10"
     uplink_mode: str = "selective"
+    feature_hold_s: float = 0.0  # the CAVs' selective-uplink hold (contributor config)
     radio: str = "on"
     contributors: int | None = None  # at most this many agents, the RSU first
     threads: int = 1  # the edge's torch threads: one core stays for the receiver and the rest
@@ -54,8 +55,14 @@ class LiveConfig:
     # vehicle's compute; on this shared CPU it runs at the lowest priority so that it
     # does not take the edge's cycles (at 0, 7 restarts cost the edge 4-15 ticks).
     restart_nice: int = 19
+    # run the simulator live in every contributor instead of replaying (a study preset)
+    simulate: str | None = None
+    scene_seed: int = 100
+    world: str = "ideal"
 
     def __post_init__(self) -> None:
+        if (self.recording is None) == (self.simulate is None):
+            raise ConfigError("a live run replays a recording or simulates, one of the two")
         if not (self.seconds > 0 and math.isfinite(self.seconds)):
             raise ConfigError("a live run needs a finite positive duration")
         if not 0.0 <= self.kill_fraction <= 1.0:
@@ -72,13 +79,30 @@ def choose_agents(recording: Path, limit: int | None) -> list[int]:
     return agents[:limit] if limit else agents
 
 
+def _locale_args(cfg: LiveConfig) -> list[str]:
+    if cfg.recording is not None:
+        return ["--recording", str(cfg.recording)]
+    return ["--simulate", str(cfg.simulate), "--scene-seed", str(cfg.scene_seed),
+            "--world", cfg.world]  # fmt: skip
+
+
+def _agents(cfg: LiveConfig) -> list[int]:
+    if cfg.recording is not None:
+        return choose_agents(cfg.recording, cfg.contributors)
+    from conductor.service.sim_source import simulated_agents
+    from conductor.sim.presets import in_world, preset
+
+    config = in_world(preset(str(cfg.simulate)), cfg.world)
+    return simulated_agents(config, cfg.scene_seed, cfg.warmup_s + cfg.seconds, cfg.contributors)
+
+
 def run_live(cfg: LiveConfig, ensure_store=None, on_phase=None, while_running=None) -> dict:
     """The run's summaries. ``while_running(locale, keys, agents)`` runs in a thread once
     every contributor is started (the benchmark's attacker); it must end by itself."""
     say = on_phase or (lambda _msg: None)
-    if ensure_store is not None:
+    if ensure_store is not None and cfg.recording is not None:
         ensure_store(cfg.recording)
-    agents = choose_agents(cfg.recording, cfg.contributors)
+    agents = _agents(cfg)
     if shutil.os.path.exists(cfg.out):  # type: ignore[attr-defined]
         shutil.rmtree(cfg.out)
     keys = cfg.out / "keys"
@@ -86,7 +110,7 @@ def run_live(cfg: LiveConfig, ensure_store=None, on_phase=None, while_running=No
     locale = Locale(cfg.out)
     ready = cfg.out / "edge.ready"
     edge_args = [
-        "--recording", str(cfg.recording), "--policy", cfg.policy, "--profile", cfg.profile,
+        *_locale_args(cfg), "--policy", cfg.policy, "--profile", cfg.profile,
         "--keys", str(keys), "--ready-file", str(ready), "--radio", cfg.radio, "--quiet",
         "--threads", str(cfg.threads), "--cycle-log", str(cfg.out / "edge-cycles.csv"),
     ]  # fmt: skip
@@ -104,8 +128,9 @@ def run_live(cfg: LiveConfig, ensure_store=None, on_phase=None, while_running=No
     for i in range(cfg.stalled_listeners):
         locale.listen(f"stalled-{i}", "--stall", "--quiet", nice=cfg.others_nice).start()
     epoch = epoch_now()
-    common = ["--recording", str(cfg.recording), "--keys", str(keys), "--epoch", repr(epoch),
-              "--uplink-mode", cfg.uplink_mode, "--quiet"]  # fmt: skip
+    common = [*_locale_args(cfg), "--keys", str(keys), "--epoch", repr(epoch),
+              "--uplink-mode", cfg.uplink_mode, "--quiet",
+              "--feature-hold-ms", repr(cfg.feature_hold_s * 1e3)]  # fmt: skip
     cavs = [a for a in agents if a != 0]
     skewed = set(cavs[-cfg.skewed :]) if cfg.skewed else set()
     contributors: dict[int, Child] = {}

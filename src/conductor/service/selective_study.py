@@ -47,8 +47,15 @@ class ModeRun:
 
 
 def run_mode(
-    frames: list[EncodedFrame], make_pipeline, selective: bool, lag: int = 2, seed: int = 0
+    frames: list[EncodedFrame],
+    make_pipeline,
+    selective: bool,
+    lag: int = 2,
+    seed: int = 0,
+    hold: int = 0,
 ) -> ModeRun:
+    """``hold``: a CAV keeps sending features while any of the ``hold + 1`` newest world
+    models it heard named it (the contributor's ``feature_hold_s`` in cycles)."""
     keys = {m.agent_id: AgentKey.generate(m.agent_id) for e in frames for m in e.messages}
     pipeline = make_pipeline()
     core = EdgeCore(
@@ -56,12 +63,13 @@ def run_mode(
         ServiceConfig(radio=False),
     )  # fmt: skip
     half = pipeline.perception.config.grid.half_extent
-    heard: deque[frozenset[int] | None] = deque([None] * lag, maxlen=lag)
+    heard: deque[frozenset[int] | None] = deque([None] * (lag + hold), maxlen=lag + hold)
     out = ModeRun([], [], [], [], [], [], [], [])
     seq = 0
     for enc in frames:
         now = enc.frame.t + core.config.cycle_offset_s
-        asked = heard[0]
+        newest = list(heard)[: hold + 1]  # heard ``lag`` .. ``lag + hold`` cycles ago
+        asked = None if newest[-1] is None else frozenset().union(*(a or () for a in newest))
         sent = 0
         for m in enc.messages:
             seq += 1
@@ -99,9 +107,11 @@ def _mean(values) -> float:
     return float(a.mean()) if a.size else math.nan
 
 
-def compare(frames: list[EncodedFrame], make_pipeline, lag: int = 2, seed: int = 0) -> dict:
+def compare(
+    frames: list[EncodedFrame], make_pipeline, lag: int = 2, seed: int = 0, hold: int = 0
+) -> dict:
     full = run_mode(frames, make_pipeline, False, lag, seed)
-    sel = run_mode(frames, make_pipeline, True, lag, seed)
+    sel = run_mode(frames, make_pipeline, True, lag, seed, hold)
     n = min(len(full.chosen), len(sel.chosen))
     same = [full.chosen[i] == sel.chosen[i] for i in range(n)]
     jac = [
@@ -135,4 +145,5 @@ def compare(frames: list[EncodedFrame], make_pipeline, lag: int = 2, seed: int =
         "chosen_fused_share": _mean(fused_share),
         "updates": n,
         "lag_cycles": lag,
+        "hold_cycles": hold,
     }

@@ -121,11 +121,26 @@ class LocaleSimulator:
             self.traffic.step()
         return frame
 
-    def sense(self, rng: np.random.Generator | None = None) -> Frame:
+    def advance(self, frames: int = 1) -> None:
+        """Move the traffic ``frames`` frames on without sensing (a live contributor
+        whose compute fell behind skips the sweeps it had no time for)."""
+        if frames < 0:
+            raise ValueError(f"frames must be >= 0, got {frames}")
+        for _ in range(frames * self._steps_per_frame):
+            self.traffic.step()
+
+    def cooperating_ids(self) -> list[int]:
+        """The agents cooperating at the current scene time: the RSU, then the CAVs in
+        comm range nearest first (cheap: no sweep)."""
+        return [a.agent_id for a, _ in self._cooperating_agents(self.objects())]
+
+    def sense(self, rng: np.random.Generator | None = None, only: int | None = None) -> Frame:
         """The frame at the current scene time (every agent's sweep, the ground truth),
         without advancing the traffic (the closed loop moves it in its own ticks).
         ``rng``: the generator of this frame's sensor noise (default: the simulator's
-        own stream, which makes each sweep depend on how many came before)."""
+        own stream, which makes each sweep depend on how many came before).
+        ``only``: scan this agent alone (the others get empty sweeps): one
+        contributor running its own sensor."""
         lidar_rng = self._lidar_rng if rng is None else rng
         t = self.traffic.t
         objects = self.objects()
@@ -149,7 +164,8 @@ class LocaleSimulator:
         id_to_row = {int(i): r for r, i in enumerate(objects.ids)}
         for col, (agent, own_row) in enumerate(agents):
             sensor = self.rsu_sensor if agent.kind == AgentKind.RSU else self.cav_sensor
-            if agent.kind == AgentKind.CAV and self.lidar_mode == "rsu":
+            skip = only is not None and agent.agent_id != only
+            if skip or (agent.kind == AgentKind.CAV and self.lidar_mode == "rsu"):
                 cloud = _empty_cloud(t)
             else:
                 keep = owners != own_row if own_row >= 0 else np.ones(len(blockers), bool)
@@ -172,7 +188,9 @@ class LocaleSimulator:
                         visible[row, col] = cnt
             t_agent = cloud.t_sense
             localized = (
-                None if self.localization is None else self.localization.estimate(agent, t_agent)
+                None
+                if self.localization is None or skip
+                else self.localization.estimate(agent, t_agent)
             )
             scans.append(AgentScan(agent, cloud, localized))
         gt = self._ground_truth(objects, blockers, owners, visible)

@@ -223,7 +223,8 @@ def _live(args, name: str, **kw) -> dict:
         args.recording, args.out / name, kw.pop("seconds", args.fault_seconds), args.policy,
         args.profile, contributors=kw.pop("contributors", args.contributors),
         keep_tracks=True, others_nice=args.others_nice, threads=args.threads,
-        feature_hold_s=args.feature_hold_ms / 1e3, **kw,
+        feature_hold_s=args.feature_hold_ms / 1e3, cycle_start=args.cycle_start,
+        rsu_link=args.rsu_link, **kw,
     )  # fmt: skip
     _say(f"{name}: {cfg.seconds:g} s, {cfg.contributors} contributors")
     return run_live(cfg, on_phase=lambda m: _say(f"{name}: {m}"))
@@ -306,6 +307,7 @@ def scenario(args, name: str) -> dict:
             args.recording, args.out / name, args.seconds, args.policy, args.profile,
             contributors=args.contributors, metrics_port=port, others_nice=args.others_nice,
             threads=args.threads, feature_hold_s=args.feature_hold_ms / 1e3,
+            cycle_start=args.cycle_start, rsu_link=args.rsu_link,
         )  # fmt: skip
         _say(f"baseline: {cfg.seconds:g} s, {cfg.contributors} contributors")
         s = run_live(cfg, on_phase=lambda m: _say(f"baseline: {m}"), while_running=scraper)
@@ -408,6 +410,8 @@ def main() -> None:
     p.add_argument("--sim-contributors", type=int, default=3, help="simulated: how many")
     p.add_argument("--scene-seed", type=int, default=100, help="simulated: traffic seed")
     p.add_argument("--feature-hold-ms", type=float, default=0.0, help="CAVs' feature hold")
+    p.add_argument("--cycle-start", choices=("phase", "inputs"), default="phase")
+    p.add_argument("--rsu-link", choices=("radio", "wired"), default="radio")
     p.add_argument("--policy", default="joint")
     p.add_argument("--others-nice", type=int, default=0, help="contributors' niceness")
     p.add_argument("--threads", type=int, default=1, help="the edge's torch threads")

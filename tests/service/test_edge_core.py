@@ -195,3 +195,44 @@ def test_a_chosen_cav_without_features_is_replaced_by_the_best_that_sent_them(sc
         assert fused <= set(can) and len(fused) == min(4, len(can))
         assert fused <= asked  # the fused ones keep sending, the chosen ones start
         assert len(asked) >= len(fused)
+
+
+def test_an_input_driven_cycle_waits_for_the_rsu_and_last_ticks_feature_senders(scene, setup):
+    frames, messages, keys = setup
+    core, seq = _core(scene, keys, cycle_start="inputs"), Seq()
+    cavs = [m.agent_id for m in messages[0] if m.kind == AgentKind.CAV]
+    lean, silent = cavs[0], cavs[1]  # PSM only at tick 0; silent at ticks 2 and 3
+
+    def send(k, only=None, skip=()):
+        for m in messages[k]:
+            if (only is not None and m.agent_id not in only) or m.agent_id in skip:
+                continue
+            psm = k == 0 and m.agent_id == lean
+            msg = _shift(m, payload=codec.psm_only(m.payload) if psm else None)
+            mtype = MsgType.PSM_ONLY if psm else MsgType.FEATURES
+            core.intake(seal(keys[m.agent_id], msg, seq(), mtype), frames[k].t + BASE + 0.01)
+
+    def ready(k):
+        core.admit(frames[k].t + BASE + 0.02)
+        return core.inputs_in(frames[k].t + BASE)
+
+    assert not ready(0)  # no RSU frame yet
+    send(0, only={0})
+    assert ready(0)  # nobody sent features the tick before
+    send(0, skip={0})
+    assert core.cycle(frames[0].t + BASE + 0.03).result is not None
+    send(1, only={0})
+    assert not ready(1)  # the CAVs that sent features at tick 0 are due
+    send(1, skip={0, lean})
+    assert ready(1)  # all but the one that sent only its PSM at tick 0
+    assert core.cycle(frames[1].t + BASE + 0.03).result is not None
+    send(2, skip={silent})
+    assert not ready(2)  # it sent features at tick 1
+    assert core.cycle(frames[2].t + BASE + 0.085).result is not None  # the phase: go without
+    send(3, skip={silent})
+    assert ready(3)  # it sent nothing at tick 2: no longer waited for
+
+
+def test_the_cycle_start_is_checked():
+    with pytest.raises(Exception, match="cycle_start"):
+        ServiceConfig(cycle_start="whenever")

@@ -101,8 +101,15 @@ def _serve(sub) -> None:
         "delay or loss)",
     )  # fmt: skip
     p.add_argument(
-        "--cycle-offset-ms", type=non_negative, default=85.0, help="cycle close after sensing"
-    )
+        "--cycle-offset-ms", type=non_negative, default=85.0,
+        help="the cycle's phase: it closes this long after sensing (at the latest, with "
+        "--cycle-start inputs)",
+    )  # fmt: skip
+    p.add_argument(
+        "--cycle-start", choices=("phase", "inputs"), default="phase",
+        help="phase: every cycle at its phase; inputs: as soon as the RSU's frame and every "
+        "CAV that sent features the tick before are in (the phase at the latest)",
+    )  # fmt: skip
     p.add_argument("--metrics-port", type=int, help="Prometheus metrics on 127.0.0.1:PORT")
     p.add_argument("--ready-file", type=Path, help="touch this file once serving")
     p.add_argument("--cycle-log", type=Path, help="per-tick CSV: published, skipped or missed")
@@ -277,6 +284,7 @@ def serve(args) -> int:
     )  # fmt: skip
     cfg = ServiceConfig(
         cycle_offset_s=args.cycle_offset_ms / 1e3,
+        cycle_start=args.cycle_start,
         radio=args.radio == "on",
         gate=GateConfig(require_signature=not args.insecure),
     )

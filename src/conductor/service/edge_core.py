@@ -47,6 +47,10 @@ class ServiceConfig:
     # the p99 of encoder + uplink at N = 24 on the modelled radio (measured: 84 ms), so
     # the RSU's frame is rarely late (a cycle without it cannot publish).
     cycle_offset_s: float = 0.085
+    # "phase": every cycle starts at its phase (the offset above); "inputs": it starts
+    # as soon as the RSU's frame of the sense tick and a frame of every CAV that sent
+    # features the tick before are in, and at the phase at the latest
+    cycle_start: str = "phase"
     radio: bool = True  # emulate the uplink's delay and loss at the edge's receiver
     drop_after_s: float = 1.0  # an agent silent this long is dropped from the locale
     pending_capacity: int = 1024  # frames waiting for their emulated arrival
@@ -57,6 +61,8 @@ class ServiceConfig:
             raise ConfigError("cycle_s must lie in [0.01, 10] s")
         if not (0.0 <= self.cycle_offset_s < self.cycle_s):
             raise ConfigError("cycle_offset_s must lie in [0, cycle_s)")
+        if self.cycle_start not in ("phase", "inputs"):
+            raise ConfigError(f"cycle_start must be 'phase' or 'inputs', got {self.cycle_start!r}")
         if not (math.isfinite(self.drop_after_s) and self.drop_after_s > 0):
             raise ConfigError("drop_after_s must be > 0")
 
@@ -100,6 +106,10 @@ class EdgeCore:
         # (is RSU, age at receipt, age at emulated arrival) of recent accepted frames, ms
         self.ages: deque[tuple[bool, float, float]] = deque(maxlen=20_000)
         self._active: set[int] = set()
+        # per agent, the newest sense time admitted to the jitter buffer, and that of its
+        # newest frame with features (for the "inputs" cycle start)
+        self._newest_in: dict[int, float] = {}
+        self._features_in: dict[int, float] = {}
 
     # ---------------------------------------------------------------- intake
     def intake(self, frame: bytes, t_recv: float) -> str:
@@ -125,12 +135,36 @@ class EdgeCore:
         return "accepted"
 
     # ---------------------------------------------------------------- one cycle
-    def cycle(self, now: float) -> CycleOutcome:
-        fusable: set[int] = set()
+    def admit(self, now: float) -> None:
+        """Move the frames whose emulated arrival is due by ``now`` into the jitter
+        buffer (stale, duplicate and out-of-order ones are dropped there)."""
         for release, item in self.pending.pop_ready(now):
             msg = item.envelope.message
             if self.buffer.push(msg, release, now):
                 self._arrived[(msg.agent_id, msg.t_sense)] = item
+                a, t = msg.agent_id, msg.t_sense
+                self._newest_in[a] = max(t, self._newest_in.get(a, -math.inf))
+                if item.envelope.has_features:
+                    self._features_in[a] = max(t, self._features_in.get(a, -math.inf))
+
+    def inputs_in(self, t_tick: float) -> bool:
+        """Whether the cycle of sense tick ``t_tick`` has its inputs: the RSU's frame of
+        that tick and one of every CAV whose frame of the tick before carried features
+        (a sweep sensed in (t_tick - cycle_s, t_tick] belongs to the tick)."""
+        period, eps = self.config.cycle_s, 1e-3
+        floor = t_tick - period + eps
+        rsu = self.pipeline.rsu_id
+        if self._newest_in.get(rsu, -math.inf) < floor:
+            return False
+        return all(
+            self._newest_in.get(a, -math.inf) >= floor
+            for a, t in self._features_in.items()
+            if a != rsu and floor - period <= t < floor
+        )
+
+    def cycle(self, now: float) -> CycleOutcome:
+        fusable: set[int] = set()
+        self.admit(now)
         try:
             messages = self.buffer.drain(now)
         except TimeOrderError:
@@ -144,6 +178,9 @@ class EdgeCore:
                 if got.envelope.has_features:
                     fusable.add(m.agent_id)
         self._arrived = {k: v for k, v in self._arrived.items() if k[1] >= now - 1.0}
+        for seen in (self._newest_in, self._features_in):  # bounded: recent agents only
+            for a in [a for a, t in seen.items() if t < now - self.config.drop_after_s]:
+                del seen[a]
         if not any(m.agent_id == self.pipeline.rsu_id for m in messages):
             return CycleOutcome(now, None, "no_rsu_message", len(messages), 0, math.nan, events)
         try:

@@ -31,6 +31,8 @@ class LiveConfig:
     profile: str = "paper-a10"
     uplink_mode: str = "selective"
     feature_hold_s: float = 0.0  # the CAVs' selective-uplink hold (contributor config)
+    cycle_start: str = "phase"  # the edge's (serve --cycle-start)
+    rsu_link: str = "radio"  # the edge's (serve --rsu-link)
     radio: str = "on"
     contributors: int | None = None  # at most this many agents, the RSU first
     threads: int = 1  # the edge's torch threads: one core stays for the receiver and the rest
@@ -113,6 +115,7 @@ def run_live(cfg: LiveConfig, ensure_store=None, on_phase=None, while_running=No
         *_locale_args(cfg), "--policy", cfg.policy, "--profile", cfg.profile,
         "--keys", str(keys), "--ready-file", str(ready), "--radio", cfg.radio, "--quiet",
         "--threads", str(cfg.threads), "--cycle-log", str(cfg.out / "edge-cycles.csv"),
+        "--cycle-start", cfg.cycle_start, "--rsu-link", cfg.rsu_link,
     ]  # fmt: skip
     if cfg.metrics_port is not None:
         edge_args += ["--metrics-port", str(cfg.metrics_port)]

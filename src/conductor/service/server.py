@@ -44,6 +44,7 @@ BATCH = 512  # frames taken from the socket per receive batch
 HISTORY = 200_000  # per-update records kept (5.5 h at 10 Hz)
 STAGES = ("filter", "decode", "fuse", "detect", "track", "predict", "serialize")
 NO_STAGES = (math.nan,) * len(STAGES)
+POLL_S = 0.002  # cycle_start "inputs": how often the cycle looks for its inputs
 
 
 @dataclass(frozen=True)
@@ -122,6 +123,7 @@ class EdgeServer:
         self.k_cav: deque[int] = deque(maxlen=HISTORY)
         self.skipped: Counter = Counter()
         self.missed_ticks = 0
+        self.early_starts = 0  # cycles started before their phase (cycle_start "inputs")
         self.published = 0
         self.publish_failed = 0
         self.fused_bytes: deque[int] = deque(maxlen=HISTORY)
@@ -202,9 +204,12 @@ class EdgeServer:
             policy=core.pipeline.policy.name, keys=len(core.keyring) if core.keyring else 0,
         )  # fmt: skip
         started = time.monotonic()
+        early = core.config.cycle_start == "inputs"
         try:
             while not stop and (cfg.max_cycles is None or k < cfg.max_cycles):
                 tick_mono = mono0 + (first - wall0) + k * period
+                if early:  # from the sense tick on, start once the inputs are in
+                    tick_mono = self._inputs_or(tick_mono, tick_mono - offset, wall0, mono0, stop)
                 if stop.wait(tick_mono - time.monotonic()):
                     break
                 now = wall0 + (tick_mono - mono0)  # the tick's wall time, from the monotonic clock
@@ -230,6 +235,24 @@ class EdgeServer:
         if cfg.cycle_log is not None:
             self.write_cycle_log(cfg.cycle_log)
         return summary
+
+    def _inputs_or(
+        self, deadline: float, sense_mono: float, wall0: float, mono0: float, stop: StopFlag
+    ) -> float:
+        """The monotonic time to start the cycle of the sense tick at ``sense_mono``:
+        when ``EdgeCore.inputs_in`` first holds (polled every ``POLL_S``), else
+        ``deadline`` (the phase)."""
+        core = self.core
+        t_tick = wall0 + (sense_mono - mono0)
+        if stop.wait(sense_mono - time.monotonic()):
+            return deadline
+        while (t := time.monotonic()) < deadline and not stop:
+            core.admit(wall0 + (t - mono0))
+            if core.inputs_in(t_tick):
+                self.early_starts += 1
+                return t
+            stop.wait(min(POLL_S, deadline - t))
+        return deadline
 
     def write_cycle_log(self, path: Path) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -294,6 +317,7 @@ class EdgeServer:
             "publish_failed": self.publish_failed,
             "skipped": dict(self.skipped),
             "missed_ticks": self.missed_ticks,
+            "early_starts": self.early_starts,
             "cycle_ms": percentiles(self.cycle_ms),
             "upstream_ms": percentiles(self.aoi_estimate_ms),
             "k_cav_mean": float(np.mean(self.k_cav)) if self.k_cav else math.nan,

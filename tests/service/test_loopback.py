@@ -137,18 +137,26 @@ def test_a_simulating_contributor_sends_its_own_encoded_sweeps(tmp_path):
     pull.setsockopt(zmq.LINGER, 0)
     pull.bind(up)
     summary = tmp_path / "c.json"
+    gate = Gate(None, GateConfig(max_age_s=600.0, require_signature=False, burst=100.0))
+    got, done = [], None
     try:
-        done = subprocess.run(
+        child = subprocess.Popen(
             _cli("contribute", "--agent", "0", "--simulate", "locale-b", "--scene-seed", "3",
                  "--uplink", up, "--downlink", f"tcp://127.0.0.1:{free_port()}",
-                 "--seconds", "3", "--quiet", "--json", str(summary)),
-            capture_output=True, text=True, timeout=120,
+                 "--seconds", "4", "--quiet", "--json", str(summary)),
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
-        assert done.returncode == 0, done.stderr
-        gate = Gate(None, GateConfig(max_age_s=600.0, require_signature=False, burst=100.0))
-        got = []
+        deadline = time.monotonic() + 120
+        while done is None and time.monotonic() < deadline:
+            while pull.poll(100):
+                got.append(gate.check(pull.recv(), time.time()).message)
+            done = child.poll()
         while pull.poll(500):
             got.append(gate.check(pull.recv(), time.time()).message)
+        if done is None:
+            child.kill()
+        _, err = child.communicate(timeout=30)
+        assert done == 0, err
     finally:
         pull.close(0)
     assert len(got) >= 3

@@ -360,6 +360,7 @@ def contribute(args) -> int:
         contributor = Contributor.replaying(agent, meta, key, cfg, log)
     else:
         contributor = Contributor(_sim_source(args), key, cfg, log)
+    stop.start_clock()  # --seconds of sending, after loading the messages or the model
     summary = contributor.run(stop)
     _write(args, "contribute", summary)
     if not args.quiet:

@@ -26,6 +26,7 @@ def write_figures(path: str | Path | None, figures: dict[str, object]) -> dict[s
     is given. Returns what was (or would have been) written."""
     out = {**provenance(), **figures}
     if path is not None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
         with open(path, "w") as fh:
             json.dump(out, fh, indent=2)
     return out

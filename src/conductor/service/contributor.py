@@ -292,7 +292,7 @@ class Contributor:
                 self.skipped_compute += k_next - k - 1
                 k = k_next
         finally:
-            push.close(0)
+            push.close(linger=200)  # what is queued still goes out on a graceful stop
             if sub is not None:
                 sub.close(0)
         summary = {

@@ -95,6 +95,7 @@ class StopFlag:
 
     def __init__(self, seconds: float | None = None, install: bool = True) -> None:
         self._event = threading.Event()
+        self.seconds = seconds
         self.deadline = time.monotonic() + seconds if seconds is not None else math.inf
         self.signal: str | None = None
         if install and threading.current_thread() is threading.main_thread():
@@ -107,6 +108,11 @@ class StopFlag:
 
     def set(self) -> None:
         self._event.set()
+
+    def start_clock(self) -> None:
+        """Count the run's ``seconds`` from now (after a slow start-up: models, maps)."""
+        if self.seconds is not None:
+            self.deadline = time.monotonic() + self.seconds
 
     def __bool__(self) -> bool:
         return self._event.is_set() or time.monotonic() >= self.deadline

@@ -267,6 +267,7 @@ def _edge(s: dict) -> dict:
         "whole_run": {
             "published": e.get("published"),
             "missed_ticks": e.get("missed_ticks"),
+            "early_starts": e.get("early_starts"),
             "skipped": e.get("skipped"),
             "listener_counts": li.get("counts"),
         },

@@ -470,7 +470,8 @@ def live(args) -> int:
         ["K*_cav mean", f"{edge.get('k_cav_mean', math.nan):.2f}"],
         ["uplink bytes per cycle", f"{summary.get('uplink_bytes_per_cycle', math.nan):.0f}"],
     ]  # fmt: skip
-    console.print(figure_table(f"live {args.recording} ({args.seconds:g} s)", ["", "value"], rows))
+    where = args.recording or f"--simulate {args.simulate} (seed {args.scene_seed})"
+    console.print(figure_table(f"live {where} ({args.seconds:g} s)", ["", "value"], rows))
     console.print(f"logs and summaries: {args.out}")
     _write(args, "live", summary)
     return 0

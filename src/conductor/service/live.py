@@ -30,9 +30,6 @@ class LiveConfig:
     policy: str = "joint"
     profile: str = "paper-a10"
     uplink_mode: str = "selective"
-    feature_hold_s: float = 0.0  # the CAVs' selective-uplink hold (contributor config)
-    cycle_start: str = "phase"  # the edge's (serve --cycle-start)
-    rsu_link: str = "radio"  # the edge's (serve --rsu-link)
     radio: str = "on"
     contributors: int | None = None  # at most this many agents, the RSU first
     threads: int = 1  # the edge's torch threads: one core stays for the receiver and the rest
@@ -61,6 +58,9 @@ class LiveConfig:
     simulate: str | None = None
     scene_seed: int = 100
     world: str = "ideal"
+    feature_hold_s: float = 0.0  # the CAVs' selective-uplink hold (contributor config)
+    cycle_start: str = "phase"  # the edge's (serve --cycle-start)
+    rsu_link: str = "radio"  # the edge's (serve --rsu-link)
 
     def __post_init__(self) -> None:
         if (self.recording is None) == (self.simulate is None):

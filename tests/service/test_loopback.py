@@ -177,3 +177,18 @@ def test_a_recording_has_its_own_world(recording, tmp_path):
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert done.returncode != 0 and "--simulate" in done.stderr
+
+
+def test_live_passes_cycle_start_and_contributor_niceness_to_the_launcher(tmp_path):
+    from conductor.cli import build_parser
+    from conductor.cli.service import live_config
+
+    args = build_parser().parse_args(
+        ["live", "--recording", str(tmp_path), "--cycle-start", "inputs", "--others-nice", "19"]
+    )
+    cfg = live_config(args)
+    assert (cfg.cycle_start, cfg.others_nice, cfg.recording) == ("inputs", 19, tmp_path)
+    default = live_config(build_parser().parse_args(["live", "--simulate", "locale-a"]))
+    assert (default.cycle_start, default.others_nice) == ("phase", 0)
+    with pytest.raises(SystemExit):  # niceness is 0-19
+        build_parser().parse_args(["live", "--recording", str(tmp_path), "--others-nice", "20"])

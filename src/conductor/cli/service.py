@@ -180,6 +180,13 @@ def _live(sub) -> None:
     p.add_argument("--profile", default="paper-a10")
     p.add_argument("--uplink-mode", choices=("selective", "full"), default="selective")
     p.add_argument("--radio", choices=("on", "off"), default="on")
+    p.add_argument("--cycle-start", choices=("phase", "inputs"), default="phase",
+                   help="the edge's cycle start (see serve)")  # fmt: skip
+    p.add_argument(
+        "--others-nice", type=int, choices=range(20), default=0, metavar="0-19",
+        help="start contributors and the recipient at this niceness, so that on one "
+        "machine the edge has the cores first (on a road they compute on board)",
+    )  # fmt: skip
     p.add_argument("--out", type=Path, default=Path("runs/live"), help="logs and summaries")
     p.add_argument("--seconds", type=non_negative, default=20.0, help="run time after start-up")
     add_json(p)
@@ -448,15 +455,21 @@ def listen(args) -> int:
     return 0
 
 
-def live(args) -> int:
-    from conductor.service.live import LiveConfig, run_live
+def live_config(args):
+    """The ``LiveConfig`` that ``conductor live`` runs with these arguments."""
+    from conductor.service.live import LiveConfig
 
-    cfg = LiveConfig(
+    return LiveConfig(
         args.recording, args.out, args.seconds, args.policy, args.profile, args.uplink_mode,
         args.radio, args.contributors, simulate=args.simulate, scene_seed=args.scene_seed,
-        world=args.world,
+        world=args.world, cycle_start=args.cycle_start, others_nice=args.others_nice,
     )  # fmt: skip
-    summary = run_live(cfg, ensure_store, on_phase=lambda m: console.print(m))
+
+
+def live(args) -> int:
+    from conductor.service.live import run_live
+
+    summary = run_live(live_config(args), ensure_store, on_phase=lambda m: console.print(m))
     listener = summary.get("listener") or {}
     edge = summary.get("edge") or {}
     rows = [

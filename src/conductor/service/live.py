@@ -98,6 +98,18 @@ def _agents(cfg: LiveConfig) -> list[int]:
     return simulated_agents(config, cfg.scene_seed, cfg.warmup_s + cfg.seconds, cfg.contributors)
 
 
+def edge_periods(edge_summary: dict) -> int:
+    """The 100 ms periods the edge's cycle loop ran: published, skipped and missed ticks.
+    Uplink bytes are sent every period whether or not the edge kept up, so they are
+    counted per period, not per published cycle (an overrun would inflate that)."""
+    skipped = edge_summary.get("skipped") or {}
+    return int(
+        (edge_summary.get("published") or 0)
+        + sum(skipped.values())
+        + (edge_summary.get("missed_ticks") or 0)
+    )
+
+
 def run_live(cfg: LiveConfig, ensure_store=None, on_phase=None, while_running=None) -> dict:
     """The run's summaries. ``while_running(locale, keys, agents)`` runs in a thread once
     every contributor is started (the benchmark's attacker); it must end by itself."""
@@ -192,7 +204,7 @@ def run_live(cfg: LiveConfig, ensure_store=None, on_phase=None, while_running=No
     edge_summary = edge.summary()
     listener_summary = listener.summary()
     sent = [c.summary() for c in locale.children if c.name.startswith("agent-")]
-    published = (edge_summary or {}).get("published") or 0
+    periods = edge_periods(edge_summary or {})
     bytes_in = (edge_summary or {}).get("bytes_in") or {}
     return {
         "config": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()},
@@ -209,8 +221,8 @@ def run_live(cfg: LiveConfig, ensure_store=None, on_phase=None, while_running=No
         "listener": listener_summary,
         "stalled": [c.summary() for c in locale.children if c.name.startswith("stalled-")],
         "contributor_summaries": [s for s in sent if s],
-        "uplink_bytes_per_cycle": sum(bytes_in.values()) / published if published else math.nan,
-        "uplink_bytes_by_type_per_cycle": {k: v / published for k, v in bytes_in.items()}
-        if published
+        "uplink_bytes_per_cycle": sum(bytes_in.values()) / periods if periods else math.nan,
+        "uplink_bytes_by_type_per_cycle": {k: v / periods for k, v in bytes_in.items()}
+        if periods
         else {},
     }

@@ -481,7 +481,7 @@ def live(args) -> int:
          f"{listener.get('aoi_ms', {}).get('p95', math.nan):.0f}"],
         ["AoI <= 300 ms", f"{listener.get('compliance', math.nan):.3f}"],
         ["K*_cav mean", f"{edge.get('k_cav_mean', math.nan):.2f}"],
-        ["uplink bytes per cycle", f"{summary.get('uplink_bytes_per_cycle', math.nan):.0f}"],
+        ["uplink bytes per 100 ms", f"{summary.get('uplink_bytes_per_cycle', math.nan):.0f}"],
     ]  # fmt: skip
     where = args.recording or f"--simulate {args.simulate} (seed {args.scene_seed})"
     console.print(figure_table(f"live {where} ({args.seconds:g} s)", ["", "value"], rows))

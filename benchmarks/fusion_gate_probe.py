@@ -14,6 +14,8 @@ import time
 import numpy as np
 import torch
 
+from conductor.control.selection import DISTANCE_GATE_M, eligible
+from conductor.control.selectors import BlindCellSelector
 from conductor.eval.detection import DetectionAccumulator
 from conductor.eval.detection_eval import _selected, ground_truth
 from conductor.perception.dataset import simulated_frames, validation_runs
@@ -25,8 +27,6 @@ from conductor.perception.sparse_fusion import (
     reachable_cells,
     sampling_taps,
 )
-from conductor.control.selection import DISTANCE_GATE_M, eligible
-from conductor.control.selectors import BlindCellSelector
 
 
 def agent_rows(layers, decoded, theta):

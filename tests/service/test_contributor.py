@@ -56,3 +56,23 @@ def test_a_feature_hold_keeps_sending_after_the_selection_moves_on():
     held.observe(_world([1000]), 100.2)
     assert held.wants_features(100.24)
     assert not held.wants_features(100.3)  # 0.3 s since it was last asked
+
+
+def test_the_pose_forgery_fault_shifts_only_the_claimed_pose():
+    from conductor.core.contracts import AgentKind, FeatureMessage
+    from conductor.service.contributor import Contributor, ContributorConfig
+    from conductor.service.envelope import Gate, GateConfig
+
+    class Source:
+        agent_id = 1001
+
+    pose = np.eye(4)
+    pose[:2, 3] = (10.0, -3.0)
+    base = FeatureMessage(1001, AgentKind.CAV, 50.0, pose, b"features")
+    gate = Gate(None, GateConfig(require_signature=False))
+    honest = Contributor(Source(), None, ContributorConfig())._frames(base, True)
+    forger = Contributor(Source(), None, ContributorConfig(pose_offset_m=7.5))._frames(base, True)
+    got = [gate.check(f, 50.0).message for f in (*honest, *forger)]
+    assert got[0].pose[0, 3] == 10.0 and got[1].pose[0, 3] == 17.5
+    assert got[1].pose[1, 3] == -3.0 and got[1].payload == got[0].payload == b"features"
+    assert base.pose[0, 3] == 10.0  # the source's own message is not changed

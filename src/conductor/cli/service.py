@@ -110,6 +110,10 @@ def _serve(sub) -> None:
         help="phase: every cycle at its phase; inputs: as soon as the RSU's frame and every "
         "CAV that sent features the tick before are in (the phase at the latest)",
     )  # fmt: skip
+    p.add_argument(
+        "--pose-check", choices=("on", "off"), default="on",
+        help="refuse to fuse a CAV whose map contradicts the RSU's under its claimed pose",
+    )  # fmt: skip
     p.add_argument("--metrics-port", type=int, help="Prometheus metrics on 127.0.0.1:PORT")
     p.add_argument("--ready-file", type=Path, help="touch this file once serving")
     p.add_argument("--cycle-log", type=Path, help="per-tick CSV: published, skipped or missed")
@@ -144,6 +148,10 @@ def _contribute(sub) -> None:
     p.add_argument("--rate-multiplier", type=positive_int, default=1, help="fault: flood ×N")
     p.add_argument("--duplicate", type=unit_interval, default=0.0, help="fault: P(duplicate)")
     p.add_argument("--reorder", type=unit_interval, default=0.0, help="fault: P(reorder)")
+    p.add_argument(
+        "--pose-offset", type=float, default=0.0,
+        help="fault: claim a pose shifted this many metres along x (pose forgery)",
+    )  # fmt: skip
     p.add_argument("--seed", type=seed_value, default=0, help="backbone-time and fault seed")
     _endpoints(p)
     _common(p)
@@ -288,6 +296,7 @@ def serve(args) -> int:
     pipeline = build_pipeline(
         model, predictor, args.policy, args.seed, args.profile, args.deadline, "measured",
         controller=live_controller(args.policy, args.deadline, args.compute_cap_ms),
+        pose_check=args.pose_check == "on",
     )  # fmt: skip
     cfg = ServiceConfig(
         cycle_offset_s=args.cycle_offset_ms / 1e3,
@@ -360,6 +369,7 @@ def contribute(args) -> int:
         args.uplink_mode == "selective", clock_offset_s=args.clock_offset,
         rate_multiplier=args.rate_multiplier, duplicate=args.duplicate, reorder=args.reorder,
         seed=args.seed, curve=args.curve, feature_hold_s=args.feature_hold_ms / 1e3,
+        pose_offset_m=args.pose_offset,
     )  # fmt: skip
     if args.recording is not None:
         meta = replay.read_meta(args.recording)

@@ -19,7 +19,14 @@ The edge keeps its own notion of time, the cycle clock ``now`` handed to ``step`
   that passed the checks above (every copy is rejected: the edge cannot tell the
   honest one; a forger copying an agent's id, kind and a plausible time can so deny
   that agent a cycle, which only authenticated senders prevent);
-* ``undecodable``: its payload fails the codec's checks (size, grid, CRC, values).
+* ``undecodable``: its payload fails the codec's checks (size, grid, CRC, values);
+* ``pose_inconsistent`` (only with ``AdmissionConfig.pose_check``): a CAV chosen for
+  fusion whose map, under its claimed pose, disagrees with the anchor's where both see
+  the same objects (:mod:`conductor.edge.pose_check`: a shifted or turned pose
+  explains at least twice the shared objects the claimed one does). It is checked
+  after selection (``verify_poses``), on the CAVs about to be fused only (≈ 2 ms of
+  CPU each), and left out of this update's fusion; the check is stateless: one
+  message's verdict never changes how the next is judged.
 
 If the configured RSU's message is not among the accepted, nothing anchors fusion:
 :class:`NoAnchorError`, and no state has changed. ``commit(t_represent)`` records a
@@ -35,7 +42,15 @@ from dataclasses import dataclass, field
 
 from conductor.core.contracts import AgentKind, FeatureMessage
 from conductor.core.errors import ConductorError, ConfigError, TimeOrderError
+from conductor.edge.pose_check import (
+    PoseCheck,
+    PoseCheckConfig,
+    PoseVerdict,
+    check_pose,
+    objects_of,
+)
 from conductor.perception import codec
+from conductor.perception.grid import BevGrid
 from conductor.sim.ids import RSU_AGENT_ID
 
 
@@ -52,6 +67,9 @@ class AdmissionConfig:
     # the anchor's kind: the RSU for the edge; a CAV for a per-vehicle (CMP-class)
     # canvas, whose anchor (``rsu_id``) is that vehicle
     anchor_kind: AgentKind = AgentKind.RSU
+    # check each CAV's claimed pose against the anchor's map (None: off, the offline
+    # studies' default; ``conductor serve`` turns it on)
+    pose_check: PoseCheckConfig | None = None
 
     def __post_init__(self) -> None:
         for name in ("max_age_s", "max_skew_s"):
@@ -75,6 +93,8 @@ class Admission:
     rejected: Counter = field(default_factory=Counter)
     now: float | None = None  # the last cycle clock seen
     t_represent: float | None = None  # the last published update's scene time
+    # the last cycle's pose verdicts by CAV id (with ``config.pose_check``)
+    pose_checks: dict[int, PoseCheck] = field(default_factory=dict)
 
     def check_clock(self, now: float) -> float:
         """The cycle clock must be finite and must not go backwards."""
@@ -120,6 +140,31 @@ class Admission:
             raise NoAnchorError("no admissible RSU message this cycle: nothing anchors fusion")
         self.now = now
         return Admitted([m for m, _ in kept], [d for _, d in kept])
+
+    def verify_poses(self, admitted: Admitted, chosen: Sequence[int], grid: BevGrid) -> list[int]:
+        """``chosen`` (indices into ``admitted``, the anchor's 0 first) less the CAVs
+        whose claimed pose the anchor's map contradicts (counted); all of ``chosen``
+        when the check is off. The verdicts are kept in ``pose_checks``."""
+        cfg = self.config.pose_check
+        self.pose_checks = {}
+        if cfg is None or len(chosen) <= 1:
+            return list(chosen)
+        msgs, dec = admitted.messages, admitted.decoded
+        anchor = objects_of(dec[0], msgs[0].pose, grid, cfg.confident)
+        out = []
+        for i in chosen:
+            if i == 0:
+                out.append(i)
+                continue
+            m = msgs[i]
+            objects = objects_of(dec[i], m.pose, grid, cfg.confident)
+            verdict = check_pose(anchor, objects, cfg, m.pose[:2, 3])
+            self.pose_checks[int(m.agent_id)] = verdict
+            if verdict.verdict is PoseVerdict.INCONSISTENT:
+                self.rejected["pose_inconsistent"] += 1
+            else:
+                out.append(i)
+        return out
 
     def _reason(self, m: FeatureMessage, lo: float, hi: float) -> str | None:
         cfg = self.config

@@ -162,6 +162,7 @@ class EdgePipeline:
         timer.lap("decode")
         deadline_ms = self.controller.deadline_ms
         selected, to_ask, plan_ms, budget_ms = self._filter(decoded, accepted, fusable)
+        selected = self.admission.verify_poses(admitted, selected, self.perception.config.grid)
         requested = tuple(int(accepted[i].agent_id) for i in to_ask)
         timer.lap("filter")
         fused = self._fuse(decoded, accepted, selected)

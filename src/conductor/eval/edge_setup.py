@@ -18,7 +18,9 @@ from conductor.control.cost_model import CostProfile
 from conductor.control.cost_model import profile as load_profile
 from conductor.control.policy import PolicyConfig
 from conductor.control.policy import policy as policy_of
+from conductor.edge.admission import AdmissionConfig
 from conductor.edge.pipeline import EdgePipeline
+from conductor.edge.pose_check import PoseCheckConfig
 from conductor.edge.timer import Slowdown, Timing
 from conductor.eval.oracle import OracleSelector
 from conductor.perception.model import WorldFusion, weights_for
@@ -71,9 +73,11 @@ def build_pipeline(
     fixed_k: int | None = None,
     controller: ControllerConfig | None = None,
     slowdown: Slowdown | None = None,
+    pose_check: bool = False,
 ) -> EdgePipeline:
     """One edge service running ``policy_name``; the oracle policy gets its selector.
-    ``controller`` replaces the policy's controller configuration (and its deadline)."""
+    ``controller`` replaces the policy's controller configuration (and its deadline);
+    ``pose_check``: check the fused CAVs' claimed poses against the RSU's map."""
     pol = policy_of(policy_name, fixed_k)
     oracle = OracleSelector(model.config.grid.half_extent) if pol.selector == "oracle" else None
     return EdgePipeline(
@@ -86,6 +90,7 @@ def build_pipeline(
         selector=oracle,
         timing=timing,
         slowdown=slowdown,
+        admission_config=AdmissionConfig(pose_check=PoseCheckConfig() if pose_check else None),
     )
 
 

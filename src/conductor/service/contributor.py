@@ -23,7 +23,8 @@ Fault injection for the service's tests and benchmarks (all off by default):
 ``clock_offset_s`` (its clock runs ahead), ``rate_multiplier`` (each tick sent that
 many times, fresh sequence numbers: a flood), ``duplicate`` (probability of sending
 the same frame twice: a replay), ``reorder`` (probability of holding a frame back
-and sending it after the next one).
+and sending it after the next one), ``pose_offset_m`` (every frame claims a pose
+shifted by this many metres along the locale's x axis: pose forgery by a key holder).
 """
 
 from __future__ import annotations
@@ -73,6 +74,7 @@ class ContributorConfig:
     reorder: float = 0.0
     seed: int = 0
     curve: Path | None = None  # folder with edge.curve.pub: encrypted links (CurveZMQ)
+    pose_offset_m: float = 0.0
 
     def __post_init__(self) -> None:
         if not (1 <= self.rate_multiplier <= 100):
@@ -84,6 +86,8 @@ class ContributorConfig:
             raise ConfigError("feature_hold_s must lie in [0, 10] s")
         if not math.isfinite(self.clock_offset_s):
             raise ConfigError("clock_offset_s must be finite")
+        if not (math.isfinite(self.pose_offset_m) and abs(self.pose_offset_m) <= 1000.0):
+            raise ConfigError("pose_offset_m must be finite, within ±1000 m")
 
 
 @dataclass
@@ -313,7 +317,11 @@ class Contributor:
         for i in range(cfg.rate_multiplier):
             # a flood sends distinct messages, 1 ms apart in sense time
             t = base.t_sense + cfg.clock_offset_s + i * 1e-3
-            msg = type(base)(base.agent_id, base.kind, t, base.pose, base.payload)
+            pose = base.pose
+            if cfg.pose_offset_m:
+                pose = pose.copy()
+                pose[0, 3] += cfg.pose_offset_m
+            msg = type(base)(base.agent_id, base.kind, t, pose, base.payload)
             mtype = MsgType.FEATURES if features else MsgType.PSM_ONLY
             out.append(seal(self.key, msg, self.sequencer.next(), mtype))
         return out

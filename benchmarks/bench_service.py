@@ -17,6 +17,10 @@ Scenarios (``--scenario``, several allowed; each stops by itself):
 - ``skewed``: one contributor's clock runs 2 s ahead: its frames rejected and
   counted; K*_cav and publishes of the rest.
 - ``dup-reorder``: every contributor duplicates 20 % and reorders 20 % of frames.
+- ``forged``: the three CAVs present in most frames claim poses 6 m east of the truth
+  (``contribute --pose-offset``; key holders lying): the edge's pose check
+  (``serve --pose-check``) per agent — how often each forger and each honest CAV was
+  checked, refused, fused — beside the same run with the check off.
 - ``overload``: every contributor sends each tick 10 times (fresh sequence numbers)
   for ``--overload-seconds``, beside a 1× run of the same length: publishes, edge
   RSS, frames refused by the rate limit.
@@ -45,6 +49,7 @@ import numpy as np
 
 from conductor.cli.service import ensure_store, live_controller
 from conductor.core.provenance import write_figures
+from conductor.edge.pose_check import PoseVerdict
 from conductor.service.live import LiveConfig, run_live
 
 SCENARIOS = (
@@ -56,10 +61,14 @@ SCENARIOS = (
     "stalled",
     "skewed",
     "dup-reorder",
+    "forged",
     "overload",
     "security",
     "simulated",
 )
+
+
+VERDICTS = tuple(v.value for v in PoseVerdict)
 
 
 def _say(msg: str) -> None:
@@ -347,6 +356,28 @@ def scenario(args, name: str) -> dict:
         return out
     if name == "dup-reorder":
         return _edge(_live(args, name, duplicate=0.2, reorder=0.2))
+    if name == "forged":
+        out = {}
+        for check in ("on", "off"):
+            s = _live(args, f"forged-check-{check}", forgers=3, pose_check=check)
+            res = _edge(s)
+            e = s.get("edge") or {}
+            verdicts = e.get("pose_checks_by_agent") or {}
+            fused = e.get("fused_by_agent") or {}
+            forgers = {str(a) for a in s["forgers"]}
+
+            def total(agents, what, verdicts=verdicts):
+                return sum(verdicts.get(a, {}).get(what, 0) for a in agents)
+
+            honest = {a for a in verdicts if a not in forgers}
+            res["forgers"] = sorted(forgers)
+            res["forger_checks"] = {v: total(forgers, v) for v in VERDICTS}
+            res["honest_checks"] = {v: total(honest, v) for v in VERDICTS}
+            res["forger_updates_fused"] = sum(fused.get(a, 0) for a in forgers)
+            res["pose_checks_by_agent"] = verdicts
+            res["fused_by_agent"] = fused
+            out[check] = res
+        return out
     if name == "overload":
         one = _live(args, "overload-1x", seconds=args.overload_seconds)
         ten = _live(args, name, seconds=args.overload_seconds, flood_multiplier=10)

@@ -110,6 +110,10 @@ class EdgeCore:
         # newest frame with features (for the "inputs" cycle start)
         self._newest_in: dict[int, float] = {}
         self._features_in: dict[int, float] = {}
+        # per agent: updates that fused it, and its pose-check verdicts (serve
+        # --pose-check): who was refused, who got through
+        self.fused_by_agent: Counter = Counter()
+        self.pose_verdicts: dict[int, Counter] = {}
 
     # ---------------------------------------------------------------- intake
     def intake(self, frame: bytes, t_recv: float) -> str:
@@ -199,6 +203,9 @@ class EdgeCore:
         estimate = upstream + down + self.network.deserialize_ms + consume + drop
         self.pipeline.controller.observe_delivery(estimate, result.timings.total)
         fused = set(result.decision.selected_ids)
+        self.fused_by_agent.update(fused)
+        for agent, check in self.pipeline.admission.pose_checks.items():
+            self.pose_verdicts.setdefault(agent, Counter())[check.verdict.value] += 1
         fused_bytes = sum(it.envelope.size for (a, _), it in by_key.items() if a in fused)
         return CycleOutcome(now, result, None, len(messages), fused_bytes, upstream, events)
 

@@ -61,6 +61,9 @@ class LiveConfig:
     feature_hold_s: float = 0.0  # the CAVs' selective-uplink hold (contributor config)
     cycle_start: str = "phase"  # the edge's (serve --cycle-start)
     rsu_link: str = "radio"  # the edge's (serve --rsu-link)
+    forgers: int = 0  # CAV contributors (the most present first) that forge their pose ...
+    forge_offset_m: float = 6.0  # ... claiming to be this far east of where they are
+    pose_check: str = "on"  # the edge's (serve --pose-check)
 
     def __post_init__(self) -> None:
         if (self.recording is None) == (self.simulate is None):
@@ -69,6 +72,10 @@ class LiveConfig:
             raise ConfigError("a live run needs a finite positive duration")
         if not 0.0 <= self.kill_fraction <= 1.0:
             raise ConfigError("kill_fraction must lie in [0, 1]")
+        if self.pose_check not in ("on", "off"):
+            raise ConfigError("pose_check must be 'on' or 'off'")
+        if not (math.isfinite(self.forge_offset_m) and self.forgers >= 0):
+            raise ConfigError("forgers must be ≥ 0 and forge_offset_m finite")
 
 
 def choose_agents(recording: Path, limit: int | None) -> list[int]:
@@ -128,6 +135,7 @@ def run_live(cfg: LiveConfig, ensure_store=None, on_phase=None, while_running=No
         "--keys", str(keys), "--ready-file", str(ready), "--radio", cfg.radio, "--quiet",
         "--threads", str(cfg.threads), "--cycle-log", str(cfg.out / "edge-cycles.csv"),
         "--cycle-start", cfg.cycle_start, "--rsu-link", cfg.rsu_link,
+        "--pose-check", cfg.pose_check,
     ]  # fmt: skip
     if cfg.metrics_port is not None:
         edge_args += ["--metrics-port", str(cfg.metrics_port)]
@@ -148,11 +156,14 @@ def run_live(cfg: LiveConfig, ensure_store=None, on_phase=None, while_running=No
               "--feature-hold-ms", repr(cfg.feature_hold_s * 1e3)]  # fmt: skip
     cavs = [a for a in agents if a != 0]
     skewed = set(cavs[-cfg.skewed :]) if cfg.skewed else set()
+    forgers = set(cavs[: cfg.forgers]) if cfg.forgers else set()
     contributors: dict[int, Child] = {}
     for a in agents:
         extra = list(common)
         if a in skewed:
             extra += ["--clock-offset", str(cfg.skew_s)]
+        if a in forgers:
+            extra += ["--pose-offset", repr(cfg.forge_offset_m)]
         if cfg.flood_multiplier > 1:
             extra += ["--rate-multiplier", str(cfg.flood_multiplier)]
         if cfg.duplicate and a != 0:  # the CAVs' radio duplicates and reorders; the RSU's
@@ -216,6 +227,7 @@ def run_live(cfg: LiveConfig, ensure_store=None, on_phase=None, while_running=No
         "kill_wall_time": kill_wall,
         "victims": victims,
         "skewed": sorted(skewed),
+        "forgers": sorted(forgers),
         "edge_alive_at_end": edge_summary is not None,
         "edge": edge_summary,
         "listener": listener_summary,

@@ -324,6 +324,10 @@ class EdgeServer:
             "counts": dict(core.counts) | {"gate_accepted": core.gate.accepted},
             "accepted_by_agent": {str(a): n for a, n in core.gate.accepted_by_agent.items()},
             "rejected": dict(core.rejected()),
+            "fused_by_agent": {str(a): n for a, n in sorted(core.fused_by_agent.items())},
+            "pose_checks_by_agent": {
+                str(a): dict(v) for a, v in sorted(core.pose_verdicts.items())
+            },
             "bytes_in": dict(core.bytes_in),
             "fused_bytes_per_update": _mean(self.fused_bytes),
             "active_contributors": len(core.active),

@@ -19,33 +19,14 @@ from conductor.control.selectors import BlindCellSelector
 from conductor.eval.detection import DetectionAccumulator
 from conductor.eval.detection_eval import _selected, ground_truth
 from conductor.perception.dataset import simulated_frames, validation_runs
-from conductor.perception.fusion import PSM_FLOOR, pairwise_theta
+from conductor.perception.fusion import pairwise_theta
 from conductor.perception.model import WorldFusion, weights_for
-from conductor.perception.sparse_fusion import (
-    _apply,
-    _linear_layers,
-    reachable_cells,
-    sampling_taps,
-)
+from conductor.perception.sparse_fusion import _linear_layers, warped_rows
 
 
 def agent_rows(layers, decoded, theta):
+    at, sampled, psm = warped_rows(layers, decoded, theta)
     _, h, w = decoded.shape
-    hw = h * w
-    cells = decoded.cells
-    feats = _apply(layers, decoded.values)
-    near = reachable_cells(theta, h, w, cells)
-    taps, weights = sampling_taps(theta, h, w, near)
-    mask = np.zeros(hw + 1, np.float32)
-    mask[cells] = 1.0
-    valid = (mask[taps] * weights).sum(axis=1) > 0.5
-    at, taps, weights = near[valid], taps[valid], weights[valid]
-    conf = np.append(decoded.confidence.reshape(-1), np.float32(0.0))
-    psm = np.clip((conf[taps] * weights).sum(axis=1), PSM_FLOOR, 1.0 - PSM_FLOOR)
-    row = np.full(hw + 1, len(cells), np.int64)
-    row[cells] = np.arange(len(cells))
-    padded = np.concatenate([feats, np.zeros((1, feats.shape[1]), np.float32)])
-    sampled = np.einsum("nkc,nk->nc", padded[row[taps]], weights)
     return at, sampled, np.log(psm / (1.0 - psm)).astype(np.float32), (h, w)
 
 

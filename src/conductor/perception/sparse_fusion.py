@@ -133,6 +133,31 @@ def reachable_cells(theta: np.ndarray, h: int, w: int, cells: np.ndarray) -> np.
     return np.flatnonzero(mark)
 
 
+def warped_rows(
+    layers: list[_Layer], decoded: Decoded, theta: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One agent's message on the RSU grid, at the cells where its warped mask is
+    valid: (n,) flat RSU cells, (n, C) decompressed and bilinearly sampled features,
+    (n,) sampled PSM (clamped to the codec's quantum)."""
+    _, h, w = decoded.shape
+    hw = h * w
+    cells = decoded.cells
+    feats = _apply(layers, decoded.values)  # (n, C)
+    near = reachable_cells(theta, h, w, cells)
+    taps, weights = sampling_taps(theta, h, w, near)
+    mask = np.zeros(hw + 1, np.float32)
+    mask[cells] = 1.0
+    valid = (mask[taps] * weights).sum(axis=1) > 0.5
+    at, taps, weights = near[valid], taps[valid], weights[valid]
+    conf = np.append(decoded.confidence.reshape(-1), np.float32(0.0))
+    psm = np.clip((conf[taps] * weights).sum(axis=1), PSM_FLOOR, 1.0 - PSM_FLOOR)
+    row = np.full(hw + 1, len(cells), np.int64)
+    row[cells] = np.arange(len(cells))
+    padded = np.concatenate([feats, np.zeros((1, feats.shape[1]), np.float32)])
+    sampled = np.einsum("nkc,nk->nc", padded[row[taps]], weights)  # (n, C)
+    return at, sampled, psm
+
+
 class SparseFusion:
     """Confidence-aware attention over agents, fed one decoded message at a time
     (the RSU first: its map is the query). ``result()`` gives the (C, H, W) map.
@@ -151,31 +176,17 @@ class SparseFusion:
     def add(self, decoded: Decoded, theta: np.ndarray) -> None:
         """One agent: its decoded message and its (2, 3) RSU-grid -> agent-grid warp."""
         _, h, w = decoded.shape
-        hw = h * w
-        cells = decoded.cells
-        feats = _apply(self.layers, decoded.values)  # (n, C)
+        at, sampled, psm = warped_rows(self.layers, decoded, theta)  # sampled: (n, C)
         if self.query is None:
-            self._start(feats.shape[1], h, w)
+            self._start(sampled.shape[1], h, w)
         assert self.query is not None
         first, self._first = self._first, False  # the first agent's map is the query
-        near = reachable_cells(theta, h, w, cells)
-        taps, weights = sampling_taps(theta, h, w, near)
-        mask = np.zeros(hw + 1, np.float32)
-        mask[cells] = 1.0
-        valid = (mask[taps] * weights).sum(axis=1) > 0.5
-        at, taps, weights = near[valid], taps[valid], weights[valid]
         if at.size == 0:
             return
-        conf = np.append(decoded.confidence.reshape(-1), np.float32(0.0))
-        psm = np.clip((conf[taps] * weights).sum(axis=1), PSM_FLOOR, 1.0 - PSM_FLOOR)
-        row = np.full(hw + 1, len(cells), np.int64)
-        row[cells] = np.arange(len(cells))
-        padded = np.concatenate([feats, np.zeros((1, feats.shape[1]), np.float32)])
-        sampled = np.einsum("nkc,nk->nc", padded[row[taps]], weights)  # (n, C)
         if first:
             self.query[at] = sampled
         scores = np.einsum("nc,nc->n", sampled, self.query[at]) / np.float32(
-            np.sqrt(feats.shape[1])
+            np.sqrt(sampled.shape[1])
         )
         scores += np.float32(self.beta) * np.log(psm / (1.0 - psm))
         old = self._max[at]

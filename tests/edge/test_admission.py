@@ -197,3 +197,44 @@ def test_a_per_vehicle_canvas_anchors_on_a_cav_and_refuses_an_rsu_claim():
     with pytest.raises(NoAnchorError):
         adm.admit(forged, 1.15, lambda payload: payload)
     assert adm.rejected["false_rsu"] == 2
+
+
+def test_a_cav_claiming_a_shifted_pose_is_not_fused(scene):
+    """A CAV that echoes the RSU's map under a pose 7 m off is left out of the update
+    (static-all fuses every CAV) and counted; with the check off it is fused. (The
+    untrained model's PSM is flat, so the RSU's message gets a PSM with objects.)"""
+    from conductor.edge.pose_check import PoseCheckConfig
+
+    frames, messages, model, predictor = scene
+    rsu = messages[0][0]
+    decoded = model.decode(rsu.payload)
+    psm = np.zeros(decoded.psm_q.shape, np.float32)
+    rng = np.random.default_rng(5)
+    cells: list[tuple[int, int]] = []
+    while len(cells) < 10:  # irregular objects, 4+ cells apart
+        r, c = (int(v) for v in rng.integers(3, psm.shape[1] - 3, 2))
+        if all(max(abs(r - a), abs(c - b)) >= 4 for a, b in cells):
+            cells.append((r, c))
+            psm[:, r - 1 : r + 2, c - 1 : c + 2] = 0.4
+            psm[:, r, c] = 0.9
+    payload = codec.encode(decoded.features, psm, model.config.codec)
+    rsu = replace(rsu, payload=payload)
+    shifted = rsu.pose.copy()
+    shifted[0, 3] += 7.0
+    forger = FeatureMessage(4242, AgentKind.CAV, rsu.t_sense, shifted, payload)
+    results = {}
+    for check in (None, PoseCheckConfig()):
+        pipe = EdgePipeline(
+            model, predictor, PAPER_A10, policy("static-all"), clock=FakeClock(),
+            timing="modelled", admission_config=AdmissionConfig(pose_check=check),
+        )  # fmt: skip
+        out = pipe.step([rsu, *messages[0][1:], forger], frames[0].t + 0.1)
+        results[check is None] = (out, pipe)
+    fused_off, pipe_off = results[True]
+    fused_on, pipe_on = results[False]
+    assert 4242 in fused_off.decision.selected_ids and not pipe_off.rejected
+    assert 4242 not in fused_on.decision.selected_ids
+    assert pipe_on.rejected == {"pose_inconsistent": 1}
+    assert pipe_on.admission.pose_checks[4242].claimed_matches == 0
+    # the honest CAVs (flat PSMs: nothing to check against) are still fused
+    assert set(fused_on.decision.selected_ids) == set(fused_off.decision.selected_ids) - {4242}

@@ -7,21 +7,24 @@ second opinion on the same scene: the RSU's own PSM. Objects that both see appea
 both maps; under the claimed pose they must coincide. Under a pose shifted by *d* they
 coincide after a shift of −*d* instead.
 
-The check works on *objects*, not cells: the local maxima of each PSM (max over
-anchors) at or above ``confident`` (3 × 3 maxima, on the cells of each map), moved
-into the locale frame by each message's grid pose. For the CAV's objects it finds the
-translation in the ±``search_m`` square that pairs the most of them with an RSU object
-within ``match_m`` (every pairwise offset votes into ``bin_m`` bins, the 3 × 3 bins
-around the best are re-counted exactly), and compares that with the pairs the
-claimed pose itself explains (the best offset within ``tolerance_m`` of zero, which
-absorbs localization error and the sub-100 ms sense-time spread of moving objects).
+The check works on *objects*, not cells: the 3 × 3 local maxima of each PSM (max
+over anchors) at or above ``confident``, each at the PSM-weighted centroid of its
+3 × 3 cells, moved into the locale frame by each message's grid pose. Every (CAV
+object, RSU object) pair votes its offset into ``bin_m`` bins, at the claimed heading
+and turned by each ``yaw_search_deg`` about the CAV's claimed position. Per turn, the
+3 × 3 window of bins with the most votes gives a candidate shift (its pairs' mean
+offset) whose matches (CAV objects with an RSU object within ``match_m``) are counted
+exactly. The claimed pose's count is the best of no shift and of the best window
+within ``tolerance_m`` of zero (which absorbs localization error and the sub-100 ms
+sense-time spread of moving objects); the best shift's count is the best of the other
+candidates (beyond ``tolerance_m`` at the claimed heading, or any turn).
 
 Verdicts (:class:`PoseVerdict`):
 
 * ``consistent``: the claimed pose explains at least ``share`` of the pairs the best
   shift explains;
-* ``inconsistent``: a shift beyond ``tolerance_m`` explains at least ``min_matches``
-  shared objects and the claimed pose fewer than ``share`` of them;
+* ``inconsistent``: a shift beyond ``tolerance_m`` (or a turn) explains at least
+  ``min_matches`` shared objects and the claimed pose fewer than ``share`` of them;
 * ``unverifiable``: fewer than ``min_matches`` shared objects under any shift (the CAV
   sees nothing the RSU also sees: it cannot be checked, and is not refused).
 
@@ -93,7 +96,12 @@ class PoseCheck:
     best_turn_deg: float = 0.0  # and turn about the CAV's claimed position
 
 
-def objects_of(decoded: codec.Decoded, pose: np.ndarray, grid: BevGrid, confident: float):
+_D = np.mgrid[0:3, 0:3]  # (row, col) offsets of a 3 × 3 patch in the padded map
+
+
+def objects_of(
+    decoded: codec.Decoded, pose: np.ndarray, grid: BevGrid, confident: float
+) -> np.ndarray:
     """(n, 2) locale-frame positions of a message's objects (see :func:`objects_in`)."""
     return objects_in(decoded.psm_q.max(axis=0), pose, grid, confident)
 
@@ -126,19 +134,12 @@ def objects_in(psm: np.ndarray, pose: np.ndarray, grid: BevGrid, confident: floa
     return local @ frame[:2, :2].T + frame[:2, 3]
 
 
-_D = np.mgrid[0:3, 0:3]  # (row, col) offsets of a 3 × 3 patch in the padded map
-
-
 def _turned(objects: np.ndarray, centre: np.ndarray, degrees: np.ndarray) -> np.ndarray:
     """(T, n, 2): ``objects`` turned about ``centre`` by each angle."""
     a = np.radians(degrees)
     c, s = np.cos(a)[:, None], np.sin(a)[:, None]
     x, y = (objects - centre).T
     return np.stack([c * x - s * y, s * x + c * y], axis=-1) + centre
-
-
-def _radius(objects: np.ndarray, centre: np.ndarray) -> float:
-    return float(np.linalg.norm(objects - centre, axis=1).max())
 
 
 def check_pose(
@@ -149,19 +150,15 @@ def check_pose(
 ) -> PoseCheck:
     """The verdict on one CAV's claimed pose from both maps' objects (locale frame);
     ``pivot``: the CAV's claimed position, about which turns are searched (None: its
-    objects' centroid).
-
-    One vote per (turn, CAV object, anchor object) pair into ``bin_m`` offset bins;
-    per turn, the 3 × 3 window of bins with the most votes is a candidate (at the
-    claimed heading, one inside ``tolerance_m`` — the claimed pose — and one beyond
-    it); each candidate's shift (its pairs' mean offset) is counted exactly."""
+    objects' centroid). The search is the module's."""
     if len(rsu_objects) == 0 or len(cav_objects) == 0:
         return PoseCheck(PoseVerdict.UNVERIFIABLE, 0, 0, (0.0, 0.0))
     centre = cav_objects.mean(axis=0) if pivot is None else np.asarray(pivot, np.float64)[:2]
     yaws = np.array([0.0, *(v for d in cfg.yaw_search_deg for v in (d, -d))])
     # only the anchor's objects some searched shift and turn can reach
     reach = cfg.search_m + cfg.match_m
-    reach += math.radians(max(cfg.yaw_search_deg, default=0.0)) * _radius(cav_objects, centre)
+    radius = float(np.linalg.norm(cav_objects - centre, axis=1).max())
+    reach += math.radians(max(cfg.yaw_search_deg, default=0.0)) * radius
     lo, hi = cav_objects.min(axis=0) - reach, cav_objects.max(axis=0) + reach
     rsu = rsu_objects[((rsu_objects >= lo) & (rsu_objects <= hi)).all(axis=1)]
     if len(rsu) == 0:
@@ -180,7 +177,8 @@ def check_pose(
     window = uniform_filter(votes.astype(np.float64), size=(1, 3, 3), mode="constant")
     centres = (np.arange(side) - half + 0.5) * cfg.bin_m
     near_zero = np.hypot(*np.meshgrid(centres, centres)) <= cfg.tolerance_m  # (row, col)
-    # candidates: (turn, window row, window col); the claimed pose first
+    # window candidates (turn, row, col): the claimed pose's (inside the tolerance at
+    # the claimed heading), then the others (beyond it; each turn's best)
     claimed_w = np.where(near_zero, window[0], -1.0)
     far0 = np.where(near_zero, -1.0, window[0])
 
@@ -190,22 +188,19 @@ def check_pose(
 
     cands = [(0, *cell(claimed_w)), (0, *cell(far0))]
     cands += [(t, *cell(window[t])) for t in range(1, len(yaws))]
-    shifts = np.zeros((len(cands), 2))
-    for c, (t, row, col) in enumerate(cands):
+    shifts = np.zeros((len(cands) + 1, 2))  # row 0: no shift at all
+    for c, (t, row, col) in enumerate(cands, start=1):
         sel = (t_of == t) & (np.abs(ij[:, 0] - col) <= 1) & (np.abs(ij[:, 1] - row) <= 1)
         if sel.any():
             shifts[c] = offsets[sel].mean(axis=0)
-    which = np.array([t for t, _, _ in cands])
+    which = np.array([0, *(t for t, _, _ in cands)])
     moved = turned[which] + shifts[:, None]  # (C, n, 2)
     d2 = ((moved[:, :, None] - rsu[None, None]) ** 2).sum(axis=-1).min(axis=2)
     counts = (d2 <= cfg.match_m**2).sum(axis=1)
-    unshifted = int(
-        (((turned[0][:, None] - rsu[None]) ** 2).sum(-1).min(1) <= cfg.match_m**2).sum()
-    )
-    claimed = max(int(counts[0]), unshifted)
-    far_c = 1 + int(np.argmax(counts[1:]))
+    claimed = int(counts[:2].max())
+    far_c = 2 + int(np.argmax(counts[2:]))
     far = int(counts[far_c])
-    if far == claimed or (which[far_c] == 0 and np.hypot(*shifts[far_c]) <= cfg.tolerance_m):
+    if which[far_c] == 0 and np.hypot(*shifts[far_c]) <= cfg.tolerance_m:
         far = min(far, claimed)  # the far window's pairs collapsed onto the claimed pose
     best = max(claimed, far)
     if best < cfg.min_matches:

@@ -314,13 +314,13 @@ class Contributor:
     def _frames(self, base: FeatureMessage, features: bool) -> list[bytes]:
         cfg = self.config
         out = []
+        pose = base.pose
+        if cfg.pose_offset_m:
+            pose = pose.copy()
+            pose[0, 3] += cfg.pose_offset_m
         for i in range(cfg.rate_multiplier):
             # a flood sends distinct messages, 1 ms apart in sense time
             t = base.t_sense + cfg.clock_offset_s + i * 1e-3
-            pose = base.pose
-            if cfg.pose_offset_m:
-                pose = pose.copy()
-                pose[0, 3] += cfg.pose_offset_m
             msg = type(base)(base.agent_id, base.kind, t, pose, base.payload)
             mtype = MsgType.FEATURES if features else MsgType.PSM_ONLY
             out.append(seal(self.key, msg, self.sequencer.next(), mtype))

@@ -120,10 +120,22 @@ def frozen_copy(value: np.ndarray) -> np.ndarray:
 def check_pose(pose: np.ndarray, name: str = "pose") -> None:
     """A 4x4 finite rigid transform with an orthonormal rotation and last row 0 0 0 1."""
     check_array(pose, name, (4, 4), np.float64, finite=True)
-    rot = pose[:3, :3]
-    if not np.allclose(rot @ rot.T, np.eye(3), atol=1e-5) or np.linalg.det(rot) < 0:
+    # In plain floats: numpy's allclose and det cost ~0.3 ms per pose, and the edge's
+    # gate checks one per uplinked frame. The tolerances are allclose's: |a − b| ≤
+    # atol + 1e-5·|b|, with atol 1e-5 for R Rᵀ = I and 1e-8 for the last row.
+    m = pose.tolist()
+    r0, r1, r2 = (row[:3] for row in m[:3])
+    for i, a in enumerate((r0, r1, r2)):
+        for j, b in enumerate((r0, r1, r2)):
+            want = 1.0 if i == j else 0.0
+            if abs(a[0] * b[0] + a[1] * b[1] + a[2] * b[2] - want) > 1e-5 + 1e-5 * want:
+                raise ContractError(f"{name}: rotation part is not a proper rotation")
+    cross = (r0[1] * r1[2] - r0[2] * r1[1], r0[2] * r1[0] - r0[0] * r1[2])
+    det = cross[0] * r2[0] + cross[1] * r2[1] + (r0[0] * r1[1] - r0[1] * r1[0]) * r2[2]
+    if det < 0:
         raise ContractError(f"{name}: rotation part is not a proper rotation")
-    if not np.allclose(pose[3], (0.0, 0.0, 0.0, 1.0)):
+    last = m[3]
+    if any(abs(v - w) > 1e-8 + 1e-5 * w for v, w in zip(last, (0.0, 0.0, 0.0, 1.0), strict=True)):
         raise ContractError(f"{name}: last row must be 0 0 0 1")
 
 

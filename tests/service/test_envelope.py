@@ -8,23 +8,23 @@ import pytest
 
 from conductor.core.contracts import AgentKind, FeatureMessage
 from conductor.service.envelope import (
+    FLAG_ED25519,
     HEADER,
     REASONS,
-    TAG_BYTES,
     Gate,
     GateConfig,
     MsgType,
     Rejected,
     seal,
 )
-from conductor.service.keys import AgentKey, Keyring
+from conductor.service.keys import SCHEMES, AgentKey, Keyring
 
 NOW = 1_800_000_000.0
 
 
-@pytest.fixture
-def keys():
-    return {a: AgentKey.generate(a) for a in (0, 1000, 1001)}
+@pytest.fixture(params=SCHEMES)
+def keys(request):
+    return {a: AgentKey.generate(a, request.param) for a in (0, 1000, 1001)}
 
 
 @pytest.fixture
@@ -66,7 +66,7 @@ def test_each_rejection_reason(keys):
     }
     for reason, frame in cases.items():
         assert _reason(gate, frame) == reason, reason
-    unknown = AgentKey.generate(1000)
+    unknown = AgentKey.generate(1000, keys[1000].scheme)
     assert _reason(gate, seal(unknown, _msg(), 14)) == "forged"  # a key the edge never issued
     gate.check(good, NOW)
     assert _reason(gate, good) == "replayed"
@@ -83,9 +83,28 @@ def test_each_rejection_reason(keys):
     assert set(gate.rejected) | {"bad_pose", "too_many_agents"} == set(REASONS)
 
 
+def test_a_frame_signed_under_the_other_scheme_is_forged_and_flags_are_checked():
+    hmac_key, ed_key = AgentKey.generate(1000), AgentKey.generate(1000, "ed25519")
+    gate = Gate(Keyring((ed_key,)))
+    assert gate.check(seal(ed_key, _msg(), 1), NOW).sequence == 1
+    # The HMAC key's id is unknown here; a frame that claims the Ed25519 key's id under
+    # an HMAC tag (or the other way round) is forged, whatever its tag.
+    assert _reason(gate, seal(hmac_key, _msg(), 2)) == "forged"
+    lie = bytearray(seal(ed_key, _msg(), 3))
+    lie[7] &= ~FLAG_ED25519  # says HMAC: its length no longer matches the header
+    assert _reason(gate, bytes(lie)) == "malformed"
+    head = bytearray(seal(ed_key, _msg(), 4)[: -ed_key.tag_bytes])
+    head[7] = FLAG_ED25519  # an Ed25519 flag without the signed bit
+    assert _reason(gate, bytes(head)) == "malformed"
+    ring = Keyring((hmac_key,))
+    as_hmac = seal(ed_key, _msg(), 5)
+    assert _reason(Gate(ring), as_hmac) == "forged"  # unknown key id
+    assert gate.accepted == 1
+
+
 def test_rejected_frames_do_not_change_the_state_an_honest_frame_meets(gate, keys):
     evil = seal(keys[1000], _msg(), 10**15)
-    forged = evil[:-TAG_BYTES] + bytes(TAG_BYTES)
+    forged = evil[: -keys[1000].tag_bytes] + bytes(keys[1000].tag_bytes)
     spoof = seal(keys[1001], _msg(agent=1000), 10**15)
     future = seal(keys[1000], _msg(t=NOW + 5), 10**15)
     for frame in (forged, spoof, future):

@@ -51,12 +51,23 @@ def _cli(*args):
 
 def test_three_contributors_feed_an_edge_that_publishes_to_a_recipient(recording, tmp_path):
     folder, agents = recording
-    keys = tmp_path / "keys"
-    done = subprocess.run(
-        _cli("keys", "--dir", str(keys), "--agents", ",".join(map(str, agents))),
-        capture_output=True, text=True, timeout=60,
-    )  # fmt: skip
-    assert done.returncode == 0, done.stderr
+    # The RSU signs with an HMAC key, the CAVs with Ed25519 key pairs whose private
+    # halves stay with them: the edge's folder gets only their public keys.
+    keys, own = tmp_path / "keys", tmp_path / "cav-keys"
+    for folder_, ids, scheme in ((keys, agents[:1], "hmac-sha256"), (own, agents[1:], "ed25519")):
+        done = subprocess.run(
+            _cli("keys", "--dir", str(folder_), "--agents", ",".join(map(str, ids)),
+                 "--scheme", scheme),
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        assert done.returncode == 0, done.stderr
+    for pub in own.glob("agent-*.pub"):
+        (keys / pub.name).write_bytes(pub.read_bytes())
+    assert not list(keys.glob(f"agent-{agents[1]}.key"))
+
+    def key_of(agent):
+        return load_key(key_path(keys if agent == agents[0] else own, agent))
+
     up, down = f"tcp://127.0.0.1:{free_port()}", f"tcp://127.0.0.1:{free_port()}"
     ready, summary_path = tmp_path / "ready", tmp_path / "edge.json"
     edge = subprocess.Popen(
@@ -79,7 +90,7 @@ def test_three_contributors_feed_an_edge_that_publishes_to_a_recipient(recording
         contributors = []
         for a in agents:
             c = Contributor.replaying(
-                replay.AgentReplay.load(folder, a), meta, load_key(key_path(keys, a)),
+                replay.AgentReplay.load(folder, a), meta, key_of(a),
                 ContributorConfig(up, down, epoch_now()), quiet,
             )  # fmt: skip
             contributors.append(c)
@@ -93,9 +104,10 @@ def test_three_contributors_feed_an_edge_that_publishes_to_a_recipient(recording
         time.sleep(1.0)
         pose = np.eye(4)
         msg = FeatureMessage(agents[1], AgentKind.CAV, time.time(), pose, b"x" * 64)
-        stolen = seal(load_key(key_path(keys, agents[2])), msg, 1)  # agents[2]'s key
+        stolen = seal(key_of(agents[2]), msg, 1)  # agents[2]'s key
         attacks = [
-            seal(None, msg, 2**62), seal(AgentKey.generate(agents[1]), msg, 2**62), stolen,
+            seal(None, msg, 2**62), seal(AgentKey.generate(agents[1], "ed25519"), msg, 2**62),
+            stolen,
             b"\x00" * 10, b"CNDU" + bytes(100),
         ]  # fmt: skip
         for frame in attacks:

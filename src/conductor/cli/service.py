@@ -26,6 +26,7 @@ from conductor.cli.options import (
 )
 from conductor.cli.output import CliError, console, figure_table, write_json
 from conductor.control.policy import POLICIES
+from conductor.service.keys import SCHEMES
 from conductor.service.ops import DEFAULT_DOWNLINK, DEFAULT_UPLINK
 from conductor.sim.presets import DEFAULT_WORLD
 
@@ -71,12 +72,19 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def _keys(sub) -> None:
-    p = sub.add_parser("keys", help="generate per-contributor HMAC keys")
+    p = sub.add_parser("keys", help="generate per-contributor keys (HMAC or Ed25519)")
     p.add_argument("--dir", type=Path, required=True, help="key folder")
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--agents", help="agent ids, e.g. 0,1000-1099")
     g.add_argument("--recording", type=Path, help="every agent of a recording")
     p.add_argument("--overwrite", action="store_true", help="replace existing key files")
+    p.add_argument(
+        "--scheme",
+        choices=SCHEMES,
+        default="hmac-sha256",
+        help="hmac-sha256: one shared secret per agent (the edge holds it too); ed25519: "
+        "a key pair per agent, the edge holds only agent-<id>.pub",
+    )
     p.add_argument("--curve", action="store_true", help="also the edge's CurveZMQ key pair")
     p.set_defaults(handler=keys)
 
@@ -190,6 +198,8 @@ def _live(sub) -> None:
     p.add_argument("--radio", choices=("on", "off"), default="on")
     p.add_argument("--cycle-start", choices=("phase", "inputs"), default="phase",
                    help="the edge's cycle start (see serve)")  # fmt: skip
+    p.add_argument("--key-scheme", choices=SCHEMES, default="hmac-sha256",
+                   help="the contributors' keys (see keys --scheme)")  # fmt: skip
     p.add_argument(
         "--others-nice", type=int, choices=range(20), default=0, metavar="0-19",
         help="start contributors and the recipient at this niceness, so that on one "
@@ -235,8 +245,10 @@ def keys(args) -> int:
     from conductor.service.keys import generate
 
     agents = _agent_ids(args.agents) if args.agents else _recording_agents(args.recording)
-    paths = generate(args.dir, agents, args.overwrite)
-    console.print(f"wrote {len(paths)} keys to {args.dir} (mode 0600)")
+    paths = generate(args.dir, agents, args.overwrite, args.scheme)
+    console.print(f"wrote {len(paths)} {args.scheme} keys to {args.dir} (mode 0600)")
+    if args.scheme == "ed25519":
+        console.print("the edge needs only the agent-<id>.pub files (public keys, mode 0644)")
     if args.curve:
         from conductor.service.curve import write_server_keys
 
@@ -473,6 +485,7 @@ def live_config(args):
         args.recording, args.out, args.seconds, args.policy, args.profile, args.uplink_mode,
         args.radio, args.contributors, simulate=args.simulate, scene_seed=args.scene_seed,
         world=args.world, cycle_start=args.cycle_start, others_nice=args.others_nice,
+        key_scheme=args.key_scheme,
     )  # fmt: skip
 
 

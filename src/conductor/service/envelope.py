@@ -3,12 +3,15 @@
 One ZeroMQ frame per contributor message::
 
     header (40 B, little endian)  magic b"CNDU", version, message type (1 features,
-                                  2 PSM only), agent kind, flags (bit 0: signed),
+                                  2 PSM only), agent kind, flags (bit 0: signed,
+                                  bit 1: the tag is an Ed25519 signature),
                                   agent id u32, sequence u64, t_sense f64 (s, the
                                   contributor's clock), key id (8 B), body length u32
     body                          pose (16 float64, agent -> locale, row major) + payload
                                   (the codec's message, ``conductor.perception.codec``)
-    tag (32 B, when signed)       HMAC-SHA256(key, header + body)
+    tag (when signed)             HMAC-SHA256(key, header + body), 32 B, or the
+                                  agent's Ed25519 signature of header + body, 64 B
+                                  (``conductor.service.keys``)
 
 Agent id, sequence number and sense time sit in the header, under the MAC.
 :class:`Gate` decides about a frame *before decoding a byte of its payload*, in this
@@ -30,8 +33,6 @@ and bucket), so a rejected frame never affects what the next honest one sees.
 
 from __future__ import annotations
 
-import hashlib
-import hmac
 import math
 import struct
 from collections import Counter
@@ -42,14 +43,14 @@ import numpy as np
 
 from conductor.core.contracts import AgentKind, FeatureMessage
 from conductor.core.errors import ConductorError, ConfigError, ContractError
-from conductor.service.keys import KEY_ID_BYTES, AgentKey, Keyring
+from conductor.service.keys import KEY_ID_BYTES, TAG_BYTES, AgentKey, Keyring
 
 MAGIC = b"CNDU"
 VERSION = 1
 FLAG_SIGNED = 1
+FLAG_ED25519 = 2
 HEADER = struct.Struct("<4sBBBBIQd8sI")
 POSE_BYTES = 16 * 8
-TAG_BYTES = 32
 REASONS = (
     "oversized",
     "malformed",
@@ -104,7 +105,7 @@ def seal(
     agent = message.agent_id if agent_id is None else agent_id
     pose = np.ascontiguousarray(message.pose, "<f8").tobytes()
     body = pose + message.payload
-    flags = FLAG_SIGNED if key is not None else 0
+    flags = 0 if key is None else FLAG_SIGNED | (FLAG_ED25519 if key.scheme == "ed25519" else 0)
     kid = key.key_id if key is not None else bytes(KEY_ID_BYTES)
     head = HEADER.pack(
         MAGIC, VERSION, int(msg_type), int(message.kind), flags, agent, sequence,
@@ -113,7 +114,7 @@ def seal(
     frame = head + body
     if key is None:
         return frame
-    return frame + hmac.new(key.secret, frame, hashlib.sha256).digest()
+    return frame + key.sign(frame)
 
 
 @dataclass(frozen=True)
@@ -185,10 +186,17 @@ class Gate:
             raise Rejected("malformed", "bad magic")
         if version != VERSION:
             raise Rejected("version", f"envelope version {version}, this edge reads {VERSION}")
-        if mtype not in (1, 2) or kind not in (0, 1) or flags & ~FLAG_SIGNED:
-            raise Rejected("malformed", f"type {mtype}, kind {kind}, flags {flags}")
         signed = bool(flags & FLAG_SIGNED)
-        expected = HEADER.size + body_len + (TAG_BYTES if signed else 0)
+        scheme = "ed25519" if flags & FLAG_ED25519 else "hmac-sha256"
+        if (
+            mtype not in (1, 2)
+            or kind not in (0, 1)
+            or flags & ~(FLAG_SIGNED | FLAG_ED25519)
+            or (flags & FLAG_ED25519 and not signed)
+        ):
+            raise Rejected("malformed", f"type {mtype}, kind {kind}, flags {flags}")
+        tag_bytes = TAG_BYTES[scheme] if signed else 0
+        expected = HEADER.size + body_len + tag_bytes
         if body_len < POSE_BYTES or size != expected:
             raise Rejected("malformed", f"{size} bytes, header says {expected}")
         signed_part = memoryview(frame)[: HEADER.size + body_len]
@@ -200,8 +208,9 @@ class Gate:
                 key = self.keyring.by_key_id(kid)
                 if key is None:
                     raise Rejected("forged", f"unknown key id for agent {agent}")
-                tag = hmac.new(key.secret, signed_part, hashlib.sha256).digest()
-                if not hmac.compare_digest(tag, frame[-TAG_BYTES:]):
+                if key.scheme != scheme:
+                    raise Rejected("forged", f"agent {agent}'s key is {key.scheme}, not {scheme}")
+                if not key.verify(signed_part, memoryview(frame)[-tag_bytes:]):
                     raise Rejected("forged", f"tag does not verify (agent {agent})")
                 if key.agent_id != agent:
                     raise Rejected("spoofed_id", f"agent {key.agent_id}'s key claims id {agent}")

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from conductor.core.errors import ConfigError
 from conductor.service import replay
-from conductor.service.keys import generate
+from conductor.service.keys import SCHEMES, generate
 from conductor.service.launcher import Child, Locale, epoch_now, wait_for
 
 
@@ -64,6 +64,7 @@ class LiveConfig:
     forgers: int = 0  # CAV contributors (the most present first) that forge their pose ...
     forge_offset_m: float = 6.0  # ... claiming to be this far east of where they are
     pose_check: str = "on"  # the edge's (serve --pose-check)
+    key_scheme: str = "hmac-sha256"  # the contributors' keys (conductor keys --scheme)
 
     def __post_init__(self) -> None:
         if (self.recording is None) == (self.simulate is None):
@@ -74,6 +75,8 @@ class LiveConfig:
             raise ConfigError("kill_fraction must lie in [0, 1]")
         if self.pose_check not in ("on", "off"):
             raise ConfigError("pose_check must be 'on' or 'off'")
+        if self.key_scheme not in SCHEMES:
+            raise ConfigError(f"key_scheme must be one of {', '.join(SCHEMES)}")
         if not (math.isfinite(self.forge_offset_m) and self.forgers >= 0):
             raise ConfigError("forgers must be ≥ 0 and forge_offset_m finite")
 
@@ -127,7 +130,8 @@ def run_live(cfg: LiveConfig, ensure_store=None, on_phase=None, while_running=No
     if shutil.os.path.exists(cfg.out):  # type: ignore[attr-defined]
         shutil.rmtree(cfg.out)
     keys = cfg.out / "keys"
-    generate(keys, agents + [a for a in cfg.spare_keys if a not in agents])
+    issued = agents + [a for a in cfg.spare_keys if a not in agents]
+    generate(keys, issued, scheme=cfg.key_scheme)  # type: ignore[arg-type]
     locale = Locale(cfg.out)
     ready = cfg.out / "edge.ready"
     edge_args = [

@@ -5,7 +5,9 @@ Per scheme and message size (a full feature message, ~20 KB, and a selective-upl
 PSM-only message, ~1 KB): the time to seal one frame (the contributor), to pass one
 honest frame through the gate, and to refuse one forged frame (a flipped tag bit: the
 whole check runs, so this is what a key holder's flood of bad tags costs the edge;
-frames with an unknown key id are refused before any cryptography).
+frames with an unknown key id are refused before any cryptography), and to refuse
+one valid frame over the agent's rate (the ×10 overload: its tag is checked before
+its bucket, so that nobody can drain another agent's bucket).
 
     python benchmarks/bench_gate.py [--repeats 2000] [--json runs/bench_gate.json]
 """
@@ -62,10 +64,22 @@ def measure(scheme: str, payload_bytes: int, repeats: int) -> dict[str, float]:
             return
         raise AssertionError("a forged frame passed")
 
+    limited = Gate(Keyring((key,)), GateConfig(rate_hz=1e-9, burst=1.0))
+    limited.check(frames[0], now)  # the one token is spent
+
+    def over_rate(i: int) -> None:
+        try:
+            limited.check(frames[i + 1], now)
+        except Rejected as exc:
+            if exc.reason == "rate_limited":
+                return
+        raise AssertionError("a frame over the rate passed")
+
     return {
         "seal_us": _per_frame_us(lambda i: seal(key, msg, next(seq)), repeats),
         "accept_us": _per_frame_us(honest, repeats),
         "refuse_forged_us": _per_frame_us(refuse, repeats),
+        "refuse_over_rate_us": _per_frame_us(over_rate, repeats - 1),
         "frame_bytes": len(frames[0]),
     }
 
@@ -78,16 +92,18 @@ def main() -> None:
     results: dict[str, dict[str, dict[str, float]]] = {}
     for label, size in SIZES.items():
         results[label] = {s: measure(s, size, args.repeats) for s in SCHEMES}
+    cols = ("seal_us", "accept_us", "refuse_forged_us", "refuse_over_rate_us")
     print(f"{'message':>18} {'scheme':>12} {'bytes':>7} {'seal µs':>8} {'accept µs':>9} "
-          f"{'refuse µs':>9}")  # fmt: skip
+          f"{'forged µs':>9} {'over rate µs':>12}")  # fmt: skip
     for label, by_scheme in results.items():
         for s, r in by_scheme.items():
             print(f"{label:>18} {s:>12} {r['frame_bytes']:7.0f} {r['seal_us']:8.1f} "
-                  f"{r['accept_us']:9.1f} {r['refuse_forged_us']:9.1f}")  # fmt: skip
+                  f"{r['accept_us']:9.1f} {r['refuse_forged_us']:9.1f} "
+                  f"{r['refuse_over_rate_us']:12.1f}")  # fmt: skip
         h, e = by_scheme["hmac-sha256"], by_scheme["ed25519"]
-        print(f"{label:>18} {'ratio':>12} {'':>7} {e['seal_us'] / h['seal_us']:7.1f}x "
-              f"{e['accept_us'] / h['accept_us']:8.1f}x "
-              f"{e['refuse_forged_us'] / h['refuse_forged_us']:8.1f}x")  # fmt: skip
+        ratios = [e[c] / h[c] for c in cols]
+        print(f"{label:>18} {'ratio':>12} {'':>7} {ratios[0]:7.1f}x {ratios[1]:8.1f}x "
+              f"{ratios[2]:8.1f}x {ratios[3]:11.1f}x")  # fmt: skip
     if args.json:
         meta = {"machine": platform.processor() or platform.machine(), "date": str(date.today())}
         args.json.write_text(json.dumps({"meta": meta, "results": results}, indent=2))

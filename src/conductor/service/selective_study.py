@@ -59,7 +59,7 @@ def run_mode(
     keys = {m.agent_id: AgentKey.generate(m.agent_id) for e in frames for m in e.messages}
     pipeline = make_pipeline()
     core = EdgeCore(
-        pipeline, Keyring(tuple(keys.values())), np.random.default_rng(seed),
+        pipeline, Keyring(tuple(k.verifier() for k in keys.values())), np.random.default_rng(seed),
         ServiceConfig(radio=False),
     )  # fmt: skip
     half = pipeline.perception.config.grid.half_extent

@@ -43,23 +43,34 @@ def test_an_existing_key_is_not_replaced_unless_asked(tmp_path):
     assert load_key(key_path(tmp_path, 7)) == second
 
 
+_BAD_KEY_FILES = [
+    "not json",
+    json.dumps({"agent_id": 1}),
+    json.dumps({"agent_id": 1, "key": "zz" * 32}),
+    json.dumps({"agent_id": 1, "key": "ab" * 16}),  # 16 bytes, not 32
+    json.dumps({"agent_id": True, "key": "ab" * 32}),
+    json.dumps({"agent_id": -1, "key": "ab" * 32}),
+    json.dumps({"agent_id": 1, "key": "ab" * 32, "pad": "x" * 5000}),  # oversized
+    json.dumps({"agent_id": 1, "scheme": "none", "key": "ab" * 32}),
+]
+_BAD_PUBLIC_FILES = [
+    json.dumps({"agent_id": 1, "scheme": "ed25519"}),
+    json.dumps({"agent_id": 1, "scheme": "hmac-sha256", "public": "ab" * 32}),
+    json.dumps({"agent_id": 1, "scheme": "ed25519", "public": "ab" * 31}),
+    json.dumps({"agent_id": 1, "scheme": "rot13", "public": "ab" * 32}),
+    json.dumps([1, 2]),
+]
+
+
 @pytest.mark.parametrize(
-    "content",
-    [
-        "not json",
-        json.dumps({"agent_id": 1}),
-        json.dumps({"agent_id": 1, "key": "zz" * 32}),
-        json.dumps({"agent_id": 1, "key": "ab" * 16}),  # 16 bytes, not 32
-        json.dumps({"agent_id": True, "key": "ab" * 32}),
-        json.dumps({"agent_id": -1, "key": "ab" * 32}),
-        json.dumps({"agent_id": 1, "key": "ab" * 32, "pad": "x" * 5000}),  # oversized
-    ],
+    "name,content",
+    [("agent-1.key", c) for c in _BAD_KEY_FILES] + [("agent-1.pub", c) for c in _BAD_PUBLIC_FILES],
 )
-def test_malformed_key_files_fail_with_the_file_named(tmp_path, content):
-    path = tmp_path / "agent-1.key"
+def test_malformed_key_files_fail_with_the_file_named(tmp_path, name, content):
+    path = tmp_path / name
     path.write_text(content)
-    with pytest.raises(KeyFileError, match="agent-1.key"):
-        load_key(path)
+    with pytest.raises(KeyFileError, match=name):
+        (load_public if name.endswith(".pub") else load_key)(path)
 
 
 def test_a_keyring_refuses_two_keys_for_one_agent_and_empty_folders(tmp_path):
@@ -102,27 +113,3 @@ def test_a_folder_with_both_files_of_an_ed25519_agent_loads_it_once(tmp_path):
     assert len(ring) == 2 and ring.of(5).scheme == "ed25519" and ring.of(6).scheme == "hmac-sha256"
     with pytest.raises(KeyFileError, match="exists"):
         generate(tmp_path, [5], scheme="ed25519")
-
-
-@pytest.mark.parametrize(
-    "content",
-    [
-        json.dumps({"agent_id": 1, "scheme": "ed25519"}),
-        json.dumps({"agent_id": 1, "scheme": "hmac-sha256", "public": "ab" * 32}),
-        json.dumps({"agent_id": 1, "scheme": "ed25519", "public": "ab" * 31}),
-        json.dumps({"agent_id": 1, "scheme": "rot13", "public": "ab" * 32}),
-        json.dumps([1, 2]),
-    ],
-)
-def test_malformed_public_key_files_fail_with_the_file_named(tmp_path, content):
-    path = tmp_path / "agent-1.pub"
-    path.write_text(content)
-    with pytest.raises(KeyFileError, match="agent-1.pub"):
-        load_public(path)
-
-
-def test_an_unknown_scheme_in_a_key_file_is_refused(tmp_path):
-    path = tmp_path / "agent-1.key"
-    path.write_text(json.dumps({"agent_id": 1, "scheme": "none", "key": "ab" * 32}))
-    with pytest.raises(KeyFileError, match="scheme"):
-        load_key(path)

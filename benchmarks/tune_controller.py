@@ -1,24 +1,28 @@
-"""Choose the joint controller's object weight on dev seeds (issue #20).
+"""Choose the joint controller's object weight and view decay on dev seeds (issue #20).
 
 For each dev scenario (locale × traffic seed, modelled stage times of one cost profile):
 every fixed K_cav of the occlusion-aware selector (and all the CAVs inside its gate),
 static-all (reported, not a candidate), the paper's
 Algorithm 1 (``joint-paper``), and the project's controller at each candidate
-``object_weight``. The reference is the best fixed configuration chosen in hindsight:
-the highest RSU-occluded recall (of the fused detections, as in ``reproduce``'s
-``controller_hindsight``) among those with 100 % AoI compliance. The weight
-chosen is the one with the smallest mean shortfall against it while Joint keeps
+(``object_weight``, ``view_decay``). The reference is the best fixed configuration
+chosen in hindsight: the highest RSU-occluded recall (of the fused detections, as in
+``reproduce``'s ``controller_hindsight``) among those with 100 % AoI compliance. The
+pair chosen is the one with the smallest mean shortfall against it while Joint keeps
 100 % compliance on every dev scenario.
 
-Dev seeds (never reported as figures): 600–601 on locale-a and locale-b.
+Dev seeds (never reported as figures): 600–601 on locale-a, locale-b and sweep
+junctions 0–2 (``--presets sweep-0,sweep-1,sweep-2``).
 
     python benchmarks/tune_controller.py --cache data/exp-cache --json runs/tune.json
+    python benchmarks/tune_controller.py --presets sweep-0,sweep-1,sweep-2 \
+        --weights 8 --view-decays 0,0.25,0.5 --json runs/tune-sweep.json
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +39,22 @@ def main() -> None:
     ap.add_argument("--seeds", default="600,601")
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--weights", default="0,1,2,4,8")
+    ap.add_argument(
+        "--view-decays",
+        default="0",
+        help="ControllerConfig.view_decay values, each tried with every weight",
+    )
+    ap.add_argument(
+        "--deadline-quantile",
+        type=float,
+        default=0.95,
+        help="DeadlineConfig.quantile of every Joint cell (the network tail D_t holds back)",
+    )
+    ap.add_argument(
+        "--deadline-margins",
+        default="10",
+        help="DeadlineConfig.margin_ms values (ms held back from D_t), each tried with the rest",
+    )
     ap.add_argument("--profile", default="paper-a10")
     ap.add_argument("--deadline", type=float, default=130.0)
     ap.add_argument("--cache", type=Path, default=Path("data/exp-cache"))
@@ -52,7 +72,12 @@ def main() -> None:
 
     torch.set_num_threads(args.threads)
     args.cache.mkdir(parents=True, exist_ok=True)
-    weights = [float(w) for w in args.weights.split(",")]
+    grid = [
+        (float(w), float(r), float(m))
+        for w in args.weights.split(",")
+        for r in args.view_decays.split(",")
+        for m in args.deadline_margins.split(",")
+    ]
     out: dict[str, dict] = {}
     for name in args.presets.split(","):
         for seed in (int(s) for s in args.seeds.split(",")):
@@ -82,9 +107,15 @@ def main() -> None:
                 cells["joint-paper"] = figures(
                     CellSpec(sc, "joint-paper", None, args.profile, args.deadline)
                 )
-            for w in weights:
-                cfg = ControllerConfig(deadline_ms=args.deadline, object_weight=w)
-                cells[f"joint-w{w:g}"] = figures(
+            for w, r, m in grid:
+                cfg = ControllerConfig(deadline_ms=args.deadline, object_weight=w, view_decay=r)
+                cfg = replace(
+                    cfg,
+                    deadline=replace(
+                        cfg.deadline_config(), margin_ms=m, quantile=args.deadline_quantile
+                    ),
+                )
+                cells[_joint(w, r, m)] = figures(
                     CellSpec(sc, "joint", None, args.profile, args.deadline, controller=cfg)
                 )
             best = best_compliant(
@@ -102,23 +133,36 @@ def main() -> None:
                     f"{n:>14} {c['compliance_pct']:12.1f} {c['det_rsu_occluded_recall']:9.3f} "
                     f"{c['rsu_occluded_recall']:9.3f} {c['k_cav_mean']:6.2f}"
                 )
-    print("\nobject weight: mean shortfall against the best compliant fixed K, min compliance")
+    print(
+        "\n(object weight, view decay, deadline margin): mean shortfall against the best "
+        "compliant fixed K, worst shortfall, min compliance"
+    )
     choice = {}
-    for w in weights:
+    for w, r, m in grid:
         gaps, comp = [], []
         for res in out.values():
-            cell = res["cells"][f"joint-w{w:g}"]
+            cell = res["cells"][_joint(w, r, m)]
             best = res["best_fixed"]
             ref = res["cells"][best]["det_rsu_occluded_recall"] if best else np.nan
             gaps.append(ref - cell["det_rsu_occluded_recall"])
             comp.append(cell["compliance_pct"])
-        choice[w] = (float(np.nanmean(gaps)), float(min(comp)))
-        print(f"  w = {w:g}: shortfall {choice[w][0]:+.3f}, min compliance {choice[w][1]:.1f} %")
-    ok = [w for w, (_, c) in choice.items() if c >= 100.0] or list(choice)
-    chosen = min(ok, key=lambda w: choice[w][0])
-    print(f"chosen object weight: {chosen:g}")
+        choice[w, r, m] = (float(np.nanmean(gaps)), float(np.nanmax(gaps)), float(min(comp)))
+        mean, worst, low = choice[w, r, m]
+        print(
+            f"  w = {w:g}, r = {r:g}, margin {m:g} ms: shortfall {mean:+.3f} "
+            f"(worst {worst:+.3f}), {low:.1f} %"
+        )
+    ok = [key for key, (_, _, c) in choice.items() if c >= 100.0] or list(choice)
+    chosen = min(ok, key=lambda key: choice[key][0])
+    print(f"chosen: object weight {chosen[0]:g}, view decay {chosen[1]:g}, margin {chosen[2]:g}")
     if args.json:
-        args.json.write_text(json.dumps({"scenarios": out, "chosen": chosen}, indent=2))
+        names = ("object_weight", "view_decay", "deadline_margin_ms")
+        doc = {"scenarios": out, "chosen": dict(zip(names, chosen, strict=True))}
+        args.json.write_text(json.dumps(doc, indent=2))
+
+
+def _joint(weight: float, decay: float, margin: float) -> str:
+    return f"joint-w{weight:g}-r{decay:g}-m{margin:g}"
 
 
 if __name__ == "__main__":

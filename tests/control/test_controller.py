@@ -5,6 +5,7 @@ import pytest
 
 from conductor.control.controller import Controller, ControllerConfig, affordable_predictions
 from conductor.control.cost_model import PAPER_A10, CostProfile, LinearCost, fit_linear
+from conductor.core.errors import ConfigError
 
 SYNTH = CostProfile(
     name="synthetic",
@@ -164,7 +165,6 @@ def test_profile_round_trip(tmp_path):
 
     assert as_json(CostProfile.load(path)) == as_json(PAPER_A10)
     path.write_text('{"name": "x"}')
-    from conductor.core.errors import ConfigError
 
     with pytest.raises(ConfigError, match="malformed"):
         CostProfile.load(path)
@@ -204,6 +204,26 @@ def test_joint_trades_objects_against_fresh_predictions():
     assert chosen == {1.0: 0, 3.0: 1, 4.0: 4}
 
 
+def test_repeated_views_break_the_tie_toward_more_cavs_only_when_valued():
+    from conductor.control.selection import Contributions
+
+    # Three CAVs: the first brings 2 objects, the next two see them again.
+    repeats = np.zeros((3, 3), np.int64)
+    repeats[1, 1] = 2  # pick 2: both objects for the second time
+    repeats[2, 2] = 2  # pick 3: for the third time
+    ev = Contributions(np.arange(3), np.array([5.0, 0.0, 0.0]), np.array([2, 0, 0]), repeats)
+    chosen = {}
+    for decay in (0.0, 0.5):
+        cfg = ControllerConfig(deadline_ms=100.0, object_weight=4.0, view_decay=decay)
+        ctl = Controller(SYNTH, cfg)
+        ctl.observe(contributors=1, tracks=2, divergent=0)
+        chosen[decay] = ctl.plan(13, 12, ev).k_cav
+    # 0: the repeats add nothing, the tie goes to K_cav = 1; 0.5: 2·0.5 + 2·0.25 more.
+    assert chosen == {0.0: 1, 0.5: 3}
+    with pytest.raises(ConfigError, match="view_decay"):
+        ControllerConfig(view_decay=1.0)
+
+
 def test_the_union_estimate_keeps_k_feasible_where_rho_k_does_not():
     track_heavy = replace(SYNTH, track=LinearCost(0.0, (0.5,)))
     for cfg, want in ((paper(deadline_ms=130.0), 0), (ControllerConfig(deadline_ms=130.0), 4)):
@@ -217,7 +237,6 @@ def test_the_union_estimate_keeps_k_feasible_where_rho_k_does_not():
 
 
 def test_controller_config_rejects_unknown_variants():
-    from conductor.core.errors import ConfigError
 
     with pytest.raises(ConfigError, match="m_estimate"):
         ControllerConfig(m_estimate="guess")

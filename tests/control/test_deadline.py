@@ -20,7 +20,8 @@ def test_the_bound_follows_the_braking_reserve():
 
 
 def test_the_deadline_buys_back_the_networks_tail_and_stays_clamped():
-    d = NetworkDeadline(DeadlineConfig(initial_ms=130.0, min_samples=5, window=20))
+    cfg = DeadlineConfig(initial_ms=130.0, min_samples=5, window=20, margin_ms=10.0)
+    d = NetworkDeadline(cfg)
     assert d.deadline_ms == 130.0  # no history: the configured D
     for _ in range(10):
         d.observe(aoi_ms=200.0, edge_ms=50.0)  # 150 ms outside the edge

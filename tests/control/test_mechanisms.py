@@ -97,6 +97,23 @@ def test_contributions_follow_the_greedy_order_and_count_new_objects():
     assert c.objects_added(1) == 2 and c.objects_added(4) == 3 and c.objects_added(0) == 0
     assert np.all(np.diff(c.evidence) <= 0)  # diminishing along the order
     assert c.evidence[2:].tolist() == [0.0, 0.0]
+    # Pick 2 (CAV 1) sees the first object a second time; the others see nothing twice.
+    assert c.repeats.sum(axis=1).tolist() == [0, 0, 1, 0]
+    assert c.repeats[2, 1] == 1
+    assert c.views_added(4, 0.0) == 0.0
+    assert c.views_added(2, 0.5) == 0.0 and c.views_added(3, 0.5) == 0.5
+
+
+def test_repeated_views_of_one_object_are_worth_less_each_time():
+    blind = np.ones((12, 12), bool)
+    conf = np.zeros((4, 12, 12))
+    conf[:, 4:6, 4:6] = 0.9  # four CAVs see the same hidden object
+    conf[0, 9:11, 9:11] = 0.9  # the first also sees a second one
+    c = blind_cell_contributions(conf, blind, np.ones(4, bool))
+    assert c.new_objects.tolist() == [2, 0, 0, 0]
+    # the second, third and fourth views of the shared object: 1, 2 and 3 views before
+    assert [int(np.argmax(r)) for r in c.repeats[1:]] == [1, 2, 3]
+    assert c.views_added(4, 0.5) == pytest.approx(0.5 + 0.25 + 0.125)
 
 
 def _tracks(xy, yaw, v):

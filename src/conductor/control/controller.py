@@ -12,6 +12,9 @@ two things (``docs/decisions/2026-12-17-controller-v2.md``):
   each worth ``object_weight`` fresh predictions, plus the fresh predictions the
   remaining budget buys. Every K_cav from 0 to the CAVs inside the distance gate is a
   candidate, and ties go to the *smaller* K_cav (a CAV that adds nothing is not fused).
+  ``view_decay`` r > 0 also values repeated views: the n-th further view of an object
+  the order has brought in is worth rⁿ of a new one (``Contributions.views_added``);
+  0.25 by default, chosen on dev seeds (``docs/decisions/2026-12-20-repeated-views.md``).
 
 Algorithm 1. Before fusion (``plan``): with ρ̄ the rolling tracks-per-contributor ratio over the
 last 20 updates and M̂(K) = ρ̄K + max(0.1ρ̄K, 2), every candidate K_cav ∈ {0, 2, 4, 8, 12}
@@ -86,6 +89,9 @@ class ControllerConfig:
     # "stages": a forgetting scale on every eq. 1 term (control.cost_refit)
     refit: Refit = "stages"
     refit_forgetting: float = 0.7
+    # joint: the n-th repeated view of an object already brought in is worth
+    # view_decayⁿ of a new one (0: repeated views add nothing; chosen on dev seeds)
+    view_decay: float = 0.25
 
     def __post_init__(self) -> None:
         if self.m_estimate not in ("paper", "union"):
@@ -94,6 +100,8 @@ class ControllerConfig:
             raise ConfigError(f"utility must be 'paper' or 'joint', got {self.utility!r}")
         if not 0.0 <= self.object_weight < 1e6:
             raise ConfigError("object_weight must be >= 0")
+        if not 0.0 <= self.view_decay < 1.0:
+            raise ConfigError(f"view_decay must be in [0, 1), got {self.view_decay!r}")
         if self.deadline_ms <= 0:
             raise ConfigError("deadline_ms must be > 0")
         if self.refit not in ("fuse", "stages"):
@@ -308,7 +316,11 @@ class Controller:
             budget = deadline - total - margin
             fresh = float(min(self.affordable(budget), self.divergent_share * m_hat))
             objects = evidence.objects_added(k_cav)
-            utility = fresh + (cfg.object_weight * objects if cfg.utility == "joint" else 0.0)
+            if cfg.utility == "joint":
+                seen = objects + evidence.views_added(k_cav, cfg.view_decay)
+                utility = fresh + cfg.object_weight * seen
+            else:
+                utility = fresh
             tried.append((k_cav, total, utility))
             # The paper breaks ties toward the larger K_cav; the joint utility toward the
             # smaller (an extra CAV that adds no object only adds cost and staleness).

@@ -47,7 +47,7 @@ class DeadlineConfig:
     initial_ms: float = 130.0
     min_ms: float = 40.0
     max_ms: float = 250.0
-    margin_ms: float = 10.0
+    margin_ms: float = 15.0  # chosen on dev seeds (decisions/2026-12-20-repeated-views.md)
     window: int = 50
     min_samples: int = 5  # q95 of 5 deliveries is about their max: conservative
     quantile: float = 0.95

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from scipy.ndimage import label, maximum_filter
+from scipy.ndimage import label, maximum, maximum_filter
 
 from conductor.perception.fusion import pairwise_theta, warp
 from conductor.perception.grid import BevGrid
@@ -138,15 +138,30 @@ class Contributions:
     the connected blobs (8-neighbour) of those newly covered confident cells: the
     objects the pick brings that neither the RSU nor an earlier pick sees. Both fall
     along the order (diminishing returns) and are 0 for a CAV that adds nothing.
+
+    ``repeats`` (E, E), optional: ``repeats[i, n]`` is how many of pick i's confident
+    blobs earlier picks already saw ``n`` times (n ≥ 1; a blob's count is the most
+    views of any of its cells): the repeated views a pick brings, which fusion turns
+    into confidence and position rather than new objects.
     """
 
     order: np.ndarray
     evidence: np.ndarray
     new_objects: np.ndarray
+    repeats: np.ndarray | None = None
 
     def objects_added(self, k: int) -> int:
         """New objects the first ``k`` picks bring together."""
         return int(self.new_objects[: max(0, k)].sum())
+
+    def views_added(self, k: int, decay: float) -> float:
+        """The repeated views of the first ``k`` picks, the n-th repeat of an object
+        worth ``decay``ⁿ of a new object (0: repeated views are worth nothing)."""
+        if self.repeats is None or decay <= 0.0 or k <= 0 or not self.repeats.size:
+            return 0.0
+        worth = decay ** np.arange(self.repeats.shape[1], dtype=float)
+        worth[0] = 0.0
+        return float((self.repeats[:k] @ worth).sum())
 
     @classmethod
     def none(cls) -> Contributions:
@@ -171,23 +186,32 @@ def blind_cell_contributions(
     selector's (gains on ``blind``)."""
     evidence, covers = _blind_evidence(cav_conf, blind, confident, cover_reach)
     count = evidence if weak is None else np.where(cav_conf >= confident, cav_conf, 0.0) * weak
-    seen = np.zeros(blind.shape, bool)  # cells whose objects are counted already
+    views = np.zeros(blind.shape, np.int64)  # how many picks saw each cell's object
     open_cells = np.ones(blind.shape, bool)
+    eight = np.ones((3, 3), bool)
+    n_ok = int(ok.sum())
     order, gains, blobs = [], [], []
+    repeats = np.zeros((n_ok, max(n_ok, 1)), np.int64)
     taken = np.zeros(len(cav_conf), bool)
-    for _ in range(int(ok.sum())):
+    for i in range(n_ok):
         gain = (evidence * open_cells[None]).reshape(len(cav_conf), -1).sum(axis=1)
         gain[~ok | taken] = -1.0
         j = int(np.argmax(gain))
-        new = (count[j] > 0) & ~seen
+        mine = count[j] > 0
+        new = mine & (views == 0)
         order.append(j)
         gains.append(float(gain[j]))
-        blobs.append(int(label(new, structure=np.ones((3, 3), bool))[1]) if new.any() else 0)
+        blobs.append(int(label(new, structure=eight)[1]) if new.any() else 0)
+        if mine.any() and i > 0:
+            labels, n = label(mine, structure=eight)
+            before = maximum(views, labels, index=np.arange(1, n + 1))
+            np.add.at(repeats[i], np.clip(np.asarray(before, np.int64), 0, n_ok - 1), 1)
+            repeats[i, 0] = 0
         taken[j] = True
         open_cells &= ~covers[j]
-        seen |= _grown(count[j] > 0, cover_reach)
+        views += _grown(mine, cover_reach)
     return Contributions(
-        np.array(order, np.int64), np.array(gains, float), np.array(blobs, np.int64)
+        np.array(order, np.int64), np.array(gains, float), np.array(blobs, np.int64), repeats
     )
 
 

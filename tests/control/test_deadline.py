@@ -82,8 +82,8 @@ def test_a_slower_network_makes_the_controller_fuse_fewer_cavs():
         for _ in range(20):
             ctl.observe_delivery(aoi_ms=rest + 100.0, edge_ms=100.0)
         picks[rest] = ctl.plan(13, 12, _evidence(12)).k_cav
-    # D_t = 300 − rest − 10: 230, 140, 70 ms; each CAV costs 10 ms over 30 ms fixed.
-    assert picks == {60.0: 12, 150.0: 11, 220.0: 4}
+    # D_t = 300 − rest − 15: 225, 135, 65 ms; each CAV costs 10 ms over 30 ms fixed.
+    assert picks == {60.0: 12, 150.0: 10, 220.0: 3}
     fixed = Controller(FLAT, ControllerConfig(deadline_ms=130.0, deadline_mode="fixed"))
     for _ in range(20):
         fixed.observe_delivery(aoi_ms=320.0, edge_ms=100.0)

@@ -4,13 +4,15 @@ The paper fixes D = 130 ms and names the limit itself (§6): when the network's 
 grows, a fixed D lets the AoI pass its bound; when it shrinks, the edge leaves time
 unused. ``NetworkDeadline`` sets
 
-    D_t = Z − q95(recent AoI − edge compute) − margin, clamped to [min_ms, max_ms],
+    D_t = Z − q99(recent AoI − edge compute) − margin, clamped to [min_ms, max_ms],
 
 the recent non-edge terms being exactly the AoI composer's (backbone + uplink + skew
 + serialize + downlink + deserialize + consume lag + drop penalty) of the last
 ``window`` published updates. Before ``min_samples`` updates it plans with
-``initial_ms``. The 0.95 quantile of the sum is taken directly (not a sum of
-per-term quantiles), since the target is the p95 of the whole AoI.
+``initial_ms``. The quantile of the sum is taken directly (not a sum of per-term
+quantiles). It is 0.99, not 0.95: compliance counts every update, and with a 5 %
+downlink loss the lost world models (a cycle more of AoI each) sit right at the 0.95
+quantile (chosen on dev seeds; ``docs/decisions/2026-12-20-repeated-views.md``).
 
 Z is the AoI bound of the tightest recipient: the paper's braking-reserve rule, the
 distance a vehicle covers while the world model ages, 4.2 m (300 ms at the paper's
@@ -49,8 +51,8 @@ class DeadlineConfig:
     max_ms: float = 250.0
     margin_ms: float = 15.0  # chosen on dev seeds (decisions/2026-12-20-repeated-views.md)
     window: int = 50
-    min_samples: int = 5  # q95 of 5 deliveries is about their max: conservative
-    quantile: float = 0.95
+    min_samples: int = 5  # a high quantile of 5 deliveries is about their max: conservative
+    quantile: float = 0.99  # 0.95 until 2026-12-20 (decisions/2026-12-20-repeated-views.md)
 
     def __post_init__(self) -> None:
         if not 0 < self.min_ms <= self.initial_ms <= self.max_ms:

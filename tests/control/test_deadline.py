@@ -41,6 +41,20 @@ def test_the_deadline_buys_back_the_networks_tail_and_stays_clamped():
         DeadlineConfig(initial_ms=20.0, min_ms=40.0)
 
 
+def test_the_default_deadline_leaves_room_for_the_rare_lost_world_model():
+    # 2 of 50 deliveries (4 %) a cycle late (a lost world model): 100 ms outside the
+    # edge, 200 ms for those. Every update fits 300 ms only if D_t + 200 <= 300 - margin.
+    d = NetworkDeadline(DeadlineConfig())
+    for i in range(50):
+        late = i % 17 == 16
+        d.observe(aoi_ms=(300.0 if late else 200.0), edge_ms=100.0)
+    assert d.deadline_ms + 200.0 <= 300.0 - DeadlineConfig().margin_ms + 1e-9
+    q95 = NetworkDeadline(DeadlineConfig(quantile=0.95))
+    for i in range(50):
+        q95.observe(aoi_ms=(300.0 if i % 17 == 16 else 200.0), edge_ms=100.0)
+    assert q95.deadline_ms > d.deadline_ms + 20.0  # the q95 does not see them
+
+
 def test_speeds_come_from_poses_over_a_baseline():
     s = RecipientSpeeds(baseline_s=0.5)
     for i in range(11):  # 10 m/s along x, with ±0.1 m of localization error

@@ -191,7 +191,7 @@ def blind_cell_contributions(
     eight = np.ones((3, 3), bool)
     n_ok = int(ok.sum())
     order, gains, blobs = [], [], []
-    repeats = np.zeros((n_ok, max(n_ok, 1)), np.int64)
+    repeats = np.zeros((n_ok, n_ok), np.int64)  # a pick's views before it: at most i
     taken = np.zeros(len(cav_conf), bool)
     for i in range(n_ok):
         gain = (evidence * open_cells[None]).reshape(len(cav_conf), -1).sum(axis=1)
@@ -205,7 +205,7 @@ def blind_cell_contributions(
         if mine.any() and i > 0:
             labels, n = label(mine, structure=eight)
             before = maximum(views, labels, index=np.arange(1, n + 1))
-            np.add.at(repeats[i], np.clip(np.asarray(before, np.int64), 0, n_ok - 1), 1)
+            np.add.at(repeats[i], np.asarray(before, np.int64), 1)
             repeats[i, 0] = 0
         taken[j] = True
         open_cells &= ~covers[j]

@@ -130,8 +130,11 @@ def check_pose(pose: np.ndarray, name: str = "pose") -> None:
             want = 1.0 if i == j else 0.0
             if abs(a[0] * b[0] + a[1] * b[1] + a[2] * b[2] - want) > 1e-5 + 1e-5 * want:
                 raise ContractError(f"{name}: rotation part is not a proper rotation")
-    cross = (r0[1] * r1[2] - r0[2] * r1[1], r0[2] * r1[0] - r0[0] * r1[2])
-    det = cross[0] * r2[0] + cross[1] * r2[1] + (r0[0] * r1[1] - r0[1] * r1[0]) * r2[2]
+    det = (
+        r0[0] * (r1[1] * r2[2] - r1[2] * r2[1])
+        - r0[1] * (r1[0] * r2[2] - r1[2] * r2[0])
+        + r0[2] * (r1[0] * r2[1] - r1[1] * r2[0])
+    )
     if det < 0:
         raise ContractError(f"{name}: rotation part is not a proper rotation")
     last = m[3]

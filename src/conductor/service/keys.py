@@ -90,7 +90,7 @@ class VerifyKey:
             except ValueError as exc:
                 raise KeyFileError(f"not an Ed25519 public key ({exc})") from None
 
-    @property
+    @cached_property
     def key_id(self) -> bytes:
         return key_id(self.material, self.scheme)
 
@@ -134,14 +134,19 @@ class AgentKey:
         return _ed25519().Ed25519PrivateKey.from_private_bytes(self.secret)
 
     def verifier(self) -> VerifyKey:
-        """The key the edge holds for this agent."""
+        """The key the edge holds for this agent (derived once: ``seal`` asks for its
+        key id on every frame)."""
+        return self._verifier
+
+    @cached_property
+    def _verifier(self) -> VerifyKey:
         if self.scheme == "hmac-sha256":
             return VerifyKey(self.agent_id, self.secret, self.scheme)
         return VerifyKey(self.agent_id, self._private.public_key().public_bytes_raw(), "ed25519")
 
     @property
     def key_id(self) -> bytes:
-        return self.verifier().key_id if self.scheme == "ed25519" else key_id(self.secret)
+        return self._verifier.key_id
 
     @property
     def tag_bytes(self) -> int:
@@ -270,7 +275,8 @@ class Keyring:
     @classmethod
     def from_folder(cls, folder: str | Path) -> Keyring:
         """The HMAC ``agent-*.key`` files and the Ed25519 ``agent-*.pub`` files of a
-        folder; Ed25519 private key files are skipped (the edge needs none)."""
+        folder; an Ed25519 private key file is read for its scheme only, its secret not
+        kept (the edge needs none)."""
         folder = Path(folder)
         if not folder.is_dir():
             raise KeyFileError(f"key folder {folder} does not exist")
@@ -282,5 +288,17 @@ class Keyring:
             )
         if len(private) + len(public) > MAX_KEYS:
             raise KeyFileError(f"more than {MAX_KEYS} key files in {folder}")
-        keys = [k.verifier() for k in map(load_key, private) if k.scheme == "hmac-sha256"]
-        return cls(tuple(keys + [load_public(p) for p in public]))
+        keys = [_hmac_verifier(p) for p in private]
+        return cls(tuple([k for k in keys if k is not None] + [load_public(p) for p in public]))
+
+
+def _hmac_verifier(path: Path) -> VerifyKey | None:
+    """The edge's key from an HMAC key file; None for an Ed25519 private key file,
+    whose secret the edge does not keep (it reads the agent's ``.pub``)."""
+    agent, secret, scheme = _read(path, "key")
+    if scheme == "ed25519":
+        return None
+    try:
+        return VerifyKey(agent, secret, scheme)  # type: ignore[arg-type]
+    except KeyFileError as exc:
+        raise KeyFileError(f"{path}: {exc}") from None

@@ -158,3 +158,31 @@ def test_the_ego_stops_short_of_the_forecast_path_by_the_zone_margin():
         tight.decide(0.0, ego, [crossing(0.0, 1.5)]).accel
         > wide.decide(0.0, ego, [crossing(0.0, 1.5)]).accel
     )  # it brakes harder to stop further back
+
+
+def test_speed_planning_slows_early_to_let_a_crossing_vehicle_pass():
+    """A vehicle crosses the ego's path at x = 30 m in 3 s, when the ego at 10 m/s would
+    be there: the authors' rule drives on (TTC ≥ 2 s); the anticipating planner takes
+    the gentlest deceleration whose plan reaches x = 30 m after the vehicle has gone."""
+    ego = EgoState(0.0, 10.0)
+    car = crossing(0.0, 3.0, x=30.0)
+    plain = Planner(STRAIGHT, CONSTANT).decide(0.0, ego, [car])
+    assert not plain.brake and plain.conflict is not None and plain.conflict.ttc >= 2.0
+    cfg = replace(CONSTANT, yield_decels=(0.5, 1.0, 1.5, 2.0))
+    planner = Planner(STRAIGHT, cfg)
+    d = planner.decide(0.0, ego, [car])
+    assert d.brake and not d.emergency and 0.5 <= -d.accel <= 2.0
+    # the chosen plan is conflict-free, a gentler one is not
+    assert planner.first_conflict(0.0, ego, [car], planner.brake_plan(ego, -d.accel)) is None
+    gentler = [a for a in cfg.yield_decels if a < -d.accel]
+    for a in gentler:
+        assert planner.first_conflict(0.0, ego, [car], planner.brake_plan(ego, a)) is not None
+
+
+def test_the_brake_plan_stops_where_the_kinematics_say():
+    planner = Planner(STRAIGHT, CONSTANT)
+    tau, s = planner.brake_plan(EgoState(5.0, 8.0), 2.0)
+    assert s[-1] == pytest.approx(5.0 + 8.0**2 / (2 * 2.0))  # stands after 4 s
+    assert np.all(np.diff(s) >= 0) and s[0] == 5.0
+    with pytest.raises(ConfigError):
+        PlannerConfig(yield_decels=(0.0,))

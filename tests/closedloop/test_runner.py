@@ -26,6 +26,32 @@ def test_a_fresh_oracle_world_model_avoids_the_threat_and_a_very_late_one_does_n
     assert min(t.aoi_ms for t in late.ticks if np.isfinite(t.aoi_ms)) >= 3000.0 - 1e-6
 
 
+def test_the_signal_aware_ego_trusts_the_red_light_until_the_threat_cannot_stop():
+    """A 1 s old Oracle world model: the authors' planner brakes as soon as the threat's
+    forecast meets the ego's path; the signal-aware one keeps going while the threat
+    could still stop at its red at 4 m/s², so it brakes later and closer, and at 1.7 s
+    of delay, which the authors' planner survives, it collides: the world model's age
+    now comes out of the ego's braking reserve."""
+    from conductor.closedloop.planner import planner_config
+
+    scenario = ltap("clear", 4, seed=0)
+
+    def runs(delay: float):
+        return {
+            name: run(scenario, OracleSource(delay), "oracle", planner_config(name))
+            for name in ("authors", "signal-aware")
+        }
+
+    old = runs(1.0)
+    first = {n: next(t.t for t in r.ticks if t.brake) for n, r in old.items()}
+    assert first["signal-aware"] > first["authors"] + 0.2
+    assert not any(r.collision for r in old.values())
+    ttc = {n: min(t.true_ttc for t in r.ticks) for n, r in old.items()}
+    assert ttc["signal-aware"] < ttc["authors"]
+    late = runs(1.7)
+    assert not late["authors"].collision and late["signal-aware"].collision
+
+
 @pytest.mark.parametrize("name", ["ltap", "scp", "overtake"])
 def test_without_braking_the_ego_and_the_threat_would_meet(name):
     """The seeds place the threat so that the ego's free run meets it: a planner that

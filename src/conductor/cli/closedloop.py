@@ -19,6 +19,7 @@ import numpy as np
 from conductor.cli.options import add_json, add_threads, non_negative_int, positive_int
 from conductor.cli.output import CliError, console, figure_table, write_json
 from conductor.closedloop.methods import METHODS
+from conductor.closedloop.planner import PLANNERS
 
 
 def _ints(text: str) -> list[int]:
@@ -84,6 +85,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="the Oracle holds only objects some agent has a line of sight to",
     )
+    p.add_argument(
+        "--planner",
+        choices=PLANNERS,
+        default="signal-aware",
+        help="the ego's planner: signal-aware expects vehicles facing a red light to stop "
+        "while they still can at 4 m/s²; authors checks every forecast as it is",
+    )
     p.add_argument("--seed", type=non_negative_int, default=0, help="run: scenario seed")
     p.add_argument(
         "--delays",
@@ -131,12 +139,13 @@ def closedloop(args: argparse.Namespace) -> int:
 
 def _one(args: argparse.Namespace, delay_ms: float, seed: int, record: bool = False):
     from conductor.closedloop.methods import make_source
+    from conductor.closedloop.planner import planner_config
     from conductor.closedloop.runner import run
     from conductor.closedloop.scenarios import SCENARIOS
 
     scenario = SCENARIOS[args.scenario](args.visibility, args.load, seed)
     source = make_source(args.method, scenario, delay_ms, args.oracle_seen_only)
-    return run(scenario, source, args.method, record=record)
+    return run(scenario, source, args.method, planner_config(args.planner), record=record)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -172,6 +181,7 @@ def _sweep(args: argparse.Namespace) -> int:
             ("oracle",),
             float(d),
             args.oracle_seen_only,
+            args.planner,
         )  # fmt: skip
         for d in args.delays
         for seed in args.seeds
@@ -192,6 +202,7 @@ def _sweep(args: argparse.Namespace) -> int:
         "load": args.load,
         "seeds": args.seeds,
         "oracle_seen_only": args.oracle_seen_only,
+        "planner": args.planner,
         "cells": cells,
         "inflection_ms": crossing,
         "paper_inflection_ms": 300.0,
@@ -205,7 +216,8 @@ def _sweep(args: argparse.Namespace) -> int:
     console.print(figure_table(title, ["Δ (ms)", "success", "median min-TTC (s)"], rows))
     args.out.mkdir(parents=True, exist_ok=True)
     seen = "-seen" if args.oracle_seen_only else ""
-    write_json(args.out / f"oracle-sweep-{args.scenario}-{args.visibility}{seen}.json", figures)
+    stem = f"oracle-sweep-{args.scenario}-{args.visibility}{seen}-{args.planner}"
+    write_json(args.out / f"{stem}.json", figures)
     if args.json:
         write_json(args.json, figures)
     return 0
@@ -218,7 +230,16 @@ def _matrix(args: argparse.Namespace) -> int:
     for load in args.loads:  # a bad cell fails before any run starts
         SCENARIOS[args.scenario]("clear", load, 0)
     tasks = [
-        Task(args.scenario, vis, load, seed, tuple(args.methods), args.delay_ms)
+        Task(
+            args.scenario,
+            vis,
+            load,
+            seed,
+            tuple(args.methods),
+            args.delay_ms,
+            args.oracle_seen_only,
+            args.planner,
+        )  # fmt: skip
         for vis in args.visibilities
         for load in args.loads
         for seed in args.seeds
@@ -263,6 +284,7 @@ def _matrix(args: argparse.Namespace) -> int:
         "visibilities": args.visibilities,
         "loads": args.loads,
         "methods": args.methods,
+        "planner": args.planner,
         "cells": cells,
     }
     title = f"closed-loop matrix, {args.scenario}, {len(args.seeds)} seeds per cell"

@@ -29,12 +29,14 @@ class Task:
     methods: tuple[str, ...]
     oracle_delay_ms: float = 0.0
     oracle_seen_only: bool = False
+    planner: str = "signal-aware"  # closedloop.planner.PLANNERS
 
 
 def run_task(task: Task) -> list[dict[str, Any]]:
     """Every method of ``task`` on its scenario cell and seed: their summaries."""
     from conductor.closedloop.methods import make_source
     from conductor.closedloop.metrics import summary
+    from conductor.closedloop.planner import planner_config
     from conductor.closedloop.runner import run
     from conductor.closedloop.scenarios import SCENARIOS
     from conductor.closedloop.sensing import SweepEncoder
@@ -49,7 +51,7 @@ def run_task(task: Task) -> list[dict[str, Any]]:
         source = make_source(
             method, scenario, task.oracle_delay_ms, task.oracle_seen_only, encoder=encoder
         )
-        out.append(summary(run(scenario, source, method)))
+        out.append(summary(run(scenario, source, method, planner_config(task.planner))))
     return out
 
 

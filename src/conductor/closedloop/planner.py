@@ -16,12 +16,17 @@ side"), every 50 ms tick:
    ``margin_m``. Its time from now is the TTC, its distance along the path the
    conflict distance. (The authors check centres within 2 m, which lets a stopped
    crossing car overlap the ego's bonnet; footprints do not.)
-3. **Brake** when TTC < ``ttc_brake_s``: the deceleration that stops ``buffer_m`` short
+3. **Speed planning** (``yield_decels``): with a conflict between ``ttc_brake_s`` and
+   the horizon, the gentlest constant deceleration whose plan meets no obstacle over
+   the horizon: the ego lets a vehicle pass (a head-on car in the lane it overtakes
+   through) instead of driving on and stopping for it at TTC < 2 s. Without such a
+   plan it drives on.
+4. **Brake** when TTC < ``ttc_brake_s``: the deceleration that stops ``buffer_m`` short
    of where the ego's footprint would first come within ``zone_margin_m`` of the
    obstacle's forecast path (the conflict *zone*, not the meeting point: an ego that
    slows meets the obstacle earlier in its path; and a forecast errs sideways), at
    least ``min_brake`` and at most ``rss_decel``.
-4. **RSS-style emergency latch** (ρ = 0.1 s response, 6 m/s² braking, 1 m buffer): when
+5. **RSS-style emergency latch** (ρ = 0.1 s response, 6 m/s² braking, 1 m buffer): when
    the conflict lies within the RSS stopping distance v·ρ + v²/(2·6) + 1 m, brake at
    ``rss_decel`` and hold it for max(20 ticks, TTC / tick) ticks; the latch ends
    early when the ego is below 2 km/h or the threat's distance has grown for 3
@@ -64,6 +69,15 @@ class PlannerConfig:
     latch_min_ticks: int = 20
     latch_exit_speed: float = 2.0 / 3.6
     latch_exit_growing_ticks: int = 3
+    # Vehicles facing a red (or yellow) light are expected to stop if they can at this
+    # deceleration (m/s²; ``closedloop.right_of_way``); None: every forecast is checked
+    # as it is (the authors' vehicle side).
+    expect_stop_decel: float | None = 4.0
+    # Speed planning: with a conflict between ``ttc_brake_s`` and the horizon, the
+    # gentlest of these constant decelerations (m/s²) whose plan meets no obstacle
+    # over the horizon, so the ego lets it pass instead of stopping for it at
+    # TTC < 2 s; () (the default) keeps the authors' brake-at-TTC-only rule.
+    yield_decels: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         positive = ("target_speed", "accel", "tick_s", "step_s", "horizon_s")
@@ -74,8 +88,32 @@ class PlannerConfig:
             raise ConfigError("PlannerConfig.min_brake must not exceed rss_decel")
         if self.margin_m < 0 or self.zone_margin_m < 0:
             raise ConfigError("PlannerConfig.margin_m and zone_margin_m must be ≥ 0")
+        if self.expect_stop_decel is not None and not self.expect_stop_decel > 0:
+            raise ConfigError("PlannerConfig.expect_stop_decel must be positive or None")
+        if any(not (0 < a <= self.rss_decel) for a in self.yield_decels):
+            raise ConfigError("PlannerConfig.yield_decels must lie in (0, rss_decel]")
         if self.modes < 1 or self.latch_min_ticks < 0 or self.latch_exit_growing_ticks < 1:
             raise ConfigError("PlannerConfig: modes ≥ 1, latch ticks ≥ 0, growing ticks ≥ 1")
+
+
+# The planners a run may use: ``authors`` is the authors' vehicle side (every forecast
+# checked as it is, brake at TTC < 2 s); ``signal-aware`` also expects vehicles facing
+# a red light to stop while they still can (``closedloop.right_of_way``; the default);
+# ``anticipating`` adds speed planning: it slows early to let a conflicting vehicle
+# pass rather than stopping for it late.
+PLANNERS = ("signal-aware", "anticipating", "authors")
+YIELD_DECELS = (0.5, 1.0, 1.5, 2.0)  # m/s², the anticipating planner's plans
+
+
+def planner_config(name: str) -> PlannerConfig:
+    """The configuration of one of :data:`PLANNERS`."""
+    if name == "signal-aware":
+        return PlannerConfig()
+    if name == "anticipating":
+        return PlannerConfig(yield_decels=YIELD_DECELS)
+    if name == "authors":
+        return PlannerConfig(expect_stop_decel=None)
+    raise ConfigError(f"unknown planner {name!r} (known: {', '.join(PLANNERS)})")
 
 
 @dataclass(frozen=True)
@@ -213,6 +251,15 @@ class Planner:
         s = ego.s + v0 * ramp + 0.5 * c.accel * ramp**2 + cruise * (tau - ramp)
         return tau, s
 
+    def brake_plan(self, ego: EgoState, decel: float) -> tuple[np.ndarray, np.ndarray]:
+        """Sample times from now (n,) and arc positions (n,) braking at ``decel`` from
+        now until the ego stands (then standing)."""
+        c = self.config
+        tau = np.arange(0.0, c.horizon_s + 1e-9, c.step_s)
+        v0 = max(ego.speed, 0.0)
+        t = np.minimum(tau, v0 / decel)
+        return tau, ego.s + v0 * t - 0.5 * decel * t**2
+
     def first_conflict(
         self,
         t_now: float,
@@ -282,6 +329,10 @@ class Planner:
             else:
                 self._latch_ticks -= 1
                 return Decision(-c.rss_decel, True, True, conflict)
+        if conflict is not None and conflict.ttc >= c.ttc_brake_s:
+            for decel in c.yield_decels:  # the gentlest plan that lets it pass
+                if self.first_conflict(t_now, ego, obstacles, self.brake_plan(ego, decel)) is None:
+                    return Decision(-decel, True, False, conflict)
         if conflict is None or conflict.ttc >= c.ttc_brake_s:
             return Decision(cruise, False, False, conflict)
         if conflict.distance <= self.rss_distance(ego.speed):

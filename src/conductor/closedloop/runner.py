@@ -33,6 +33,7 @@ from conductor.closedloop.obstacles import (
     merge,
 )
 from conductor.closedloop.planner import EgoState, Obstacle, Planner, PlannerConfig, Route
+from conductor.closedloop.right_of_way import SignalExpectation
 from conductor.closedloop.scenarios import Placement, Scenario, movement_of
 from conductor.core.contracts import Detections, Forecast, PredictionSource, Tracks, WorldModel
 from conductor.core.errors import ConfigError
@@ -283,6 +284,9 @@ def run(
     threat_spawn_t = 0.0 if s0 >= 0.0 else -s0 / scenario.threat.speed
 
     planner = Planner(route, planner_cfg, (scenario.ego.size[0], scenario.ego.size[1]))
+    rules = None
+    if planner_cfg.expect_stop_decel is not None:
+        rules = SignalExpectation(sim.locale, sim.traffic.signals, planner_cfg.expect_stop_decel)
     result = RunResult(scenario, method, ego_id=ego.id, reference_speed=v_ref)
     if record:
         result.structures = sim.structures.copy()
@@ -322,6 +326,8 @@ def run(
         obstacles = memory.recall(obstacles, t)
         if own is not None:
             obstacles = merge(obstacles, _not_ego(from_detections(own), trace, ego, planner_cfg), t)
+        if rules is not None:
+            obstacles = rules.apply(obstacles, t)
         state = EgoState(ego.s, ego.v, sim.traffic.speed_cap(ego))
         decision = planner.decide(t, state, obstacles)
         ego.command = decision.accel

@@ -447,7 +447,9 @@ def main() -> None:
     p.add_argument("--gate", choices=("inline", "process"), default="inline",
                    help="where the edge checks frames (serve --gate)")  # fmt: skip
     p.add_argument("--policy", default="joint")
-    p.add_argument("--others-nice", type=int, default=0, help="contributors' niceness")
+    p.add_argument(
+        "--others-nice", type=int, default=19, help="CAV contributors' and recipients' niceness"
+    )
     p.add_argument("--threads", type=int, default=1, help="the edge's torch threads")
     p.add_argument("--profile", default="paper-a10")
     p.add_argument("--out", type=Path, default=Path("runs/bench-service"))

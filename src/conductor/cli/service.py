@@ -208,9 +208,10 @@ def _live(sub) -> None:
     p.add_argument("--gate", choices=("inline", "process"), default="inline",
                    help="where the edge checks frames (see serve --gate)")  # fmt: skip
     p.add_argument(
-        "--others-nice", type=int, choices=range(20), default=0, metavar="0-19",
-        help="start contributors and the recipient at this niceness, so that on one "
-        "machine the edge has the cores first (on a road they compute on board)",
+        "--others-nice", type=int, choices=range(20), default=19, metavar="0-19",
+        help="start the CAV contributors and the recipient at this niceness, so that on "
+        "one machine the edge and the RSU's contributor have the cores first (on a road "
+        "they compute on board; 0: share the cores equally)",
     )  # fmt: skip
     p.add_argument("--out", type=Path, default=Path("runs/live"), help="logs and summaries")
     p.add_argument("--seconds", type=non_negative, default=20.0, help="run time after start-up")

@@ -47,9 +47,11 @@ class LiveConfig:
     keep_tracks: bool = False  # the listener writes its tracks (listener-tracks.npz)
     spare_keys: tuple[int, ...] = ()  # keys issued to agents no contributor runs as
     warmup_s: float = 20.0  # after the contributors start, before ``seconds`` count
-    # added niceness of the contributors and recipients (0: measured best, they need
-    # prompt wake-ups more than CPU; docs/benchmarks.md)
-    others_nice: int = 0
+    # added niceness of the CAV contributors and the recipients: on a road they compute
+    # on board, so on one machine the edge (and the RSU's contributor, its anchor) has
+    # the cores first (docs/benchmarks.md, "Service": 1.62x -> 1.19x the composer's AoI
+    # p95 on the report recording); 0 shares the cores equally
+    others_nice: int = 19
     # A restarted contributor's start-up (imports, loading its messages) is its own
     # vehicle's compute; on this shared CPU it runs at the lowest priority so that it
     # does not take the edge's cycles (at 0, 7 restarts cost the edge 4-15 ticks).
@@ -177,7 +179,7 @@ def run_live(cfg: LiveConfig, ensure_store=None, on_phase=None, while_running=No
             extra += ["--duplicate", str(cfg.duplicate), "--seed", str(a)]  # is the anchor
         if cfg.reorder and a != 0:
             extra += ["--reorder", str(cfg.reorder), "--seed", str(a)]
-        contributors[a] = locale.contribute(a, *extra, nice=cfg.others_nice)
+        contributors[a] = locale.contribute(a, *extra, nice=0 if a == 0 else cfg.others_nice)
         contributors[a].start()
     say(f"{len(agents)} contributors started; {cfg.warmup_s:g} s of warm-up")
     time.sleep(cfg.warmup_s)

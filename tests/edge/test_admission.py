@@ -238,3 +238,46 @@ def test_a_cav_claiming_a_shifted_pose_is_not_fused(scene):
     assert pipe_on.admission.pose_checks[4242].claimed_matches == 0
     # the honest CAVs (flat PSMs: nothing to check against) are still fused
     assert set(fused_on.decision.selected_ids) == set(fused_off.decision.selected_ids) - {4242}
+
+
+def test_a_cycle_without_the_rsus_message_fuses_its_cavs_at_the_rsus_last_pose(scene):
+    frames, messages, model, _ = scene
+    pipe = _pipeline(scene)
+    with pytest.raises(NoAnchorError):  # no RSU pose known yet
+        pipe.step(messages[0][1:], frames[0].t + 0.1)
+    assert pipe.admission.anchor_absent_cycles == 0
+    pipe.step(messages[0], frames[0].t + 0.1)
+    cavs = messages[1][1:]
+    result = pipe.step(cavs, frames[1].t + 0.1)
+    assert pipe.admission.anchor_absent_cycles == 1
+    world = result.world
+    assert world.selected_ids[0] == messages[0][0].agent_id and world.k_cav == len(cavs)
+    assert world.t_represent == min(m.t_sense for m in cavs)
+    # the stand-in: the RSU's last pose, an empty map of the RSU's shape
+    admission = Admission(AdmissionConfig())
+    first = admission.admit(messages[0], frames[0].t + 0.1, model.decode)
+    assert not first.anchor_absent
+    admitted = admission.admit(cavs, frames[1].t + 0.1, model.decode)
+    assert admitted.anchor_absent and admitted.messages[0].payload == b""
+    np.testing.assert_array_equal(admitted.messages[0].pose, messages[0][0].pose)
+    blank = admitted.decoded[0]
+    assert blank.cells.size == 0 and not blank.psm_q.any()
+    assert blank.psm_q.shape == first.decoded[0].psm_q.shape
+
+
+def test_without_cavs_or_for_a_moving_anchor_nothing_stands_in(scene):
+    frames, messages, model, _ = scene
+    admission = Admission(AdmissionConfig())
+    admission.admit(messages[0], frames[0].t + 0.1, model.decode)
+    with pytest.raises(NoAnchorError):  # no CAV message either
+        admission.admit([], frames[1].t + 0.1, model.decode)
+    ego = messages[0][1]
+    per_vehicle = Admission(AdmissionConfig(rsu_id=ego.agent_id, anchor_kind=AgentKind.CAV))
+    per_vehicle.admit(messages[0][1:], frames[0].t + 0.1, model.decode)
+    others = [m for m in messages[1][1:] if m.agent_id != ego.agent_id]
+    with pytest.raises(NoAnchorError):  # a vehicle's canvas moves with it: no stale pose
+        per_vehicle.admit(others, frames[1].t + 0.1, model.decode)
+    off = Admission(AdmissionConfig(anchor_fallback=False))
+    off.admit(messages[0], frames[0].t + 0.1, model.decode)
+    with pytest.raises(NoAnchorError):
+        off.admit(messages[1][1:], frames[1].t + 0.1, model.decode)

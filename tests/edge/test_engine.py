@@ -1,6 +1,6 @@
 """The replay engine: the AoI of an update is the age of exactly the messages it fused."""
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pytest
@@ -76,19 +76,26 @@ def test_the_aoi_is_the_age_of_the_fused_messages_from_their_own_draws(scene):
         assert u.aoi.uplink == slowest and u.aoi.backbone == 15.0
 
 
-def test_a_late_packet_is_not_fused_and_a_lost_rsu_packet_skips_the_cycle(scene):
+def _without_fallback(engine: ReplayEngine) -> ReplayEngine:
+    cfg = engine.pipeline.admission.config
+    engine.pipeline.admission.config = replace(cfg, anchor_fallback=False)
+    return engine
+
+
+def test_a_late_packet_is_not_fused_and_a_skipped_cycle_lets_it_in_next(scene):
+    """With the anchor fallback off, a lost RSU packet skips the cycle; the late agent's
+    packet of that frame is in by the next close and fused with everyone's current ones:
+    that update is as old as the packet."""
     frames = _encoded(scene)
     late = frames[0].messages[1].agent_id
     network = ScriptedNetwork({late: 150.0}, lost={(1, 0)})  # 150 + 15 ms > the 100 ms close
-    engine = _engine(scene, "static-all", network)
+    engine = _without_fallback(_engine(scene, "static-all", network))
     updates = list(engine.run(frames))
     assert engine.skipped == {"no_rsu_message": 1}
     published = [f.frame.index for i, f in enumerate(frames) if i != 1]
     assert [u.frame.index for u in updates] == published
     first = updates[0]
     assert late not in first.result.decision.selected_ids  # still in the air at the close
-    # From then on the late agent's packet of the previous frame is in by the next close
-    # and fused with everyone's current ones: the update is as old as that packet.
     for u in updates[1:]:
         old = [t for t in u.fused if t.message.agent_id == late]
         assert old and old[0].message.t_sense < u.frame.t
@@ -97,6 +104,37 @@ def test_a_late_packet_is_not_fused_and_a_lost_rsu_packet_skips_the_cycle(scene)
         edge = u.result.timings.total
         assert u.aoi.upstream == pytest.approx(165.0 + edge + 3.0)
         assert (u.aoi.backbone, u.aoi.uplink, u.aoi.skew) == (15.0, 150.0, 0.0)
+
+
+def test_a_lost_rsu_packet_fuses_the_cavs_alone_on_the_rsus_canvas(scene):
+    frames = _encoded(scene)
+    late = frames[0].messages[1].agent_id
+    network = ScriptedNetwork({late: 150.0}, lost={(1, 0)})
+    engine = _engine(scene, "static-all", network)
+    updates = list(engine.run(frames))
+    # the cycle whose RSU packet was lost still publishes, from its CAVs: every frame
+    # has an update, and no fused trip is the RSU's
+    assert not engine.skipped and engine.pipeline.admission.anchor_absent_cycles == 1
+    assert [u.frame.index for u in updates] == [f.frame.index for f in frames]
+    without = updates[1]
+    assert without.fused and all(t.message.agent_id != 0 for t in without.fused)
+    assert without.result.decision.selected_ids[0] == 0  # the anchor, as on the wire
+    # the stand-in never sets the scene time: it is the fused CAVs' own
+    assert without.result.world.t_represent == min(t.message.t_sense for t in without.fused)
+    # the late agent's packets now always show a scene already published: refused
+    assert all(late not in {t.message.agent_id for t in u.fused} for u in updates)
+    assert engine.pipeline.rejected["late"] == len(frames) - 1
+
+
+def test_without_any_rsu_message_yet_or_with_the_fallback_off_the_cycle_is_skipped(scene):
+    frames = _encoded(scene)
+    first_lost = _engine(scene, "static-all", ScriptedNetwork({}, lost={(0, 0)}))
+    updates = list(first_lost.run(frames))  # no RSU pose known yet at frame 0
+    assert first_lost.skipped == {"no_rsu_message": 1}
+    assert [u.frame.index for u in updates] == [f.frame.index for f in frames[1:]]
+    off = _without_fallback(_engine(scene, "static-all", ScriptedNetwork({}, lost={(1, 0)})))
+    list(off.run(frames))
+    assert off.skipped == {"no_rsu_message": 1}
 
 
 def test_uplink_load_all_or_the_previous_fused_count(scene):
@@ -111,17 +149,19 @@ def test_uplink_load_all_or_the_previous_fused_count(scene):
     assert paper.loads[1:] == [len(u.fused) for u in updates[:-1]]
 
 
-def test_an_undecodable_rsu_message_skips_the_cycle_and_the_next_one_publishes(scene):
-    from dataclasses import replace
-
+def test_an_undecodable_rsu_message_is_counted_and_its_cycle_fuses_the_cavs(scene):
     frames = _encoded(scene)
     rsu = frames[1].messages[0]
     broken = EncodedFrame(frames[1].frame, (replace(rsu, payload=b"junk"), *frames[1].messages[1:]))
     engine = _engine(scene, "joint", ScriptedNetwork({}))
     updates = list(engine.run([frames[0], broken, *frames[2:]]))
-    assert engine.skipped == {"no_valid_rsu_message": 1}
-    assert len(updates) == len(frames) - 1
+    assert not engine.skipped and len(updates) == len(frames)
     assert engine.pipeline.rejected["undecodable"] == 1
+    assert engine.pipeline.admission.anchor_absent_cycles == 1
+    assert updates[1].result.decision.k_cav >= 1  # Joint fuses at least one CAV then
+    off = _without_fallback(_engine(scene, "joint", ScriptedNetwork({})))
+    assert len(list(off.run([frames[0], broken, *frames[2:]]))) == len(frames) - 1
+    assert off.skipped == {"no_valid_rsu_message": 1}
 
 
 def test_a_frame_whose_time_goes_backwards_is_skipped_and_the_run_goes_on(scene):

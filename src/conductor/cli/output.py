@@ -67,7 +67,8 @@ def figure_table(title: str, columns: list[str], rows: list[list[str]]) -> Table
 
 RUN_LABELS = {
     "updates": "updates",
-    "skipped_cycles": "cycles without the RSU's message",
+    "skipped_cycles": "cycles with nothing to publish (no RSU message and no CAV to fuse)",
+    "cycles_without_rsu": "cycles published without the RSU's message (its CAVs fused)",
     "n_agents_mean": "cooperating agents N, mean",
     "k_cav_mean": "K*_cav, mean",
     "edge_mean_ms": "edge compute, mean ms",

@@ -28,9 +28,17 @@ The edge keeps its own notion of time, the cycle clock ``now`` handed to ``step`
   CPU each), and left out of this update's fusion; the check is stateless: one
   message's verdict never changes how the next is judged.
 
-If the configured RSU's message is not among the accepted, nothing anchors fusion:
-:class:`NoAnchorError`, and no state has changed. ``commit(t_represent)`` records a
-published update; only ``step`` calls it, after every stage succeeded.
+If the configured RSU's message is not among the accepted (lost on its uplink, late, or
+rejected), the RSU still anchors the canvas: the RSU is surveyed and does not move, so
+with ``anchor_fallback`` (the default, for an RSU anchor only) the cycle fuses its CAVs
+on the canvas at the RSU's last accepted pose, with an empty RSU map in its place
+(``Admitted.anchor_absent``; counted in ``anchor_absent_cycles``). One world model per
+cycle is what every recipient is promised; skipping the cycle would age every
+recipient's view by a cycle while the CAVs' fresh features sit unused. Without an
+RSU message ever accepted, without a CAV message, or with the fallback off, nothing
+anchors fusion: :class:`NoAnchorError`, and no state has changed.
+``commit(t_represent)`` records a published update; only ``step`` calls it, after
+every stage succeeded.
 """
 
 from __future__ import annotations
@@ -39,6 +47,8 @@ import math
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+
+import numpy as np
 
 from conductor.core.contracts import AgentKind, FeatureMessage
 from conductor.core.errors import ConductorError, ConfigError, TimeOrderError
@@ -70,6 +80,9 @@ class AdmissionConfig:
     # check each CAV's claimed pose against the anchor's map (None: off, the offline
     # studies' default; ``conductor serve`` turns it on)
     pose_check: PoseCheckConfig | None = None
+    # a cycle without the RSU's message fuses its CAVs at the RSU's last pose with an
+    # empty RSU map (an RSU anchor only: a per-vehicle anchor moves); False: no update
+    anchor_fallback: bool = True
 
     def __post_init__(self) -> None:
         for name in ("max_age_s", "max_skew_s"):
@@ -85,6 +98,9 @@ class Admitted:
 
     messages: list[FeatureMessage]
     decoded: list[codec.Decoded]
+    # the RSU's message was missing: ``messages[0]`` / ``decoded[0]`` stand in for it
+    # (its last pose, an empty map, the newest CAV sense time)
+    anchor_absent: bool = False
 
 
 @dataclass
@@ -95,6 +111,9 @@ class Admission:
     t_represent: float | None = None  # the last published update's scene time
     # the last cycle's pose verdicts by CAV id (with ``config.pose_check``)
     pose_checks: dict[int, PoseCheck] = field(default_factory=dict)
+    anchor_absent_cycles: int = 0  # admitted with a stand-in for the RSU's message
+    # the RSU's last accepted message and its decoded map (its pose and map shape)
+    _anchor: tuple[FeatureMessage, codec.Decoded] | None = None
 
     def check_clock(self, now: float) -> float:
         """The cycle clock must be finite and must not go backwards."""
@@ -136,10 +155,38 @@ class Admission:
             except codec.CodecError:
                 self.rejected["undecodable"] += 1
         kept.sort(key=lambda md: (md[0].agent_id != cfg.rsu_id, md[0].agent_id))
-        if not kept or kept[0][0].agent_id != cfg.rsu_id:
-            raise NoAnchorError("no admissible RSU message this cycle: nothing anchors fusion")
+        absent = not kept or kept[0][0].agent_id != cfg.rsu_id
+        if absent:
+            kept.insert(0, self._stand_in(kept))
+        else:
+            self._anchor = kept[0]
         self.now = now
-        return Admitted([m for m, _ in kept], [d for _, d in kept])
+        if absent:
+            self.anchor_absent_cycles += 1
+        return Admitted([m for m, _ in kept], [d for _, d in kept], absent)
+
+    def _stand_in(
+        self, kept: list[tuple[FeatureMessage, codec.Decoded]]
+    ) -> tuple[FeatureMessage, codec.Decoded]:
+        """The RSU's place in a cycle without its message: its last accepted pose and an
+        empty map at the newest CAV's sense time (so it never sets ``t_represent``)."""
+        cfg = self.config
+        if not cfg.anchor_fallback or cfg.anchor_kind != AgentKind.RSU:
+            raise NoAnchorError("no admissible RSU message this cycle: nothing anchors fusion")
+        if self._anchor is None or not kept or not isinstance(self._anchor[1], codec.Decoded):
+            raise NoAnchorError(
+                "no admissible RSU message this cycle, and no RSU pose or CAV message to "
+                "fuse without it"
+            )
+        last, mapped = self._anchor
+        t = max(m.t_sense for m, _ in kept)
+        channels = mapped.values.shape[1]
+        blank = codec.Decoded(
+            np.zeros(0, np.int64),
+            np.zeros((0, channels), np.float32),
+            np.zeros_like(mapped.psm_q),
+        )
+        return FeatureMessage(cfg.rsu_id, cfg.anchor_kind, t, last.pose, b""), blank
 
     def verify_poses(self, admitted: Admitted, chosen: Sequence[int], grid: BevGrid) -> list[int]:
         """``chosen`` (indices into ``admitted``, the anchor's 0 first) less the CAVs

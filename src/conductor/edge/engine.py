@@ -106,21 +106,23 @@ class ReplayEngine:
                 self._trips[(trip.message.agent_id, trip.message.t_sense)] = trip
         messages = self.buffer.drain(now)
         self._forget_before(now - self.buffer.config.max_age_s)
-        if not any(m.agent_id == self.pipeline.rsu_id for m in messages):
+        has_rsu = any(m.agent_id == self.pipeline.rsu_id for m in messages)
+        if not messages:
             self.skipped["no_rsu_message"] += 1
             return None
         if self.on_frame is not None:
             self.on_frame(frame)
         try:
             result = self.pipeline.step(messages, now=now)
-        except NoAnchorError:
-            self.skipped["no_valid_rsu_message"] += 1
+        except NoAnchorError:  # no RSU message and nothing to fuse without it
+            self.skipped["no_valid_rsu_message" if has_rsu else "no_rsu_message"] += 1
             return None
         except TimeOrderError:  # a frame whose time goes backwards (e.g. a bad recording)
             self.skipped["clock_backwards"] += 1
             return None
         by_agent = {m.agent_id: self._trips[(m.agent_id, m.t_sense)] for m in messages}
-        fused = tuple(by_agent[i] for i in result.decision.selected_ids)
+        # (an RSU whose message was missing is the canvas's anchor, not a fused trip)
+        fused = tuple(by_agent[i] for i in result.decision.selected_ids if i in by_agent)
         self._last_fused = len(fused)
         recipients = max(1, n - 1)
         aoi = self.transport.compose(fused, result.timings.total, self.rng, recipients)

@@ -42,7 +42,7 @@ from conductor.core.contracts import (
     WorldModel,
 )
 from conductor.edge import wire
-from conductor.edge.admission import Admission, AdmissionConfig
+from conductor.edge.admission import Admission, AdmissionConfig, NoAnchorError
 from conductor.edge.timer import Load, Slowdown, StageTimer, Timing, make_timer
 from conductor.perception import codec
 from conductor.perception.model import WorldFusion
@@ -161,8 +161,14 @@ class EdgePipeline:
         self._observe_recipients(accepted, now)
         timer.lap("decode")
         deadline_ms = self.controller.deadline_ms
-        selected, to_ask, plan_ms, budget_ms = self._filter(decoded, accepted, fusable)
+        selected, to_ask, plan_ms, budget_ms = self._filter(
+            decoded, accepted, fusable, admitted.anchor_absent
+        )
         selected = self.admission.verify_poses(admitted, selected, self.perception.config.grid)
+        if admitted.anchor_absent and len(selected) == 1:
+            # only the RSU's empty stand-in: there is nothing to publish (the selector's
+            # draw of this cycle is spent; nothing else has changed)
+            raise NoAnchorError("no RSU message and no CAV to fuse without it this cycle")
         requested = tuple(int(accepted[i].agent_id) for i in to_ask)
         timer.lap("filter")
         fused = self._fuse(decoded, accepted, selected)
@@ -254,6 +260,7 @@ class EdgePipeline:
         decoded: list[codec.Decoded],
         accepted: list[FeatureMessage],
         fusable: Collection[int] | None = None,
+        anchor_absent: bool = False,
     ) -> tuple[list[int], list[int], float, float]:
         """Indices into ``accepted`` to fuse (RSU first), the CAVs to ask for features
         next cycle, the estimated cost and the budget.
@@ -287,7 +294,8 @@ class EdgePipeline:
                 conf[1:], blind, ok, p.selection_confidence, p.cover_reach_cells, weak | blind
             )
             plan = self._plan = self.controller.plan(len(accepted), n_cav, evidence)
-            k = plan.k_cav
+            # without the RSU's map the update is only worth what the CAVs bring
+            k = max(plan.k_cav, 1) if anchor_absent else plan.k_cav
             plan_ms, budget_ms = plan.estimated_ms, plan.budget_ms
         elif policy.selector == "all":
             k = n_cav

@@ -128,6 +128,7 @@ def run_policy(
     summary = summarize(rows, deadline_ms)
     summary["rejected_messages"] = float(sum(pipe.rejected.values()))
     summary["skipped_cycles"] = float(counters["no_rsu_message"])
+    summary["cycles_without_rsu"] = float(pipe.admission.anchor_absent_cycles)
     return rows, summary
 
 

@@ -11,8 +11,9 @@ frame by frame on a hand-made clock:
   frames that have arrived enter the jitter buffer (stale, duplicate and out-of-order
   ones are dropped there and counted), the buffer is drained, and one
   ``EdgePipeline.step`` runs on what it released, with the CAVs whose frames carry
-  features as the fusable set (the selective uplink). A cycle with no RSU message
-  publishes nothing and changes nothing.
+  features as the fusable set (the selective uplink). A cycle without the RSU's
+  message fuses its CAVs on the RSU's canvas (``AdmissionConfig.anchor_fallback``);
+  one with no message at all, or no CAV to fuse, publishes nothing and changes nothing.
 
 Membership: an agent with no accepted frame for ``drop_after_s`` is dropped (logged);
 its next valid frame re-admits it. The gate's replay state is kept across a drop, so a
@@ -228,14 +229,14 @@ class EdgeCore:
         for seen in (self._newest_in, self._features_in):  # bounded: recent agents only
             for a in [a for a, t in seen.items() if t < now - self.config.drop_after_s]:
                 del seen[a]
-        if not any(m.agent_id == self.pipeline.rsu_id for m in messages):
-            return CycleOutcome(now, None, "no_rsu_message", len(messages), 0, math.nan, events)
+        has_rsu = any(m.agent_id == self.pipeline.rsu_id for m in messages)
+        if not messages:
+            return CycleOutcome(now, None, "no_rsu_message", 0, 0, math.nan, events)
         try:
             result = self.pipeline.step(messages, now, fusable)
-        except NoAnchorError:
-            return CycleOutcome(
-                now, None, "no_valid_rsu_message", len(messages), 0, math.nan, events
-            )
+        except NoAnchorError:  # no RSU message and nothing to fuse without it
+            reason = "no_valid_rsu_message" if has_rsu else "no_rsu_message"
+            return CycleOutcome(now, None, reason, len(messages), 0, math.nan, events)
         except TimeOrderError:
             return CycleOutcome(now, None, "clock_backwards", len(messages), 0, math.nan, events)
         t_done = self.clock() if self.clock is not None else now + result.timings.total / 1e3
@@ -245,7 +246,8 @@ class EdgeCore:
         )
         estimate = upstream + down + self.network.deserialize_ms + consume + drop
         self.pipeline.controller.observe_delivery(estimate, result.timings.total)
-        fused = set(result.decision.selected_ids)
+        sent = {m.agent_id for m in messages}
+        fused = {a for a in result.decision.selected_ids if a in sent}
         self.fused_by_agent.update(fused)
         for agent, check in self.pipeline.admission.pose_checks.items():
             self.pose_verdicts.setdefault(agent, Counter())[check.verdict.value] += 1

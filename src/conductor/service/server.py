@@ -390,6 +390,7 @@ class EdgeServer:
             "published": self.published,
             "publish_failed": self.publish_failed,
             "skipped": dict(self.skipped),
+            "published_without_rsu": core.pipeline.admission.anchor_absent_cycles,
             "missed_ticks": self.missed_ticks,
             "early_starts": self.early_starts,
             "cycle_ms": percentiles(self.cycle_ms),

@@ -442,7 +442,7 @@ def main() -> None:
     p.add_argument("--sim-contributors", type=int, default=3, help="simulated: how many")
     p.add_argument("--scene-seed", type=int, default=100, help="simulated: traffic seed")
     p.add_argument("--feature-hold-ms", type=float, default=0.0, help="CAVs' feature hold")
-    p.add_argument("--cycle-start", choices=("phase", "inputs"), default="phase")
+    p.add_argument("--cycle-start", choices=("phase", "inputs"), default="inputs")
     p.add_argument("--rsu-link", choices=("radio", "wired"), default="radio")
     p.add_argument("--gate", choices=("inline", "process"), default="inline",
                    help="where the edge checks frames (serve --gate)")  # fmt: skip

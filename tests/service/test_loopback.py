@@ -198,13 +198,13 @@ def test_live_passes_cycle_start_and_contributor_niceness_to_the_launcher(tmp_pa
     from conductor.cli.service import live_config
 
     args = build_parser().parse_args(
-        ["live", "--recording", str(tmp_path), "--cycle-start", "inputs", "--others-nice", "0",
+        ["live", "--recording", str(tmp_path), "--cycle-start", "phase", "--others-nice", "0",
          "--gate", "process"]
     )  # fmt: skip
     cfg = live_config(args)
-    assert (cfg.cycle_start, cfg.others_nice, cfg.recording) == ("inputs", 0, tmp_path)
+    assert (cfg.cycle_start, cfg.others_nice, cfg.recording) == ("phase", 0, tmp_path)
     assert cfg.gate == "process"
     default = live_config(build_parser().parse_args(["live", "--simulate", "locale-a"]))
-    assert (default.cycle_start, default.others_nice, default.gate) == ("phase", 19, "inline")
+    assert (default.cycle_start, default.others_nice, default.gate) == ("inputs", 19, "inline")
     with pytest.raises(SystemExit):  # niceness is 0-19
         build_parser().parse_args(["live", "--recording", str(tmp_path), "--others-nice", "20"])

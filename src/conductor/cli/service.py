@@ -114,9 +114,10 @@ def _serve(sub) -> None:
         "--cycle-start inputs)",
     )  # fmt: skip
     p.add_argument(
-        "--cycle-start", choices=("phase", "inputs"), default="phase",
-        help="phase: every cycle at its phase; inputs: as soon as the RSU's frame and every "
-        "CAV that sent features the tick before are in (the phase at the latest)",
+        "--cycle-start", choices=("phase", "inputs"), default="inputs",
+        help="inputs: as soon as the RSU's frame and every CAV that sent features the tick "
+        "before are in (the phase at the latest; the offline composer's assumption); "
+        "phase: every cycle at its phase",
     )  # fmt: skip
     p.add_argument(
         "--pose-check", choices=("on", "off"), default="on",
@@ -201,7 +202,7 @@ def _live(sub) -> None:
     p.add_argument("--profile", default="paper-a10")
     p.add_argument("--uplink-mode", choices=("selective", "full"), default="selective")
     p.add_argument("--radio", choices=("on", "off"), default="on")
-    p.add_argument("--cycle-start", choices=("phase", "inputs"), default="phase",
+    p.add_argument("--cycle-start", choices=("phase", "inputs"), default="inputs",
                    help="the edge's cycle start (see serve)")  # fmt: skip
     p.add_argument("--key-scheme", choices=SCHEMES, default="hmac-sha256",
                    help="the contributors' keys (see keys --scheme)")  # fmt: skip

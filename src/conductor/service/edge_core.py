@@ -48,10 +48,12 @@ class ServiceConfig:
     # the p99 of encoder + uplink at N = 24 on the modelled radio (measured: 84 ms), so
     # the RSU's frame is rarely late (a cycle without it cannot publish).
     cycle_offset_s: float = 0.085
-    # "phase": every cycle starts at its phase (the offset above); "inputs": it starts
-    # as soon as the RSU's frame of the sense tick and a frame of every CAV that sent
-    # features the tick before are in, and at the phase at the latest
-    cycle_start: str = "phase"
+    # "inputs" (the default): the cycle starts as soon as the RSU's frame of the sense
+    # tick and a frame of every CAV that sent features the tick before are in, and at
+    # the phase at the latest, as the offline composer assumes (live AoI p95 1.17x the
+    # composer's on the report recording, 1.23x with "phase", docs/benchmarks.md);
+    # "phase": every cycle starts at its phase (the offset above)
+    cycle_start: str = "inputs"
     radio: bool = True  # emulate the uplink's delay and loss at the edge's receiver
     drop_after_s: float = 1.0  # an agent silent this long is dropped from the locale
     pending_capacity: int = 1024  # frames waiting for their emulated arrival

@@ -61,7 +61,7 @@ class LiveConfig:
     scene_seed: int = 100
     world: str = "ideal"
     feature_hold_s: float = 0.0  # the CAVs' selective-uplink hold (contributor config)
-    cycle_start: str = "phase"  # the edge's (serve --cycle-start)
+    cycle_start: str = "inputs"  # the edge's (serve --cycle-start)
     rsu_link: str = "radio"  # the edge's (serve --rsu-link)
     forgers: int = 0  # CAV contributors (the most present first) that forge their pose ...
     forge_offset_m: float = 6.0  # ... claiming to be this far east of where they are

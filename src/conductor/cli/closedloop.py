@@ -19,7 +19,7 @@ import numpy as np
 from conductor.cli.options import add_json, add_threads, non_negative_int, positive_int
 from conductor.cli.output import CliError, console, figure_table, write_json
 from conductor.closedloop.methods import METHODS
-from conductor.closedloop.planner import PLANNERS
+from conductor.closedloop.planner import DEFAULT_PLANNER, PLANNERS
 
 
 def _ints(text: str) -> list[int]:
@@ -88,7 +88,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--planner",
         choices=PLANNERS,
-        default="signal-aware",
+        default=DEFAULT_PLANNER,
         help="the ego's planner: signal-aware expects vehicles facing a red light to stop "
         "while they still can at 4 m/s²; authors checks every forecast as it is",
     )

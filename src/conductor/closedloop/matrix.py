@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from conductor.closedloop.planner import DEFAULT_PLANNER
 from conductor.core.errors import ConfigError
 
 
@@ -29,7 +30,7 @@ class Task:
     methods: tuple[str, ...]
     oracle_delay_ms: float = 0.0
     oracle_seen_only: bool = False
-    planner: str = "signal-aware"  # closedloop.planner.PLANNERS
+    planner: str = DEFAULT_PLANNER  # closedloop.planner.PLANNERS
 
 
 def run_task(task: Task) -> list[dict[str, Any]]:

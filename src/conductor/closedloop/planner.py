@@ -102,6 +102,7 @@ class PlannerConfig:
 # ``anticipating`` adds speed planning: it slows early to let a conflicting vehicle
 # pass rather than stopping for it late.
 PLANNERS = ("signal-aware", "anticipating", "authors")
+DEFAULT_PLANNER = PLANNERS[0]
 YIELD_DECELS = (0.5, 1.0, 1.5, 2.0)  # m/s², the anticipating planner's plans
 
 

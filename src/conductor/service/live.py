@@ -20,6 +20,7 @@ from conductor.core.errors import ConfigError
 from conductor.service import replay
 from conductor.service.keys import SCHEMES, generate
 from conductor.service.launcher import Child, Locale, epoch_now, wait_for
+from conductor.sim.ids import RSU_AGENT_ID
 
 
 @dataclass(frozen=True)
@@ -90,8 +91,8 @@ def choose_agents(recording: Path, limit: int | None) -> list[int]:
     """The RSU, then the CAVs present in the most frames (ties: lower id)."""
     meta = replay.read_meta(recording)
     present = {a: len(replay.AgentReplay.load(recording, a).frames) for a in meta.agents}
-    rsu = [a for a in meta.agents if a == 0]
-    cavs = sorted((a for a in meta.agents if a != 0), key=lambda a: (-present[a], a))
+    rsu = [a for a in meta.agents if a == RSU_AGENT_ID]
+    cavs = sorted((a for a in meta.agents if a != RSU_AGENT_ID), key=lambda a: (-present[a], a))
     agents = rsu + cavs
     return agents[:limit] if limit else agents
 
@@ -163,7 +164,7 @@ def run_live(cfg: LiveConfig, ensure_store=None, on_phase=None, while_running=No
     common = [*_locale_args(cfg), "--keys", str(keys), "--epoch", repr(epoch),
               "--uplink-mode", cfg.uplink_mode, "--quiet",
               "--feature-hold-ms", repr(cfg.feature_hold_s * 1e3)]  # fmt: skip
-    cavs = [a for a in agents if a != 0]
+    cavs = [a for a in agents if a != RSU_AGENT_ID]
     skewed = set(cavs[-cfg.skewed :]) if cfg.skewed else set()
     forgers = set(cavs[: cfg.forgers]) if cfg.forgers else set()
     contributors: dict[int, Child] = {}
@@ -175,11 +176,15 @@ def run_live(cfg: LiveConfig, ensure_store=None, on_phase=None, while_running=No
             extra += ["--pose-offset", repr(cfg.forge_offset_m)]
         if cfg.flood_multiplier > 1:
             extra += ["--rate-multiplier", str(cfg.flood_multiplier)]
-        if cfg.duplicate and a != 0:  # the CAVs' radio duplicates and reorders; the RSU's
+        if (
+            cfg.duplicate and a != RSU_AGENT_ID
+        ):  # the CAVs' radio duplicates and reorders; the RSU's
             extra += ["--duplicate", str(cfg.duplicate), "--seed", str(a)]  # is the anchor
-        if cfg.reorder and a != 0:
+        if cfg.reorder and a != RSU_AGENT_ID:
             extra += ["--reorder", str(cfg.reorder), "--seed", str(a)]
-        contributors[a] = locale.contribute(a, *extra, nice=0 if a == 0 else cfg.others_nice)
+        contributors[a] = locale.contribute(
+            a, *extra, nice=0 if a == RSU_AGENT_ID else cfg.others_nice
+        )
         contributors[a].start()
     say(f"{len(agents)} contributors started; {cfg.warmup_s:g} s of warm-up")
     time.sleep(cfg.warmup_s)

@@ -55,6 +55,14 @@ def main() -> None:
         default="10",
         help="DeadlineConfig.margin_ms values (ms held back from D_t), each tried with the rest",
     )
+    ap.add_argument(
+        "--age-caps",
+        default="4",
+        help="ControllerConfig.age_caps values (0: no age pricing), each tried with the rest",
+    )
+    ap.add_argument(
+        "--world", default="ideal", choices=("ideal", "realistic"), help="the simulated world"
+    )
     ap.add_argument("--profile", default="paper-a10")
     ap.add_argument("--deadline", type=float, default=130.0)
     ap.add_argument("--cache", type=Path, default=Path("data/exp-cache"))
@@ -73,15 +81,16 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     args.cache.mkdir(parents=True, exist_ok=True)
     grid = [
-        (float(w), float(r), float(m))
+        (float(w), float(r), float(m), int(a))
         for w in args.weights.split(",")
         for r in args.view_decays.split(",")
         for m in args.deadline_margins.split(",")
+        for a in args.age_caps.split(",")
     ]
     out: dict[str, dict] = {}
     for name in args.presets.split(","):
         for seed in (int(s) for s in args.seeds.split(",")):
-            sc = Scenario(name, seed, int(round(args.seconds * 10)))
+            sc = Scenario(name, seed, int(round(args.seconds * 10)), world=args.world)
             frames = encode_scenario(sc, args.cache)
 
             def figures(spec: CellSpec, frames=frames) -> dict[str, float]:
@@ -107,15 +116,21 @@ def main() -> None:
                 cells["joint-paper"] = figures(
                     CellSpec(sc, "joint-paper", None, args.profile, args.deadline)
                 )
-            for w, r, m in grid:
-                cfg = ControllerConfig(deadline_ms=args.deadline, object_weight=w, view_decay=r)
+            for w, r, m, a in grid:
+                cfg = ControllerConfig(
+                    deadline_ms=args.deadline,
+                    object_weight=w,
+                    view_decay=r,
+                    age_pricing=a > 0,
+                    age_caps=max(a, 1),
+                )
                 cfg = replace(
                     cfg,
                     deadline=replace(
                         cfg.deadline_config(), margin_ms=m, quantile=args.deadline_quantile
                     ),
                 )
-                cells[_joint(w, r, m)] = figures(
+                cells[_joint(w, r, m, a)] = figures(
                     CellSpec(sc, "joint", None, args.profile, args.deadline, controller=cfg)
                 )
             best = best_compliant(
@@ -134,35 +149,42 @@ def main() -> None:
                     f"{c['rsu_occluded_recall']:9.3f} {c['k_cav_mean']:6.2f}"
                 )
     print(
-        "\n(object weight, view decay, deadline margin): mean shortfall against the best "
+        "\n(object weight, view decay, deadline margin, age caps): mean shortfall against the best "
         "compliant fixed K, worst shortfall, min compliance"
     )
     choice = {}
-    for w, r, m in grid:
+    for w, r, m, a in grid:
         gaps, comp = [], []
         for res in out.values():
-            cell = res["cells"][_joint(w, r, m)]
+            cell = res["cells"][_joint(w, r, m, a)]
             best = res["best_fixed"]
             ref = res["cells"][best]["det_rsu_occluded_recall"] if best else np.nan
             gaps.append(ref - cell["det_rsu_occluded_recall"])
             comp.append(cell["compliance_pct"])
-        choice[w, r, m] = (float(np.nanmean(gaps)), float(np.nanmax(gaps)), float(min(comp)))
-        mean, worst, low = choice[w, r, m]
+        choice[w, r, m, a] = (
+            float(np.nanmean(gaps)),
+            float(np.nanmax(gaps)),
+            float(min(comp)),
+        )
+        mean, worst, low = choice[w, r, m, a]
         print(
-            f"  w = {w:g}, r = {r:g}, margin {m:g} ms: shortfall {mean:+.3f} "
+            f"  w = {w:g}, r = {r:g}, margin {m:g} ms, age caps {a}: shortfall {mean:+.3f} "
             f"(worst {worst:+.3f}), {low:.1f} %"
         )
     ok = [key for key, (_, _, c) in choice.items() if c >= 100.0] or list(choice)
     chosen = min(ok, key=lambda key: choice[key][0])
-    print(f"chosen: object weight {chosen[0]:g}, view decay {chosen[1]:g}, margin {chosen[2]:g}")
+    print(
+        f"chosen: object weight {chosen[0]:g}, view decay {chosen[1]:g}, margin {chosen[2]:g}, "
+        f"age caps {chosen[3]}"
+    )
     if args.json:
-        names = ("object_weight", "view_decay", "deadline_margin_ms")
+        names = ("object_weight", "view_decay", "deadline_margin_ms", "age_caps")
         doc = {"scenarios": out, "chosen": dict(zip(names, chosen, strict=True))}
         args.json.write_text(json.dumps(doc, indent=2))
 
 
-def _joint(weight: float, decay: float, margin: float) -> str:
-    return f"joint-w{weight:g}-r{decay:g}-m{margin:g}"
+def _joint(weight: float, decay: float, margin: float, caps: int) -> str:
+    return f"joint-w{weight:g}-r{decay:g}-m{margin:g}-a{caps}"
 
 
 if __name__ == "__main__":

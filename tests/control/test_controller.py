@@ -242,3 +242,18 @@ def test_controller_config_rejects_unknown_variants():
         ControllerConfig(m_estimate="guess")
     with pytest.raises(ConfigError, match="utility"):
         ControllerConfig(utility="max-k")
+
+
+def test_no_plan_affords_more_cavs_than_the_bound_its_order_is_cut_at():
+    # SYNTH at D = 100: 30 ms + 10 ms per CAV + 1 ms per track; with no tracks at most 7
+    for tracks in (0, 20, 40):
+        ctl = Controller(SYNTH, ControllerConfig(deadline_ms=100.0, object_weight=50.0))
+        ctl.observe(contributors=1, tracks=tracks, divergent=0)
+        bound = ctl.affordable_k(13, 12)
+        assert bound == 7
+        ev = _evidence([1] * 12)
+        full = ctl.plan(13, 12, ev)
+        cut = ctl.plan(13, 12, _evidence([1] * bound))
+        assert full.k_cav <= bound and cut.k_cav == full.k_cav
+        # M̂ = tracks + K_cav new objects + a slack of 2: 32 + tracks + 11 ms per CAV
+        assert full.k_cav == (100 - 32 - tracks) // 11

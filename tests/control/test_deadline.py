@@ -102,3 +102,37 @@ def test_a_slower_network_makes_the_controller_fuse_fewer_cavs():
     for _ in range(20):
         fixed.observe_delivery(aoi_ms=320.0, edge_ms=100.0)
     assert fixed.deadline_ms == 130.0
+
+
+def test_priced_ages_leave_the_tail_and_are_paid_by_the_sets_that_bring_them():
+    from conductor.control.selection import Contributions
+
+    # Every update: 150 ms outside the edge, of which 80 ms is the fused CAV's sense age.
+    def controller(pricing: bool) -> Controller:
+        cfg = ControllerConfig(deadline_ms=130.0, object_weight=100.0, age_pricing=pricing)
+        ctl = Controller(FLAT, cfg)
+        for _ in range(20):
+            ctl.observe_delivery(aoi_ms=250.0, edge_ms=100.0, age_ms=80.0)
+        return ctl
+
+    unpriced, priced = controller(False), controller(True)
+    assert unpriced.deadline_ms == pytest.approx(300.0 - 150.0 - 15.0)
+    assert priced.deadline_ms == pytest.approx(300.0 - 70.0 - 15.0)
+    # Four CAVs, each bringing one object: two young (0, 5 ms), two old (100, 120 ms).
+    ages = np.array([100.0, 0.0, 120.0, 5.0])
+    full = Contributions(np.array([0, 2, 1, 3]), np.ones(4), np.ones(4, np.int64))
+    young = Contributions(np.array([1, 3]), np.ones(2), np.ones(2, np.int64))
+    plan = priced.plan_orders(5, 4, [(5.0, young), (120.0, full)], ages)
+    # D_t 215: the young pair costs 30 + 20 + 5; the whole order 30 + 40 + 120 = 190 fits
+    # too and brings two objects more
+    assert (plan.k_cav, plan.age_cap_ms, plan.age_ms) == (4, 120.0, 120.0)
+    # With a tighter tail the old CAVs no longer fit, and the young order wins.
+    for _ in range(50):
+        priced.observe_delivery(aoi_ms=300.0, edge_ms=100.0, age_ms=80.0)
+    assert priced.deadline_ms == pytest.approx(300.0 - 120.0 - 15.0)
+    plan = priced.plan_orders(5, 4, [(5.0, young), (120.0, full)], ages)
+    assert (plan.k_cav, plan.age_cap_ms, plan.age_ms) == (2, 5.0, 5.0)
+    # the unrestricted order alone stops before its second (120 ms old) CAV
+    assert priced.plan_orders(5, 4, [(120.0, full)], ages).k_cav == 1
+    # Without pricing the ages change nothing in the search.
+    assert unpriced.plan_orders(5, 4, [(120.0, full)], ages).age_ms == 0.0

@@ -102,6 +102,13 @@ def test_contributions_follow_the_greedy_order_and_count_new_objects():
     assert c.repeats[2, 1] == 1
     assert c.views_added(4, 0.0) == 0.0
     assert c.views_added(2, 0.5) == 0.0 and c.views_added(3, 0.5) == 0.5
+    # A limit stops the greedy early with the same head; none of it reads the ineligible.
+    head = blind_cell_contributions(conf, blind, ok, limit=2)
+    assert head.order.tolist() == [0, 2] and head.new_objects.tolist() == [2, 1]
+    np.testing.assert_array_equal(head.repeats, c.repeats[:2])
+    assert blind_cell_contributions(conf, blind, ok, limit=0).order.size == 0
+    conf[4] = np.nan  # whatever an ineligible CAV's map holds changes nothing
+    np.testing.assert_array_equal(blind_cell_contributions(conf, blind, ok).evidence, c.evidence)
 
 
 def test_repeated_views_of_one_object_are_worth_less_each_time():

@@ -233,3 +233,44 @@ def test_a_late_fusion_update_tracks_and_predicts_merged_boxes_with_the_same_sta
     stale = Detections(box, np.array([0.9], np.float32), np.zeros(1, np.int8), 0.2)
     with pytest.raises(TimeOrderError):
         pipe.step_merged(stale, now=0.3, merged_ids=[0])
+
+
+def test_joint_pays_each_cavs_sense_age_and_fuses_the_young_ones(scene):
+    """CAVs that sensed 100 ms before the RSU cost 100 ms of AoI: with age pricing Joint
+    leaves them out where they do not fit, without it it fuses them and the update
+    reports the age they added."""
+    from conductor.control.controller import ControllerConfig
+    from conductor.control.selectors import SelectorParams
+
+    frames, messages, model, predictor = scene
+    frame, msgs = frames[-1], list(messages[-1])
+    assert len(msgs) >= 4
+    # the untrained model's faint evidence counts, everywhere is blind to the RSU
+    params = SelectorParams(
+        selection_confidence=0.01, rsu_blind_threshold=1.0, object_rsu_threshold=1.0
+    )
+
+    def run(ages_ms, pricing=True):
+        aged = [msgs[0]] + [
+            replace(m, t_sense=m.t_sense - a / 1e3) for m, a in zip(msgs[1:], ages_ms, strict=True)
+        ]
+        pipe = EdgePipeline(
+            model, predictor, PAPER_A10, policy("joint"), clock=FakeClock(), timing="modelled",
+            distance_gate_m=1e4, selector_params=params,
+            controller_config=ControllerConfig(age_pricing=pricing),
+        )  # fmt: skip
+        return pipe.step(aged, now=frame.t + 0.1).decision
+
+    n = len(msgs) - 1
+    fresh = run([0.0] * n)
+    assert fresh.k_cav >= 2 and fresh.age_ms == 0.0
+    old = run([100.0] * n)  # 100 ms + the cheapest CAV's compute overrun D = 130 ms
+    assert old.k_cav == 0 and old.age_ms == 0.0
+    unpriced = run([100.0] * n, pricing=False)
+    assert unpriced.k_cav == fresh.k_cav and unpriced.age_ms == pytest.approx(100.0)
+    # Two young CAVs, the rest old: only young ones are fused.
+    mixed_ages = [0.0, 0.0] + [100.0] * (n - 2)
+    mixed = run(mixed_ages)
+    young = {int(msgs[1].agent_id), int(msgs[2].agent_id)}
+    assert 1 <= mixed.k_cav <= 2 and set(mixed.selected_ids[1:]) <= young
+    assert mixed.age_ms == 0.0

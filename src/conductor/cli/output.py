@@ -76,6 +76,7 @@ RUN_LABELS = {
     "edge_over_deadline_pct": "edge > D, % of updates",
     "aoi_mean_ms": "AoI, mean ms",
     "aoi_p95_ms": "AoI, p95 ms",
+    "skew_mean_ms": "age the fused CAVs add (sense skew), mean ms",
     "compliance_pct": "AoI <= 300 ms, %",
     "own_bound_compliance_pct": "AoI <= tightest recipient's bound, %",
     "deadline_mean_ms": "compute target D, mean ms",

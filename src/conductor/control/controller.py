@@ -43,7 +43,8 @@ times) both margins are zero and Algorithm 1 is unchanged.
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -51,6 +52,7 @@ import numpy as np
 from conductor.control.cost_model import CostProfile
 from conductor.control.cost_refit import StageScales, measured_terms
 from conductor.control.deadline import DeadlineConfig, NetworkDeadline
+from conductor.control.message_age import set_age_ms
 from conductor.control.selection import Contributions
 from conductor.control.track_estimate import TrackEstimate
 from conductor.core.contracts import StageTimings
@@ -92,6 +94,12 @@ class ControllerConfig:
     # joint: the n-th repeated view of an object already brought in is worth
     # view_decayⁿ of a new one (0: repeated views add nothing; chosen on dev seeds)
     view_decay: float = 0.25
+    # network D_t: each candidate set also pays the age its oldest CAV message adds to
+    # the AoI (control.message_age), which D_t's tail then leaves out; the K search
+    # compares the occlusion-aware order with orders restricted to up to ``age_caps``
+    # younger age limits. False: the tail holds every message's age (before 2026-12-21)
+    age_pricing: bool = True
+    age_caps: int = 4
 
     def __post_init__(self) -> None:
         if self.m_estimate not in ("paper", "union"):
@@ -104,6 +112,8 @@ class ControllerConfig:
             raise ConfigError(f"view_decay must be in [0, 1), got {self.view_decay!r}")
         if self.deadline_ms <= 0:
             raise ConfigError("deadline_ms must be > 0")
+        if not 1 <= self.age_caps <= 64:
+            raise ConfigError(f"age_caps must be in [1, 64], got {self.age_caps!r}")
         if self.refit not in ("fuse", "stages"):
             raise ConfigError(f"refit must be 'fuse' or 'stages', got {self.refit!r}")
         if self.deadline_mode not in ("fixed", "network"):
@@ -121,6 +131,12 @@ class ControllerConfig:
             and self.refit == "fuse"
         )
 
+    @property
+    def prices_age(self) -> bool:
+        """Whether candidate sets pay their message age (only against the network D_t,
+        an AoI budget; the fixed D is the paper's compute target)."""
+        return self.age_pricing and self.deadline_mode == "network"
+
     def deadline_config(self) -> DeadlineConfig:
         if self.deadline is not None:
             return self.deadline
@@ -130,7 +146,7 @@ class ControllerConfig:
 
 
 PAPER_ALGORITHM_1 = ControllerConfig(
-    m_estimate="paper", utility="paper", deadline_mode="fixed", refit="fuse"
+    m_estimate="paper", utility="paper", deadline_mode="fixed", refit="fuse", age_pricing=False
 )
 
 
@@ -152,6 +168,9 @@ class Plan:
     m_hat_paper: float = float("nan")
     m_hat_union: float = float("nan")
     objects: int = 0
+    # age pricing: the restricted order's age limit, and the age the chosen set adds
+    age_cap_ms: float = float("inf")
+    age_ms: float = 0.0
 
 
 def affordable_predictions(profile: CostProfile, budget_ms: float) -> int:
@@ -215,9 +234,11 @@ class Controller:
             return self.config.deadline_ms
         return self.network.deadline_ms
 
-    def observe_delivery(self, aoi_ms: float, edge_ms: float) -> None:
-        """One published update's AoI and edge compute (the network-adaptive D_t)."""
-        self.network.observe(aoi_ms, edge_ms)
+    def observe_delivery(self, aoi_ms: float, edge_ms: float, age_ms: float = 0.0) -> None:
+        """One published update's AoI, edge compute and the age its fused CAV messages
+        added (``Decision.age_ms``; left out of D_t's tail when ages are priced)."""
+        priced = age_ms if self.config.prices_age and np.isfinite(age_ms) else 0.0
+        self.network.observe(aoi_ms, edge_ms + max(priced, 0.0))
 
     def observe_bound(self, bound_ms: float) -> None:
         """The tightest recipient's AoI bound Z (the network-adaptive D_t)."""
@@ -288,6 +309,23 @@ class Controller:
         while len(self._fuse) > self.config.fuse_window:
             self._fuse.popleft()
 
+    def affordable_k(self, n_agents: int, n_cav_available: int) -> int:
+        """An upper bound on the K_cav any plan can afford this update: the largest
+        whose cost fits D with no tracks and no message age (all of them when the
+        profile's track cost falls with M), and never below the previous K_cav (the
+        union estimate reads the order up to it). The selector's order need not be
+        longer."""
+        slopes = self.profile.track.slopes
+        if slopes and min(slopes) < 0:
+            return n_cav_available
+        room = self.deadline_ms - self.profile.prediction_reserve_ms - self.plan_margin_ms
+        fits = [
+            k
+            for k in range(1, n_cav_available + 1)
+            if self.pre_prediction(n_agents, k, 0.0) <= room
+        ]
+        return min(n_cav_available, max([0, *fits, self.tracks.k_prev]))
+
     def plan(
         self, n_agents: int, n_cav_available: int, contributions: Contributions | None = None
     ) -> Plan:
@@ -295,6 +333,50 @@ class Controller:
         CAVs inside the distance gate with what each adds; the union estimator and the
         joint utility need it (without it they see no new objects), and with it the
         joint utility's candidates are capped by the CAVs inside the gate."""
+        return self.plan_orders(n_agents, n_cav_available, [(float("inf"), contributions)])
+
+    def plan_orders(
+        self,
+        n_agents: int,
+        n_cav_available: int,
+        orders: Sequence[tuple[float, Contributions | None]],
+        ages_ms: np.ndarray | None = None,
+    ) -> Plan:
+        """K*_cav over several candidate orders: ``orders`` pairs an age limit with the
+        occlusion-aware order of the CAVs no older than it (``control.message_age``),
+        youngest limit first; ``ages_ms`` (J,) each CAV's message age. When the
+        controller prices ages, each prefix of an order pays the age of its oldest
+        member out of D_t, and the best utility over every order and K_cav wins (ties to
+        the younger order and the smaller K_cav)."""
+        if not orders:
+            raise ConfigError("plan_orders needs at least one order")
+        price = self.config.prices_age and ages_ms is not None
+        best: tuple[Plan, Contributions | None] | None = None
+        for cap, contributions in orders:
+            ages = ages_ms if price else None
+            found = self._search(n_agents, n_cav_available, contributions, ages, cap)
+            if best is None or found.utility > best[0].utility:
+                best = (found, contributions)
+        assert best is not None
+        chosen, contributions = best
+        evidence = contributions if contributions is not None else Contributions.none()
+        union_raw = (
+            self.tracks.union_raw(chosen.k_cav, evidence)
+            if contributions is not None
+            else float("nan")
+        )
+        self._last_union_raw = union_raw if np.isfinite(union_raw) else None
+        return replace(chosen, m_hat_paper=self.tracks.paper(chosen.k_cav), m_hat_union=union_raw)
+
+    def _search(
+        self,
+        n_agents: int,
+        n_cav_available: int,
+        contributions: Contributions | None,
+        ages_ms: np.ndarray | None,
+        age_cap_ms: float,
+    ) -> Plan:
+        """The best K_cav along one order (no state changes)."""
         cfg = self.config
         p = self.profile
         evidence = contributions if contributions is not None else Contributions.none()
@@ -308,12 +390,15 @@ class Controller:
         margin = self.plan_margin_ms
         deadline = self.deadline_ms
         for k_cav in ks:
+            age = 0.0
+            if ages_ms is not None and k_cav > 0:
+                age = set_age_ms(ages_ms, evidence.order[:k_cav])
             m_hat = self._estimate(k_cav, evidence)
             total = self.pre_prediction(n_agents, k_cav, m_hat)
-            if total + p.prediction_reserve_ms + margin > deadline and k_cav > 0:
+            if total + p.prediction_reserve_ms + margin + age > deadline and k_cav > 0:
                 tried.append((k_cav, total, float("nan")))
                 continue
-            budget = deadline - total - margin
+            budget = deadline - total - margin - age
             fresh = float(min(self.affordable(budget), self.divergent_share * m_hat))
             objects = evidence.objects_added(k_cav)
             if cfg.utility == "joint":
@@ -329,25 +414,12 @@ class Controller:
                 or utility > best.utility
                 or (cfg.utility == "paper" and utility == best.utility)
             ):
-                best = Plan(k_cav, m_hat, total, budget, utility, (), objects=objects)
+                best = Plan(
+                    k_cav, m_hat, total, budget, utility, (), objects=objects,
+                    age_cap_ms=age_cap_ms, age_ms=age,
+                )  # fmt: skip
         assert best is not None  # K_cav = 0 is always kept
-        union_raw = (
-            self.tracks.union_raw(best.k_cav, evidence)
-            if contributions is not None
-            else float("nan")
-        )
-        self._last_union_raw = union_raw if np.isfinite(union_raw) else None
-        return Plan(
-            best.k_cav,
-            best.m_hat,
-            best.estimated_ms,
-            best.budget_ms,
-            best.utility,
-            tuple(tried),
-            m_hat_paper=self.tracks.paper(best.k_cav),
-            m_hat_union=union_raw,
-            objects=best.objects,
-        )
+        return replace(best, candidates=tuple(tried))
 
     def _estimate(self, k_cav: int, evidence: Contributions) -> float:
         if self.config.m_estimate == "paper":
@@ -399,9 +471,13 @@ class Controller:
         if not start_up:
             self.observe_costs(estimated_pre_ms, measured_pre_ms, counts["fresh"], timings.predict)
 
-    def schedule(self, divergent: np.ndarray, risk: np.ndarray, measured_ms: float) -> np.ndarray:
-        """(M,) bool: which tracks get a fresh prediction within B_res = D − C_measured."""
-        budget = self.deadline_ms - measured_ms - self.schedule_margin_ms
+    def schedule(
+        self, divergent: np.ndarray, risk: np.ndarray, measured_ms: float, age_ms: float = 0.0
+    ) -> np.ndarray:
+        """(M,) bool: which tracks get a fresh prediction within B_res = D − C_measured
+        (− the fused set's message age, when ages are priced)."""
+        spent = measured_ms + (age_ms if self.config.prices_age else 0.0)
+        budget = self.deadline_ms - spent - self.schedule_margin_ms
         n = self.affordable(budget)
         fresh = np.zeros(len(divergent), dtype=bool)
         cand = np.nonzero(divergent)[0]

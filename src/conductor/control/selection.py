@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from scipy.ndimage import label, maximum, maximum_filter
+from scipy.ndimage import label, maximum_filter
 
 from conductor.perception.fusion import pairwise_theta, warp
 from conductor.perception.grid import BevGrid
@@ -176,36 +176,43 @@ def blind_cell_contributions(
     confident: float = 0.3,
     cover_reach: int = 1,
     weak: np.ndarray | None = None,
+    limit: int | None = None,
 ) -> Contributions:
     """The greedy order of every eligible CAV with what each adds (see
-    :class:`Contributions`); the selection is ``select_blind_greedy``'s.
+    :class:`Contributions`); the selection is ``select_blind_greedy``'s. ``limit``: stop
+    after that many picks (the order's head is the same; the controller passes the most
+    CAVs it could afford).
 
     ``weak`` (H, W), a superset of ``blind``: where the RSU sees too little to detect
     (its ψ low but not nil); new objects are counted there, so that a CAV that makes
     an object the RSU sees only faintly confident counts too. The order stays the
     selector's (gains on ``blind``)."""
+    pool = np.nonzero(ok)[0]  # only the eligible CAVs are read (ties keep their order)
+    cav_conf = cav_conf[pool]
     evidence, covers = _blind_evidence(cav_conf, blind, confident, cover_reach)
     count = evidence if weak is None else np.where(cav_conf >= confident, cav_conf, 0.0) * weak
     views = np.zeros(blind.shape, np.int64)  # how many picks saw each cell's object
     open_cells = np.ones(blind.shape, bool)
     eight = np.ones((3, 3), bool)
-    n_ok = int(ok.sum())
+    n_ok = len(pool)
+    picks = n_ok if limit is None else max(0, min(n_ok, int(limit)))
     order, gains, blobs = [], [], []
-    repeats = np.zeros((n_ok, n_ok), np.int64)  # a pick's views before it: at most i
-    taken = np.zeros(len(cav_conf), bool)
-    for i in range(n_ok):
-        gain = (evidence * open_cells[None]).reshape(len(cav_conf), -1).sum(axis=1)
-        gain[~ok | taken] = -1.0
+    repeats = np.zeros((picks, n_ok), np.int64)  # a pick's views before it: at most i
+    taken = np.zeros(n_ok, bool)
+    for i in range(picks):
+        gain = (evidence * open_cells[None]).reshape(n_ok, -1).sum(axis=1)
+        gain[taken] = -1.0
         j = int(np.argmax(gain))
         mine = count[j] > 0
         new = mine & (views == 0)
-        order.append(j)
+        order.append(int(pool[j]))
         gains.append(float(gain[j]))
         blobs.append(int(label(new, structure=eight)[1]) if new.any() else 0)
         if mine.any() and i > 0:
             labels, n = label(mine, structure=eight)
-            before = maximum(views, labels, index=np.arange(1, n + 1))
-            np.add.at(repeats[i], np.asarray(before, np.int64), 1)
+            before = np.zeros(n + 1, np.int64)  # each blob's most views of any of its cells
+            np.maximum.at(before, labels[mine], views[mine])
+            np.add.at(repeats[i], before[1:], 1)
             repeats[i, 0] = 0
         taken[j] = True
         open_cells &= ~covers[j]

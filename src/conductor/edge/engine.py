@@ -126,7 +126,7 @@ class ReplayEngine:
         self._last_fused = len(fused)
         recipients = max(1, n - 1)
         aoi = self.transport.compose(fused, result.timings.total, self.rng, recipients)
-        self.pipeline.controller.observe_delivery(aoi.total, aoi.edge)
+        self.pipeline.controller.observe_delivery(aoi.total, aoi.edge, result.decision.age_ms)
         return Update(frame, result, aoi, fused)
 
     def _forget_before(self, t: float) -> None:

@@ -19,6 +19,7 @@ import torch
 from conductor.control.controller import Controller, ControllerConfig, Plan
 from conductor.control.cost_model import CostProfile
 from conductor.control.deadline import RecipientSpeeds, aoi_bound_ms
+from conductor.control.message_age import age_caps, message_ages_ms
 from conductor.control.policy import PolicyConfig
 from conductor.control.prediction_cache import CachedForecast, PredictionCache
 from conductor.control.risk import risk_scores
@@ -77,6 +78,9 @@ class Decision:
     # The CAVs the selector chose this update (selective uplink: asked for full features
     # next cycle); equal to selected_ids[1:] unless some chosen CAV sent only its PSM.
     requested_ids: tuple[int, ...] = ()
+    # ms the oldest fused message sensed before the anchor: the age the fused CAVs add
+    # to the AoI (control.message_age; 0 in a synchronised world)
+    age_ms: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -174,6 +178,7 @@ class EdgePipeline:
         fused = self._fuse(decoded, accepted, selected)
         timer.lap("fuse")
         t_represent = min(accepted[i].t_sense for i in selected)
+        age_ms = max(0.0, (accepted[0].t_sense - t_represent) * 1e3)
         detections = self.perception.detect(fused, accepted[0].pose, t_represent)
         timer.lap("detect")
         tracks = self.tracker.update(detections, t_represent)
@@ -182,7 +187,7 @@ class EdgePipeline:
         self._prev_track_xy = tracks.boxes[:, :2].astype(np.float64)
         load = Load(len(accepted), self.controller.m_prev, len(selected) - 1, len(tracks))
         pre_ms = timer.pre_prediction_ms(load)
-        forecast, counts = self._predict(tracks, t_represent, pre_ms, accepted)
+        forecast, counts = self._predict(tracks, t_represent, pre_ms, accepted, age_ms)
         timer.lap("predict")
         ids = tuple(int(accepted[i].agent_id) for i in selected)
         t_publish = max(float(now), t_represent)
@@ -202,7 +207,7 @@ class EdgePipeline:
         decision = Decision(
             load.k_cav, ids, plan_ms, budget_ms, **counts, rejected=rejected,
             deadline_ms=deadline_ms, bound_ms=ctl.network.bound_ms,
-            cost_error=ctl.last_cost_error, requested_ids=requested,
+            cost_error=ctl.last_cost_error, requested_ids=requested, age_ms=age_ms,
         )  # fmt: skip
         if (plan := self._plan) is not None:
             decision = replace(
@@ -290,10 +295,21 @@ class EdgePipeline:
             p = self.selector_params
             blind = rsu_blind_cells(conf[0], p.rsu_blind_threshold, p.blind_reach_cells)
             weak = rsu_blind_cells(conf[0], p.object_rsu_threshold, p.blind_reach_cells)
-            evidence = blind_cell_contributions(
-                conf[1:], blind, ok, p.selection_confidence, p.cover_reach_cells, weak | blind
-            )
-            plan = self._plan = self.controller.plan(len(accepted), n_cav, evidence)
+            ctl = self.controller
+            ages = message_ages_ms(accepted)
+            caps = age_caps(ages[ok], ctl.deadline_ms, ctl.config.age_caps)
+            if not ctl.config.prices_age:
+                caps = (float("inf"),)
+            reach = ctl.affordable_k(len(accepted), n_cav)  # the order needs no more picks
+            orders = [
+                (cap, blind_cell_contributions(
+                    conf[1:], blind, ok & (ages <= cap), p.selection_confidence,
+                    p.cover_reach_cells, weak | blind, limit=reach,
+                ))
+                for cap in caps
+            ]  # fmt: skip
+            plan = self._plan = ctl.plan_orders(len(accepted), n_cav, orders, ages)
+            ok = ok & (ages <= plan.age_cap_ms)
             # without the RSU's map the update is only worth what the CAVs bring
             k = max(plan.k_cav, 1) if anchor_absent else plan.k_cav
             plan_ms, budget_ms = plan.estimated_ms, plan.budget_ms
@@ -343,6 +359,7 @@ class EdgePipeline:
         t: float,
         measured_ms: float,
         accepted: list[FeatureMessage],
+        age_ms: float = 0.0,
     ) -> tuple[Forecast, dict[str, int]]:
         m = len(tracks)
         steps = simple.HORIZON_STEPS
@@ -353,7 +370,7 @@ class EdgePipeline:
         divergent = self.cache.divergent(tracks, t) & ~still
         if self.policy.adaptive_prediction:
             risk = self._risk(tracks, accepted)
-            fresh = self.controller.schedule(divergent, risk, measured_ms)
+            fresh = self.controller.schedule(divergent, risk, measured_ms, age_ms)
         else:
             fresh = ~still
         if self.predictor is None:

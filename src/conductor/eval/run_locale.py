@@ -260,6 +260,7 @@ def summarize(
         "edge_over_deadline_pct": 100.0 * float(np.mean(edge > deadline_ms)),
         "aoi_mean_ms": float(aoi.mean()),
         "aoi_p95_ms": float(np.percentile(aoi, 95)),
+        "skew_mean_ms": float(np.mean([r.aoi_skew_ms for r in rows])),
         "compliance_pct": 100.0 * float(np.mean(aoi <= bound_ms)),
         "own_bound_compliance_pct": 100.0
         * float(np.mean(aoi <= np.fmin(bound_ms, [r.bound_ms for r in rows]))),

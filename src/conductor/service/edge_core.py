@@ -247,7 +247,9 @@ class EdgeCore:
             upstream, max(1, len(self._active) - 1), self.rng
         )
         estimate = upstream + down + self.network.deserialize_ms + consume + drop
-        self.pipeline.controller.observe_delivery(estimate, result.timings.total)
+        self.pipeline.controller.observe_delivery(
+            estimate, result.timings.total, result.decision.age_ms
+        )
         sent = {m.agent_id for m in messages}
         fused = {a for a in result.decision.selected_ids if a in sent}
         self.fused_by_agent.update(fused)

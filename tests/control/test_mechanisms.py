@@ -4,6 +4,7 @@ import pytest
 from conductor.control.prediction_cache import CachedForecast, PredictionCache
 from conductor.control.risk import closest_approach, risk_scores
 from conductor.control.selection import (
+    BlindEvidence,
     blind_cell_contributions,
     occlusion_scores,
     rsu_blind_cells,
@@ -107,6 +108,13 @@ def test_contributions_follow_the_greedy_order_and_count_new_objects():
     assert head.order.tolist() == [0, 2] and head.new_objects.tolist() == [2, 1]
     np.testing.assert_array_equal(head.repeats, c.repeats[:2])
     assert blind_cell_contributions(conf, blind, ok, limit=0).order.size == 0
+    assert blind_cell_contributions(conf, blind, np.zeros(5, bool)).order.size == 0
+    # one read of the evidence serves the orders of its subsets (the age-limited ones)
+    read = BlindEvidence.build(conf, blind, ok)
+    sub = np.array([True, False, True, False, False])
+    assert read.contributions(sub).order.tolist() == [0, 2]
+    with pytest.raises(ValueError, match="not eligible"):
+        read.contributions(np.ones(5, bool))  # CAV 4 was never read
     conf[4] = np.nan  # whatever an ineligible CAV's map holds changes nothing
     np.testing.assert_array_equal(blind_cell_contributions(conf, blind, ok).evidence, c.evidence)
 

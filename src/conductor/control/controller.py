@@ -99,7 +99,7 @@ class ControllerConfig:
     # compares the occlusion-aware order with orders restricted to up to ``age_caps``
     # younger age limits. False: the tail holds every message's age (before 2026-12-21)
     age_pricing: bool = True
-    age_caps: int = 4
+    age_caps: int = 16  # chosen on dev seeds (decisions/2026-12-21-age-priced-selection.md)
 
     def __post_init__(self) -> None:
         if self.m_estimate not in ("paper", "union"):

@@ -28,7 +28,7 @@ first.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -187,39 +187,149 @@ def blind_cell_contributions(
     (its ψ low but not nil); new objects are counted there, so that a CAV that makes
     an object the RSU sees only faintly confident counts too. The order stays the
     selector's (gains on ``blind``)."""
-    pool = np.nonzero(ok)[0]  # only the eligible CAVs are read (ties keep their order)
-    cav_conf = cav_conf[pool]
-    evidence, covers = _blind_evidence(cav_conf, blind, confident, cover_reach)
-    count = evidence if weak is None else np.where(cav_conf >= confident, cav_conf, 0.0) * weak
-    views = np.zeros(blind.shape, np.int64)  # how many picks saw each cell's object
-    open_cells = np.ones(blind.shape, bool)
-    eight = np.ones((3, 3), bool)
-    n_ok = len(pool)
-    picks = n_ok if limit is None else max(0, min(n_ok, int(limit)))
-    order, gains, blobs = [], [], []
-    repeats = np.zeros((picks, n_ok), np.int64)  # a pick's views before it: at most i
-    taken = np.zeros(n_ok, bool)
-    for i in range(picks):
-        gain = (evidence * open_cells[None]).reshape(n_ok, -1).sum(axis=1)
-        gain[taken] = -1.0
-        j = int(np.argmax(gain))
-        mine = count[j] > 0
-        new = mine & (views == 0)
-        order.append(int(pool[j]))
-        gains.append(float(gain[j]))
-        blobs.append(int(label(new, structure=eight)[1]) if new.any() else 0)
-        if mine.any() and i > 0:
-            labels, n = label(mine, structure=eight)
-            before = np.zeros(n + 1, np.int64)  # each blob's most views of any of its cells
-            np.maximum.at(before, labels[mine], views[mine])
-            np.add.at(repeats[i], before[1:], 1)
-            repeats[i, 0] = 0
-        taken[j] = True
-        open_cells &= ~covers[j]
-        views += _grown(mine, cover_reach)
-    return Contributions(
-        np.array(order, np.int64), np.array(gains, float), np.array(blobs, np.int64), repeats
-    )
+    evidence = BlindEvidence.build(cav_conf, blind, ok, confident, cover_reach, weak)
+    return evidence.contributions(ok, limit)
+
+
+@dataclass(frozen=True)
+class _Sparse:
+    """One CAV's cells (flat indices of the RSU grid) as the greedy reads them."""
+
+    evidence: np.ndarray  # confident blind cells
+    values: np.ndarray  # ψ there (float64)
+    covers: np.ndarray  # what a pick closes: ``evidence`` grown by the cover reach
+    mine: np.ndarray  # its objects' cells (confident on ``weak``)
+    blob_of_mine: np.ndarray  # each of ``mine``'s blob (8-neighbour), 1..blobs
+    blobs: int
+    seen: np.ndarray  # ``mine`` grown by the cover reach: what counts as viewed
+    box: tuple[int, int, int, int]  # rows, cols of ``mine``'s bounding box (r0, r1, c0, c1)
+
+
+@dataclass(frozen=True)
+class BlindEvidence:
+    """Every eligible CAV's blind-cell evidence, read once per update; ``contributions``
+    then runs the greedy on any subset of them (the age-limited orders of the K search)
+    on the few cells each CAV covers, not on the whole grid."""
+
+    shape: tuple[int, int]
+    pool: np.ndarray  # the eligible CAVs read (indices), in candidate order
+    cavs: tuple[_Sparse, ...]  # each of ``pool``'s
+    owner: np.ndarray  # every evidence cell of every CAV: its CAV's position in pool,
+    cells: np.ndarray  # its flat index
+    values: np.ndarray  # and its ψ
+    _blob_memo: dict = field(default_factory=dict, compare=False, repr=False)
+
+    @classmethod
+    def build(
+        cls,
+        cav_conf: np.ndarray,
+        blind: np.ndarray,
+        ok: np.ndarray,
+        confident: float = 0.3,
+        cover_reach: int = 1,
+        weak: np.ndarray | None = None,
+    ) -> BlindEvidence:
+        pool = np.nonzero(ok)[0]  # only the eligible CAVs are read
+        conf = cav_conf[pool]
+        evidence, covers = _blind_evidence(conf, blind, confident, cover_reach)
+        count = evidence if weak is None else np.where(conf >= confident, conf, 0.0) * weak
+        mine = count > 0
+        seen = _grown(mine, cover_reach)
+        eight = np.ones((3, 3), bool)
+        width = blind.shape[1]
+        cavs = []
+        for k in range(len(pool)):
+            cells = np.flatnonzero(evidence[k])
+            labels, blobs = label(mine[k], structure=eight)
+            own = np.flatnonzero(mine[k])
+            rows, cols = own // width, own % width
+            box = (
+                (int(rows.min()), int(rows.max()) + 1, int(cols.min()), int(cols.max()) + 1)
+                if own.size
+                else (0, 0, 0, 0)
+            )
+            cavs.append(
+                _Sparse(
+                    cells,
+                    evidence[k].reshape(-1)[cells].astype(np.float64),
+                    np.flatnonzero(covers[k]),
+                    own,
+                    labels.reshape(-1)[own].astype(np.int64),
+                    int(blobs),
+                    np.flatnonzero(seen[k]),
+                    box,
+                )
+            )
+        parts = [np.full(c.evidence.size, k, np.int64) for k, c in enumerate(cavs)]
+        owner = np.concatenate(parts) if parts else np.zeros(0, np.int64)
+        return cls(
+            (int(blind.shape[0]), int(width)),
+            pool.astype(np.int64),
+            tuple(cavs),
+            owner,
+            np.concatenate([c.evidence for c in cavs]) if cavs else np.zeros(0, np.int64),
+            np.concatenate([c.values for c in cavs]) if cavs else np.zeros(0),
+        )
+
+    def contributions(self, ok: np.ndarray, limit: int | None = None) -> Contributions:
+        """The greedy order of the CAVs of ``ok`` (each read in :meth:`build`), with what
+        each adds; at most ``limit`` picks. Ties keep candidate order."""
+        ok = np.asarray(ok, bool)
+        if (ok & ~np.isin(np.arange(len(ok)), self.pool)).any():
+            raise ValueError("some CAVs of ok were not eligible when the evidence was read")
+        inside = ok[self.pool] if self.pool.size else np.zeros(0, bool)  # per pool position
+        n_ok = int(inside.sum())
+        picks = n_ok if limit is None else max(0, min(n_ok, int(limit)))
+        size = self.shape[0] * self.shape[1]
+        open_cells = np.ones(size, bool)
+        views = np.zeros(size, np.int64)  # how many picks saw each cell's object
+        n_pool = len(self.pool)
+        eight = np.ones((3, 3), bool)
+        order, gains, blobs = [], [], []
+        repeats = np.zeros((picks, n_ok), np.int64)  # a pick's views before it: at most i
+        taken = ~inside  # outside the subset: never picked
+        for i in range(picks):
+            weights = self.values * open_cells[self.cells]
+            gain = np.bincount(self.owner, weights=weights, minlength=n_pool)
+            gain[taken] = -1.0
+            k = int(np.argmax(gain))
+            c = self.cavs[k]
+            order.append(int(self.pool[k]))
+            gains.append(float(gain[k]))
+            blobs.append(self._new_blobs(k, views, eight))
+            if c.mine.size and i > 0:
+                before = np.zeros(c.blobs + 1, np.int64)  # each blob's most views
+                np.maximum.at(before, c.blob_of_mine, views[c.mine])
+                np.add.at(repeats[i], before[1:], 1)
+                repeats[i, 0] = 0
+            taken[k] = True
+            open_cells[c.covers] = False
+            views[c.seen] += 1
+        return Contributions(
+            np.array(order, np.int64), np.array(gains, float), np.array(blobs, np.int64), repeats
+        )
+
+    def _new_blobs(self, k: int, views: np.ndarray, eight: np.ndarray) -> int:
+        """Blobs (8-neighbour) of pool CAV ``k``'s object cells no pick has seen yet
+        (remembered per unseen set: the age-limited orders meet the same ones often)."""
+        c = self.cavs[k]
+        unseen = views[c.mine] == 0
+        if unseen.all():
+            return c.blobs
+        if not unseen.any():
+            return 0
+        key = (k, np.packbits(unseen).tobytes())
+        found = self._blob_memo.get(key)
+        if found is not None:
+            return found
+        new = c.mine[unseen]
+        r0, r1, c0, c1 = c.box
+        crop = np.zeros((r1 - r0, c1 - c0), bool)
+        width = self.shape[1]
+        crop[new // width - r0, new % width - c0] = True
+        count = int(label(crop, structure=eight)[1])
+        self._blob_memo[key] = count
+        return count
 
 
 def greedy_cover(

@@ -25,7 +25,7 @@ from conductor.control.prediction_cache import CachedForecast, PredictionCache
 from conductor.control.risk import risk_scores
 from conductor.control.selection import (
     DISTANCE_GATE_M,
-    blind_cell_contributions,
+    BlindEvidence,
     eligible,
     rsu_blind_cells,
     warped_confidence,
@@ -301,13 +301,10 @@ class EdgePipeline:
             if not ctl.config.prices_age:
                 caps = (float("inf"),)
             reach = ctl.affordable_k(len(accepted), n_cav)  # the order needs no more picks
-            orders = [
-                (cap, blind_cell_contributions(
-                    conf[1:], blind, ok & (ages <= cap), p.selection_confidence,
-                    p.cover_reach_cells, weak | blind, limit=reach,
-                ))
-                for cap in caps
-            ]  # fmt: skip
+            evidence = BlindEvidence.build(
+                conf[1:], blind, ok, p.selection_confidence, p.cover_reach_cells, weak | blind
+            )
+            orders = [(cap, evidence.contributions(ok & (ages <= cap), reach)) for cap in caps]
             plan = self._plan = ctl.plan_orders(len(accepted), n_cav, orders, ages)
             ok = ok & (ages <= plan.age_cap_ms)
             # without the RSU's map the update is only worth what the CAVs bring

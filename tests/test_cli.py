@@ -70,7 +70,17 @@ def test_unwritable_output_folder(capsys, tmp_path, small_toml):
     blocker.write_text("x")
     _one_line_error(
         capsys,
-        ["simulate", "--seconds", "0.1", "--config", str(small_toml), "--out", str(blocker / "x")],
+        [
+            "simulate",
+            "--seconds",
+            "0.1",
+            "--config",
+            str(small_toml),
+            "--world",
+            "ideal",
+            "--out",
+            str(blocker / "x"),
+        ],
         "cannot write",
     )
     _one_line_error(capsys, ["simulate", "--seconds", "0.1", "--out", str(blocker)], "not a folder")
@@ -95,6 +105,8 @@ def test_simulate_record_view_and_json(capsys, tmp_path, small_toml):
         "2",
         "--config",
         str(small_toml),
+        "--world",
+        "ideal",  # the small LiDAR: the realistic world's Pandar64 needs 64 channels
         "--out",
         str(out),
         "--stats",
@@ -131,6 +143,8 @@ def test_sweep_simulates_several_locales(capsys, tmp_path, small_toml):
         "rsu",
         "--config",
         str(small_toml),
+        "--world",
+        "ideal",
         "--json",
         str(stats),
     ]

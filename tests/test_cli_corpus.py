@@ -78,7 +78,8 @@ def _valid_recording(tmp_path: Path) -> Path:
         "[traffic]\nwarmup_s = 5.0\n[rsu_lidar]\nchannels = 8\nazimuth_steps = 64\n"
         "[cav_lidar]\nchannels = 8\nazimuth_steps = 64\n"
     )
-    assert main(["simulate", "--seconds", "0.2", "--out", str(folder), "--config", str(cfg)]) == 0
+    argv = ["simulate", "--seconds", "0.2", "--out", str(folder), "--config", str(cfg)]
+    assert main([*argv, "--world", "ideal"]) == 0  # the tiny LiDAR: the realistic has 64 channels
     return folder
 
 

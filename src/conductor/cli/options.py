@@ -73,24 +73,27 @@ def add_threads(parser: argparse.ArgumentParser, default: int = 2) -> None:
     parser.add_argument("--threads", type=positive_int, default=default, help="torch threads")
 
 
-def add_config(parser: argparse.ArgumentParser) -> None:
+def add_config(parser: argparse.ArgumentParser, world_default: str | None = DEFAULT_WORLD) -> None:
     parser.add_argument(
         "--config",
         type=Path,
         metavar="FILE.toml",
         help="TOML file overriding the preset's simulator fields (unknown keys are an error)",
     )
-    add_world(parser)
+    add_world(parser, world_default)
 
 
-def add_world(parser: argparse.ArgumentParser) -> None:
+def add_world(parser: argparse.ArgumentParser, default: str | None = DEFAULT_WORLD) -> None:
+    """``default`` None: the option is only for a simulated locale (a recording has its
+    own world), and the command resolves an absent one to ``DEFAULT_WORLD``."""
+    unset = f" (default: {DEFAULT_WORLD} with --simulate)" if default is None else ""
     parser.add_argument(
         "--world",
         choices=WORLDS,
-        default=DEFAULT_WORLD,
+        default=default,
         help="the simulator's world: ideal, or realistic (sensor model, Pandar64 layouts, "
         "street furniture, vehicles as parts, CAV pose error, unsynchronised sweeps); "
-        "--config applies on top",
+        "--config applies on top" + unset,
     )
 
 

@@ -15,7 +15,10 @@ from conductor.cli.profile import resolve_profile
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("reproduce", help="regenerate the paper's evaluation as a report")
     p.add_argument(
-        "--quick", action="store_true", help="the quick size (about 14 min from scratch, 2 cores)"
+        "--quick",
+        action="store_true",
+        help="the quick size (realistic world: about 55 min encoding afresh, 32 min cached; "
+        "ideal: about 27 min; 2 cores)",
     )
     p.add_argument(
         "--profile",

@@ -62,7 +62,7 @@ def _locale_options(p: argparse.ArgumentParser, recording_help: str) -> None:
     p.add_argument(
         "--scene-seed", type=seed_value, default=100, help="--simulate: the traffic seed"
     )
-    add_config(p)
+    add_config(p, world_default=None)
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -196,7 +196,7 @@ def _live(sub) -> None:
         "on a small machine keep --contributors low)",
     )  # fmt: skip
     p.add_argument("--scene-seed", type=seed_value, default=100, help="--simulate: traffic seed")
-    add_world(p)
+    add_world(p, default=None)
     p.add_argument("--contributors", type=positive_int, help="at most this many agents (RSU first)")
     p.add_argument("--policy", choices=list(POLICIES), default="joint")
     p.add_argument("--profile", default="paper-a10")
@@ -349,14 +349,19 @@ def _locale(args) -> tuple:
     if args.recording is not None:
         from conductor.sim.recording import Recording
 
-        if args.config is not None or args.world != DEFAULT_WORLD:
+        if args.config is not None or args.world is not None:
             raise CliError("--config and --world apply to --simulate (a recording has its own)")
         rec = Recording(args.recording)
         return rec.config, rec.seed
     from conductor.cli.simulate import apply_overrides
     from conductor.sim.presets import preset
 
-    return apply_overrides(preset(args.simulate), args.config, args.world), args.scene_seed
+    return apply_overrides(preset(args.simulate), args.config, _world(args)), args.scene_seed
+
+
+def _world(args) -> str:
+    """The simulated world: ``--world``, else the default."""
+    return args.world if args.world is not None else DEFAULT_WORLD
 
 
 def live_controller(policy: str, deadline_ms: float, cap_ms: float):
@@ -439,7 +444,7 @@ def _contribute_all(args) -> int:
         horizon = args.seconds if args.seconds is not None else 60.0
         agents = simulated_agents(config, seed, horizon)
         source = ["--simulate", args.simulate, "--scene-seed", str(args.scene_seed),
-                  "--world", args.world, "--threads", str(args.threads)]  # fmt: skip
+                  "--world", _world(args), "--threads", str(args.threads)]  # fmt: skip
         if args.config is not None:
             source += ["--config", str(args.config)]
         console.print(f"{len(agents)} agents cooperate in the first seconds: one process each")
@@ -493,7 +498,7 @@ def live_config(args):
     return LiveConfig(
         args.recording, args.out, args.seconds, args.policy, args.profile, args.uplink_mode,
         args.radio, args.contributors, simulate=args.simulate, scene_seed=args.scene_seed,
-        world=args.world, cycle_start=args.cycle_start, others_nice=args.others_nice,
+        world=_world(args), cycle_start=args.cycle_start, others_nice=args.others_nice,
         key_scheme=args.key_scheme, gate=args.gate,
     )  # fmt: skip
 

@@ -202,7 +202,7 @@ def realistic_world(config: SimConfig) -> SimConfig:
 
 
 WORLDS = ("ideal", "realistic")
-DEFAULT_WORLD = "ideal"  # what the CLI, the demo and reproduce simulate unless told
+DEFAULT_WORLD = "realistic"  # what the CLI, the demo and reproduce simulate unless told
 
 
 def world_of(config: SimConfig) -> str:

@@ -193,10 +193,9 @@ def blind_cell_contributions(
 
 @dataclass(frozen=True)
 class _Sparse:
-    """One CAV's cells (flat indices of the RSU grid) as the greedy reads them."""
+    """One CAV's cells (flat indices of the RSU grid) as the greedy reads them (its
+    confident blind cells and their ψ are in ``BlindEvidence.cells`` / ``values``)."""
 
-    evidence: np.ndarray  # confident blind cells
-    values: np.ndarray  # ψ there (float64)
     covers: np.ndarray  # what a pick closes: ``evidence`` grown by the cover reach
     mine: np.ndarray  # its objects' cells (confident on ``weak``)
     blob_of_mine: np.ndarray  # each of ``mine``'s blob (8-neighbour), 1..blobs
@@ -237,9 +236,12 @@ class BlindEvidence:
         seen = _grown(mine, cover_reach)
         eight = np.ones((3, 3), bool)
         width = blind.shape[1]
-        cavs = []
+        cavs, cells, values, owner = [], [], [], []
         for k in range(len(pool)):
-            cells = np.flatnonzero(evidence[k])
+            confident_blind = np.flatnonzero(evidence[k])
+            cells.append(confident_blind)
+            values.append(evidence[k].reshape(-1)[confident_blind].astype(np.float64))
+            owner.append(np.full(confident_blind.size, k, np.int64))
             labels, blobs = label(mine[k], structure=eight)
             own = np.flatnonzero(mine[k])
             rows, cols = own // width, own % width
@@ -250,8 +252,6 @@ class BlindEvidence:
             )
             cavs.append(
                 _Sparse(
-                    cells,
-                    evidence[k].reshape(-1)[cells].astype(np.float64),
                     np.flatnonzero(covers[k]),
                     own,
                     labels.reshape(-1)[own].astype(np.int64),
@@ -260,15 +260,17 @@ class BlindEvidence:
                     box,
                 )
             )
-        parts = [np.full(c.evidence.size, k, np.int64) for k, c in enumerate(cavs)]
-        owner = np.concatenate(parts) if parts else np.zeros(0, np.int64)
+
+        def joined(parts: list[np.ndarray], dtype) -> np.ndarray:
+            return np.concatenate(parts) if parts else np.zeros(0, dtype)
+
         return cls(
             (int(blind.shape[0]), int(width)),
             pool.astype(np.int64),
             tuple(cavs),
-            owner,
-            np.concatenate([c.evidence for c in cavs]) if cavs else np.zeros(0, np.int64),
-            np.concatenate([c.values for c in cavs]) if cavs else np.zeros(0),
+            joined(owner, np.int64),
+            joined(cells, np.int64),
+            joined(values, np.float64),
         )
 
     def contributions(self, ok: np.ndarray, limit: int | None = None) -> Contributions:

@@ -297,9 +297,11 @@ class EdgePipeline:
             weak = rsu_blind_cells(conf[0], p.object_rsu_threshold, p.blind_reach_cells)
             ctl = self.controller
             ages = message_ages_ms(accepted)
-            caps = age_caps(ages[ok], ctl.deadline_ms, ctl.config.age_caps)
-            if not ctl.config.prices_age:
-                caps = (float("inf"),)
+            caps = (
+                age_caps(ages[ok], ctl.deadline_ms, ctl.config.age_caps)
+                if ctl.config.prices_age
+                else (float("inf"),)
+            )
             reach = ctl.affordable_k(len(accepted), n_cav)  # the order needs no more picks
             evidence = BlindEvidence.build(
                 conf[1:], blind, ok, p.selection_confidence, p.cover_reach_cells, weak | blind

@@ -21,6 +21,7 @@ from conductor.service import replay
 from conductor.service.keys import SCHEMES, generate
 from conductor.service.launcher import Child, Locale, epoch_now, wait_for
 from conductor.sim.ids import RSU_AGENT_ID
+from conductor.sim.presets import DEFAULT_WORLD
 
 
 @dataclass(frozen=True)
@@ -60,7 +61,7 @@ class LiveConfig:
     # run the simulator live in every contributor instead of replaying (a study preset)
     simulate: str | None = None
     scene_seed: int = 100
-    world: str = "ideal"
+    world: str = DEFAULT_WORLD
     feature_hold_s: float = 0.0  # the CAVs' selective-uplink hold (contributor config)
     cycle_start: str = "inputs"  # the edge's (serve --cycle-start)
     rsu_link: str = "radio"  # the edge's (serve --rsu-link)
@@ -176,10 +177,9 @@ def run_live(cfg: LiveConfig, ensure_store=None, on_phase=None, while_running=No
             extra += ["--pose-offset", repr(cfg.forge_offset_m)]
         if cfg.flood_multiplier > 1:
             extra += ["--rate-multiplier", str(cfg.flood_multiplier)]
-        if (
-            cfg.duplicate and a != RSU_AGENT_ID
-        ):  # the CAVs' radio duplicates and reorders; the RSU's
-            extra += ["--duplicate", str(cfg.duplicate), "--seed", str(a)]  # is the anchor
+        # the CAVs' radio duplicates and reorders; the RSU's is the anchor
+        if cfg.duplicate and a != RSU_AGENT_ID:
+            extra += ["--duplicate", str(cfg.duplicate), "--seed", str(a)]
         if cfg.reorder and a != RSU_AGENT_ID:
             extra += ["--reorder", str(cfg.reorder), "--seed", str(a)]
         contributors[a] = locale.contribute(

@@ -258,6 +258,10 @@ def window(s: dict) -> dict:
         "published": int(pub.sum()),
         "missed": int((inside & (ticks["outcome"] == "missed")).sum()),
         "skipped": int((inside & ~pub & (ticks["outcome"] != "missed")).sum()),
+        # skipped cycles that re-sent the latest world model (serve's repeat)
+        "repeated": int(
+            (inside & np.char.endswith(ticks["outcome"].astype(str), "+repeated")).sum()
+        ),
         "cycle_p50_ms": float(np.percentile(ticks["compute_ms"][pub], 50)) if pub.any() else None,
         "cycle_p95_ms": float(np.percentile(ticks["compute_ms"][pub], 95)) if pub.any() else None,
         "k_cav_mean": float(ticks["k_cav"][pub].mean()) if pub.any() else None,
@@ -275,6 +279,7 @@ def _edge(s: dict) -> dict:
         "window": window(s),
         "whole_run": {
             "published": e.get("published"),
+            "repeated": e.get("repeated"),
             "missed_ticks": e.get("missed_ticks"),
             "early_starts": e.get("early_starts"),
             "skipped": e.get("skipped"),

@@ -61,6 +61,12 @@ def main() -> None:
         help="ControllerConfig.age_caps values (0: no age pricing), each tried with the rest",
     )
     ap.add_argument(
+        "--small-sample",
+        default="prediction",
+        choices=("prediction", "empirical"),
+        help="DeadlineConfig.small_sample of every Joint cell (the tail before the window fills)",
+    )
+    ap.add_argument(
         "--world", default="ideal", choices=("ideal", "realistic"), help="the simulated world"
     )
     ap.add_argument("--profile", default="paper-a10")
@@ -127,7 +133,10 @@ def main() -> None:
                 cfg = replace(
                     cfg,
                     deadline=replace(
-                        cfg.deadline_config(), margin_ms=m, quantile=args.deadline_quantile
+                        cfg.deadline_config(),
+                        margin_ms=m,
+                        quantile=args.deadline_quantile,
+                        small_sample=args.small_sample,
                     ),
                 )
                 cells[_joint(w, r, m, a)] = figures(

@@ -257,3 +257,38 @@ def test_no_plan_affords_more_cavs_than_the_bound_its_order_is_cut_at():
         assert full.k_cav <= bound and cut.k_cav == full.k_cav
         # M̂ = tracks + K_cav new objects + a slack of 2: 32 + tracks + 11 ms per CAV
         assert full.k_cav == (100 - 32 - tracks) // 11
+
+
+def test_the_k_search_pays_for_its_own_orders():
+    # SYNTH at D = 100: K_cav = 1 costs 5 + 20 + 10 + M̂ + 5 ms. With 16 orders at 2 ms
+    # each (+ 4), the search itself takes 36 ms out of the same budget.
+    searching = replace(SYNTH, plan=LinearCost(4.0, (2.0,)))
+    cfg = ControllerConfig(deadline_ms=100.0, initial_divergent_share=1.0, age_pricing=False)
+    free, paid = Controller(SYNTH, cfg), Controller(searching, cfg)
+    ev = _evidence([3, 2, 1, 1])
+    one = free.plan_orders(13, 12, [(float("inf"), ev)])
+    many = paid.plan_orders(13, 12, [(float("inf"), ev)] * 16)
+    cost = {k: c for k, c, _ in one.candidates}
+    assert {k: c for k, c, _ in many.candidates}[1] == pytest.approx(cost[1] + 36.0)
+    assert many.budget_ms == pytest.approx(100.0 - cost[many.k_cav] - 36.0)
+    assert many.k_cav < one.k_cav  # less room: fewer CAVs
+    # The modelled filter stage carries it; a profile without the term (paper-a10, or one
+    # written before it existed) charges nothing.
+    assert searching.stage_timings(13, 0, 1, 10, 0, orders=16).filter == pytest.approx(41.0)
+    assert searching.stage_timings(13, 0, 1, 10, 0).filter == pytest.approx(5.0)
+    assert PAPER_A10.plan_ms(16) == 0.0
+
+
+def test_a_profile_without_a_plan_term_loads_with_none(tmp_path):
+    import dataclasses
+    import json
+
+    path = tmp_path / "old.json"
+    data = json.loads(json.dumps(dataclasses.asdict(PAPER_A10)))
+    del data["plan"]
+    path.write_text(json.dumps(data))
+    assert CostProfile.load(path).plan_ms(16) == 0.0
+    data["plan"] = {"intercept": 1.0, "slopes": [0.5, 0.5]}
+    path.write_text(json.dumps(data))
+    with pytest.raises(ConfigError, match="plan needs 1 slopes"):
+        CostProfile.load(path)

@@ -136,3 +136,28 @@ def test_priced_ages_leave_the_tail_and_are_paid_by_the_sets_that_bring_them():
     assert priced.plan_orders(5, 4, [(120.0, full)], ages).k_cav == 1
     # Without pricing the ages change nothing in the search.
     assert unpriced.plan_orders(5, 4, [(120.0, full)], ages).age_ms == 0.0
+
+
+def test_a_few_deliveries_bound_the_next_one_by_a_prediction_interval():
+    # The next delivery's tail passes the sample q99 of 5 deliveries about 1 time in 6
+    # (it is their max); the normal prediction bound holds it near the 1 % asked for.
+    rng = np.random.default_rng(0)
+    rules = {r: DeadlineConfig(small_sample=r) for r in ("prediction", "empirical")}
+    passed = dict.fromkeys(rules, 0)
+    trials = 1000
+    for _ in range(trials):
+        draws = rng.normal(80.0, 12.0, size=6)
+        for rule, cfg in rules.items():
+            d = NetworkDeadline(cfg)
+            for x in draws[:5]:
+                d.observe(aoi_ms=100.0 + x, edge_ms=100.0)
+            passed[rule] += draws[5] > d.network_p95_ms
+    assert passed["empirical"] / trials > 0.12
+    assert passed["prediction"] / trials < 0.025
+    d = NetworkDeadline(DeadlineConfig(small_sample="prediction", window=20))
+    samples = rng.normal(80.0, 12.0, size=20)
+    for x in samples:
+        d.observe(aoi_ms=100.0 + x, edge_ms=100.0)
+    assert d.network_p95_ms == pytest.approx(np.quantile(samples, 0.99))  # window full
+    with pytest.raises(ConfigError):
+        DeadlineConfig(small_sample="bayes")

@@ -16,6 +16,14 @@ def test_profile_times_the_edges_selector_with_its_m_prev_driver(scene, monkeypa
             return super().__call__(ctx, k)
 
     monkeypatch.setattr(profiler, "make_selector", lambda name: Spy())
+    searched = []
+
+    def orders_spy(conf, ok, ages, caps, reach, params):
+        searched.append((len(conf), len(caps), reach))
+        return profiler_orders(conf, ok, ages, caps, reach, params)
+
+    profiler_orders = profiler.age_limited_orders
+    monkeypatch.setattr(profiler, "age_limited_orders", orders_spy)
     prof = profiler.profile_stages(
         model,
         predictor,
@@ -33,3 +41,7 @@ def test_profile_times_the_edges_selector_with_its_m_prev_driver(scene, monkeypa
     assert prof.overhead.samples == 2 and np.isfinite(prof.overhead.intercept)
     assert prof.overhead.intercept > 0.0
     assert "occlusion" in prof.notes
+    # The controller's K search: 1, 4 and 16 orders over every CAV, per frame.
+    assert sorted(c[1] for c in searched) == [1] * 6 + [4] * 6 + [16] * 6  # 3 repeats
+    assert {c[0] for c in searched} == {n_agents} and {c[2] for c in searched} == {n_agents - 1}
+    assert len(prof.plan.slopes) == 1 and prof.plan.samples == 6

@@ -65,7 +65,7 @@ def resolve_profile(name: str, world: str | None = None) -> str:
 def profile(args: argparse.Namespace) -> int:
     prof = write_profile(args.preset, args.frames, args.seed, args.out, args.threads, args.world)
     rows = []
-    for name in ("filter", "fuse", "detect", "track", "predict", "overhead"):
+    for name in ("filter", "plan", "fuse", "detect", "track", "predict", "overhead"):
         c = getattr(prof, name)
         slopes = " ".join(f"{s:.3f}" for s in c.slopes)
         rows.append([name, f"{c.intercept:.2f}", slopes, f"{c.r2:.3f}", str(c.samples)])

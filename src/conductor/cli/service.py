@@ -128,6 +128,11 @@ def _serve(sub) -> None:
         help="inline: the edge's receiving thread checks every frame; process: a child "
         "process binds the uplink, checks and hands the edge only what it passed",
     )  # fmt: skip
+    p.add_argument(
+        "--repeat-latest", choices=("on", "off"), default="on",
+        help="a cycle without a new world model re-sends the latest one (counted as "
+        "repeated): recipients hear the edge every cycle",
+    )  # fmt: skip
     p.add_argument("--metrics-port", type=int, help="Prometheus metrics on 127.0.0.1:PORT")
     p.add_argument("--ready-file", type=Path, help="touch this file once serving")
     p.add_argument("--cycle-log", type=Path, help="per-tick CSV: published, skipped or missed")
@@ -332,11 +337,14 @@ def serve(args) -> int:
     serve_cfg = ServeConfig(
         args.uplink, args.downlink, args.metrics_port, ready_file=args.ready_file,
         cycle_log=args.cycle_log, curve=args.curve, gate=args.gate, keys=args.keys,
+        repeat_latest=args.repeat_latest == "on",
     )  # fmt: skip
     server = EdgeServer(core, serve_cfg, log)
     summary = server.run(stop)
     _print("serve", summary, [
-        ("published", "world models published"), ("missed_ticks", "ticks missed (overrun)"),
+        ("published", "world models published"),
+        ("repeated", "cycles that re-sent the latest (no new model)"),
+        ("missed_ticks", "ticks missed (overrun)"),
         ("k_cav_mean", "K*_cav, mean"), ("active_contributors", "active contributors at stop"),
     ], [("cycle_ms", "edge cycle"), ("upstream_ms", "sense -> published (upstream)")],
        extra={"rejected": summary["rejected"], "skipped": summary["skipped"]})  # fmt: skip

@@ -2,6 +2,13 @@
 
 ``C = c_filter(N, M_prev) + c_fuse(K_cav) + c_det + c_track(M) + c_pred(n_fresh) + c_oh``
 
+plus the project's ``c_plan(orders)``: the controller's own K search, which reads the
+occlusion-aware order of the CAVs once per age limit it compares (up to 16,
+``control.message_age``). It is charged inside the filter stage and only to the
+updates that plan (the adaptive policies); the paper's eq. 1 has no such term, so the
+shipped ``paper-a10`` profiles keep it at 0 (their filter constant is the authors'
+whole selection stage).
+
 Each term is an intercept plus slopes over its drivers, fitted by least squares on
 profiled runs of the hardware at hand (``conductor profile``) with its R², or taken
 from the paper (``paper-a10``: the authors' planning model on an NVIDIA A10). Profiles
@@ -47,6 +54,9 @@ def fit_linear(x: np.ndarray, y: np.ndarray) -> LinearCost:
     return LinearCost(float(coef[0]), tuple(float(c) for c in coef[1:]), r2, len(y))
 
 
+NO_PLAN_COST = LinearCost(0.0, (0.0,))
+
+
 @dataclass(frozen=True)
 class CostProfile:
     name: str
@@ -60,6 +70,11 @@ class CostProfile:
     prediction_reserve_ms: float = 0.0
     notes: str = ""
     extra: dict = field(default_factory=dict)
+    plan: LinearCost = NO_PLAN_COST  # orders the K search compares (0: it did not plan)
+
+    def plan_ms(self, orders: int) -> float:
+        """c_plan: the K search over ``orders`` candidate orders (0 without a search)."""
+        return self.plan(orders) if orders > 0 else 0.0
 
     def pre_prediction(
         self, n: int, m_prev: float, k_cav: int, m_hat: float, fuse_ms: float | None = None
@@ -72,15 +87,16 @@ class CostProfile:
         return self.filter(n, m_prev) + fuse + self.detect() + self.track(m_hat)
 
     def stage_timings(
-        self, n: int, m_prev: float, k_cav: int, m: int, n_fresh: int
+        self, n: int, m_prev: float, k_cav: int, m: int, n_fresh: int, orders: int = 0
     ) -> StageTimings:
         """Modelled per-stage edge compute of one update (the offline-profiler replay).
 
         The filter term covers decoding and scoring (``conductor profile`` times them
-        together); prediction costs nothing when no track gets a fresh forecast.
+        together, and the K search over ``orders`` is part of it); prediction costs
+        nothing when no track gets a fresh forecast.
         """
         return StageTimings(
-            filter=self.filter(n, m_prev),
+            filter=self.filter(n, m_prev) + self.plan_ms(orders),
             fuse=self.fuse(k_cav),
             detect=self.detect(),
             track=self.track(m),
@@ -105,12 +121,7 @@ class CostProfile:
     def from_dict(cls, data: dict, where: str = "profile") -> CostProfile:
         try:
             terms = {
-                k: LinearCost(
-                    float(data[k]["intercept"]),
-                    tuple(float(s) for s in data[k].get("slopes", ())),
-                    float(data[k].get("r2", float("nan"))),
-                    int(data[k].get("samples", 0)),
-                )
+                k: _term(data[k])
                 for k in ("filter", "fuse", "detect", "track", "predict", "overhead")
             }
             expected = {
@@ -120,7 +131,10 @@ class CostProfile:
                 "track": 1,
                 "predict": 1,
                 "overhead": 0,
+                "plan": 1,
             }
+            # profiles written before the plan term (2026-12-21) have none: 0
+            terms["plan"] = _term(data["plan"]) if "plan" in data else NO_PLAN_COST
             for k, n in expected.items():
                 if len(terms[k].slopes) != n:
                     raise ConfigError(f"{where}: {k} needs {n} slopes")
@@ -134,6 +148,15 @@ class CostProfile:
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise ConfigError(f"{where}: malformed cost profile ({exc})") from exc
+
+
+def _term(d: dict) -> LinearCost:
+    return LinearCost(
+        float(d["intercept"]),
+        tuple(float(s) for s in d.get("slopes", ())),
+        float(d.get("r2", float("nan"))),
+        int(d.get("samples", 0)),
+    )
 
 
 PAPER_A10 = CostProfile(

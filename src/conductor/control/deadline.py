@@ -10,9 +10,16 @@ the recent non-edge terms being exactly the AoI composer's (backbone + uplink + 
 + serialize + downlink + deserialize + consume lag + drop penalty) of the last
 ``window`` published updates. Before ``min_samples`` updates it plans with
 ``initial_ms``. The quantile of the sum is taken directly (not a sum of per-term
-quantiles). It is 0.99, not 0.95: compliance counts every update, and with a 5 %
-downlink loss the lost world models (a cycle more of AoI each) sit right at the 0.95
-quantile (chosen on dev seeds; ``docs/decisions/2026-12-20-repeated-views.md``).
+quantiles). Until the window has filled, a high quantile of a few deliveries is about
+their maximum: the maximum of 5 lies below the true q99 with probability 0.99⁵ ≈ 0.95,
+and the next delivery passes it one time in six. So, by default
+(``small_sample="prediction"``), the tail is at least the one-sided normal prediction
+bound of the next delivery, mean + t₍q, n−1₎ · s · √(1 + 1/n), while fewer than
+``window`` deliveries are in (``decisions/2026-12-21-small-sample-tail.md``);
+``"empirical"`` keeps the sample quantile alone. The quantile is 0.99, not 0.95:
+compliance counts every update, and with a 5 % downlink loss the lost world models (a
+cycle more of AoI each) sit right at the 0.95 quantile (chosen on dev seeds;
+``docs/decisions/2026-12-20-repeated-views.md``).
 
 Z is the AoI bound of the tightest recipient: the paper's braking-reserve rule, the
 distance a vehicle covers while the world model ages, 4.2 m (300 ms at the paper's
@@ -28,6 +35,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.stats import t as student_t
 
 from conductor.core.errors import ConfigError
 from conductor.network.aoi import AOI_BOUND_MS
@@ -44,6 +52,9 @@ def aoi_bound_ms(
     return float(1e3 * reserve_m / speed_mps)
 
 
+SMALL_SAMPLE_RULES = ("prediction", "empirical")
+
+
 @dataclass(frozen=True)
 class DeadlineConfig:
     initial_ms: float = 130.0
@@ -53,6 +64,7 @@ class DeadlineConfig:
     window: int = 50
     min_samples: int = 5  # a high quantile of 5 deliveries is about their max: conservative
     quantile: float = 0.99  # 0.95 until 2026-12-20 (decisions/2026-12-20-repeated-views.md)
+    small_sample: str = "prediction"  # or "empirical" (the sample quantile alone)
 
     def __post_init__(self) -> None:
         if not 0 < self.min_ms <= self.initial_ms <= self.max_ms:
@@ -61,6 +73,21 @@ class DeadlineConfig:
             raise ConfigError("the deadline's quantile must be in [0.5, 1)")
         if self.window < self.min_samples or self.min_samples < 1:
             raise ConfigError("the deadline needs window >= min_samples >= 1")
+        if self.small_sample not in SMALL_SAMPLE_RULES:
+            raise ConfigError(
+                f"unknown small_sample rule {self.small_sample!r}; "
+                f"choose one of {', '.join(SMALL_SAMPLE_RULES)}"
+            )
+
+
+def prediction_bound(samples: np.ndarray, quantile: float) -> float:
+    """The one-sided normal prediction bound of the next sample at ``quantile``:
+    mean + t(quantile, n − 1) · s · √(1 + 1/n); needs n ≥ 2 (nan below)."""
+    n = len(samples)
+    if n < 2:
+        return float("nan")
+    s = float(np.std(samples, ddof=1))
+    return float(np.mean(samples) + student_t.ppf(quantile, n - 1) * s * np.sqrt(1 + 1 / n))
 
 
 @dataclass
@@ -84,9 +111,15 @@ class NetworkDeadline:
 
     @property
     def network_p95_ms(self) -> float:
-        if len(self._non_edge) < self.config.min_samples:
+        cfg = self.config
+        n = len(self._non_edge)
+        if n < cfg.min_samples:
             return float("nan")
-        return float(np.quantile(np.array(self._non_edge), self.config.quantile))
+        samples = np.array(self._non_edge)
+        tail = float(np.quantile(samples, cfg.quantile))
+        if cfg.small_sample == "prediction" and n < cfg.window:
+            tail = max(tail, prediction_bound(samples, cfg.quantile))
+        return tail
 
     @property
     def deadline_ms(self) -> float:

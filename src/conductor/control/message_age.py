@@ -20,6 +20,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from conductor.control.selection import BlindEvidence, Contributions, rsu_blind_cells
+from conductor.control.selectors import SelectorParams
 from conductor.core.contracts import FeatureMessage
 
 
@@ -62,3 +64,25 @@ def age_caps(ages_ms: np.ndarray, ceiling_ms: float, max_caps: int) -> tuple[flo
         keep = np.unique(last - np.round(np.linspace(0, last, max_caps)).astype(int))
         fits = fits[keep]
     return tuple(float(a) for a in fits)
+
+
+def age_limited_orders(
+    conf: np.ndarray,
+    ok: np.ndarray,
+    ages_ms: np.ndarray,
+    caps: Sequence[float],
+    reach: int,
+    params: SelectorParams,
+) -> list[tuple[float, Contributions]]:
+    """The K search's candidate orders: for each age limit of ``caps``, the
+    occlusion-aware greedy order of the eligible CAVs (``ok``) no older than it, at
+    most ``reach`` picks long. ``conf`` (1 + J, H, W) is every agent's ψ on the RSU's
+    grid, the RSU first. Each CAV's blind-cell evidence is read once for all limits
+    (``BlindEvidence``); this is what ``CostProfile.plan`` times."""
+    p = params
+    blind = rsu_blind_cells(conf[0], p.rsu_blind_threshold, p.blind_reach_cells)
+    weak = rsu_blind_cells(conf[0], p.object_rsu_threshold, p.blind_reach_cells)
+    evidence = BlindEvidence.build(
+        conf[1:], blind, ok, p.selection_confidence, p.cover_reach_cells, weak | blind
+    )
+    return [(cap, evidence.contributions(ok & (ages_ms <= cap), reach)) for cap in caps]

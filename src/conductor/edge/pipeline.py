@@ -19,15 +19,13 @@ import torch
 from conductor.control.controller import Controller, ControllerConfig, Plan
 from conductor.control.cost_model import CostProfile
 from conductor.control.deadline import RecipientSpeeds, aoi_bound_ms
-from conductor.control.message_age import age_caps, message_ages_ms
+from conductor.control.message_age import age_caps, age_limited_orders, message_ages_ms
 from conductor.control.policy import PolicyConfig
 from conductor.control.prediction_cache import CachedForecast, PredictionCache
 from conductor.control.risk import risk_scores
 from conductor.control.selection import (
     DISTANCE_GATE_M,
-    BlindEvidence,
     eligible,
-    rsu_blind_cells,
     warped_confidence,
 )
 from conductor.control.selectors import SelectionContext, Selector, SelectorParams, make_selector
@@ -126,6 +124,7 @@ class EdgePipeline:
         self._rsu_conf: np.ndarray | None = None
         self._prev_track_xy = np.zeros((0, 2))  # blockers for the shadow selector
         self._plan: Plan | None = None  # this update's adaptive-K plan
+        self._orders = 0  # candidate orders this update's K search compared
         self.speeds = RecipientSpeeds()  # each CAV's speed from its uplinked poses
 
     # ------------------------------------------------------------------ the update
@@ -185,7 +184,10 @@ class EdgePipeline:
         timer.lap("track")
         self.admission.commit(t_represent)
         self._prev_track_xy = tracks.boxes[:, :2].astype(np.float64)
-        load = Load(len(accepted), self.controller.m_prev, len(selected) - 1, len(tracks))
+        load = Load(
+            len(accepted), self.controller.m_prev, len(selected) - 1, len(tracks),
+            orders=self._orders,
+        )  # fmt: skip
         pre_ms = timer.pre_prediction_ms(load)
         forecast, counts = self._predict(tracks, t_represent, pre_ms, accepted, age_ms)
         timer.lap("predict")
@@ -278,6 +280,7 @@ class EdgePipeline:
         policy = self.policy
         plan_ms = budget_ms = float("nan")
         self._plan = None
+        self._orders = 0
         rsu_pose = accepted[0].pose
         grid = self.perception.config.grid
         fuse_all = policy.selector == "all" and (not policy.adaptive_k)
@@ -292,9 +295,6 @@ class EdgePipeline:
         xy = np.array([m.pose[:2, 3] - rsu_pose[:2, 3] for m in accepted[1:]]).reshape(-1, 2)
         ok = eligible(xy, self.distance_gate_m)
         if policy.adaptive_k:
-            p = self.selector_params
-            blind = rsu_blind_cells(conf[0], p.rsu_blind_threshold, p.blind_reach_cells)
-            weak = rsu_blind_cells(conf[0], p.object_rsu_threshold, p.blind_reach_cells)
             ctl = self.controller
             ages = message_ages_ms(accepted)
             caps = (
@@ -303,10 +303,8 @@ class EdgePipeline:
                 else (float("inf"),)
             )
             reach = ctl.affordable_k(len(accepted), n_cav)  # the order needs no more picks
-            evidence = BlindEvidence.build(
-                conf[1:], blind, ok, p.selection_confidence, p.cover_reach_cells, weak | blind
-            )
-            orders = [(cap, evidence.contributions(ok & (ages <= cap), reach)) for cap in caps]
+            orders = age_limited_orders(conf, ok, ages, caps, reach, self.selector_params)
+            self._orders = len(orders)
             plan = self._plan = ctl.plan_orders(len(accepted), n_cav, orders, ages)
             ok = ok & (ages <= plan.age_cap_ms)
             # without the RSU's map the update is only worth what the CAVs bring

@@ -7,6 +7,9 @@ each stage's drivers:
 * filter (N, M_prev): decoding N messages, warping their PSMs onto the RSU grid and
   running the selector the edge runs (``selector``, the occlusion-aware blind-cell
   greedy by default) with M_prev tracks of the previous update as blockers;
+* plan (orders): the controller's K search reading the occlusion-aware order of every
+  CAV once per age limit it compares (``message_age.age_limited_orders``; 1, 4 and 16
+  orders, each over every eligible CAV: the longest an order can be);
 * fuse (K_cav): the streaming attention fusion of the RSU and K_cav decoded CAVs;
 * detect: the detection head and NMS (a constant);
 * track (M): a batched tracker update with M tracks;
@@ -29,9 +32,15 @@ import numpy as np
 import torch
 
 from conductor.control.cost_model import PAPER_A10, CostProfile, LinearCost, fit_linear
+from conductor.control.message_age import age_limited_orders
 from conductor.control.policy import policy as policy_of
 from conductor.control.selection import eligible, warped_confidence
-from conductor.control.selectors import SelectionContext, Selector, make_selector
+from conductor.control.selectors import (
+    SelectionContext,
+    Selector,
+    SelectorParams,
+    make_selector,
+)
 from conductor.core.contracts import Detections, FeatureMessage, Frame
 from conductor.edge.pipeline import EdgePipeline
 from conductor.perception.model import WorldFusion
@@ -80,6 +89,28 @@ def _filter(
     return selector(ctx, k)
 
 
+def _plan_samples(
+    model: WorldFusion, msgs: Sequence[FeatureMessage], gate_m: float, orders: Sequence[int]
+) -> tuple[list[list[int]], list[float]]:
+    """(orders, ms) of the K search on one frame's messages (RSU first): every order
+    over all eligible CAVs, as long as the CAVs allow (an upper bound per order)."""
+    decoded = [model.decode(m.payload) for m in msgs]
+    rsu_pose = msgs[0].pose
+    conf = warped_confidence(
+        [d.confidence for d in decoded], [m.pose for m in msgs], rsu_pose, model.config.grid
+    )
+    xy = np.array([m.pose[:2, 3] - rsu_pose[:2, 3] for m in msgs[1:]]).reshape(-1, 2)
+    ok = eligible(xy, gate_m)
+    ages = np.zeros(len(msgs) - 1)
+    params = SelectorParams()
+    x, y = [], []
+    for n in orders:
+        caps = (float("inf"),) * n
+        x.append([n])
+        y.append(_ms(partial(age_limited_orders, conf, ok, ages, caps, len(ok), params)))
+    return x, y
+
+
 @torch.inference_mode()
 def profile_stages(
     model: WorldFusion,
@@ -91,10 +122,13 @@ def profile_stages(
     fresh_values: Sequence[int] = (1, 5, 10, 20, 40, 60),
     gate_m: float = 50.0,
     on_step: Callable[[str], None] | None = None,
+    plan_orders: Sequence[int] = (1, 4, 16),
 ) -> CostProfile:
     choose = make_selector(selector)
     rng = np.random.default_rng(0)
     fuse_x, fuse_y, filt_x, filt_y, det_y, over_y = [], [], [], [], [], []
+    plan_x: list[list[int]] = []
+    plan_y: list[float] = []
     # Plans with the paper's costs (any profile will do): only its measured serialize
     # and bookkeeping time is used.
     step_pipe = EdgePipeline(model, predictor, PAPER_A10, policy_of("joint"))
@@ -120,6 +154,9 @@ def profile_stages(
                 blockers = rng.uniform(-60, 60, (m_prev, 2))
                 filt_x.append([len(sub), m_prev])
                 filt_y.append(_ms(partial(_filter, model, sub, choose, blockers, 4, gate_m)))
+        px, py = _plan_samples(model, msgs, gate_m, plan_orders)
+        plan_x += px
+        plan_y += py
         fused = model.fuse_decoded(decoded, [m.pose for m in msgs], rsu.pose)
         det_y.append(_ms(partial(model.detect, fused, rsu.pose, rsu.t_sense)))
         over_y.append(_overhead_ms(step_pipe, msgs, frame.t))
@@ -150,7 +187,8 @@ def profile_stages(
         predict=fit_linear(np.array(pred_x), np.array(pred_y)) if pred_y else LinearCost(0, (0,)),
         overhead=LinearCost(float(np.median(over_y)), (), float("nan"), len(over_y)),
         notes=f"fitted by conductor profile on simulator frames (filter with the {selector!r} "
-        "selector)",
+        "selector; plan: the controller's K search over that many orders)",
+        plan=fit_linear(np.array(plan_x), np.array(plan_y)) if plan_y else LinearCost(0, (0,)),
     )
 
 

@@ -12,7 +12,7 @@ update's :class:`StageTimings`; it never branches on which timer it holds.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Literal, Protocol
 
 from conductor.control.cost_model import CostProfile
@@ -35,6 +35,7 @@ class Load:
     k_cav: int
     tracks: int
     fresh: int = 0
+    orders: int = 0  # candidate orders the controller's K search compared (0: no search)
 
 
 class StageTimer(Protocol):
@@ -100,11 +101,11 @@ class ModelledTimer:
         pass
 
     def pre_prediction_ms(self, load: Load) -> float:
-        return self.timings(Load(load.n_agents, load.m_prev, load.k_cav, load.tracks)).total
+        return self.timings(replace(load, fresh=0)).total
 
     def timings(self, load: Load) -> StageTimings:
         t = self.profile.stage_timings(
-            load.n_agents, load.m_prev, load.k_cav, load.tracks, load.fresh
+            load.n_agents, load.m_prev, load.k_cav, load.tracks, load.fresh, load.orders
         )
         slow = self.slowdown
         if slow is None or self._updates < slow.from_update:

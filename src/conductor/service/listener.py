@@ -4,8 +4,11 @@ Subscribes to the edge's PUB socket, gives each update the multicast downlink's
 emulated delay and loss (switchable off), deserializes it (``conductor.edge.wire``,
 typed errors counted, never fatal) and measures, per update, the AoI from the oldest
 fused sense time to the moment it is decoded here: ``t_decoded - t_represent``.
-Gaps are sequence numbers the socket never delivered (the edge skipped a cycle, or
-this reader fell behind its high-water mark); radio losses are counted apart.
+Gaps are sequence numbers the socket never delivered (world models the edge
+published that this reader missed: it fell behind its high-water mark); radio
+losses are counted apart. The edge numbers world models, not cycles, so a cycle
+without a new model is no gap; when the edge re-sends its latest model in such a
+cycle (``serve``'s repeat), a copy this reader already has counts as ``repeats``.
 
 ``stall`` makes a recipient that subscribes and never reads (the slow-subscriber
 fault): the edge must not notice.
@@ -125,7 +128,10 @@ class Listener:
         t_done = time.time()
         w = pub.world
         if self._last_seq is not None:
-            if pub.sequence <= self._last_seq:
+            if pub.sequence == self._last_seq:
+                self.counts["repeats"] += 1  # the edge re-sent its latest (serve)
+                return
+            if pub.sequence < self._last_seq:
                 self.counts["out_of_order"] += 1
                 return
             self.counts["gaps"] += pub.sequence - self._last_seq - 1

@@ -11,7 +11,13 @@ Two threads around one :class:`~conductor.service.edge_core.EdgeCore`:
   ``EdgeCore.cycle`` and publishes the world model with one non-blocking PUB send:
   one send reaches every subscriber (the multicast property), and SNDHWM drops for a
   subscriber that stops reading instead of stalling the edge. A cycle that overruns
-  its period skips the ticks it missed (counted) instead of queueing them.
+  its period skips the ticks it missed (counted) instead of queueing them. A cycle
+  that has no new world model (no RSU message and no CAV features to fuse without it)
+  re-sends the latest one, byte for byte, under the sequence number it was first
+  published with (``repeat_latest``, counted as ``repeated``): every cycle carries a
+  world model, so a recipient hears the edge at 10 Hz whatever its inputs did, and one
+  that lost the latest on the downlink gets a second copy. A repeat is never new information: its
+  AoI at the recipient is the latest model's, a cycle older.
 
 Metrics (``prometheus_client``, opt-in ``metrics_port``, bound to 127.0.0.1): stage
 times, K*_cav, the edge's AoI estimate, cycle time, rejects by reason, queue depths,
@@ -71,6 +77,8 @@ class ServeConfig:
     # uplink and hands over only what it passed (service.gate_process)
     gate: str = "inline"
     keys: Path | None = None  # the key folder, for a gate process
+    # a cycle without a new world model re-sends the latest (module docstring)
+    repeat_latest: bool = True
 
     def __post_init__(self) -> None:
         if self.gate not in ("inline", "process"):
@@ -103,6 +111,9 @@ class Metrics:
             "conductor_rejected", "frames and messages refused", ["reason"], registry=r
         )
         self.published = Total("conductor_published", "world models published", registry=r)
+        self.repeated = Total(
+            "conductor_repeated", "cycles that re-sent the latest world model", registry=r
+        )
         self.skipped = Total(
             "conductor_skipped", "cycles without a publish", ["reason"], registry=r
         )
@@ -143,6 +154,8 @@ class EdgeServer:
         self.early_starts = 0  # cycles started before their phase (cycle_start "inputs")
         self.published = 0
         self.publish_failed = 0
+        self.repeated = 0  # cycles that re-sent the latest world model (repeat_latest)
+        self._latest: bytes | None = None
         self.fused_bytes: deque[int] = deque(maxlen=HISTORY)
         self.rss_mb: deque[float] = deque(maxlen=HISTORY)
         self._errors = 0
@@ -348,11 +361,20 @@ class EdgeServer:
             self.skipped[out.skipped or "unknown"] += 1
             metrics.skipped.labels(out.skipped or "unknown").inc()
             why = out.skipped or "unknown"
+            if self.config.repeat_latest and self._latest is not None:
+                try:
+                    pub.send(self._latest, zmq.NOBLOCK)
+                    self.repeated += 1
+                    metrics.repeated.inc()
+                    why += "+repeated"
+                except zmq.ZMQError:
+                    self.publish_failed += 1
             self.ticks.append(
                 (now, why, (time.monotonic() - t0) * 1e3, 0, math.nan, out.messages, *NO_STAGES)
             )
         else:
             res = out.result
+            self._latest = res.payload
             try:
                 pub.send(res.payload, zmq.NOBLOCK)
                 self.published += 1
@@ -388,6 +410,7 @@ class EdgeServer:
         return {
             "seconds": seconds,
             "published": self.published,
+            "repeated": self.repeated,
             "publish_failed": self.publish_failed,
             "skipped": dict(self.skipped),
             "published_without_rsu": core.pipeline.admission.anchor_absent_cycles,

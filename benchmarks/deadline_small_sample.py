@@ -9,9 +9,9 @@ penalty) of the RSU-only cells of dev scenarios, then, for each sample size n, d
 n + 1 deliveries from the pool many times and counts how often the last passes each
 rule's estimate from the first n:
 
-* ``empirical``: the sample q99 alone (before 2026-12-21);
-* ``prediction``: at least the one-sided normal prediction bound at 0.99
-  (``DeadlineConfig.small_sample``, the default until the window of 50 has filled).
+* ``empirical``: the sample q99 alone (``DeadlineConfig.small_sample``'s default);
+* ``prediction``: at least the one-sided normal prediction bound at 0.99 until the
+  window of 50 has filled.
 
 Dev scenarios only (locale-a, locale-b, traffic seeds 600–601, realistic world):
 

@@ -62,7 +62,7 @@ def main() -> None:
     )
     ap.add_argument(
         "--small-sample",
-        default="prediction",
+        default="empirical",
         choices=("prediction", "empirical"),
         help="DeadlineConfig.small_sample of every Joint cell (the tail before the window fills)",
     )

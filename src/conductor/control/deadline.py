@@ -12,11 +12,12 @@ the recent non-edge terms being exactly the AoI composer's (backbone + uplink + 
 ``initial_ms``. The quantile of the sum is taken directly (not a sum of per-term
 quantiles). Until the window has filled, a high quantile of a few deliveries is about
 their maximum: the maximum of 5 lies below the true q99 with probability 0.99⁵ ≈ 0.95,
-and the next delivery passes it one time in six. So, by default
-(``small_sample="prediction"``), the tail is at least the one-sided normal prediction
-bound of the next delivery, mean + t₍q, n−1₎ · s · √(1 + 1/n), while fewer than
-``window`` deliveries are in (``decisions/2026-12-21-small-sample-tail.md``);
-``"empirical"`` keeps the sample quantile alone. The quantile is 0.99, not 0.95:
+and the next delivery passes it one time in six. ``small_sample="prediction"`` makes
+the tail at least the one-sided normal prediction bound of the next delivery, mean +
+t₍q, n−1₎ · s · √(1 + 1/n), while fewer than ``window`` deliveries are in; the default
+``"empirical"`` keeps the sample quantile alone, because the bound's caution during
+the first 50 deliveries costs more cooperation than the few late updates it saves
+(``decisions/2026-12-21-small-sample-tail.md``). The quantile is 0.99, not 0.95:
 compliance counts every update, and with a 5 % downlink loss the lost world models (a
 cycle more of AoI each) sit right at the 0.95 quantile (chosen on dev seeds;
 ``docs/decisions/2026-12-20-repeated-views.md``).
@@ -64,7 +65,9 @@ class DeadlineConfig:
     window: int = 50
     min_samples: int = 5  # a high quantile of 5 deliveries is about their max: conservative
     quantile: float = 0.99  # 0.95 until 2026-12-20 (decisions/2026-12-20-repeated-views.md)
-    small_sample: str = "prediction"  # or "empirical" (the sample quantile alone)
+    # "empirical": the sample quantile alone; "prediction": at least the normal
+    # prediction bound until the window fills (decisions/2026-12-21-small-sample-tail.md)
+    small_sample: str = "empirical"
 
     def __post_init__(self) -> None:
         if not 0 < self.min_ms <= self.initial_ms <= self.max_ms:

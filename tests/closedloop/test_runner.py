@@ -122,11 +122,12 @@ def _tiny_ltap(visibility="clear", load=2, seed=0, duration_s=1.0):
     return replace(base, sim=coarse, duration_s=duration_s)
 
 
-@pytest.mark.parametrize("method", ["late", "ego-only"])
-def test_object_level_methods_publish_every_planner_tick_from_their_agents(scene, method):
-    """Late fusion merges every agent's own boxes at the edge every 50 ms; ego-only
-    tracks the ego's alone, on board: its world models list only the ego, their age
-    the detector's and the tracking and prediction time (no radio)."""
+@pytest.mark.parametrize("method", ["late", "late-paper", "ego-only"])
+def test_object_level_methods_publish_from_their_agents_sweeps(scene, method):
+    """Late fusion merges every agent's own boxes at the edge 50 ms after each 10 Hz
+    sweep (late-paper: every agent re-senses each 50 ms tick); ego-only tracks the
+    ego's alone, on board: its world models list only the ego, their age the
+    detector's and the tracking and prediction time (no radio)."""
     from conductor.closedloop.late_source import LateSource
     from conductor.closedloop.sensing import SweepEncoder
     from conductor.eval.edge_setup import build_pipeline
@@ -136,9 +137,11 @@ def test_object_level_methods_publish_every_planner_tick_from_their_agents(scene
     scenario = _tiny_ltap()
     pipeline = build_pipeline(model, predictor, "static-all", 0, timing="modelled")
     seen: list = []
+    paper = method == "late-paper"
     source = LateSource(
-        SweepEncoder(model), pipeline, AoIModel(), np.random.default_rng(0), method == "ego-only"
-    )
+        SweepEncoder(model), pipeline, AoIModel(), np.random.default_rng(0),
+        method == "ego-only", sense_period_s=0.05 if paper else 0.1,
+    )  # fmt: skip
     publish = source.publish
 
     def spy(sim, t, ego_id):
@@ -150,7 +153,12 @@ def test_object_level_methods_publish_every_planner_tick_from_their_agents(scene
     source.publish = spy  # type: ignore[method-assign]
     result = run(scenario, source, method)
     assert len(result.ticks) == 20 or result.collision
-    assert len(seen) >= 15  # ≈ every 50 ms tick (a lost list or downlink may skip one)
+    # every 50 ms tick (late-paper) or every other one, a lost list or downlink aside
+    assert 15 <= len(seen) <= 20 if paper else 8 <= len(seen) <= 10
+    sensed = {round(t / 0.05) for t, _, _ in seen}
+    assert paper or all(tick % 2 == 0 for tick in sensed)  # on the LiDARs' 10 Hz grid
+    agents = 1 if method == "ego-only" else len(scenario.queued) + 2  # + the RSU, the ego
+    assert source.encoder.misses <= (20 if paper else 10) * agents  # sweeps encoded
     for t, ego_id, (world, arrives) in seen:
         assert world.t_represent == pytest.approx(t) and arrives > t
         ids = world.selected_ids.tolist()

@@ -76,7 +76,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="who makes the world model: the Oracle (ground truth, delay --delay-ms), "
         "the feature-level edge running a policy (static = every contributor, no "
         "control; joint; joint-paper = Algorithm 1), late fusion (per-agent boxes "
-        "merged at the edge), the ego alone (ego-only), or the ego fusing its "
+        "merged at the edge 50 ms after each 10 Hz sweep; late-paper: every agent "
+        "re-senses each 50 ms), the ego alone (ego-only), or the ego fusing its "
         "neighbours on its own canvas (cmp: V2V, no RSU)",
     )
     p.add_argument("--delay-ms", type=float, default=0.0, help="run: the Oracle's delay Δ")

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from conductor.closedloop.late_source import LateSource
+from conductor.closedloop.late_source import LATE_PERIOD_S, LIDAR_PERIOD_S, LateSource
 from conductor.closedloop.sensing import SweepEncoder, sense
 from conductor.core.contracts import Detections, WorldModel
 from conductor.edge.engine import ReplayEngine
@@ -81,13 +81,16 @@ def late_source(
     timing: Timing = "modelled",
     encoder: SweepEncoder | None = None,
 ) -> LateSource:
-    """Late fusion ("late") or ego-only ("ego-only"): the shipped models, the edge's
-    tracker and prediction (every moving track fresh), the default network model."""
+    """Late fusion ("late"; "late-paper" re-senses every 50 ms) or ego-only ("ego-only"):
+    the shipped models, the edge's tracker and prediction (every moving track fresh),
+    the default network model."""
     model, pipeline = _shipped_pipeline("static-all", sim_config, seed, timing)
     rng = np.random.default_rng([seed, 0x1A7E])
     return LateSource(
-        encoder or SweepEncoder(model), pipeline, AoIModel(), rng, ego_only=method == "ego-only"
-    )
+        encoder or SweepEncoder(model), pipeline, AoIModel(), rng,
+        ego_only=method == "ego-only",
+        sense_period_s=LATE_PERIOD_S if method == "late-paper" else LIDAR_PERIOD_S,
+    )  # fmt: skip
 
 
 def _shipped_pipeline(policy: str, sim_config, seed: int, timing: Timing):

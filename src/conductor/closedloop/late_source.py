@@ -13,6 +13,14 @@ modelled track/predict/serialize time, the multicast downlink.
 the same code on the vehicle; no radio. Its age is its detector's time plus the
 tracking and prediction time.
 
+**Sensing rate.** Every LiDAR of the simulator sweeps at 10 Hz, so an agent has a new
+box list every 100 ms. Both methods close their merge 50 ms after sensing and publish
+at most every 50 ms, but only a tick with new sweeps makes a new world model
+(``sense_period_s`` = 0.1, the default). ``late-paper`` keeps the earlier reading of
+the paper's "publishes every 50 ms": every agent re-senses each 50 ms, a LiDAR at
+twice its rate, which also doubles the closed loop's encoder work
+(``decisions/2026-12-21-late-fusion-rate.md``).
+
 Both take their boxes from the same forward pass as the feature-level methods
 (:class:`~conductor.closedloop.sensing.SweepEncoder`): one perception for all.
 """
@@ -33,6 +41,7 @@ from conductor.network.delay_table import lognormal_from_mean_p95
 from conductor.sim.simulator import LocaleSimulator
 
 LATE_PERIOD_S = 0.05  # LF publishes once per planner tick (paper §5.10)
+LIDAR_PERIOD_S = 0.1  # every simulated LiDAR sweeps at 10 Hz
 BOX_BYTES = 36  # 7 float32 box terms, score, class
 LIST_HEADER_BYTES = 64  # agent id, sequence, sense time, pose
 
@@ -52,12 +61,16 @@ class LateSource:
     rng: np.random.Generator
     ego_only: bool = False
     period_s: float = LATE_PERIOD_S
+    sense_period_s: float = LIDAR_PERIOD_S  # LATE_PERIOD_S: late-paper (a new sweep each tick)
     published: int = 0
     lost: int = 0
 
     def publish(
         self, sim: LocaleSimulator, t: float, ego_id: int
     ) -> tuple[WorldModel, float] | None:
+        stride = max(1, int(round(self.sense_period_s / self.period_s)))
+        if int(round(t / self.period_s)) % stride:
+            return None  # no agent has swept since the last merge: nothing new
         frame = sense(sim)
         scans = [s for s in frame.agents if not self.ego_only or s.agent.agent_id == ego_id]
         if not scans:

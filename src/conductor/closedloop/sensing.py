@@ -13,7 +13,7 @@ across methods only saves time.
 
 :func:`sense` takes each frame's sensor noise from a generator of (seed, tick) alone,
 so a sweep is a function of the scene at that instant, not of how many sweeps a
-method took before (late fusion senses at 20 Hz, the feature-level edge at 10 Hz:
+method took before (``late-paper`` senses at 20 Hz, the other methods at 10 Hz:
 their common frames are the same sweeps).
 """
 

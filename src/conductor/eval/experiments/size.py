@@ -49,7 +49,9 @@ class Size:
         ("clear", 12),
         ("occluded", 12),
     )
-    closedloop_methods: tuple[str, ...] = ("late", "static", "joint", "joint-paper", "cmp")
+    closedloop_methods: tuple[str, ...] = (
+        "late", "late-paper", "static", "joint", "joint-paper", "cmp",
+    )  # fmt: skip
     oracle_seeds: int = 10
     oracle_delays_ms: tuple[int, ...] = tuple(range(0, 3001, 250))
     # Tests replace the locales with tiny hand-built ones.

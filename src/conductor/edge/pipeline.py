@@ -280,7 +280,7 @@ class EdgePipeline:
         policy = self.policy
         plan_ms = budget_ms = float("nan")
         self._plan = None
-        self._orders = 0
+        self._orders = self.controller.orders = 0  # set again if this update plans
         rsu_pose = accepted[0].pose
         grid = self.perception.config.grid
         fuse_all = policy.selector == "all" and (not policy.adaptive_k)

@@ -181,6 +181,31 @@ def test_modelled_timing_is_the_profile_at_the_updates_drivers(scene):
         _pipeline(scene, "joint", timing="guessed")
 
 
+def test_the_k_search_is_charged_to_the_filter_of_the_updates_that_plan(scene):
+    from dataclasses import replace as with_
+
+    from conductor.control.cost_model import LinearCost
+
+    _, _, model, predictor = scene
+    frames, messages, _, _ = scene
+    searching = with_(PAPER_A10, plan=LinearCost(2.0, (10.0,)))
+    for name in ("joint", "occlusion-aware"):
+        pipe = EdgePipeline(
+            model, predictor, searching, policy(name), clock=FakeClock(), timing="modelled"
+        )
+        m_prev = 0.0
+        for frame, msgs in zip(frames, messages, strict=True):
+            result = pipe.step(msgs, now=frame.t + 0.05)
+            orders = pipe.controller.orders
+            plain = PAPER_A10.filter(len(msgs), m_prev)
+            if name == "joint":  # one order per age limit (one: the ideal scene is synchronised)
+                assert orders == 1
+                assert result.timings.filter == pytest.approx(plain + 2.0 + 10.0 * orders)
+            else:  # a fixed K_cav never searches, and never pays for it
+                assert orders == 0 and result.timings.filter == pytest.approx(plain)
+            m_prev = len(result.world.tracks)
+
+
 def test_step_builds_no_autograd_graph(scene):
     import torch
 

@@ -260,9 +260,10 @@ def test_no_plan_affords_more_cavs_than_the_bound_its_order_is_cut_at():
 
 
 def test_the_k_search_pays_for_its_own_orders():
-    # SYNTH at D = 100: K_cav = 1 costs 5 + 20 + 10 + M̂ + 5 ms. With 16 orders at 2 ms
-    # each (+ 4), the search itself takes 36 ms out of the same budget.
-    searching = replace(SYNTH, plan=LinearCost(4.0, (2.0,)))
+    # SYNTH at D = 100: K_cav = 1 costs 5 + 20 + 10 + M̂ + 5 ms. With 16 orders of 4
+    # picks, at 1 ms per order and 0.25 ms per pick (+ 4), the search itself takes
+    # 4 + 16 + 16 = 36 ms out of the same budget.
+    searching = replace(SYNTH, plan=LinearCost(4.0, (1.0, 0.25)))
     cfg = ControllerConfig(deadline_ms=100.0, initial_divergent_share=1.0, age_pricing=False)
     free, paid = Controller(SYNTH, cfg), Controller(searching, cfg)
     ev = _evidence([3, 2, 1, 1])
@@ -274,7 +275,8 @@ def test_the_k_search_pays_for_its_own_orders():
     assert many.k_cav < one.k_cav  # less room: fewer CAVs
     # The modelled filter stage carries it; a profile without the term (paper-a10, or one
     # written before it existed) charges nothing.
-    assert searching.stage_timings(13, 0, 1, 10, 0, orders=16).filter == pytest.approx(41.0)
+    assert paid.orders == 16 and paid.picks == 16 * 4
+    assert searching.stage_timings(13, 0, 1, 10, 0, 16, 64).filter == pytest.approx(41.0)
     assert searching.stage_timings(13, 0, 1, 10, 0).filter == pytest.approx(5.0)
     assert PAPER_A10.plan_ms(16) == 0.0
 
@@ -288,7 +290,7 @@ def test_a_profile_without_a_plan_term_loads_with_none(tmp_path):
     del data["plan"]
     path.write_text(json.dumps(data))
     assert CostProfile.load(path).plan_ms(16) == 0.0
-    data["plan"] = {"intercept": 1.0, "slopes": [0.5, 0.5]}
+    data["plan"] = {"intercept": 1.0, "slopes": [0.5]}
     path.write_text(json.dumps(data))
-    with pytest.raises(ConfigError, match="plan needs 1 slopes"):
+    with pytest.raises(ConfigError, match="plan needs 2 slopes"):
         CostProfile.load(path)

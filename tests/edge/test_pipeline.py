@@ -188,7 +188,7 @@ def test_the_k_search_is_charged_to_the_filter_of_the_updates_that_plan(scene):
 
     _, _, model, predictor = scene
     frames, messages, _, _ = scene
-    searching = with_(PAPER_A10, plan=LinearCost(2.0, (10.0,)))
+    searching = with_(PAPER_A10, plan=LinearCost(2.0, (10.0, 1.0)))
     for name in ("joint", "occlusion-aware"):
         pipe = EdgePipeline(
             model, predictor, searching, policy(name), clock=FakeClock(), timing="modelled"
@@ -196,13 +196,14 @@ def test_the_k_search_is_charged_to_the_filter_of_the_updates_that_plan(scene):
         m_prev = 0.0
         for frame, msgs in zip(frames, messages, strict=True):
             result = pipe.step(msgs, now=frame.t + 0.05)
-            orders = pipe.controller.orders
+            orders, picks = pipe.controller.orders, pipe.controller.picks
             plain = PAPER_A10.filter(len(msgs), m_prev)
             if name == "joint":  # one order per age limit (one: the ideal scene is synchronised)
-                assert orders == 1
-                assert result.timings.filter == pytest.approx(plain + 2.0 + 10.0 * orders)
+                assert orders == 1 and 0 <= picks <= len(msgs) - 1
+                expected = plain + 2.0 + 10.0 * orders + 1.0 * picks
+                assert result.timings.filter == pytest.approx(expected)
             else:  # a fixed K_cav never searches, and never pays for it
-                assert orders == 0 and result.timings.filter == pytest.approx(plain)
+                assert orders == picks == 0 and result.timings.filter == pytest.approx(plain)
             m_prev = len(result.world.tracks)
 
 

@@ -41,7 +41,10 @@ def test_profile_times_the_edges_selector_with_its_m_prev_driver(scene, monkeypa
     assert prof.overhead.samples == 2 and np.isfinite(prof.overhead.intercept)
     assert prof.overhead.intercept > 0.0
     assert "occlusion" in prof.notes
-    # The controller's K search: 1, 4 and 16 orders over every CAV, per frame.
-    assert sorted(c[1] for c in searched) == [1] * 6 + [4] * 6 + [16] * 6  # 3 repeats
-    assert {c[0] for c in searched} == {n_agents} and {c[2] for c in searched} == {n_agents - 1}
-    assert len(prof.plan.slopes) == 1 and prof.plan.samples == 6
+    # The controller's K search: 1, 4 and 16 orders, cut at 2, 8 and every CAV's picks,
+    # per frame (each timed 3 times after one call that counts its picks).
+    reaches = sorted({min(2, n_agents - 1), min(8, n_agents - 1), n_agents - 1})
+    combos = {(n, r) for n in (1, 4, 16) for r in reaches}
+    assert {(c[1], c[2]) for c in searched} == combos and {c[0] for c in searched} == {n_agents}
+    assert len(searched) == 2 * 4 * len(combos)
+    assert len(prof.plan.slopes) == 2 and prof.plan.samples == 2 * len(combos)

@@ -200,7 +200,7 @@ class Controller:
         # |planned − measured| / measured of the update's stage times at its own load,
         # before this update refits the scales (NaN until the first observation)
         self.last_cost_error = float("nan")
-        self.orders = 0  # candidate orders of the latest K search (its c_plan)
+        self.orders = self.picks = 0  # the latest K search's orders and picks (its c_plan)
 
     def _scale(self, term: str) -> float:
         return self.scales.scale(term) if self.config.refit == "stages" else 1.0
@@ -218,10 +218,10 @@ class Controller:
         p = self.profile
         if self.config.refit == "fuse":
             c_hat = p.pre_prediction(n_agents, self.m_prev, k_cav, m_hat, self.fuse_cost(k_cav))
-            return c_hat + p.plan_ms(self.orders) + p.overhead()
+            return c_hat + p.plan_ms(self.orders, self.picks) + p.overhead()
         s = self._scale
         return (
-            s("filter") * (p.filter(n_agents, self.m_prev) + p.plan_ms(self.orders))
+            s("filter") * (p.filter(n_agents, self.m_prev) + p.plan_ms(self.orders, self.picks))
             + self.fuse_cost(k_cav)
             + s("detect") * p.detect()
             + s("track") * p.track(m_hat)
@@ -351,7 +351,9 @@ class Controller:
         the younger order and the smaller K_cav)."""
         if not orders:
             raise ConfigError("plan_orders needs at least one order")
-        self.orders = len(orders)  # the search's own cost, c_plan, is part of the plan
+        # the search's own cost, c_plan, is part of the plan
+        self.orders = len(orders)
+        self.picks = sum(len(c.order) for _, c in orders if c is not None)
         price = self.config.prices_age and ages_ms is not None
         best: tuple[Plan, Contributions | None] | None = None
         for cap, contributions in orders:
@@ -456,7 +458,7 @@ class Controller:
         if n_agents is not None:
             p, fresh = self.profile, counts["fresh"]
             modelled = {
-                "filter": p.filter(n_agents, self.m_prev) + p.plan_ms(self.orders),
+                "filter": p.filter(n_agents, self.m_prev) + p.plan_ms(self.orders, self.picks),
                 "fuse": p.fuse(k_cav),
                 "detect": p.detect(),
                 "track": p.track(tracks),

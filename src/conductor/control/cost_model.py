@@ -2,9 +2,10 @@
 
 ``C = c_filter(N, M_prev) + c_fuse(K_cav) + c_det + c_track(M) + c_pred(n_fresh) + c_oh``
 
-plus the project's ``c_plan(orders)``: the controller's own K search, which reads the
-occlusion-aware order of the CAVs once per age limit it compares (up to 16,
-``control.message_age``). It is charged inside the filter stage and only to the
+plus the project's ``c_plan(orders, picks)``: the controller's own K search, which
+reads the occlusion-aware order of the CAVs once per age limit it compares (up to 16,
+``control.message_age``), each order as many greedy picks long as the deadline could
+afford (``picks``: their sum over the orders). It is charged inside the filter stage and only to the
 updates that plan (the adaptive policies); the paper's eq. 1 has no such term, so the
 shipped ``paper-a10`` profiles keep it at 0 (their filter constant is the authors'
 whole selection stage).
@@ -54,7 +55,7 @@ def fit_linear(x: np.ndarray, y: np.ndarray) -> LinearCost:
     return LinearCost(float(coef[0]), tuple(float(c) for c in coef[1:]), r2, len(y))
 
 
-NO_PLAN_COST = LinearCost(0.0, (0.0,))
+NO_PLAN_COST = LinearCost(0.0, (0.0, 0.0))
 
 
 @dataclass(frozen=True)
@@ -70,11 +71,12 @@ class CostProfile:
     prediction_reserve_ms: float = 0.0
     notes: str = ""
     extra: dict = field(default_factory=dict)
-    plan: LinearCost = NO_PLAN_COST  # orders the K search compares (0: it did not plan)
+    plan: LinearCost = NO_PLAN_COST  # drivers: orders compared, greedy picks made in all
 
-    def plan_ms(self, orders: int) -> float:
-        """c_plan: the K search over ``orders`` candidate orders (0 without a search)."""
-        return self.plan(orders) if orders > 0 else 0.0
+    def plan_ms(self, orders: int, picks: int = 0) -> float:
+        """c_plan: the K search over ``orders`` candidate orders of ``picks`` greedy
+        picks in all (0 without a search)."""
+        return self.plan(orders, picks) if orders > 0 else 0.0
 
     def pre_prediction(
         self, n: int, m_prev: float, k_cav: int, m_hat: float, fuse_ms: float | None = None
@@ -87,16 +89,23 @@ class CostProfile:
         return self.filter(n, m_prev) + fuse + self.detect() + self.track(m_hat)
 
     def stage_timings(
-        self, n: int, m_prev: float, k_cav: int, m: int, n_fresh: int, orders: int = 0
+        self,
+        n: int,
+        m_prev: float,
+        k_cav: int,
+        m: int,
+        n_fresh: int,
+        orders: int = 0,
+        picks: int = 0,
     ) -> StageTimings:
         """Modelled per-stage edge compute of one update (the offline-profiler replay).
 
         The filter term covers decoding and scoring (``conductor profile`` times them
-        together, and the K search over ``orders`` is part of it); prediction costs
+        together, and the K search over ``orders`` of ``picks`` is part of it); prediction costs
         nothing when no track gets a fresh forecast.
         """
         return StageTimings(
-            filter=self.filter(n, m_prev) + self.plan_ms(orders),
+            filter=self.filter(n, m_prev) + self.plan_ms(orders, picks),
             fuse=self.fuse(k_cav),
             detect=self.detect(),
             track=self.track(m),
@@ -131,7 +140,7 @@ class CostProfile:
                 "track": 1,
                 "predict": 1,
                 "overhead": 0,
-                "plan": 1,
+                "plan": 2,
             }
             # profiles written before the plan term (2026-12-21) have none: 0
             terms["plan"] = _term(data["plan"]) if "plan" in data else NO_PLAN_COST

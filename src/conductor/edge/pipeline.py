@@ -124,7 +124,6 @@ class EdgePipeline:
         self._rsu_conf: np.ndarray | None = None
         self._prev_track_xy = np.zeros((0, 2))  # blockers for the shadow selector
         self._plan: Plan | None = None  # this update's adaptive-K plan
-        self._orders = 0  # candidate orders this update's K search compared
         self.speeds = RecipientSpeeds()  # each CAV's speed from its uplinked poses
 
     # ------------------------------------------------------------------ the update
@@ -186,7 +185,7 @@ class EdgePipeline:
         self._prev_track_xy = tracks.boxes[:, :2].astype(np.float64)
         load = Load(
             len(accepted), self.controller.m_prev, len(selected) - 1, len(tracks),
-            orders=self._orders,
+            orders=self.controller.orders, picks=self.controller.picks,
         )  # fmt: skip
         pre_ms = timer.pre_prediction_ms(load)
         forecast, counts = self._predict(tracks, t_represent, pre_ms, accepted, age_ms)
@@ -280,7 +279,7 @@ class EdgePipeline:
         policy = self.policy
         plan_ms = budget_ms = float("nan")
         self._plan = None
-        self._orders = self.controller.orders = 0  # set again if this update plans
+        self.controller.orders = self.controller.picks = 0  # set again if this update plans
         rsu_pose = accepted[0].pose
         grid = self.perception.config.grid
         fuse_all = policy.selector == "all" and (not policy.adaptive_k)
@@ -304,7 +303,6 @@ class EdgePipeline:
             )
             reach = ctl.affordable_k(len(accepted), n_cav)  # the order needs no more picks
             orders = age_limited_orders(conf, ok, ages, caps, reach, self.selector_params)
-            self._orders = len(orders)
             plan = self._plan = ctl.plan_orders(len(accepted), n_cav, orders, ages)
             ok = ok & (ages <= plan.age_cap_ms)
             # without the RSU's map the update is only worth what the CAVs bring

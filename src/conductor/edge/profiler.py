@@ -7,9 +7,9 @@ each stage's drivers:
 * filter (N, M_prev): decoding N messages, warping their PSMs onto the RSU grid and
   running the selector the edge runs (``selector``, the occlusion-aware blind-cell
   greedy by default) with M_prev tracks of the previous update as blockers;
-* plan (orders): the controller's K search reading the occlusion-aware order of every
-  CAV once per age limit it compares (``message_age.age_limited_orders``; 1, 4 and 16
-  orders, each over every eligible CAV: the longest an order can be);
+* plan (orders, picks): the controller's K search reading the occlusion-aware order of
+  the CAVs once per age limit it compares (``message_age.age_limited_orders``; 1, 4 and
+  16 orders, each cut at 2, 8 or every eligible CAV's picks, as the deadline cuts them);
 * fuse (K_cav): the streaming attention fusion of the RSU and K_cav decoded CAVs;
 * detect: the detection head and NMS (a constant);
 * track (M): a batched tracker update with M tracks;
@@ -92,8 +92,8 @@ def _filter(
 def _plan_samples(
     model: WorldFusion, msgs: Sequence[FeatureMessage], gate_m: float, orders: Sequence[int]
 ) -> tuple[list[list[int]], list[float]]:
-    """(orders, ms) of the K search on one frame's messages (RSU first): every order
-    over all eligible CAVs, as long as the CAVs allow (an upper bound per order)."""
+    """([orders, picks], ms) of the K search on one frame's messages (RSU first): each
+    order over every eligible CAV, cut at a few reaches."""
     decoded = [model.decode(m.payload) for m in msgs]
     rsu_pose = msgs[0].pose
     conf = warped_confidence(
@@ -104,10 +104,12 @@ def _plan_samples(
     ages = np.zeros(len(msgs) - 1)
     params = SelectorParams()
     x, y = [], []
-    for n in orders:
-        caps = (float("inf"),) * n
-        x.append([n])
-        y.append(_ms(partial(age_limited_orders, conf, ok, ages, caps, len(ok), params)))
+    for reach in sorted({min(2, len(ok)), min(8, len(ok)), len(ok)}):
+        for n in orders:
+            caps = (float("inf"),) * n
+            search = partial(age_limited_orders, conf, ok, ages, caps, reach, params)
+            x.append([n, sum(len(c.order) for _, c in search())])
+            y.append(_ms(search))
     return x, y
 
 
@@ -187,8 +189,8 @@ def profile_stages(
         predict=fit_linear(np.array(pred_x), np.array(pred_y)) if pred_y else LinearCost(0, (0,)),
         overhead=LinearCost(float(np.median(over_y)), (), float("nan"), len(over_y)),
         notes=f"fitted by conductor profile on simulator frames (filter with the {selector!r} "
-        "selector; plan: the controller's K search over that many orders)",
-        plan=fit_linear(np.array(plan_x), np.array(plan_y)) if plan_y else LinearCost(0, (0,)),
+        "selector; plan: the controller's K search over that many orders and picks)",
+        plan=fit_linear(np.array(plan_x), np.array(plan_y)) if plan_y else LinearCost(0, (0, 0)),
     )
 
 

@@ -36,6 +36,7 @@ class Load:
     tracks: int
     fresh: int = 0
     orders: int = 0  # candidate orders the controller's K search compared (0: no search)
+    picks: int = 0  # the greedy picks of those orders, in all
 
 
 class StageTimer(Protocol):
@@ -105,8 +106,9 @@ class ModelledTimer:
 
     def timings(self, load: Load) -> StageTimings:
         t = self.profile.stage_timings(
-            load.n_agents, load.m_prev, load.k_cav, load.tracks, load.fresh, load.orders
-        )
+            load.n_agents, load.m_prev, load.k_cav, load.tracks, load.fresh, load.orders,
+            load.picks,
+        )  # fmt: skip
         slow = self.slowdown
         if slow is None or self._updates < slow.from_update:
             return t

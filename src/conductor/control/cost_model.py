@@ -5,10 +5,10 @@
 plus the project's ``c_plan(orders, picks)``: the controller's own K search, which
 reads the occlusion-aware order of the CAVs once per age limit it compares (up to 16,
 ``control.message_age``), each order as many greedy picks long as the deadline could
-afford (``picks``: their sum over the orders). It is charged inside the filter stage and only to the
-updates that plan (the adaptive policies); the paper's eq. 1 has no such term, so the
-shipped ``paper-a10`` profiles keep it at 0 (their filter constant is the authors'
-whole selection stage).
+afford (``picks``: their sum over the orders). It is charged inside the filter stage
+and only to the updates that plan (the adaptive policies); the paper's eq. 1 has no
+such term, so the shipped ``paper-a10`` profiles keep it at 0 (their filter constant
+is the authors' whole selection stage).
 
 Each term is an intercept plus slopes over its drivers, fitted by least squares on
 profiled runs of the hardware at hand (``conductor profile``) with its R², or taken
@@ -101,8 +101,8 @@ class CostProfile:
         """Modelled per-stage edge compute of one update (the offline-profiler replay).
 
         The filter term covers decoding and scoring (``conductor profile`` times them
-        together, and the K search over ``orders`` of ``picks`` is part of it); prediction costs
-        nothing when no track gets a fresh forecast.
+        together; the K search over ``orders`` of ``picks`` is part of it); prediction
+        costs nothing when no track gets a fresh forecast.
         """
         return StageTimings(
             filter=self.filter(n, m_prev) + self.plan_ms(orders, picks),

@@ -43,6 +43,7 @@ from conductor.control.selectors import (
 )
 from conductor.core.contracts import Detections, FeatureMessage, Frame
 from conductor.edge.pipeline import EdgePipeline
+from conductor.perception.codec import Decoded
 from conductor.perception.model import WorldFusion
 from conductor.prediction.predictor import LearnedPredictor, history_states
 from conductor.tracking.tracker import BatchedTracker
@@ -90,11 +91,14 @@ def _filter(
 
 
 def _plan_samples(
-    model: WorldFusion, msgs: Sequence[FeatureMessage], gate_m: float, orders: Sequence[int]
+    model: WorldFusion,
+    msgs: Sequence[FeatureMessage],
+    decoded: Sequence[Decoded],
+    gate_m: float,
+    orders: Sequence[int],
 ) -> tuple[list[list[int]], list[float]]:
-    """([orders, picks], ms) of the K search on one frame's messages (RSU first): each
-    order over every eligible CAV, cut at a few reaches."""
-    decoded = [model.decode(m.payload) for m in msgs]
+    """([orders, picks], ms) of the K search on one frame's messages (RSU first) and
+    their decoded maps: each order over every eligible CAV, cut at a few reaches."""
     rsu_pose = msgs[0].pose
     conf = warped_confidence(
         [d.confidence for d in decoded], [m.pose for m in msgs], rsu_pose, model.config.grid
@@ -156,7 +160,7 @@ def profile_stages(
                 blockers = rng.uniform(-60, 60, (m_prev, 2))
                 filt_x.append([len(sub), m_prev])
                 filt_y.append(_ms(partial(_filter, model, sub, choose, blockers, 4, gate_m)))
-        px, py = _plan_samples(model, msgs, gate_m, plan_orders)
+        px, py = _plan_samples(model, msgs, decoded, gate_m, plan_orders)
         plan_x += px
         plan_y += py
         fused = model.fuse_decoded(decoded, [m.pose for m in msgs], rsu.pose)

@@ -4,7 +4,7 @@ Every closed-loop method that uses real perception encodes the same kind of thin
 each contributor's sweep → its uplink message (compressed features + PSM) and its
 own single-agent detections (the heads of the same forward pass: what late fusion
 merges, what ego-only tracks, what the ego adds to the edge's world model). The
-encoder's forward pass is the run's cost (≈ 0.15 s per agent on this CPU), and the
+encoder's forward pass is the run's cost (≈ 0.1 s per agent on one core here), and the
 runs of one scenario cell and seed sense identical sweeps until the ego first acts
 differently, so :class:`SweepEncoder` memoizes each sweep's outputs under a digest of
 everything the forward pass reads (agent, kind, sense time, reported pose, points,

@@ -269,9 +269,13 @@ class WorldFusion(nn.Module):
         keep = np.nonzero(scores > cfg.score_threshold)[0]
         if keep.size > 4 * cfg.max_detections:
             keep = keep[np.argsort(-scores[keep])[: 4 * cfg.max_detections]]
-        reg = heads["reg"][0].permute(0, 2, 3, 1).numpy().reshape(-1, 7)[keep]
-        direction = heads["dir"][0].argmax(dim=1).numpy().reshape(-1)[keep]
-        kind = heads["kind"][0].argmax(dim=1).numpy().reshape(-1)[keep]
+        # only the kept (anchor, cell) pairs are read: a whole-map argmax cost ~3 ms
+        a, h, w = heads["cls"][0].shape
+        anchor = torch.from_numpy(keep // (h * w))
+        cell = torch.from_numpy(keep % (h * w))
+        reg = heads["reg"][0].reshape(a, 7, h * w)[anchor, :, cell].numpy()
+        direction = heads["dir"][0].reshape(a, 2, h * w)[anchor, :, cell].argmax(dim=1).numpy()
+        kind = heads["kind"][0].reshape(a, -1, h * w)[anchor, :, cell].argmax(dim=1).numpy()
         boxes = anchor_ops.decode(reg, self._anchors.reshape(-1, 7)[keep], direction)
         kept = rotated_nms(boxes, scores[keep], cfg.nms_iou)[: cfg.max_detections]
         boxes = transform_boxes(ground_aligned(frame_pose), boxes[kept]).astype(np.float32)

@@ -42,11 +42,23 @@ class PillarFeatureNet(nn.Module):
         self.norm = nn.BatchNorm1d(out_channels, eps=1e-3, momentum=0.01)
 
     def forward(self, features: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
-        """features (P, T, 10), counts (P,) -> (P, C)."""
+        """features (P, T, 10), counts (P,) -> (P, C).
+
+        Without autograd only the valid points go through the layers and their maxima
+        are reduced per pillar (the same values: a ReLU output is >= 0, so the 0 the
+        reduction starts from is neutral, as the padding's 0 is in the masked max).
+        Training keeps the masked max, whose gradient goes to one point per channel."""
         p, t, _ = features.shape
+        valid = torch.arange(t, device=features.device)[None, :] < counts[:, None]
+        if not torch.is_grad_enabled():
+            x = torch.relu(self.norm(self.linear(features[valid])))  # (V, C), pillar-major
+            owner = torch.repeat_interleave(
+                torch.arange(p, device=features.device), counts.clamp(0, t).long()
+            )
+            out = x.new_zeros(p, x.shape[1])
+            return out.scatter_reduce_(0, owner[:, None].expand_as(x), x, "amax")
         x = self.linear(features.reshape(p * t, -1))
         x = torch.relu(self.norm(x)).reshape(p, t, -1)
-        valid = torch.arange(t, device=features.device)[None, :] < counts[:, None]
         x = x.masked_fill(~valid[..., None], 0.0)  # ReLU output >= 0, so 0 is neutral
         return x.max(dim=1).values
 

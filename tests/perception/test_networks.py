@@ -1,0 +1,88 @@
+import numpy as np
+import pytest
+import torch
+
+from conductor.perception import anchors as anchor_ops
+from conductor.perception.model import PerceptionConfig, WorldFusion
+from conductor.perception.networks import PillarFeatureNet
+from conductor.perception.nms import rotated_nms
+from conductor.perception.pillars import N_FEATURES
+
+
+def _trained_looking_pfn(seed: int) -> PillarFeatureNet:
+    torch.manual_seed(seed)
+    pfn = PillarFeatureNet(16)
+    with torch.no_grad():  # BN statistics that shift the zero padding away from 0
+        pfn.norm.running_mean.uniform_(-1.0, 1.0)
+        pfn.norm.running_var.uniform_(0.5, 2.0)
+        pfn.norm.bias.uniform_(-0.5, 0.5)
+    return pfn.eval()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_inference_path_equals_the_masked_max_of_training(seed):
+    pfn = _trained_looking_pfn(seed)
+    rng = np.random.default_rng(seed)
+    p, t = 300, 8
+    counts = rng.integers(1, t + 1, p).astype(np.int32)
+    counts[:5] = t  # full pillars: no padding in the max
+    feats = rng.normal(size=(p, t, N_FEATURES)).astype(np.float32)
+    feats[np.arange(t)[None, :] >= counts[:, None]] = 0.0  # padding as pillarize writes it
+    f, c = torch.from_numpy(feats), torch.from_numpy(counts)
+    with torch.enable_grad():
+        masked = pfn(f, c)
+    with torch.inference_mode():
+        fast = pfn(f, c)
+    assert torch.equal(masked.detach(), fast)
+    # the padding itself is not zero after the layers, so masking is what keeps it out
+    with torch.inference_mode():
+        padded_out = torch.relu(pfn.norm(pfn.linear(torch.zeros(1, N_FEATURES))))
+    assert padded_out.abs().sum() > 0
+
+
+def test_garbage_in_the_padding_never_reaches_the_inference_output():
+    pfn = _trained_looking_pfn(3)
+    rng = np.random.default_rng(3)
+    counts = np.array([1, 2, 4], np.int32)
+    feats = rng.normal(size=(3, 4, N_FEATURES)).astype(np.float32)
+    clean = feats.copy()
+    clean[np.arange(4)[None, :] >= counts[:, None]] = 0.0
+    feats[np.arange(4)[None, :] >= counts[:, None]] = 50.0
+    with torch.inference_mode():
+        a = pfn(torch.from_numpy(feats), torch.from_numpy(counts))
+        b = pfn(torch.from_numpy(clean), torch.from_numpy(counts))
+    assert torch.equal(a, b)
+
+
+def _whole_map_decode(model: WorldFusion, heads: dict) -> tuple[np.ndarray, np.ndarray]:
+    """decode_heads as first written: argmax over the whole map, then index."""
+    cfg = model.config
+    scores = torch.sigmoid(heads["cls"][0]).numpy().reshape(-1)
+    keep = np.nonzero(scores > cfg.score_threshold)[0]
+    if keep.size > 4 * cfg.max_detections:
+        keep = keep[np.argsort(-scores[keep])[: 4 * cfg.max_detections]]
+    reg = heads["reg"][0].permute(0, 2, 3, 1).numpy().reshape(-1, 7)[keep]
+    direction = heads["dir"][0].argmax(dim=1).numpy().reshape(-1)[keep]
+    kind = heads["kind"][0].argmax(dim=1).numpy().reshape(-1)[keep]
+    boxes = anchor_ops.decode(reg, model._anchors.reshape(-1, 7)[keep], direction)
+    kept = rotated_nms(boxes, scores[keep], cfg.nms_iou)[: cfg.max_detections]
+    return boxes[kept], kind[kept]
+
+
+def test_decoding_reads_the_kept_cells_as_a_whole_map_argmax_would():
+    model = WorldFusion(PerceptionConfig())
+    torch.manual_seed(0)
+    a, side = len(model.config.anchors.yaws), model.config.grid.out_size
+    classes = model.config.net.classes
+    heads = {
+        "cls": torch.randn(1, a, side, side) * 3 - 4,
+        "reg": torch.randn(1, a, 7, side, side) * 0.3,
+        "dir": torch.randn(1, a, 2, side, side),
+        "kind": torch.randn(1, a, classes, side, side),
+    }
+    heads["dir"][0, :, :, :3, :3] = 0.0  # ties: both must take the first bin
+    det = model.decode_heads(heads, np.eye(4), 0.0)
+    boxes, kind = _whole_map_decode(model, heads)
+    assert len(det.boxes) > 10
+    np.testing.assert_array_equal(det.labels, kind)
+    np.testing.assert_allclose(det.boxes, boxes, atol=1e-4)  # yaw carries the direction bin

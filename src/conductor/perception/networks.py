@@ -52,9 +52,7 @@ class PillarFeatureNet(nn.Module):
         valid = torch.arange(t, device=features.device)[None, :] < counts[:, None]
         if not torch.is_grad_enabled():
             x = torch.relu(self.norm(self.linear(features[valid])))  # (V, C), pillar-major
-            owner = torch.repeat_interleave(
-                torch.arange(p, device=features.device), counts.clamp(0, t).long()
-            )
+            owner = valid.nonzero()[:, 0]  # each valid point's pillar, in the same order
             out = x.new_zeros(p, x.shape[1])
             return out.scatter_reduce_(0, owner[:, None].expand_as(x), x, "amax")
         x = self.linear(features.reshape(p * t, -1))

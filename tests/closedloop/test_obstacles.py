@@ -75,3 +75,25 @@ def test_a_vanished_track_is_remembered_on_its_last_forecast_for_a_while():
     remembered = next(o for o in later if o.track_id == 18)
     assert remembered.positions(np.array([0.5]), 1)[0, 0, 0] == pytest.approx(-30.0 + 6.25)
     assert sorted(o.track_id for o in memory.recall([parked], 1.2)) == [3, 19]  # 18 forgotten
+
+
+def test_a_stale_reading_puts_every_edge_vehicle_where_it_was_at_the_represent_time():
+    """Read as the present, a world model 0.5 s old shows the northbound track 9 (5 m/s)
+    2.5 m short of where it is now; the re-indexed reading shows it where it is. The
+    ego's own detections keep their sensing time either way."""
+    from conductor.closedloop.obstacles import read_as_present
+    from conductor.closedloop.planner import planner_config
+
+    edge = from_world_model(_world_model())  # represent time 2.0
+    boxes = np.zeros((1, 7), np.float32)
+    boxes[0, :2] = (30.0, 0.0)
+    local = from_detections(Detections(boxes, np.ones(1, np.float32), np.zeros(1, np.int8), 2.2))
+    now = np.array([2.5])
+    nine = next(o for o in edge if o.track_id == 9)
+    np.testing.assert_allclose(nine.positions(now, 1)[0, 0], [0.0, 17.5], atol=1e-6)
+    stale = {o.track_id: o for o in read_as_present([*edge, *local], 2.5)}
+    assert stale[9].t0 == 2.5 and stale[-1].t0 == 2.2
+    np.testing.assert_allclose(stale[9].positions(now, 1)[0, 0], [0.0, 20.0], atol=1e-6)
+    np.testing.assert_allclose(stale[9].modes, nine.modes)  # the forecast itself unchanged
+    assert planner_config("authors-stale").reindex_by_age is False
+    assert planner_config("authors").reindex_by_age is True

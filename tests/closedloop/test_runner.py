@@ -52,6 +52,30 @@ def test_the_signal_aware_ego_trusts_the_red_light_until_the_threat_cannot_stop(
     assert not late["authors"].collision and late["signal-aware"].collision
 
 
+def test_a_planner_that_reads_forecasts_as_present_pays_the_age_in_position():
+    """SCP seed 0 (a dev seed), the ego straight through at ≈ 13 m/s: with a 300 ms old
+    Oracle world model the authors' planner, which re-indexes each forecast by its age,
+    brakes in time; the same planner reading each forecast's first point as the present
+    sees the threat 13 m/s × 0.3 s ≈ 4 m short of where it is, so late that the ego
+    expects to clear the crossing ahead of it: it never brakes and collides (the
+    paper's derivation of its 300 ms bound). With a fresh world model (published every
+    100 ms, so at most that old) both avoid it."""
+    from conductor.closedloop.planner import planner_config
+    from conductor.closedloop.scenarios import scp
+
+    scenario = scp("clear", 4, seed=0)
+
+    def go(name: str, delay: float):
+        return run(scenario, OracleSource(delay), "oracle", planner_config(name))
+
+    indexed, stale = go("authors", 0.3), go("authors-stale", 0.3)
+    assert not indexed.collision and stale.collision
+    assert stale.collided_with == stale.threat_id
+    assert any(t.brake for t in indexed.ticks) and not any(t.brake for t in stale.ticks)
+    assert min(t.conflict_ttc for t in stale.ticks) == np.inf  # no conflict ever seen
+    assert not any(go(name, 0.0).collision for name in ("authors", "authors-stale"))
+
+
 @pytest.mark.parametrize("name", ["ltap", "scp", "overtake"])
 def test_without_braking_the_ego_and_the_threat_would_meet(name):
     """The seeds place the threat so that the ego's free run meets it: a planner that

@@ -47,6 +47,7 @@ TINY = Size(
     closedloop_methods=("oracle",),
     oracle_seeds=1,
     oracle_delays_ms=(0, 3000),
+    oracle_stale_delays_ms=(0, 3000),
     config_a=_coarse(LOCALE_A, 6),
     config_b=_coarse(LOCALE_B, 5),
     sweep_config=_coarse(LOCALE_B, 3),
@@ -83,10 +84,15 @@ def test_the_closed_loop_reports_its_matrix_and_the_oracle_sweep(results):
     sweep's success falls through 0.5 between the two delays."""
     cl = results["closed_loop"]
     assert cl.summary["ltap_clear_0_oracle_success"] == 1.0
-    sweep = {r["delay_ms"]: r["success"] for r in cl.rows if r["kind"] == "oracle-sweep"}
-    assert sweep == {0: 1.0, 3000: 0.0}
-    assert 0.0 < cl.summary["ltap_oracle_inflection_ms"] < 3000.0
-    assert cl.paper["ltap_oracle_inflection_ms"] == 300.0
+    for planner, infix in (("signal-aware", "oracle"), ("authors-stale", "oracle_stale")):
+        sweep = {
+            r["delay_ms"]: r["success"]
+            for r in cl.rows
+            if r["kind"] == "oracle-sweep" and r["planner"] == planner
+        }
+        assert sweep == {0: 1.0, 3000: 0.0}
+        assert 0.0 < cl.summary[f"ltap_{infix}_inflection_ms"] < 3000.0
+        assert cl.paper[f"ltap_{infix}_inflection_ms"] == 300.0
 
 
 def test_the_hindsight_reference_is_the_best_compliant_fixed_configuration():

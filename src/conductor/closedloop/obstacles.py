@@ -11,6 +11,8 @@ tracker of its own).
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from conductor.closedloop.planner import Obstacle
@@ -51,6 +53,15 @@ def from_world_model(
             modes = (xy + steps * tracks.velocities[i, :2].astype(np.float64))[None]
             out.append(Obstacle(tid, fc.t_origin, fc.dt, modes, True, size, yaw))
     return out
+
+
+def read_as_present(obstacles: list[Obstacle], t_now: float) -> list[Obstacle]:
+    """The world model's obstacles with each forecast's first point read as the present
+    (``t0 = t_now``): a planner that does not re-index forecasts by their age, so a
+    world model ``a`` seconds old shows every vehicle where it was ``a`` seconds ago
+    (``PlannerConfig.reindex_by_age = False``). The ego's own detections keep their
+    sensing time."""
+    return [replace(ob, t0=t_now) if ob.edge else ob for ob in obstacles]
 
 
 def from_detections(det: Detections, first_id: int = -1) -> list[Obstacle]:

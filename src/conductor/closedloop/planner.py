@@ -78,6 +78,11 @@ class PlannerConfig:
     # over the horizon, so the ego lets it pass instead of stopping for it at
     # TTC < 2 s; () (the default) keeps the authors' brake-at-TTC-only rule.
     yield_decels: tuple[float, ...] = ()
+    # Each world-model forecast is read at the absolute time of the ego's sample (the
+    # authors' ``forecast_age.py``: re-indexed by its age at use). False: its first
+    # point is read as the present, so the world model's age goes uncompensated (the
+    # authors' vehicle side before that fix; ``authors-stale``).
+    reindex_by_age: bool = True
 
     def __post_init__(self) -> None:
         positive = ("target_speed", "accel", "tick_s", "step_s", "horizon_s")
@@ -100,8 +105,11 @@ class PlannerConfig:
 # checked as it is, brake at TTC < 2 s); ``signal-aware`` also expects vehicles facing
 # a red light to stop while they still can (``closedloop.right_of_way``; the default);
 # ``anticipating`` adds speed planning: it slows early to let a conflicting vehicle
-# pass rather than stopping for it late.
-PLANNERS = ("signal-aware", "anticipating", "authors")
+# pass rather than stopping for it late; ``authors-stale`` is the authors' vehicle side
+# reading each forecast's first point as the present (no re-indexing by age), the
+# planner whose position error the paper's 300 ms bound is derived from
+# (``decisions/2026-12-21-stale-forecasts.md``).
+PLANNERS = ("signal-aware", "anticipating", "authors", "authors-stale")
 DEFAULT_PLANNER = PLANNERS[0]
 YIELD_DECELS = (0.5, 1.0, 1.5, 2.0)  # m/s², the anticipating planner's plans
 
@@ -114,6 +122,8 @@ def planner_config(name: str) -> PlannerConfig:
         return PlannerConfig(yield_decels=YIELD_DECELS)
     if name == "authors":
         return PlannerConfig(expect_stop_decel=None)
+    if name == "authors-stale":
+        return PlannerConfig(expect_stop_decel=None, reindex_by_age=False)
     raise ConfigError(f"unknown planner {name!r} (known: {', '.join(PLANNERS)})")
 
 

@@ -31,6 +31,7 @@ from conductor.closedloop.obstacles import (
     from_detections,
     from_world_model,
     merge,
+    read_as_present,
 )
 from conductor.closedloop.planner import EgoState, Obstacle, Planner, PlannerConfig, Route
 from conductor.closedloop.right_of_way import SignalExpectation
@@ -324,6 +325,10 @@ def run(
             here = trace.get(int(round(held.t_represent / planner_cfg.tick_s)))
             obstacles = from_world_model(held, exclude={ego.id}, self_xy=here)
         obstacles = memory.recall(obstacles, t)
+        # the false-brake test matches what was braked for at its true time
+        as_published = {ob.track_id: ob for ob in obstacles}
+        if not planner_cfg.reindex_by_age:
+            obstacles = read_as_present(obstacles, t)
         if own is not None:
             obstacles = merge(obstacles, _not_ego(from_detections(own), trace, ego, planner_cfg), t)
         if rules is not None:
@@ -347,7 +352,9 @@ def run(
             )
         c = decision.conflict
         if decision.brake and c is not None:
-            braked_for = next(ob for ob in obstacles if ob.track_id == c.track_id)
+            braked_for = as_published.get(c.track_id) or next(
+                ob for ob in obstacles if ob.track_id == c.track_id
+            )
             if not _has_counterpart(braked_for, c.where, t, objects, ego.id):
                 result.false_brakes += 1
         hit = _collision(objects, ego.id)

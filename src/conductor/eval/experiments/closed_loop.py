@@ -10,7 +10,10 @@ on; the planner and the scenarios were developed on seeds 0–9):
   method) with the median AoI p95 the planner saw (Figs. 7–8, Table 6 for the
   occluded-stressed cells; the CMP-class arm where it is among the methods);
 - the Oracle delay sweep per geometry (clear cell, load 4): success against Δ and the
-  delay where it falls through 0.5 (the paper reads Z = 300 ms there).
+  delay where it falls through 0.5 (the paper reads Z = 300 ms there), for the default
+  planner and for the authors' planner reading each forecast's first point as the
+  present (``authors-stale``: the world model's age is then paid in position, the
+  mechanism of the paper's bound; ``decisions/2026-12-21-stale-forecasts.md``).
 """
 
 from __future__ import annotations
@@ -44,7 +47,15 @@ PAPER: dict[str, float] = {
     "scp_clear_12_joint_success": 0.90,
     "ltap_oracle_inflection_ms": 300.0,
     "scp_oracle_inflection_ms": 300.0,
+    "ltap_oracle_stale_inflection_ms": 300.0,
+    "scp_oracle_stale_inflection_ms": 300.0,
 }
+STALE_PLANNER = "authors-stale"
+# (planner, delays of the size, summary key infix) of each Oracle sweep
+SWEEPS = (
+    ("default", "oracle_delays_ms", "oracle"),
+    (STALE_PLANNER, "oracle_stale_delays_ms", "oracle_stale"),
+)
 
 
 def tasks(size: Size) -> tuple[list, list]:
@@ -60,12 +71,24 @@ def tasks(size: Size) -> tuple[list, list]:
     ]
     oracle_seeds = range(size.closedloop_seed, size.closedloop_seed + size.oracle_seeds)
     sweep = [
-        Task(geometry, "clear", ORACLE_LOAD, seed, ("oracle",), float(delay))
+        Task(geometry, "clear", ORACLE_LOAD, seed, ("oracle",), float(delay), planner=planner)
+        for planner, delays, _ in _sweeps(size)
         for geometry in size.closedloop_geometries
-        for delay in size.oracle_delays_ms
+        for delay in delays
         for seed in oracle_seeds
     ]
     return matrix, sweep
+
+
+def _sweeps(size: Size) -> list[tuple[str, tuple[int, ...], str]]:
+    """(planner, delays, summary key infix) of each Oracle sweep of this size."""
+    from conductor.closedloop.planner import DEFAULT_PLANNER
+
+    return [
+        (DEFAULT_PLANNER if planner == "default" else planner, getattr(size, field), infix)
+        for planner, field, infix in SWEEPS
+        if getattr(size, field)
+    ]
 
 
 def direct(
@@ -129,22 +152,29 @@ def summarize(
                         "runs": fig["runs"],
                     }
                 )
-        delays = list(size.oracle_delays_ms)
-        success = []
-        for delay in delays:
-            runs = [
-                r
-                for task, task_runs in zip(sweep, sweep_runs, strict=True)
-                if task.scenario == geometry and task.oracle_delay_ms == float(delay)
-                for r in task_runs
-            ]
-            s = float(np.mean([r["success"] for r in runs])) if runs else float("nan")
-            success.append(s)
-            rows.append(
-                {"kind": "oracle-sweep", "geometry": geometry, "delay_ms": delay, "success": s}
-            )
-        crossing = inflection([float(d) for d in delays], success)
-        summary[f"{geometry}_oracle_inflection_ms"] = np.nan if crossing is None else crossing
+        for planner, delays, infix in _sweeps(size):
+            success = []
+            for delay in delays:
+                runs = [
+                    r
+                    for task, task_runs in zip(sweep, sweep_runs, strict=True)
+                    if (task.scenario, task.planner) == (geometry, planner)
+                    and task.oracle_delay_ms == float(delay)
+                    for r in task_runs
+                ]
+                s = float(np.mean([r["success"] for r in runs])) if runs else float("nan")
+                success.append(s)
+                rows.append(
+                    {
+                        "kind": "oracle-sweep",
+                        "geometry": geometry,
+                        "planner": planner,
+                        "delay_ms": delay,
+                        "success": s,
+                    }
+                )
+            crossing = inflection([float(d) for d in delays], success)
+            summary[f"{geometry}_{infix}_inflection_ms"] = np.nan if crossing is None else crossing
     first, last = size.closedloop_seed, size.closedloop_seed + size.closedloop_seeds - 1
     return ExperimentResult(
         NAME,
@@ -161,7 +191,10 @@ def summarize(
             + ", ".join(f"{v} {n}" for v, n in size.closedloop_cells)
             + ".",
             f"Oracle sweep: clear cell, load {ORACLE_LOAD}, {size.oracle_seeds} seeds per "
-            "delay; the inflection is where success falls through 0.5 (paper: Z = 300 ms).",
+            "delay; the inflection is where success falls through 0.5 (paper: Z = 300 ms). "
+            "Twice: with the default planner, which reads each forecast at its age, and with "
+            f"{STALE_PLANNER}, which reads a forecast's first point as the present "
+            "(*_oracle_stale_*).",
             "Re-run on other seeds: conductor closedloop matrix --seeds A-B "
             "(and closedloop sweep for the Oracle).",
         ],

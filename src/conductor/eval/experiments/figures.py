@@ -86,8 +86,11 @@ def _closed_loop(res: ExperimentResult, axes) -> None:
     axes[0].set_ylabel("success")
     axes[0].set_ylim(-0.05, 1.05)
     axes[0].legend(fontsize=7)
-    sweep = _by(res.rows, "kind", "oracle-sweep")
-    _lines(axes[1], sweep, "geometry", "delay_ms", "success", "Oracle delay Δ (ms)", "success")
+    sweep = [
+        {**r, "curve": f"{r['geometry']} ({r.get('planner', 'default')})"}
+        for r in _by(res.rows, "kind", "oracle-sweep")
+    ]
+    _lines(axes[1], sweep, "curve", "delay_ms", "success", "Oracle delay Δ (ms)", "success")
     axes[1].axhline(0.5, color="gray", ls=":", lw=1)
     axes[1].set_ylim(-0.05, 1.05)
 

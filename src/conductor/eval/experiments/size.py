@@ -54,6 +54,8 @@ class Size:
     )  # fmt: skip
     oracle_seeds: int = 10
     oracle_delays_ms: tuple[int, ...] = tuple(range(0, 3001, 250))
+    # the same sweep with the authors' planner reading forecasts as present (``authors-stale``)
+    oracle_stale_delays_ms: tuple[int, ...] = tuple(range(0, 1501, 100))
     # Tests replace the locales with tiny hand-built ones.
     config_a: SimConfig | None = None
     config_b: SimConfig | None = None
@@ -114,6 +116,7 @@ QUICK = Size(
     closedloop_methods=("late", "static", "joint"),
     oracle_seeds=4,
     oracle_delays_ms=tuple(range(0, 3001, 500)),
+    oracle_stale_delays_ms=tuple(range(0, 1201, 200)),
 )
 FULL = Size(
     "full",

@@ -90,6 +90,55 @@ def test_without_braking_the_ego_and_the_threat_would_meet(name):
     assert not seeing.collision
 
 
+def test_an_informed_ego_follows_the_slow_truck_and_passes_once_the_oncoming_car_has():
+    """The blind overtake with a fresh world model: the ego slows behind the crawling
+    truck without stopping, pulls out only after the oncoming car has gone by, drives
+    3.5 m left of its lane beside the truck, and is back in its lane ahead of it."""
+    from conductor.closedloop.metrics import summary
+    from conductor.closedloop.scenarios import overtake
+
+    result = run(overtake("clear", 0, 0), OracleSource(0.0), "oracle", record=True)
+    assert summary(result)["success"] and not result.collision
+    assert min(t.ego_speed for t in result.ticks) > 2.0  # it never stops
+    lane_x = result.snapshots[0].boxes[result.snapshots[0].ids == result.ego_id][0, 0]
+
+    def at(k, vid):
+        snap = result.snapshots[k]
+        return snap.boxes[snap.ids == vid][0]
+
+    offsets = [abs(at(k, result.ego_id)[0] - lane_x) for k in range(len(result.snapshots))]
+    out = int(np.argmax(np.array(offsets) > 1.0))
+    assert at(out, result.threat_id)[1] > at(out, result.ego_id)[1]  # the car is past it
+    assert max(offsets) == pytest.approx(3.5, abs=0.05) and offsets[-1] < 0.05
+    ego_end = at(len(offsets) - 1, result.ego_id)
+    last = result.snapshots[-1]
+    truck = last.boxes[np.argmax(last.boxes[:, 3])]  # the longest box: the truck
+    assert ego_end[1] + ego_end[3] / 2 < truck[1] - truck[3] / 2  # ahead of it (south)
+
+
+def test_the_radar_lead_replaces_tracks_on_its_footprint_but_not_the_car_beside_it():
+    from conductor.closedloop.overtake import RADAR_TRACK_ID
+    from conductor.closedloop.planner import Obstacle, Planner
+    from conductor.closedloop.runner import _lead_state, _Manoeuvre, _place_actors, _place_ego
+    from conductor.closedloop.scenarios import movement_of, overtake
+    from conductor.sim.simulator import LocaleSimulator
+
+    scenario = overtake("clear", 0, 0)
+    sim = LocaleSimulator(scenario.sim, 0)
+    ego, route = _place_ego(sim, scenario)
+    lead = _place_actors(sim, scenario)
+    threat = scenario.threat
+    m = movement_of(sim.locale, threat.arm, threat.turn, threat.lane)
+    drive = _Manoeuvre(sim, scenario, ego, lead, Planner(route), m)
+    x, y = _lead_state(sim, lead).xy
+    on_it = Obstacle(5, 0.0, 0.1, np.array([[[x, y + 3.0]]]))  # the truck, 3 m off
+    beside = Obstacle(6, 0.0, 0.1, np.array([[[x + 3.5, y - 1.0]]]))  # the oncoming lane
+    out = drive.obstacles(0.0, [on_it, beside])
+    assert [ob.track_id for ob in out] == [6, RADAR_TRACK_ID]
+    radar = out[-1].positions(np.array([0.0, 1.0]), 1)[0]
+    assert np.hypot(*(radar[1] - radar[0])) == pytest.approx(lead.v)  # its measured speed
+
+
 def test_bad_scenarios_are_config_errors():
     with pytest.raises(ConfigError):
         ltap("foggy", 4, 0)

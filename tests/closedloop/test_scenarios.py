@@ -46,30 +46,10 @@ def test_in_the_occluded_cell_nobody_sees_the_threat_until_it_is_close():
 def test_in_the_overtake_the_truck_hides_the_oncoming_car_and_the_bus_hides_it_from_the_rsu(
     before_stop,
 ):
-    """The oncoming car on its way to the junction: the broken-down truck blocks the
-    ego's view of it in both cells; the bus at its stop blocks the RSU's only in the
-    occluded one; near the junction both see it."""
+    """The oncoming car on its way to the junction: the truck the ego follows blocks the
+    ego's view of it in both cells, up to the junction; the bus at its stop blocks the
+    RSU's only in the occluded one, until the car is close to its stop line."""
     make = SCENARIOS["overtake"]
     assert threat_sight_lines(make("occluded", 4, 0), before_stop) == (True, True)
     assert threat_sight_lines(make("clear", 4, 0), before_stop) == (False, True)
-    assert threat_sight_lines(make("occluded", 4, 0), 3.0) == (False, False)
-
-
-def test_the_overtake_route_leaves_the_lane_beside_the_truck_and_comes_back():
-    import numpy as np
-
-    from conductor.closedloop.runner import _place_ego
-    from conductor.sim.simulator import LocaleSimulator
-
-    scenario = SCENARIOS["overtake"]("clear", 0, 0)
-    sim = LocaleSimulator(scenario.sim, 0)
-    ego, route = _place_ego(sim, scenario)
-    line = sim.traffic.path_points(ego.movement)
-    lane_x = line[0, 0]
-    xs = route.polyline[:, 0]
-    assert xs[0] == pytest.approx(lane_x) and xs[-1] == pytest.approx(line[-1, 0], abs=0.05)
-    assert np.max(np.abs(xs - lane_x)[: len(xs) // 2]) == pytest.approx(3.5, abs=0.05)
-    # the simulator moves the ego where its route says
-    ego.s = route.arc[int(np.argmax(np.abs(xs - lane_x)))]
-    box = sim.objects().boxes[sim.objects().ids == ego.id][0]
-    assert abs(box[0] - lane_x) == pytest.approx(3.5, abs=0.05)
+    assert threat_sight_lines(make("occluded", 4, 0), 3.0) == (False, True)

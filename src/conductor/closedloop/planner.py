@@ -254,7 +254,7 @@ class Planner:
         """Sample times from now (n,) and arc positions (n,) if the ego keeps going:
         its speed, rising at ``accel`` to its target speed (never falling)."""
         c = self.config
-        target = self._target(ego)
+        target = self.target(ego)
         tau = np.arange(0.0, c.horizon_s + 1e-9, c.step_s)
         v0 = max(ego.speed, 0.0)
         ramp = np.minimum(tau, max(target - v0, 0.0) / c.accel)
@@ -317,7 +317,8 @@ class Planner:
         inside = (gaps < reach).any(axis=(1, 2))
         return float(grid[int(np.argmax(inside))]) if inside.any() else s_hit
 
-    def _target(self, ego: EgoState) -> float:
+    def target(self, ego: EgoState) -> float:
+        """The speed the ego aims for: the target speed, capped by what the road allows."""
         c = self.config
         return c.target_speed if ego.speed_cap is None else min(c.target_speed, ego.speed_cap)
 
@@ -329,7 +330,7 @@ class Planner:
     def decide(self, t_now: float, ego: EgoState, obstacles: list[Obstacle]) -> Decision:
         c = self.config
         conflict = self.first_conflict(t_now, ego, obstacles)
-        target = self._target(ego)
+        target = self.target(ego)
         if ego.speed < target:
             cruise = min(c.accel, (target - ego.speed) / c.tick_s)
         else:  # above what the road allows ahead: shed it

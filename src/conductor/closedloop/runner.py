@@ -33,6 +33,7 @@ from conductor.closedloop.obstacles import (
     merge,
     read_as_present,
 )
+from conductor.closedloop.overtake import Lead, Overtake
 from conductor.closedloop.planner import EgoState, Obstacle, Planner, PlannerConfig, Route
 from conductor.closedloop.right_of_way import SignalExpectation
 from conductor.closedloop.scenarios import Placement, Scenario, movement_of
@@ -48,6 +49,7 @@ FORECAST_DT = 0.1
 FORECAST_STEPS = 40
 FREE_RUN_S = 30.0  # how long the no-threat reference run may take to cross
 CLEAR_AFTER_M = 25.0  # a run ends when the ego is this far past the crossing point
+LEAD_MATCH_M = 1.0  # a track this far beyond the lead's ends (on its line) is the lead
 
 
 class WorldModelSource(Protocol):
@@ -199,14 +201,98 @@ def _place(sim: LocaleSimulator, p: Placement, control: str, **kw) -> Vehicle:
 
 
 def _place_ego(sim: LocaleSimulator, scenario: Scenario, **kw) -> tuple[Vehicle, Route]:
-    """The ego (commanded) and its route: its movement's centre line, moved by the
-    scenario's lateral offset where it has one."""
+    """The ego (commanded) and its route: its movement's centre line (an overtake moves
+    it sideways once the ego commits to its pass)."""
     ego = _place(sim, scenario.ego, "commanded", **kw)
-    if scenario.ego_lateral:
-        stop = sim.traffic.stop_line(ego.movement)
-        knots = np.array([stop + k for k, _ in scenario.ego_lateral])
-        ego.lateral = (knots, np.array([o for _, o in scenario.ego_lateral]))
-    return ego, Route(sim.traffic.path_points(ego.movement, ego.lateral))
+    return ego, Route(sim.traffic.path_points(ego.movement))
+
+
+def _place_actors(sim: LocaleSimulator, scenario: Scenario) -> Vehicle | None:
+    """The scenario's queued CAVs, scripted vehicles and lead; returns the lead."""
+    for q in scenario.queued:
+        _place(sim, q, "idm")
+    for o in scenario.occluders:
+        _place(sim, o, "scripted")
+    return None if scenario.lead is None else _place(sim, scenario.lead, "scripted")
+
+
+def _lead_state(sim: LocaleSimulator, lead: Vehicle | None) -> Lead | None:
+    """The lead as the ego's radar gives it (None: none, or it has left the map)."""
+    if lead is None or lead not in sim.traffic.vehicles:
+        return None
+    x, y, yaw = sim.traffic.path(lead.movement).pose(lead.s)
+    return Lead(lead.s, lead.v, lead.length, lead.width, (float(x), float(y)), float(yaw))
+
+
+class _Manoeuvre:
+    """The ego's overtake of the scenario's lead, if it has one: the lead as an
+    obstacle, the pass once committed (the ego's lateral offset and route), and the
+    following acceleration; without a lead every method is the identity."""
+
+    def __init__(self, sim, scenario, ego, lead, planner: Planner, threat_m: int) -> None:
+        self.sim, self.ego, self.lead, self.planner = sim, ego, lead, planner
+        self.threat_m = threat_m
+        self.overtake = None
+        if lead is not None:
+            self.overtake = Overtake(
+                lambda lateral: Route(sim.traffic.path_points(ego.movement, lateral)),
+                planner.config,
+                planner.ego_size,
+            )
+        self.state: Lead | None = None
+        # where the ego's route meets the threat's path (ego's arc, threat's arc), and
+        # where a run ends; an overtake knows them once it commits
+        self.meet: tuple[float, float] | None = None
+        self.end_s = float("inf")
+        if self.overtake is None:
+            self.meet = _conflict_s(sim, planner.route, threat_m)
+            self.end_s = self.meet[0] + CLEAR_AFTER_M
+
+    def obstacles(self, t: float, obstacles: list[Obstacle]) -> list[Obstacle]:
+        """``obstacles`` with the lead as the radar gives it; the radar wins over any
+        track or detection whose centre lies on the lead's footprint (as the edge wins
+        over the ego's own detections), so the lead's forecast is its measured speed."""
+        self.state = _lead_state(self.sim, self.lead)
+        if self.state is None:
+            return obstacles
+        st = self.state
+        axis = np.array([np.cos(st.yaw), np.sin(st.yaw)])
+        kept = []
+        for ob in obstacles:
+            rel = ob.positions(np.array([t]), 1)[0, 0] - np.asarray(st.xy)
+            along, side = float(rel @ axis), float(rel[1] * axis[0] - rel[0] * axis[1])
+            if abs(along) > st.length / 2 + LEAD_MATCH_M or abs(side) > st.width / 2:
+                kept.append(ob)
+        return [*kept, st.obstacle(t, self.planner.config.horizon_s)]
+
+    def commit(self, t: float, ego: EgoState, obstacles: list[Obstacle]) -> bool:
+        """Commit to the pass if the oncoming lane is clear now, or move a committed
+        pass's return later if the ego fell behind it (True: the route changed)."""
+        if self.overtake is None:
+            return False
+        target = self.planner.target(ego)
+        first = self.overtake.committed is None
+        if first:
+            done = self.overtake.step(t, ego, self.state, obstacles, target)
+        else:
+            done = self.overtake.extend(ego, self.state, target)
+        if done is None:
+            return False
+        self.ego.lateral = (done.knots, done.offsets)
+        self.planner.route = Route(
+            self.sim.traffic.path_points(self.ego.movement, self.ego.lateral)
+        )
+        if first:
+            self.meet = _conflict_s(self.sim, self.planner.route, self.threat_m, head_on=True)
+        assert self.meet is not None
+        self.end_s = max(self.meet[0] + CLEAR_AFTER_M, done.end_s)
+        return True
+
+    def accel(self, decision_accel: float, ego: EgoState) -> float:
+        if self.overtake is None or self.state is None:
+            return decision_accel
+        follow = self.overtake.follow_accel(ego, self.state, self.planner.target(ego))
+        return min(decision_accel, follow)
 
 
 def _cls(p: Placement):
@@ -215,9 +301,13 @@ def _cls(p: Placement):
     return ObjectClass.TRUCK if p.size[0] > 7.0 else ObjectClass.CAR
 
 
-def _conflict_s(sim: LocaleSimulator, route: Route, threat_m: int) -> tuple[float, float]:
-    """Arc positions (ego's route, threat) of the first point where the ego's route
-    meets the threat's centre line (crosses it, or joins it head-on)."""
+def _conflict_s(
+    sim: LocaleSimulator, route: Route, threat_m: int, head_on: bool = False
+) -> tuple[float, float]:
+    """Arc positions (ego's route, threat) of the first place where the ego's route
+    meets the threat's centre line: where it crosses it, or with ``head_on`` the middle
+    of the stretch it then drives along it (an overtake's pass through the oncoming
+    lane: the car, timed to that point, meets the free-driving ego head-on mid-pass)."""
     ra, rb = route, Route(sim.traffic.path_points(threat_m))
     sa = np.linspace(0.0, ra.length, int(ra.length * 10))
     sb = np.linspace(0.0, rb.length, int(rb.length * 10))
@@ -229,31 +319,44 @@ def _conflict_s(sim: LocaleSimulator, route: Route, threat_m: int) -> tuple[floa
         raise ConfigError("the ego's and the threat's paths do not cross")
     first = int(np.argmax(near))  # where the ego's route first meets the threat's path
     run = first + int(np.argmin(near[first:])) if not near[first:].all() else len(near)
-    i = first + int(np.argmin(gap[first:run]))  # the closest point of that meeting
+    if head_on:
+        i = (first + run - 1) // 2
+    else:  # the closest point of that meeting
+        i = first + int(np.argmin(gap[first:run]))
     return float(sa[i]), float(sb[int(np.argmin(d[i]))])
 
 
 def _free_arrival(
-    scenario: Scenario, planner_cfg: PlannerConfig, s_target: float
-) -> tuple[float, float]:
-    """(time the ego reaches ``s_target`` driving alone, its mean speed until it has
-    left the conflict by ``CLEAR_AFTER_M``, where a run ends)."""
+    scenario: Scenario, planner_cfg: PlannerConfig, threat_m: int
+) -> tuple[float, float, tuple[float, float]]:
+    """The ego driving alone (its lead, if any, the only other vehicle it knows):
+    (the time it reaches where its route meets the threat's path, its mean speed until
+    the run would end, and that meeting point: ego's arc, threat's arc)."""
     sim = LocaleSimulator(scenario.sim, scenario.seed)
     ego, route = _place_ego(sim, scenario, v_desired=planner_cfg.target_speed)
+    lead = None if scenario.lead is None else _place(sim, scenario.lead, "scripted")
     planner = Planner(route, planner_cfg, (scenario.ego.size[0], scenario.ego.size[1]))
-    arrival, speeds = np.nan, []
+    drive = _Manoeuvre(sim, scenario, ego, lead, planner, threat_m)
+    trace: list[tuple[float, float]] = []
+    speeds: list[float] = []
     while sim.traffic.t < max(scenario.duration_s, FREE_RUN_S) and ego in sim.traffic.vehicles:
-        if ego.s > s_target + CLEAR_AFTER_M:
+        if ego.s > drive.end_s:
             break
-        d = planner.decide(sim.traffic.t, EgoState(ego.s, ego.v, sim.traffic.speed_cap(ego)), [])
-        ego.command = d.accel
+        t = sim.traffic.t
+        state = EgoState(ego.s, ego.v, sim.traffic.speed_cap(ego))
+        obstacles = drive.obstacles(t, [])
+        drive.commit(t, state, obstacles)
+        ego.command = drive.accel(planner.decide(t, state, obstacles).accel, state)
         speeds.append(ego.v)
-        if np.isnan(arrival) and ego.s >= s_target:
-            arrival = sim.traffic.t
+        trace.append((t, ego.s))
         sim.traffic.step()
-    if np.isnan(arrival):
+    if drive.meet is None:
+        raise ConfigError("the ego never starts its overtake within the run")
+    times, arcs = np.array(trace).T
+    reached = np.flatnonzero(arcs >= drive.meet[0])
+    if not len(reached):
         raise ConfigError("the ego never reaches the conflict point within the run")
-    return float(arrival), float(np.mean(speeds))
+    return float(times[reached[0]]), float(np.mean(speeds)), drive.meet
 
 
 def run(
@@ -273,18 +376,15 @@ def run(
         sim.locale, scenario.threat.arm, scenario.threat.turn, scenario.threat.lane
     )
     ego, route = _place_ego(sim, scenario, v_desired=planner_cfg.target_speed)
-    s_ego_c, s_threat_c = _conflict_s(sim, route, threat_m)
-    t_ego, v_ref = _free_arrival(scenario, planner_cfg, s_ego_c)
-    for q in scenario.queued:
-        _place(sim, q, "idm")
-    for o in scenario.occluders:
-        _place(sim, o, "scripted")
+    t_ego, v_ref, (_, s_threat_c) = _free_arrival(scenario, planner_cfg, threat_m)
+    lead = _place_actors(sim, scenario)
     t_meet = t_ego + scenario.threat_offset_s
     s0 = s_threat_c - scenario.threat.speed * t_meet
     threat: Vehicle | None = None
     threat_spawn_t = 0.0 if s0 >= 0.0 else -s0 / scenario.threat.speed
 
     planner = Planner(route, planner_cfg, (scenario.ego.size[0], scenario.ego.size[1]))
+    drive = _Manoeuvre(sim, scenario, ego, lead, planner, threat_m)
     rules = None
     if planner_cfg.expect_stop_decel is not None:
         rules = SignalExpectation(sim.locale, sim.traffic.signals, planner_cfg.expect_stop_decel)
@@ -308,7 +408,7 @@ def run(
                 _cls(scenario.threat), False, "scripted",
             )  # fmt: skip
             result.threat_id = threat.id
-        trace[int(round(t / planner_cfg.tick_s))] = route.at(ego.s)
+        trace[int(round(t / planner_cfg.tick_s))] = planner.route.at(ego.s)
         own, own_next = own_next if own_next is not None else own, None
         if t >= next_publish - 1e-9:
             out = source.publish(sim, t, ego.id)
@@ -333,12 +433,16 @@ def run(
             obstacles = merge(obstacles, _not_ego(from_detections(own), trace, ego, planner_cfg), t)
         if rules is not None:
             obstacles = rules.apply(obstacles, t)
+        obstacles = drive.obstacles(t, obstacles)
         state = EgoState(ego.s, ego.v, sim.traffic.speed_cap(ego))
+        if drive.commit(t, state, obstacles) and record:
+            result.route = planner.route.polyline.copy()
         decision = planner.decide(t, state, obstacles)
+        decision = replace(decision, accel=drive.accel(decision.accel, state))
         ego.command = decision.accel
         objects = sim.objects()
         result.ticks.append(
-            _tick(t, ego, threat, decision, held, objects, route, planner, sim.traffic)
+            _tick(t, ego, threat, decision, held, objects, planner.route, planner, sim.traffic)
         )
         if record:
             tau = np.arange(0.0, planner_cfg.horizon_s + 1e-9, 0.5)
@@ -361,7 +465,7 @@ def run(
         if hit >= 0:
             result.collision, result.collided_with = True, hit
             break
-        if ego not in sim.traffic.vehicles or ego.s > s_ego_c + CLEAR_AFTER_M:
+        if ego not in sim.traffic.vehicles or ego.s > drive.end_s:
             break
         sim.traffic.step()
     return result
@@ -383,10 +487,7 @@ def staged(scenario: Scenario, before_stop: float) -> tuple[LocaleSimulator, Veh
     its stop line: (simulator, ego, threat)."""
     sim = LocaleSimulator(scenario.sim, scenario.seed)
     ego, _ = _place_ego(sim, scenario)
-    for q in scenario.queued:
-        _place(sim, q, "idm")
-    for o in scenario.occluders:
-        _place(sim, o, "scripted")
+    _place_actors(sim, scenario)
     threat = _place(sim, replace(scenario.threat, s_to_stop=before_stop), "scripted")
     return sim, ego, threat
 

@@ -20,10 +20,10 @@ its seed.
 goes straight through from the south on the N/S green, CAVs queue at the east
 approach's red and in the north approach's left-turn lane.
 
-**Blind overtake**: on the north approach a broken-down truck (and a van beside it)
-block the ego's lanes; the ego overtakes through the oncoming lane (a lateral offset
-along its movement, ``Scenario.ego_lateral``), where a non-connected car comes north
-across the junction, hidden from the ego by the truck.
+**Blind overtake**: on the north approach a slow truck (and a van beside it, at its
+speed) hold the ego's lanes; the ego follows the truck and overtakes it through the
+oncoming lane once that lane is clear (``closedloop.overtake``), where a
+non-connected car comes north across the junction, hidden from the ego by the truck.
 """
 
 from __future__ import annotations
@@ -71,11 +71,11 @@ class Scenario:
     threat: Placement
     threat_offset_s: float  # threat's arrival at the conflict minus the ego's
     queued: tuple[Placement, ...]
-    occluders: tuple[Placement, ...]  # stopped vehicles (speed 0, scripted)
+    occluders: tuple[Placement, ...]  # vehicles that keep their speed (scripted)
     duration_s: float
-    # the ego's offset to the left of its movement's centre line: (metres past its
-    # stop line, offset) knots, linear between them (the overtake); () none
-    ego_lateral: tuple[tuple[float, float], ...] = ()
+    # the vehicle the ego follows in its lane and overtakes through the oncoming lane
+    # (scripted at its speed; ``closedloop.overtake``); None: no overtake
+    lead: Placement | None = None
 
 
 def movement_of(locale: LocaleMap, arm: int, turn: Turn, lane: int) -> int:
@@ -187,19 +187,24 @@ def _crossing(
     return Scenario(name, visibility, load, seed, sim, ego, threat, offset, queued, occluders, 12.0)
 
 
-LANE_M = 3.5  # lane width of the built junctions (locale_map)
-TRUCK_BEFORE_STOP_M = 30.0  # the broken-down truck's centre, before the ego's stop line
+# The truck crawls (a refuse or works truck); it starts with its rear just inside the
+# edge's grid (47.7 m before the stop line), so that the ego's pass into the oncoming
+# lane lies where the RSU-anchored world model reaches; the ego starts 23.5 m behind it.
+LEAD_SPEED = 3.0  # m/s (11 km/h)
+LEAD_BEFORE_STOP_M = 38.0  # the truck's front at the start, before the ego's stop line
+EGO_BEFORE_STOP_M = 70.0  # the ego's front at the start
 
 
 def overtake(visibility: Visibility, load: int, seed: int) -> Scenario:
-    """Blind overtake: on the north approach a truck stands broken down in the inner
-    southbound lane with a van stopped beside it; the ego (southbound, N/S green)
-    overtakes them through the oncoming inner lane, where a non-connected car comes
-    north at 13 m/s across the junction — hidden from the ego by the truck.
+    """Blind overtake: on the north approach a slow truck drives south in the inner lane
+    with a van beside it at its speed; the ego (southbound, N/S green) comes up behind
+    the truck, follows it, and overtakes through the oncoming inner lane, where a
+    non-connected car comes north at 13 m/s across the junction — hidden from the ego
+    by the truck. Seeds vary when the oncoming car would meet the free-driving ego
+    head-on halfway through its pass, within the threat window.
     *occluded*: a bus at its stop in the oncoming car's outer lane also hides it from
-    the RSU (NE pole) until 12 m before its stop line (it still crosses the junction
-    in the RSU's view, ≈ 2.5 s before the meeting). CAVs queue at the east and west
-    approaches' red."""
+    the RSU (NE pole) until 12 m before its stop line (it still crosses the junction in
+    the RSU's view). CAVs queue at the east and west approaches' red."""
     if visibility not in ("occluded", "clear"):
         raise ConfigError(f"visibility must be occluded or clear, not {visibility!r}")
     slots: list[tuple[int, Turn, int, int]]
@@ -212,24 +217,15 @@ def overtake(visibility: Visibility, load: int, seed: int) -> Scenario:
         Placement(arm, turn, lane, 3.0 + 7.5 * k + float(rng.uniform(0.0, 1.5)), 0.0, is_cav=True)
         for arm, turn, lane, k in slots[:load]
     )
-    ego = Placement(NORTH, "straight", 0, s_to_stop=75.0, speed=8.0, is_cav=True)
+    ego = Placement(NORTH, "straight", 0, s_to_stop=EGO_BEFORE_STOP_M, speed=8.0, is_cav=True)
     threat = Placement(SOUTH, "straight", 0, s_to_stop=0.0, speed=THREAT_SPEED)
-    at = TRUCK_BEFORE_STOP_M - TRUCK[0] / 2  # s_to_stop of the truck's front
+    lead = Placement(NORTH, "straight", 0, LEAD_BEFORE_STOP_M, LEAD_SPEED, TRUCK)
+    beside = TRUCK[0] / 2 - VAN[0] / 2  # the van centred beside the truck
     blockers: tuple[Placement, ...] = (
-        Placement(NORTH, "straight", 0, at, 0.0, TRUCK),
-        Placement(NORTH, "straight", 1, TRUCK_BEFORE_STOP_M - VAN[0] / 2, 0.0, VAN),
+        Placement(NORTH, "straight", 1, LEAD_BEFORE_STOP_M + beside, LEAD_SPEED, VAN),
     )
     if visibility == "occluded":
         blockers += (Placement(SOUTH, "straight", 1, 6.0, 0.0, BUS),)
-    # knots in metres past the ego's stop line: out into the oncoming lane over 6 m,
-    # level 8 m behind the truck, back 3 m past its front
-    back, front = TRUCK_BEFORE_STOP_M + TRUCK[0] / 2, TRUCK_BEFORE_STOP_M - TRUCK[0] / 2
-    lateral = (
-        (-(back + 14.0), 0.0),
-        (-(back + 8.0), LANE_M),
-        (-(front - 3.0), LANE_M),
-        (-(front - 9.0), 0.0),
-    )
     offset = float(rng.uniform(-THREAT_WINDOW_S / 2, THREAT_WINDOW_S / 2))
     sim = SimConfig(
         name=f"overtake-{visibility}-{load}",
@@ -237,8 +233,8 @@ def overtake(visibility: Visibility, load: int, seed: int) -> Scenario:
         traffic=replace(SCP_TRAFFIC, max_cavs=max(load + 1, 1)),
     )
     return Scenario(
-        "overtake", visibility, load, seed, sim, ego, threat, offset, queued, blockers, 12.0,
-        lateral,
+        "overtake", visibility, load, seed, sim, ego, threat, offset, queued, blockers, 14.0,
+        lead,
     )  # fmt: skip
 
 

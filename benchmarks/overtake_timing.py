@@ -2,8 +2,10 @@
 (issue #21; dev seeds only)
 
 The overtake scenario times the oncoming car to reach the meeting point within ±0.5 s
-of the ego's free-run arrival. There an Oracle ego avoids it but stops behind the
-truck, and fails the speed criterion. This shifts the car's arrival by each
+of the ego's free-run arrival. With the broken-down truck (until 2026-12-21) an Oracle
+ego there avoided it but stopped behind the truck and failed the speed criterion;
+behind the slow truck it follows and passes once the car has gone by (dev seeds 0–2:
+shifts −2 … +1 s all pass at Δ ≤ 0.3 s, and Δ = 5 s collides). This shifts the car's arrival by each
 ``--shifts`` value (s, negative: earlier) and runs the Oracle at each ``--delays``
 value on each seed. A timing the scenario wants has the Oracle at small Δ succeed and
 the nearly blind Oracle (Δ = 5 s) collide.

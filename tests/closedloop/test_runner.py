@@ -129,7 +129,7 @@ def test_the_radar_lead_replaces_tracks_on_its_footprint_but_not_the_car_beside_
     lead = _place_actors(sim, scenario)
     threat = scenario.threat
     m = movement_of(sim.locale, threat.arm, threat.turn, threat.lane)
-    drive = _Manoeuvre(sim, scenario, ego, lead, Planner(route), m)
+    drive = _Manoeuvre(sim, ego, lead, Planner(route), m)
     x, y = _lead_state(sim, lead).xy
     on_it = Obstacle(5, 0.0, 0.1, np.array([[[x, y + 3.0]]]))  # the truck, 3 m off
     beside = Obstacle(6, 0.0, 0.1, np.array([[[x + 3.5, y - 1.0]]]))  # the oncoming lane

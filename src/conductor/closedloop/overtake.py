@@ -33,6 +33,7 @@ import numpy as np
 
 from conductor.closedloop.planner import EgoState, Obstacle, Planner, PlannerConfig, Route
 from conductor.core.errors import ConfigError
+from conductor.sim.traffic import idm_accel
 
 RADAR_TRACK_ID = -2  # the lead's obstacle id (the edge's and the detector's are ≥ 0)
 
@@ -93,12 +94,11 @@ class Lead:
 
 @dataclass(frozen=True)
 class Pass:
-    """A committed pass: lateral knots (arc positions on the ego's movement, offsets to
-    the left) and when it was committed."""
+    """A pass: lateral knots (arc positions on the ego's movement) and the offsets to
+    the left there."""
 
     knots: np.ndarray
     offsets: np.ndarray
-    t_commit: float
 
     @property
     def end_s(self) -> float:
@@ -122,21 +122,20 @@ class Overtake:
         self.config = config
         self.committed: Pass | None = None
 
+    def gap(self, ego: EgoState, lead: Lead) -> float:
+        """Bumper to bumper from the ego's front to the lead's rear."""
+        return lead.s - ego.s - (lead.length + self.ego_size[0]) / 2
+
     def follow_accel(self, ego: EgoState, lead: Lead, target: float) -> float:
         """IDM acceleration towards ``lead`` (inf once the pass is committed or the lead
         is behind the ego)."""
-        c = self.config
-        gap = lead.s - ego.s - (lead.length + self.ego_size[0]) / 2
         if self.committed is not None or lead.s <= ego.s:
             return float("inf")
-        v = max(ego.speed, 0.0)
-        s_star = (
-            c.idm_min_gap
-            + v * c.idm_headway
-            + v * (v - lead.speed) / (2.0 * np.sqrt(c.idm_accel * c.idm_decel))
-        )
-        free = 1.0 - (v / max(target, 0.1)) ** 4
-        return float(c.idm_accel * (free - (max(s_star, 0.0) / max(gap, 0.1)) ** 2))
+        c = self.config
+        return idm_accel(
+            max(ego.speed, 0.0), target, self.gap(ego, lead), lead.speed,
+            c.idm_accel, c.idm_decel, c.idm_min_gap, c.idm_headway,
+        )  # fmt: skip
 
     def _with_ego(self, ob: Obstacle, t: float, heading: float) -> bool:
         """The obstacle's most likely mode moves along ``heading`` faster than
@@ -159,7 +158,7 @@ class Overtake:
         end = np.flatnonzero(s >= knots[-1])
         if not len(end):
             return None
-        return Pass(knots, offsets, float("nan")), float(tau[end[0]])
+        return Pass(knots, offsets), float(tau[end[0]])
 
     def extend(self, ego: EgoState, lead: Lead | None, target: float) -> Pass | None:
         """The committed pass with its return moved later if the ego, from where it is
@@ -200,8 +199,7 @@ class Overtake:
         c = self.config
         if self.committed is not None or lead is None or lead.s <= ego.s:
             return None
-        gap = lead.s - ego.s - (lead.length + self.ego_size[0]) / 2
-        if gap > c.ready_gap_m or lead.speed > target - c.min_speed_gain:
+        if self.gap(ego, lead) > c.ready_gap_m or lead.speed > target - c.min_speed_gain:
             return None
         drawn = self.plan(ego, lead, target)
         if drawn is None:
@@ -216,5 +214,5 @@ class Overtake:
         for cfg, known in ((waits, against), (clears, [lead.obstacle(t, span)])):
             if Planner(route, cfg, self.ego_size).first_conflict(t, ego, known) is not None:
                 return None
-        self.committed = replace(candidate, t_commit=t)
-        return self.committed
+        self.committed = candidate
+        return candidate

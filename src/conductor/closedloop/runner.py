@@ -229,7 +229,7 @@ class _Manoeuvre:
     obstacle, the pass once committed (the ego's lateral offset and route), and the
     following acceleration; without a lead every method is the identity."""
 
-    def __init__(self, sim, scenario, ego, lead, planner: Planner, threat_m: int) -> None:
+    def __init__(self, sim, ego, lead, planner: Planner, threat_m: int) -> None:
         self.sim, self.ego, self.lead, self.planner = sim, ego, lead, planner
         self.threat_m = threat_m
         self.overtake = None
@@ -279,9 +279,7 @@ class _Manoeuvre:
         if done is None:
             return False
         self.ego.lateral = (done.knots, done.offsets)
-        self.planner.route = Route(
-            self.sim.traffic.path_points(self.ego.movement, self.ego.lateral)
-        )
+        self.planner.route = self.overtake.route_of(self.ego.lateral)
         if first:
             self.meet = _conflict_s(self.sim, self.planner.route, self.threat_m, head_on=True)
         assert self.meet is not None
@@ -336,7 +334,7 @@ def _free_arrival(
     ego, route = _place_ego(sim, scenario, v_desired=planner_cfg.target_speed)
     lead = None if scenario.lead is None else _place(sim, scenario.lead, "scripted")
     planner = Planner(route, planner_cfg, (scenario.ego.size[0], scenario.ego.size[1]))
-    drive = _Manoeuvre(sim, scenario, ego, lead, planner, threat_m)
+    drive = _Manoeuvre(sim, ego, lead, planner, threat_m)
     trace: list[tuple[float, float]] = []
     speeds: list[float] = []
     while sim.traffic.t < max(scenario.duration_s, FREE_RUN_S) and ego in sim.traffic.vehicles:
@@ -384,7 +382,7 @@ def run(
     threat_spawn_t = 0.0 if s0 >= 0.0 else -s0 / scenario.threat.speed
 
     planner = Planner(route, planner_cfg, (scenario.ego.size[0], scenario.ego.size[1]))
-    drive = _Manoeuvre(sim, scenario, ego, lead, planner, threat_m)
+    drive = _Manoeuvre(sim, ego, lead, planner, threat_m)
     rules = None
     if planner_cfg.expect_stop_decel is not None:
         rules = SignalExpectation(sim.locale, sim.traffic.signals, planner_cfg.expect_stop_decel)

@@ -80,6 +80,27 @@ def offset_pose(
     return x - d * np.sin(yaw), y + d * np.cos(yaw), yaw + float(np.arctan(slope))
 
 
+def idm_accel(
+    v: float,
+    v0: float,
+    gap: float,
+    v_lead: float,
+    accel: float,
+    decel: float,
+    min_gap: float,
+    headway: float,
+    delta: float = 4.0,
+) -> float:
+    """The intelligent driver model's acceleration at speed ``v`` towards desired speed
+    ``v0``, ``gap`` metres (bumper to bumper; inf: free road) behind a leader at
+    ``v_lead``."""
+    free = 1.0 - (v / max(v0, 0.1)) ** delta
+    if not np.isfinite(gap):
+        return accel * free
+    s_star = min_gap + max(0.0, v * headway + v * (v - v_lead) / (2 * np.sqrt(accel * decel)))
+    return accel * (free - (s_star / max(gap, 0.1)) ** 2)
+
+
 class Vehicle:
     """One simulated vehicle (mutable traffic state)."""
 
@@ -292,15 +313,10 @@ class Traffic:
 
     def _idm(self, veh: Vehicle, v0: float, gap: float, v_lead: float) -> float:
         c = self.config
-        free = 1.0 - (veh.v / max(v0, 0.1)) ** c.idm_delta
-        if not np.isfinite(gap):
-            return c.idm_accel * free
-        s_star = c.idm_min_gap + max(
-            0.0,
-            veh.v * c.idm_headway
-            + veh.v * (veh.v - v_lead) / (2 * np.sqrt(c.idm_accel * c.idm_decel)),
-        )
-        return c.idm_accel * (free - (s_star / max(gap, 0.1)) ** 2)
+        return idm_accel(
+            veh.v, v0, gap, v_lead, c.idm_accel, c.idm_decel, c.idm_min_gap, c.idm_headway,
+            c.idm_delta,
+        )  # fmt: skip
 
     def _desired_speed(self, veh: Vehicle) -> float:
         p = self._paths[veh.movement]

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from conductor.closedloop.obstacles import from_detections, from_world_model, merge
+from conductor.closedloop.obstacles import from_detections, from_world_model, is_self, merge
 from conductor.core.contracts import Detections, Forecast, Tracks, WorldModel
 
 
@@ -97,3 +97,16 @@ def test_a_stale_reading_puts_every_edge_vehicle_where_it_was_at_the_represent_t
     np.testing.assert_allclose(stale[9].modes, nine.modes)  # the forecast itself unchanged
     assert planner_config("authors-stale").reindex_by_age is False
     assert planner_config("authors").reindex_by_age is True
+
+
+def test_a_box_overlapping_the_egos_footprint_is_the_ego_and_a_neighbour_is_not():
+    pose = np.array([0.0, 0.0, np.pi / 2])  # heading north, 4.6 × 1.9
+    boxes = np.array(
+        [
+            [0.0, -3.5, 0.8, 4.6, 1.9, 1.5, np.pi / 2],  # its own box trailing by 3.5 m
+            [0.0, -1.0, 0.8, 4.6, 1.9, 1.5, 0.3],  # close to its centre, any heading
+            [3.5, 0.0, 0.8, 4.6, 1.9, 1.5, np.pi / 2],  # beside it in the next lane
+            [0.0, -5.0, 0.8, 4.6, 1.9, 1.5, np.pi / 2],  # the car behind, 0.4 m back
+        ]
+    )
+    np.testing.assert_array_equal(is_self(boxes, pose, (4.6, 1.9)), [True, True, False, False])

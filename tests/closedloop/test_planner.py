@@ -145,6 +145,18 @@ def test_what_would_meet_the_ego_from_behind_is_not_braked_for():
     assert ahead is not None and ahead.distance > 0
 
 
+def test_a_follower_whose_forecast_runs_into_the_ego_is_the_followers_to_avoid():
+    """A track 4 m behind the ego whose forecast is faster than the ego (its own lagging
+    ghost, or a car closing up behind): braking only shortens the gap, so with the
+    follower rule it is not a conflict, without it, it is."""
+    ego = EgoState(50.0, 5.0)
+    t = np.arange(0.0, 5.0, 0.1)
+    closing = Obstacle(9, 0.0, 0.1, np.stack([46.0 + 12.0 * t, np.zeros_like(t)], axis=1)[None])
+    assert Planner(STRAIGHT, CONSTANT).first_conflict(0.0, ego, [closing]) is None
+    unruled = Planner(STRAIGHT, replace(CONSTANT, follower_speed=None))
+    assert unruled.first_conflict(0.0, ego, [closing]) is not None
+
+
 def test_the_ego_stops_short_of_the_forecast_path_by_the_zone_margin():
     """A crossing vehicle whose forecast may be off sideways: the brake aims
     zone_margin_m further back along the route than the forecast path's edge."""

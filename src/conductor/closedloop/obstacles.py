@@ -17,6 +17,7 @@ import numpy as np
 
 from conductor.closedloop.planner import Obstacle
 from conductor.core.contracts import Detections, WorldModel
+from conductor.core.geometry import bev_iou
 
 MERGE_RADIUS_M = 4.0
 ROLL_OUT_S = 4.0  # how far a track without a forecast is rolled forward
@@ -25,19 +26,43 @@ ROLL_OUT_S = 4.0  # how far a track without a forecast is rolled forward
 SELF_RADIUS_M = 2.5  # a track this close to the ego's own position is the ego
 
 
+def is_self(boxes: np.ndarray, pose: np.ndarray, size: tuple[float, float]) -> np.ndarray:
+    """(N,) which of (N, 7) ``boxes`` are the ego at ``pose`` (x, y, yaw) with footprint
+    ``size`` (length, width): centres within ``SELF_RADIUS_M`` of its own, or footprints
+    that overlap its own. Two vehicles do not overlap, and a box of the ego lags it or
+    is cut short where only part of it is seen: on the blind overtake's dev seed 1 the
+    ego's own track trailed it by 2.5–3.5 m as it pulled back in, and its forecast,
+    faster than the ego, braked it to a stop (Joint, late fusion)."""
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
+    near = np.hypot(*(boxes[:, :2] - pose[:2]).T) < SELF_RADIUS_M
+    ego = np.array([[pose[0], pose[1], 0.0, size[0], size[1], 1.5, pose[2]]])
+    flat = boxes.copy()
+    flat[:, 2], flat[:, 5] = 0.0, 1.5  # footprints only
+    return near | (bev_iou(ego, flat)[0] > 0.0)
+
+
 def from_world_model(
-    wm: WorldModel, exclude: set[int] | None = None, self_xy: np.ndarray | None = None
+    wm: WorldModel,
+    exclude: set[int] | None = None,
+    self_pose: np.ndarray | None = None,
+    self_size: tuple[float, float] = (4.6, 1.9),
 ) -> list[Obstacle]:
     """One obstacle per track of ``wm``, leaving out ``exclude`` (track ids) and the
-    tracks within ``SELF_RADIUS_M`` of ``self_xy`` (the ego where it was at the world
-    model's represent time: an edge's tracker does not know which track is the ego)."""
+    tracks that are the ego (:func:`is_self`) at ``self_pose`` (x, y, yaw: where it was
+    at the world model's represent time; an edge's tracker does not know which track
+    is the ego)."""
     fc, tracks = wm.forecast, wm.tracks
     row_of = {int(t): i for i, t in enumerate(fc.track_ids)}
+    itself = (
+        np.zeros(len(tracks.ids), bool)
+        if self_pose is None
+        else is_self(tracks.boxes, self_pose, self_size)
+    )
     out = []
     for i, tid in enumerate(tracks.ids.tolist()):
         if exclude and tid in exclude:
             continue
-        if self_xy is not None and np.hypot(*(tracks.boxes[i, :2] - self_xy)) < SELF_RADIUS_M:
+        if itself[i]:
             continue
         xy = tracks.boxes[i, :2].astype(np.float64)
         size = (float(tracks.boxes[i, 3]), float(tracks.boxes[i, 4]))

@@ -15,7 +15,9 @@ side"), every 50 ms tick:
    first sample where a disc of the ego's and one of the obstacle's come within
    ``margin_m``. Its time from now is the TTC, its distance along the path the
    conflict distance. (The authors check centres within 2 m, which lets a stopped
-   crossing car overlap the ego's bonnet; footprints do not.)
+   crossing car overlap the ego's bonnet; footprints do not.) An obstacle now behind
+   the ego's rear bumper that moves the ego's way (``follower_speed``) is not
+   checked: the gap is the follower's to keep.
 3. **Speed planning** (``yield_decels``): with a conflict between ``ttc_brake_s`` and
    the horizon, the gentlest constant deceleration whose plan meets no obstacle over
    the horizon: the ego lets a vehicle pass (a head-on car in the lane it overtakes
@@ -83,6 +85,15 @@ class PlannerConfig:
     # point is read as the present, so the world model's age goes uncompensated (the
     # authors' vehicle side before that fix; ``authors-stale``).
     reindex_by_age: bool = True
+    # Forecasts of vehicles on a lane are kept to their offset from its centre line
+    # (``closedloop.lane_keeping``: where they go along it is the forecast's); False:
+    # checked as forecast (the authors' vehicle side).
+    keep_lanes: bool = True
+    # An obstacle now behind the ego's rear bumper and moving its way faster than this
+    # (m/s along the ego's heading) is not checked: keeping the gap is the follower's
+    # (RSS's rear-end rule), and braking for it only shortens that gap. None: checked
+    # (the authors' vehicle side, which leaves out only what stays behind).
+    follower_speed: float | None = 1.0
 
     def __post_init__(self) -> None:
         positive = ("target_speed", "accel", "tick_s", "step_s", "horizon_s")
@@ -97,6 +108,8 @@ class PlannerConfig:
             raise ConfigError("PlannerConfig.expect_stop_decel must be positive or None")
         if any(not (0 < a <= self.rss_decel) for a in self.yield_decels):
             raise ConfigError("PlannerConfig.yield_decels must lie in (0, rss_decel]")
+        if self.follower_speed is not None and self.follower_speed < 0:
+            raise ConfigError("PlannerConfig.follower_speed must be ≥ 0 or None")
         if self.modes < 1 or self.latch_min_ticks < 0 or self.latch_exit_growing_ticks < 1:
             raise ConfigError("PlannerConfig: modes ≥ 1, latch ticks ≥ 0, growing ticks ≥ 1")
 
@@ -121,9 +134,11 @@ def planner_config(name: str) -> PlannerConfig:
     if name == "anticipating":
         return PlannerConfig(yield_decels=YIELD_DECELS)
     if name == "authors":
-        return PlannerConfig(expect_stop_decel=None)
+        return PlannerConfig(expect_stop_decel=None, keep_lanes=False, follower_speed=None)
     if name == "authors-stale":
-        return PlannerConfig(expect_stop_decel=None, reindex_by_age=False)
+        return PlannerConfig(
+            expect_stop_decel=None, reindex_by_age=False, keep_lanes=False, follower_speed=None
+        )
     raise ConfigError(f"unknown planner {name!r} (known: {', '.join(PLANNERS)})")
 
 
@@ -288,6 +303,8 @@ class Planner:
         axis = np.stack([np.cos(ego_heading), np.sin(ego_heading)], axis=-1)  # (n, 2)
         best: Conflict | None = None
         for ob in obstacles:
+            if self._follows(t_now, ego_xy[0], axis[0], ob):
+                continue
             pos = ob.positions(t_now + tau, c.modes)  # (m, n, 2)
             discs, r = _discs(pos, ob.headings(pos), ob.size)
             gaps = np.linalg.norm(ego_discs[:, :, :, None] - discs[:, :, None], axis=-1)
@@ -306,6 +323,15 @@ class Planner:
                 zone = self._zone_entry(ego.s, float(s[j]), discs[mode], reach)
                 best = Conflict(ob.track_id, float(tau[j]), zone - ego.s, ob.edge, where)
         return best
+
+    def _follows(self, t_now: float, xy: np.ndarray, axis: np.ndarray, ob: Obstacle) -> bool:
+        """The obstacle is now behind the ego's rear bumper and its most likely mode moves
+        the ego's way faster than ``follower_speed`` over the next half second."""
+        if self.config.follower_speed is None:
+            return False
+        now, soon = ob.positions(np.array([t_now, t_now + 0.5]), 1)[0]
+        behind = float((now - xy) @ axis) < -self.ego_size[0] / 2
+        return behind and float((soon - now) @ axis) / 0.5 > self.config.follower_speed
 
     def _zone_entry(self, s0: float, s_hit: float, path_discs: np.ndarray, reach: float) -> float:
         """The first arc position in [s0, s_hit] where the ego's footprint comes within

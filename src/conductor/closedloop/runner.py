@@ -25,11 +25,12 @@ from typing import Protocol
 
 import numpy as np
 
+from conductor.closedloop.lane_keeping import LaneKeeping
 from conductor.closedloop.obstacles import (
-    SELF_RADIUS_M,
     ObstacleMemory,
     from_detections,
     from_world_model,
+    is_self,
     merge,
     read_as_present,
 )
@@ -383,6 +384,7 @@ def run(
 
     planner = Planner(route, planner_cfg, (scenario.ego.size[0], scenario.ego.size[1]))
     drive = _Manoeuvre(sim, ego, lead, planner, threat_m)
+    lanes = LaneKeeping(sim.locale) if planner_cfg.keep_lanes else None
     rules = None
     if planner_cfg.expect_stop_decel is not None:
         rules = SignalExpectation(sim.locale, sim.traffic.signals, planner_cfg.expect_stop_decel)
@@ -395,7 +397,7 @@ def run(
     memory = ObstacleMemory()
     own: Detections | None = None  # the ego's own boxes, usable from the next tick
     own_next: Detections | None = None
-    trace: dict[int, np.ndarray] = {}  # the ego's position per tick index (its own track)
+    trace: dict[int, np.ndarray] = {}  # the ego's pose (x, y, yaw) per tick index
     next_publish = 0.0
     ticks = int(round(scenario.duration_s / planner_cfg.tick_s))
     for _ in range(ticks):
@@ -406,7 +408,7 @@ def run(
                 _cls(scenario.threat), False, "scripted",
             )  # fmt: skip
             result.threat_id = threat.id
-        trace[int(round(t / planner_cfg.tick_s))] = planner.route.at(ego.s)
+        trace[int(round(t / planner_cfg.tick_s))] = _pose(planner.route, ego.s)
         own, own_next = own_next if own_next is not None else own, None
         if t >= next_publish - 1e-9:
             out = source.publish(sim, t, ego.id)
@@ -421,14 +423,17 @@ def run(
         obstacles = []
         if held is not None:
             here = trace.get(int(round(held.t_represent / planner_cfg.tick_s)))
-            obstacles = from_world_model(held, exclude={ego.id}, self_xy=here)
+            obstacles = from_world_model(held, {ego.id}, here, _footprint(scenario))
         obstacles = memory.recall(obstacles, t)
         # the false-brake test matches what was braked for at its true time
         as_published = {ob.track_id: ob for ob in obstacles}
         if not planner_cfg.reindex_by_age:
             obstacles = read_as_present(obstacles, t)
         if own is not None:
-            obstacles = merge(obstacles, _not_ego(from_detections(own), trace, ego, planner_cfg), t)
+            mine = _not_ego(from_detections(own), trace, _footprint(scenario), planner_cfg)
+            obstacles = merge(obstacles, mine, t)
+        if lanes is not None:
+            obstacles = lanes.apply(obstacles)
         if rules is not None:
             obstacles = rules.apply(obstacles, t)
         obstacles = drive.obstacles(t, obstacles)
@@ -469,13 +474,26 @@ def run(
     return result
 
 
-def _not_ego(local: list[Obstacle], trace, ego, cfg: PlannerConfig) -> list[Obstacle]:
+def _pose(route: Route, s: float) -> np.ndarray:
+    """(x, y, yaw) on ``route`` at arc position ``s``."""
+    xy = route.at(s)
+    return np.array([xy[0], xy[1], float(route.headings(np.array([s]))[0])])
+
+
+def _footprint(scenario: Scenario) -> tuple[float, float]:
+    return (scenario.ego.size[0], scenario.ego.size[1])
+
+
+def _not_ego(
+    local: list[Obstacle], trace, size: tuple[float, float], cfg: PlannerConfig
+) -> list[Obstacle]:
     """The ego's own boxes less any of itself (a detector can see its own roof)."""
     out = []
     for ob in local:
         here = trace.get(int(round(ob.t0 / cfg.tick_s)), None)
         xy = ob.positions(np.array([ob.t0]), 1)[0, 0]
-        if here is None or np.hypot(*(xy - here)) >= SELF_RADIUS_M:
+        box = np.array([xy[0], xy[1], 0.0, ob.size[0], ob.size[1], 1.5, ob.yaw])
+        if here is None or not is_self(box, here, size)[0]:
             out.append(ob)
     return out
 

@@ -18,8 +18,9 @@ def road():
     p, q = approach[0], approach[-1]
     south = (q - p) / np.hypot(*(q - p))
     east = np.array([-south[1], south[0]])  # left of a southbound car: towards the exit
-    # the point 30 m before the stop line on the approach's centre line
-    here = q - 30.0 * south
+    # the point 45 m before the stop line on the approach's centre line (a 4 s forecast
+    # at 10 m/s stays on the straight approach)
+    here = q - 45.0 * south
     return sim.locale, here, south, east
 
 
@@ -123,3 +124,15 @@ def test_a_drift_towards_the_next_lane_of_the_same_direction_stays_in_its_own(ro
     car = drive(start, -south, 10.0, drift=lambda t: -0.6 * t)  # its right is east
     kept = LaneKeeping(locale).keep(car).modes[0]
     np.testing.assert_allclose((kept - start) @ east, 0.0, atol=1e-6)
+
+
+def test_only_the_checked_modes_are_kept_and_a_repeated_world_model_gives_the_same(road):
+    locale, here, south, east = road
+    keep = LaneKeeping(locale)
+    one = drive(here, south, 10.0, drift=lambda t: 0.5 * t)
+    two = Obstacle(5, 0.0, 0.1, np.concatenate([one.modes, one.modes]), size=one.size, yaw=one.yaw)
+    first = keep.apply([two], modes=1)[0]
+    np.testing.assert_allclose((first.modes[0] - here) @ east, 0.0, atol=1e-6)
+    np.testing.assert_array_equal(first.modes[1], two.modes[1])  # not checked: as it is
+    again = keep.apply([Obstacle(5, 0.0, 0.1, two.modes.copy(), size=one.size, yaw=one.yaw)], 1)
+    np.testing.assert_array_equal(again[0].modes, first.modes)

@@ -53,7 +53,7 @@ from conductor.sim.locale_map import LocaleMap
 
 STEP_M = 0.5  # resolution of the centre lines
 STILL_M = 0.02  # a sample that moves less than this per forecast step has no direction
-CANDIDATES = 32  # nearest centre-line points tried for the origin (≈ 7 per lane within reach)
+CANDIDATES = 16  # nearest centre-line points tried (a lane gives ≈ 7–14 within reach)
 
 
 class LaneKeeping:
@@ -81,13 +81,37 @@ class LaneKeeping:
         self._tree = cKDTree(self._points)
         lanes_ahead = _lanes_ahead(locale)
         self._ahead = {k: np.flatnonzero(np.isin(self._lane, v)) for k, v in lanes_ahead.items()}
+        self._trees: dict[int, cKDTree] = {}  # per lane, over the points ahead of it
+        self._cache: dict[tuple[int, float], tuple[np.ndarray, np.ndarray]] = {}
 
-    def apply(self, obstacles: list[Obstacle]) -> list[Obstacle]:
-        """``obstacles`` with the forecasts of edge vehicles on a lane kept to it."""
-        return [self.keep(ob) if ob.edge and ob.modes.shape[1] > 1 else ob for ob in obstacles]
+    def apply(self, obstacles: list[Obstacle], modes: int | None = None) -> list[Obstacle]:
+        """``obstacles`` with the forecasts of edge vehicles on a lane kept to it: their
+        first ``modes`` modes (None: all; the planner checks its top ``modes``). A world
+        model is read on several ticks, so each obstacle's result is kept until its
+        forecast's origin time passes."""
+        out, cache = [], {}
+        for ob in obstacles:
+            if not ob.edge or ob.modes.shape[1] < 2:
+                out.append(ob)
+                continue
+            key = (ob.track_id, ob.t0)
+            kept = self._cache.get(key)
+            if kept is None or not np.array_equal(kept[0], ob.modes):
+                kept = (ob.modes, self.keep(ob, modes).modes)
+            cache[key] = kept
+            out.append(ob if kept[1] is ob.modes else replace(ob, modes=kept[1]))
+        self._cache = cache
+        return out
 
-    def keep(self, ob: Obstacle) -> Obstacle:
-        """One obstacle with its forecast modes kept to their lanes (or as it is)."""
+    def keep(self, ob: Obstacle, modes_kept: int | None = None) -> Obstacle:
+        """One obstacle with its (first ``modes_kept``) forecast modes kept to their
+        lanes, or as it is."""
+        if modes_kept is not None and modes_kept < len(ob.modes):
+            sub = replace(ob, modes=ob.modes[:modes_kept])
+            top = self.keep(sub)
+            if top is sub:
+                return ob
+            return replace(ob, modes=np.concatenate([top.modes, ob.modes[modes_kept:]]))
         modes = ob.modes
         heading = _directions(modes, ob.yaw)  # (M, T, 2) unit
         yaw = np.array([[np.cos(ob.yaw), np.sin(ob.yaw)]])
@@ -97,7 +121,7 @@ class LaneKeeping:
         c0, u0 = self._points[origin], self._directions[origin]
         offset = _cross(u0, modes[0, 0] - c0)
         flat = modes.reshape(-1, 2)
-        match = self._along(flat, heading.reshape(-1, 2), self._ahead[int(self._lane[origin])])
+        match = self._along(flat, heading.reshape(-1, 2), int(self._lane[origin]))
         c, u = self._points[match], self._directions[match]
         along = np.einsum("nk,nk->n", flat - c, u)
         normal = np.stack([-u[:, 1], u[:, 0]], axis=1)
@@ -117,16 +141,20 @@ class LaneKeeping:
         first = np.argmax(ok, axis=1)
         return np.where(ok.any(axis=1), safe[np.arange(len(xy)), first], -1)
 
-    def _along(self, xy: np.ndarray, heading: np.ndarray, points: np.ndarray) -> np.ndarray:
-        """(n,) index, among ``points`` (indices of centre-line points), of the nearest to
-        each of ``xy`` within a lane's width whose direction agrees with its heading, or
-        of the nearest where none does."""
-        gaps = np.sum((xy[:, None] - self._points[points][None]) ** 2, axis=-1)  # (n, p)
-        agree = heading @ self._directions[points].T >= self.aligned_cos
-        agree &= gaps < (2.0 * self.half_width) ** 2
-        best = np.argmin(np.where(agree, gaps, np.inf), axis=1)
-        nearest = np.argmin(gaps, axis=1)
-        return points[np.where(agree.any(axis=1), best, nearest)]
+    def _along(self, xy: np.ndarray, heading: np.ndarray, lane: int) -> np.ndarray:
+        """(n,) index of the centre-line point, on the lanes ahead of ``lane``, nearest to
+        each of ``xy`` within a lane's width whose direction agrees with its heading (of
+        its ``CANDIDATES`` nearest), or of the nearest where none does."""
+        if lane not in self._trees:
+            self._trees[lane] = cKDTree(self._points[self._ahead[lane]])
+        points = self._ahead[lane]
+        k = min(CANDIDATES, len(points))
+        dist, idx = self._trees[lane].query(xy, k=k)
+        dist, idx = dist.reshape(len(xy), k), points[idx.reshape(len(xy), k)]
+        agree = np.einsum("nkd,nd->nk", self._directions[idx], heading) >= self.aligned_cos
+        agree &= dist < 2.0 * self.half_width
+        first = np.argmax(agree, axis=1)  # candidates come nearest first
+        return idx[np.arange(len(xy)), np.where(agree.any(axis=1), first, 0)]
 
 
 def _lanes_ahead(locale: LocaleMap) -> dict[int, np.ndarray]:

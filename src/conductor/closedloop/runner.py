@@ -433,7 +433,7 @@ def run(
             mine = _not_ego(from_detections(own), trace, _footprint(scenario), planner_cfg)
             obstacles = merge(obstacles, mine, t)
         if lanes is not None:
-            obstacles = lanes.apply(obstacles)
+            obstacles = lanes.apply(obstacles, planner_cfg.modes)
         if rules is not None:
             obstacles = rules.apply(obstacles, t)
         obstacles = drive.obstacles(t, obstacles)

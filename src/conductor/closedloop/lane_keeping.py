@@ -131,30 +131,35 @@ class LaneKeeping:
     def _match(self, xy: np.ndarray, heading: np.ndarray) -> np.ndarray:
         """(n,) index of the nearest centre-line point within half a lane of each point
         whose direction agrees with its heading; −1 where there is none."""
-        k = min(CANDIDATES, len(self._points))
-        dist, idx = self._tree.query(xy, k=k, distance_upper_bound=self.half_width)
-        dist, idx = dist.reshape(len(xy), k), idx.reshape(len(xy), k)
-        found = np.isfinite(dist)
-        safe = np.where(found, idx, 0)
-        agree = np.einsum("nkd,nd->nk", self._directions[safe], heading)
-        ok = found & (agree >= self.aligned_cos)
-        first = np.argmax(ok, axis=1)
-        return np.where(ok.any(axis=1), safe[np.arange(len(xy)), first], -1)
+        every = np.arange(len(self._points))
+        best, found, _ = self._nearest(self._tree, every, xy, heading, self.half_width)
+        return np.where(found, best, -1)
 
     def _along(self, xy: np.ndarray, heading: np.ndarray, lane: int) -> np.ndarray:
         """(n,) index of the centre-line point, on the lanes ahead of ``lane``, nearest to
-        each of ``xy`` within a lane's width whose direction agrees with its heading (of
-        its ``CANDIDATES`` nearest), or of the nearest where none does."""
+        each of ``xy`` within a lane's width whose direction agrees with its heading, or
+        of the nearest where none does."""
         if lane not in self._trees:
             self._trees[lane] = cKDTree(self._points[self._ahead[lane]])
         points = self._ahead[lane]
+        best, found, nearest = self._nearest(
+            self._trees[lane], points, xy, heading, 2.0 * self.half_width
+        )
+        return np.where(found, best, nearest)
+
+    def _nearest(
+        self, tree: cKDTree, points: np.ndarray, xy: np.ndarray, heading: np.ndarray, reach: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Of each point's ``CANDIDATES`` nearest among ``points`` (indices of centre-line
+        points, ``tree`` over them): the nearest within ``reach`` whose direction agrees
+        with its heading, whether there is one, and the nearest of all."""
         k = min(CANDIDATES, len(points))
-        dist, idx = self._trees[lane].query(xy, k=k)
+        dist, idx = tree.query(xy, k=k)
         dist, idx = dist.reshape(len(xy), k), points[idx.reshape(len(xy), k)]
-        agree = np.einsum("nkd,nd->nk", self._directions[idx], heading) >= self.aligned_cos
-        agree &= dist < 2.0 * self.half_width
-        first = np.argmax(agree, axis=1)  # candidates come nearest first
-        return idx[np.arange(len(xy)), np.where(agree.any(axis=1), first, 0)]
+        ok = np.einsum("nkd,nd->nk", self._directions[idx], heading) >= self.aligned_cos
+        ok &= dist < reach
+        rows = np.arange(len(xy))
+        return idx[rows, np.argmax(ok, axis=1)], ok.any(axis=1), idx[:, 0]
 
 
 def _lanes_ahead(locale: LocaleMap) -> dict[int, np.ndarray]:

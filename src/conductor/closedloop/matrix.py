@@ -3,22 +3,22 @@
 One task is one scenario cell and seed: every method runs on it in turn, sharing one
 :class:`~conductor.closedloop.sensing.SweepEncoder` (their runs sense the same
 sweeps until the ego first acts differently). Tasks run in ``workers`` processes
-(spawned, each with ``threads`` torch threads); results come back as the runs'
+(spawned, each with ``threads`` torch threads; stopping the matrix stops them, see
+:mod:`conductor.core.workers`); results come back as the runs'
 summaries, in task order whatever the finishing order.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
-from multiprocessing import get_context
 from typing import Any
 
 import numpy as np
 
 from conductor.closedloop.planner import DEFAULT_PLANNER
 from conductor.core.errors import ConfigError
+from conductor.core.workers import init_worker, process_pool
 
 
 @dataclass(frozen=True)
@@ -56,12 +56,6 @@ def run_task(task: Task) -> list[dict[str, Any]]:
     return out
 
 
-def _init_worker(threads: int) -> None:
-    import torch
-
-    torch.set_num_threads(threads)
-
-
 def run_matrix(
     tasks: Sequence[Task],
     workers: int = 1,
@@ -72,15 +66,14 @@ def run_matrix(
     if workers < 1 or threads < 1:
         raise ConfigError("workers and threads must be >= 1")
     if workers == 1:
-        _init_worker(threads)
+        init_worker(threads)
         results = []
         for task in tasks:
             results.append(run_task(task))
             if on_done:
                 on_done(task, results[-1])
         return results
-    ctx = get_context("spawn")  # torch and fork do not mix
-    with ProcessPoolExecutor(workers, ctx, initializer=_init_worker, initargs=(threads,)) as pool:
+    with process_pool(workers, threads) as pool:
         futures = [pool.submit(run_task, t) for t in tasks]
         results = []
         for task, fut in zip(tasks, futures, strict=True):

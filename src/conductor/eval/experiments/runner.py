@@ -8,12 +8,12 @@ uses ``threads`` torch threads, so workers × threads should not exceed the core
 
 from __future__ import annotations
 
-import multiprocessing
 import tempfile
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from pathlib import Path
 
+from conductor.core.workers import init_worker, process_pool
 from conductor.eval.experiments.cells import CellResult, CellSpec, encode_scenario, run_cell
 from conductor.eval.experiments.result import ExperimentResult
 from conductor.eval.experiments.size import Size
@@ -21,12 +21,6 @@ from conductor.eval.experiments.size import Size
 Progress = Callable[[str, int, int], None]  # (phase, done, total)
 
 _COST = {"oracle": 0, "static-all": 1, "prediction-only": 1}
-
-
-def _init_worker(threads: int) -> None:
-    import torch
-
-    torch.set_num_threads(threads)
 
 
 def _encode(scenario, cache_dir: Path) -> str:
@@ -76,7 +70,7 @@ def _execute(scenarios, specs, cache: Path, workers: int, threads: int, on_progr
 
     results: dict[CellSpec, CellResult] = {}
     if workers <= 1:
-        _init_worker(threads)
+        init_worker(threads)
         for i, scenario in enumerate(scenarios):
             encode_scenario(scenario, cache)
             tick("encode", i + 1, len(scenarios))
@@ -84,8 +78,7 @@ def _execute(scenarios, specs, cache: Path, workers: int, threads: int, on_progr
             results[spec] = run_cell(spec, cache)
             tick("cells", i + 1, len(specs))
         return results
-    ctx = multiprocessing.get_context("spawn")  # no forked torch thread pools
-    with ProcessPoolExecutor(workers, ctx, initializer=_init_worker, initargs=(threads,)) as pool:
+    with process_pool(workers, threads) as pool:
         jobs = [pool.submit(_encode, s, cache) for s in scenarios]
         for i, job in enumerate(as_completed(jobs)):
             job.result()

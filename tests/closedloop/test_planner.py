@@ -157,6 +157,25 @@ def test_a_follower_whose_forecast_runs_into_the_ego_is_the_followers_to_avoid()
     assert unruled.first_conflict(0.0, ego, [closing]) is not None
 
 
+def test_a_follower_seen_behind_the_ego_stays_the_followers_once_the_ego_braked():
+    """A track seen 3.5 m behind the ego (1.2 m past its rear bumper) at 10 m/s, read
+    0.6 s later, after the ego slowed: extrapolated, it is now alongside the ego's rear
+    and runs into it. Where the ego was when the track was seen makes it a follower; a
+    planner that never saw the ego there, or without the rule, brakes for it."""
+    t = np.arange(0.0, 5.0, 0.1)
+    ghost = Obstacle(9, 0.0, 0.1, np.stack([46.5 + 10.0 * t, np.zeros_like(t)], axis=1)[None])
+    slowed = EgoState(54.0, 5.0)
+    planner = Planner(STRAIGHT, CONSTANT)
+    planner.decide(0.0, EgoState(50.0, 10.0), [])
+    assert planner.first_conflict(0.6, slowed, [ghost]) is None
+    assert Planner(STRAIGHT, CONSTANT).first_conflict(0.6, slowed, [ghost]) is not None
+    unruled = Planner(STRAIGHT, replace(CONSTANT, follower_speed=None))
+    unruled.decide(0.0, EgoState(50.0, 10.0), [])
+    assert unruled.first_conflict(0.6, slowed, [ghost]) is not None
+    beside = Obstacle(9, 0.0, 0.1, ghost.modes + np.array([2.5, 0.0]))  # seen 1 m behind
+    assert planner.first_conflict(0.6, slowed, [beside]) is not None
+
+
 def test_the_ego_stops_short_of_the_forecast_path_by_the_zone_margin():
     """A crossing vehicle whose forecast may be off sideways: the brake aims
     zone_margin_m further back along the route than the forecast path's edge."""

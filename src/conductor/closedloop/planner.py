@@ -40,12 +40,14 @@ passed in. Units: metres, seconds, m/s, m/s².
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from conductor.core.errors import ConfigError
 
+PAST_S = 3.0  # how far back the planner keeps the ego's poses (a remembered, stale track)
 ZONE_STEP_M = 0.25  # resolution of where the ego would enter an obstacle's path
 
 
@@ -89,10 +91,11 @@ class PlannerConfig:
     # (``closedloop.lane_keeping``: where they go along it is the forecast's); False:
     # checked as forecast (the authors' vehicle side).
     keep_lanes: bool = True
-    # An obstacle now behind the ego's rear bumper and moving its way faster than this
-    # (m/s along the ego's heading) is not checked: keeping the gap is the follower's
-    # (RSS's rear-end rule), and braking for it only shortens that gap. None: checked
-    # (the authors' vehicle side, which leaves out only what stays behind).
+    # An obstacle behind the ego's rear bumper (now, or where the ego was when the
+    # obstacle was seen) and moving its way faster than this (m/s along the ego's
+    # heading) is not checked: keeping the gap is the follower's (RSS's rear-end rule),
+    # and braking for it only shortens that gap. None: checked (the authors' vehicle
+    # side, which leaves out only what stays behind).
     follower_speed: float | None = 1.0
 
     def __post_init__(self) -> None:
@@ -260,6 +263,10 @@ class Planner:
         self._latch_ticks = 0
         self._latch_track: int | None = None
         self._latch_distances: list[float] = []
+        # the ego's pose (t, x, y, heading) at each decision, for the follower rule
+        self._past: deque[tuple[float, float, float, float]] = deque(
+            maxlen=int(np.ceil(PAST_S / config.tick_s)) + 1
+        )
 
     @property
     def latched(self) -> bool:
@@ -325,13 +332,40 @@ class Planner:
         return best
 
     def _follows(self, t_now: float, xy: np.ndarray, axis: np.ndarray, ob: Obstacle) -> bool:
-        """The obstacle is now behind the ego's rear bumper and its most likely mode moves
-        the ego's way faster than ``follower_speed`` over the next half second."""
+        """The obstacle's most likely mode moves the ego's way faster than
+        ``follower_speed`` over the next half second, and it is behind the ego's rear
+        bumper now, or was behind where the ego was at the obstacle's own time ``t0``.
+
+        The second reading is the one that holds for a forecast older than a tick (a
+        remembered track, a stale world model): its follower was behind when it was
+        last seen, and extrapolated at constant speed it runs into an ego that braked
+        since, which a follower keeping its gap would not (dev seed 1 of the overtake,
+        late fusion: the ego's own ghost seen 3 m behind it, remembered for 0.6 s,
+        caught up with the ego in its forecast and held it braking)."""
         if self.config.follower_speed is None:
             return False
         now, soon = ob.positions(np.array([t_now, t_now + 0.5]), 1)[0]
-        behind = float((now - xy) @ axis) < -self.ego_size[0] / 2
-        return behind and float((soon - now) @ axis) / 0.5 > self.config.follower_speed
+        if float((soon - now) @ axis) / 0.5 <= self.config.follower_speed:
+            return False
+        if float((now - xy) @ axis) < -self.ego_size[0] / 2:
+            return True
+        then = self._pose_at(ob.t0)
+        if then is None or ob.t0 >= t_now:
+            return False
+        seen = ob.positions(np.array([ob.t0]), 1)[0, 0]
+        back = np.array([np.cos(then[2]), np.sin(then[2])])
+        return float((seen - then[:2]) @ back) < -self.ego_size[0] / 2
+
+    def _pose_at(self, t: float) -> np.ndarray | None:
+        """The ego's (x, y, heading) at ``t`` from its decisions (None: before them)."""
+        if not self._past or t < self._past[0][0] - 1e-9:
+            return None
+        past = np.array(self._past)
+        heading = np.unwrap(past[:, 3])
+        return np.array(
+            [np.interp(t, past[:, 0], past[:, k]) for k in (1, 2)]
+            + [float(np.interp(t, past[:, 0], heading))]
+        )
 
     def _zone_entry(self, s0: float, s_hit: float, path_discs: np.ndarray, reach: float) -> float:
         """The first arc position in [s0, s_hit] where the ego's footprint comes within
@@ -355,6 +389,10 @@ class Planner:
 
     def decide(self, t_now: float, ego: EgoState, obstacles: list[Obstacle]) -> Decision:
         c = self.config
+        x, y = self.route.at(ego.s)
+        self._past.append(
+            (t_now, float(x), float(y), float(self.route.headings(np.array([ego.s]))[0]))
+        )
         conflict = self.first_conflict(t_now, ego, obstacles)
         target = self.target(ego)
         if ego.speed < target:

@@ -349,8 +349,10 @@ class Planner:
             return False
         if float((now - xy) @ axis) < -self.ego_size[0] / 2:
             return True
+        if ob.t0 >= t_now:  # seen now: the present reading above is the one
+            return False
         then = self._pose_at(ob.t0)
-        if then is None or ob.t0 >= t_now:
+        if then is None:
             return False
         seen = ob.positions(np.array([ob.t0]), 1)[0, 0]
         back = np.array([np.cos(then[2]), np.sin(then[2])])

@@ -30,7 +30,10 @@ def test_cell_figures_count_each_failure_mode():
     fig = cell_figures(runs)
     assert fig["success"] == 0.25 and fig["runs"] == 4
     assert (fig["collisions"], fig["false_brake_runs"], fig["slow_runs"]) == (1, 1, 1)
-    assert fig["min_ttc_median_s"] == 2.0  # over the runs that had a finite min-TTC
+    assert fig["min_ttc_median_s"] == 2.0 and fig["min_ttc_worst_s"] == 0.0
+    # one near miss among conflict-free runs is the cell's worst, not its median
+    calm = cell_figures([_summary(s, True, ttc=math.inf) for s in range(3)] + runs[1:2])
+    assert calm["min_ttc_median_s"] == math.inf and calm["min_ttc_worst_s"] == 0.0
     assert fig["aoi_p95_median_ms"] == 150.0 and fig["seeds"] == [0, 1, 2, 3]
 
 

@@ -195,10 +195,11 @@ def _tiny_ltap(visibility="clear", load=2, seed=0, duration_s=1.0):
     return replace(base, sim=coarse, duration_s=duration_s)
 
 
-@pytest.mark.parametrize("method", ["late", "late-paper", "ego-only"])
+@pytest.mark.parametrize("method", ["late", "late-paper", "late-wbf", "ego-only"])
 def test_object_level_methods_publish_from_their_agents_sweeps(scene, method):
     """Late fusion merges every agent's own boxes at the edge 50 ms after each 10 Hz
-    sweep (late-paper: every agent re-senses each 50 ms tick); ego-only tracks the
+    sweep (late-paper: every agent re-senses each 50 ms tick; late-wbf: the same by
+    weighted box fusion); ego-only tracks the
     ego's alone, on board: its world models list only the ego, their age the
     detector's and the tracking and prediction time (no radio)."""
     from conductor.closedloop.late_source import LateSource
@@ -214,6 +215,7 @@ def test_object_level_methods_publish_from_their_agents_sweeps(scene, method):
     source = LateSource(
         SweepEncoder(model), pipeline, AoIModel(), np.random.default_rng(0),
         method == "ego-only", sense_period_s=0.05 if paper else 0.1,
+        merge="wbf" if method == "late-wbf" else "nms",
     )  # fmt: skip
     publish = source.publish
 

@@ -76,8 +76,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="who makes the world model: the Oracle (ground truth, delay --delay-ms), "
         "the feature-level edge running a policy (static = every contributor, no "
         "control; joint; joint-paper = Algorithm 1), late fusion (per-agent boxes "
-        "merged at the edge 50 ms after each 10 Hz sweep; late-paper: every agent "
-        "re-senses each 50 ms), the ego alone (ego-only), or the ego fusing its "
+        "merged at the edge 50 ms after each 10 Hz sweep by rotated NMS; late-paper: "
+        "every agent re-senses each 50 ms; late-wbf: weighted box fusion across agents "
+        "instead of NMS), the ego alone (ego-only), or the ego fusing its "
         "neighbours on its own canvas (cmp: V2V, no RSU)",
     )
     p.add_argument("--delay-ms", type=float, default=0.0, help="run: the Oracle's delay Δ")
@@ -277,7 +278,7 @@ def _matrix(args: argparse.Namespace) -> int:
                         method,
                         f"{fig['success']:.2f}",
                         f"{fig['collisions']}/{fig['false_brake_runs']}/{fig['slow_runs']}",
-                        f"{fig['min_ttc_median_s']:.2f}",
+                        f"{fig['min_ttc_median_s']:.2f} ({fig['min_ttc_worst_s']:.2f})",
                         "-" if aoi is None else f"{aoi:.0f}",
                     ]
                 )
@@ -297,7 +298,7 @@ def _matrix(args: argparse.Namespace) -> int:
         "method",
         "success",
         "coll/false-brake/slow",
-        "min-TTC med (s)",
+        "min-TTC med (worst), s",
         "AoI p95 med (ms)",
     ]
     console.print(figure_table(title, header, rows))

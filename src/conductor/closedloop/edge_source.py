@@ -81,7 +81,8 @@ def late_source(
     timing: Timing = "modelled",
     encoder: SweepEncoder | None = None,
 ) -> LateSource:
-    """Late fusion ("late"; "late-paper" re-senses every 50 ms) or ego-only ("ego-only"):
+    """Late fusion ("late"; "late-paper" re-senses every 50 ms; "late-wbf" merges by
+    weighted box fusion) or ego-only ("ego-only"):
     the shipped models, the edge's tracker and prediction (every moving track fresh),
     the default network model."""
     model, pipeline = _shipped_pipeline("static-all", sim_config, seed, timing)
@@ -90,6 +91,7 @@ def late_source(
         encoder or SweepEncoder(model), pipeline, AoIModel(), rng,
         ego_only=method == "ego-only",
         sense_period_s=LATE_PERIOD_S if method == "late-paper" else LIDAR_PERIOD_S,
+        merge="wbf" if method == "late-wbf" else "nms",
     )  # fmt: skip
 
 

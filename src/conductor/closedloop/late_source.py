@@ -3,7 +3,8 @@
 **Late fusion** (the paper's LF baseline, §5.10): every contributor (the RSU and each
 cooperating CAV) detects on its own sweep and uplinks its box list (a few hundred
 bytes); the edge merges the lists that arrived when its cycle closes (rotated NMS
-over every agent's boxes in the locale frame) and runs the same tracking, prediction
+over every agent's boxes in the locale frame; ``late-wbf``: weighted box fusion across
+agents, :mod:`~conductor.perception.box_merge`) and runs the same tracking, prediction
 and serialization as the feature-level edge (:meth:`EdgePipeline.step_merged`),
 publishing every 50 ms, "since per-agent 3D detection and the object-level merge are
 both cheap". Its AoI: the last merged list's detector + uplink time, the edge's
@@ -35,9 +36,9 @@ from conductor.closedloop.sensing import Sensed, SweepEncoder, sense
 from conductor.core.contracts import AgentKind, Detections, WorldModel
 from conductor.core.errors import TimeOrderError
 from conductor.edge.pipeline import EdgePipeline
-from conductor.eval.detection_eval import late_fusion
 from conductor.network.aoi import AoIModel
 from conductor.network.delay_table import lognormal_from_mean_p95
+from conductor.perception.box_merge import Merge, merge_boxes
 from conductor.sim.simulator import LocaleSimulator
 
 LATE_PERIOD_S = 0.05  # LF publishes once per planner tick (paper §5.10)
@@ -62,6 +63,7 @@ class LateSource:
     ego_only: bool = False
     period_s: float = LATE_PERIOD_S
     sense_period_s: float = LIDAR_PERIOD_S  # LATE_PERIOD_S: late-paper (a new sweep each tick)
+    merge: Merge = "nms"  # "wbf": late-wbf (weighted box fusion across agents)
     published: int = 0
     lost: int = 0
 
@@ -83,7 +85,8 @@ class LateSource:
             return None
         last_ms = max(ages[k] for k in arrived)
         merged = [sensed[k].detections for k in arrived]
-        detections = late_fusion(merged, self.encoder.model.config.nms_iou, frame.t)
+        iou = self.encoder.model.config.nms_iou
+        detections = merge_boxes(merged, iou, frame.t, self.merge)
         ids = [int(sensed[k].message.agent_id) for k in arrived]
         try:
             result = self.pipeline.step_merged(detections, t + self.period_s, ids)

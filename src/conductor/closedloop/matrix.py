@@ -90,14 +90,16 @@ def cell_figures(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
     ttc = np.array([r["min_ttc_s"] for r in runs], float)
     aoi = [r["aoi_p95_ms"] for r in runs if r["aoi_p95_ms"] is not None]
     known = [r["threat_first_known_s"] for r in runs if r["threat_first_known_s"] is not None]
-    finite = ttc[np.isfinite(ttc)]
     return {
         "runs": len(runs),
         "success": float(np.mean([r["success"] for r in runs])) if runs else float("nan"),
         "collisions": int(sum(r["collision"] for r in runs)),
         "false_brake_runs": int(sum(r["false_brakes"] > 0 for r in runs)),
         "slow_runs": int(sum(r["mean_speed"] < SPEED_SHARE * r["reference_speed"] for r in runs)),
-        "min_ttc_median_s": float(np.median(finite)) if finite.size else float("inf"),
+        # over every run: inf (no conflict on ground truth) counts, so one near miss
+        # among conflict-free runs is the cell's worst, not its median
+        "min_ttc_median_s": float(np.median(ttc)) if ttc.size else float("inf"),
+        "min_ttc_worst_s": float(ttc.min()) if ttc.size else float("inf"),
         "aoi_p95_median_ms": float(np.median(aoi)) if aoi else None,
         "threat_known_median_s": float(np.median(known)) if known else None,
         "seeds": [r["seed"] for r in runs],

@@ -13,9 +13,12 @@ if TYPE_CHECKING:  # the CLI imports the names without the simulator
 
 # oracle: ground truth (delay Δ); static/joint/joint-paper: the feature-level edge;
 # late: per-agent detection + object-level merge at the edge (late-paper: every agent
-# re-senses each 50 ms); ego-only: no cooperation; cmp: the ego fuses its neighbours on
-# its own canvas (V2V, no RSU, no edge)
-METHODS = ("oracle", "late", "late-paper", "static", "joint", "joint-paper", "ego-only", "cmp")
+# re-senses each 50 ms; late-wbf: weighted box fusion instead of NMS); ego-only: no
+# cooperation; cmp: the ego fuses its neighbours on its own canvas (V2V, no RSU, no edge)
+METHODS = (
+    "oracle", "late", "late-paper", "late-wbf", "static", "joint", "joint-paper", "ego-only",
+    "cmp",
+)  # fmt: skip
 
 
 def make_source(
@@ -33,7 +36,7 @@ def make_source(
         return OracleSource(delay_ms / 1e3, oracle_seen_only)
     if method in EDGE_POLICIES:
         return edge_source(method, scenario.sim, scenario.seed, encoder=encoder)
-    if method in ("late", "late-paper", "ego-only"):
+    if method in ("late", "late-paper", "late-wbf", "ego-only"):
         return late_source(method, scenario.sim, scenario.seed, encoder=encoder)
     if method == "cmp":
         from conductor.closedloop.cmp_source import CmpSource

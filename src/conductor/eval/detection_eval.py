@@ -13,7 +13,9 @@ the settings then differ only in what the edge fuses:
 * ``rsu+all (no codec)``: every agent's full compressed map in fp32, no PSM mask
   (the cost of the message codec);
 * ``late``: each agent detects on its own features, the edge merges the boxes in
-  the locale frame with rotated NMS.
+  the locale frame with rotated NMS (the field's late fusion);
+* ``late-wbf``: the same boxes merged by weighted box fusion across agents
+  (:mod:`~conductor.perception.box_merge`).
 
 Ground truth: in-locale objects inside the fusion canvas with at least
 ``min_points`` returns summed over all cooperating agents (the same set for every
@@ -37,9 +39,9 @@ from conductor.control.selectors import BlindCellSelector, SelectionContext
 from conductor.core.contracts import Detections, Frame
 from conductor.eval.detection import DetectionAccumulator
 from conductor.perception import codec
+from conductor.perception.box_merge import WBF_MIN_SCORE, merge_boxes
 from conductor.perception.grid import BevGrid
 from conductor.perception.model import WorldFusion
-from conductor.perception.nms import rotated_nms
 
 
 @dataclass(frozen=True)
@@ -51,6 +53,8 @@ class EvalConfig:
     # CAV messages as old as this many frames (contributor delay, the RSU current);
     # the first ``delay_frames`` frames of each run only fill the history.
     delay_frames: int = 0
+    # late-wbf's publish threshold on its fused (noisy-OR) scores; 0 keeps every cluster
+    wbf_min_score: float = WBF_MIN_SCORE
 
 
 def ground_truth(
@@ -128,15 +132,6 @@ def plot_pr_curves(curves: dict[str, dict[str, dict[str, list[float]]]], path) -
     plt.close(fig)
 
 
-def late_fusion(per_agent: list[Detections], nms_iou: float, t_sense: float) -> Detections:
-    """Object-level merge: all agents' boxes in the locale frame, rotated NMS."""
-    boxes = np.concatenate([d.boxes for d in per_agent])
-    scores = np.concatenate([d.scores for d in per_agent])
-    labels = np.concatenate([d.labels for d in per_agent])
-    keep = rotated_nms(boxes, scores, nms_iou)
-    return Detections(boxes[keep], scores[keep], labels[keep], t_sense)
-
-
 def _fused_detect(
     model: WorldFusion,
     decoded: list[codec.Decoded],
@@ -185,7 +180,7 @@ def evaluate_detection(
     rng = np.random.default_rng(cfg.seed)
     k = cfg.random_k
     settings = ["rsu-only", f"rsu+random-{k}", f"rsu+selected-{k}", "rsu+all"]
-    settings += ["rsu+all (no codec)", "late"]
+    settings += ["rsu+all (no codec)", "late", "late-wbf"]
     selector = BlindCellSelector()
     grid = model.config.grid
     acc = {s: DetectionAccumulator(matched_precision=cfg.matched_precision) for s in settings}
@@ -235,7 +230,10 @@ def evaluate_detection(
         per_agent = [
             model.decode_heads(o.heads, p, frame.t) for o, p in zip(outs, poses, strict=True)
         ]
-        results["late"] = late_fusion(per_agent, model.config.nms_iou, frame.t)
+        results["late"] = merge_boxes(per_agent, model.config.nms_iou, frame.t, "nms")
+        results["late-wbf"] = merge_boxes(
+            per_agent, model.config.nms_iou, frame.t, "wbf", min_score=cfg.wbf_min_score
+        )
         gt_boxes, gt_occ, gt_hidden = ground_truth(frame, model, cfg.min_points)
         for name, det in results.items():
             acc[name].add(det.boxes, det.scores, gt_boxes, gt_occ, gt_hidden)

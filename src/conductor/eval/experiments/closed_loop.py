@@ -6,9 +6,10 @@ simulation in which the ego drives on the method's world model
 worker pool size. Reported on the closed loop's report seeds (``Size.closedloop_seed``
 on; the planner and the scenarios were developed on seeds 0–9):
 
-- the method matrix: success and median min-TTC per (geometry, visibility, load,
-  method) with the median AoI p95 the planner saw (Figs. 7–8, Table 6 for the
-  occluded-stressed cells; the CMP-class arm where it is among the methods);
+- the method matrix: success and min-TTC (median over every run, inf when ground truth
+  never had a conflict, and the worst) per (geometry, visibility, load, method) with
+  the median AoI p95 the planner saw (Figs. 7–8, Table 6 for the occluded-stressed
+  cells; the CMP-class arm where it is among the methods);
 - the Oracle delay sweep per geometry (clear cell, load 4): success against Δ and the
   delay where it falls through 0.5 (the paper reads Z = 300 ms there), for the default
   planner and for the authors' planner reading each forecast's first point as the
@@ -148,6 +149,7 @@ def summarize(
                         "false_brake_runs": fig["false_brake_runs"],
                         "slow_runs": fig["slow_runs"],
                         "min_ttc_median_s": fig["min_ttc_median_s"],
+                        "min_ttc_worst_s": fig["min_ttc_worst_s"],
                         "aoi_p95_median_ms": np.nan if aoi is None else aoi,
                         "runs": fig["runs"],
                     }

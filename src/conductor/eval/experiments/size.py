@@ -50,7 +50,7 @@ class Size:
         ("occluded", 12),
     )
     closedloop_methods: tuple[str, ...] = (
-        "late", "late-paper", "static", "joint", "joint-paper", "cmp",
+        "late", "late-paper", "late-wbf", "static", "joint", "joint-paper", "cmp",
     )  # fmt: skip
     oracle_seeds: int = 10
     oracle_delays_ms: tuple[int, ...] = tuple(range(0, 3001, 250))

@@ -55,8 +55,7 @@ def merge_boxes(
     if merge not in MERGES:
         raise ConfigError(f"unknown late-fusion merge {merge!r}; choose one of {MERGES}")
     if not per_agent:
-        empty = np.zeros(0, np.float32)
-        return Detections(np.zeros((0, 7), np.float32), empty, np.zeros(0, np.int8), t_sense)
+        return _empty(t_sense)
     boxes = np.concatenate([d.boxes for d in per_agent])
     scores = np.concatenate([d.scores for d in per_agent])
     labels = np.concatenate([d.labels for d in per_agent])
@@ -66,16 +65,22 @@ def merge_boxes(
     agent = np.concatenate([np.full(len(d), k) for k, d in enumerate(per_agent)])
     leaders, members = cluster_across_agents(boxes, scores, agent, iou, gate_m)
     evidence = np.array([1.0 - np.prod(1.0 - scores[m].astype(np.float64)) for m in members])
-    keep = np.flatnonzero(evidence >= min_score) if members else np.zeros(0, np.int64)
+    keep = np.flatnonzero(evidence >= min_score)
     keep = keep[np.argsort(-evidence[keep], kind="stable")]
     if keep.size == 0:
-        return Detections(boxes[:0], scores[:0], labels[:0], t_sense)
+        return _empty(t_sense)
     fused = np.stack([weighted_box(boxes[members[k]], scores[members[k]]) for k in keep])
     return Detections(
         fused.astype(np.float32),
         evidence[keep].astype(np.float32),
         labels[leaders[keep]],
         t_sense,
+    )
+
+
+def _empty(t_sense: float) -> Detections:
+    return Detections(
+        np.zeros((0, 7), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int8), t_sense
     )
 
 

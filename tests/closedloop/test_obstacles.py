@@ -42,6 +42,9 @@ def test_tracks_become_obstacles_best_mode_first_from_their_position():
     # without a forecast: rolled forward at the track's velocity
     np.testing.assert_allclose(obs[9].positions(np.array([3.0]), 1)[0, 0], [0.0, 15.0], atol=1e-6)
     assert set(o.track_id for o in from_world_model(_world_model(), exclude={9})) == {4}
+    # each carries its track's velocity (the forecast's first step is no speed)
+    np.testing.assert_allclose(obs[9].velocity, [0.0, -5.0])
+    np.testing.assert_allclose(four.velocity, [0.0, 0.0])
 
 
 def test_the_edge_wins_within_four_metres_of_a_local_detection():

@@ -120,3 +120,29 @@ def test_a_mode_into_a_green_movement_is_left_as_it_is(junction):
     out = rules.apply([ob], 0.0)[0]
     np.testing.assert_allclose(out.modes[0], turning)
     assert front_past_line(Obstacle(9, 0.0, 0.1, out.modes[1:]), line, direction) < 1e-6
+
+
+def test_the_stopping_test_reads_the_tracked_speed_not_a_reused_forecasts_first_step(junction):
+    """A red-runner 15 m before its line at 13 m/s whose forecast was reused from an
+    earlier update: its waypoints lag the track by 1.0 m (inside the cache's divergence
+    radius), so the step from the track to the first waypoint reads 3 m/s. On that
+    step alone it would look able to stop; on its tracked velocity it cannot."""
+    sim, _, line, direction = junction
+    rules = SignalExpectation(sim.locale, sim.traffic.signals, decel=4.0)
+    near = approaching(line, direction, 15.0, 13.0)
+    lagging = near.modes.copy()
+    lagging[:, 1:] -= 1.0 * direction
+    untracked = Obstacle(5, 0.0, 0.1, lagging, size=near.size)
+    assert front_past_line(rules.apply([untracked], 0.0)[0], line, direction) < 1e-6
+    tracked = Obstacle(5, 0.0, 0.1, lagging, size=near.size, velocity=13.0 * direction)
+    assert rules.apply([tracked], 0.0)[0] is tracked
+    # and a slow tracked car at the same place is still expected to stop
+    slow = Obstacle(5, 0.0, 0.1, lagging, size=near.size, velocity=3.0 * direction)
+    assert front_past_line(rules.apply([slow], 0.0)[0], line, direction) < 1e-6
+
+
+def test_an_obstacle_refuses_a_bad_velocity():
+    with pytest.raises(ConfigError):
+        Obstacle(1, 0.0, 0.1, np.zeros((1, 3, 2)), velocity=np.array([np.nan, 0.0]))
+    with pytest.raises(ConfigError):
+        Obstacle(1, 0.0, 0.1, np.zeros((1, 3, 2)), velocity=np.zeros(3))

@@ -67,16 +67,16 @@ def from_world_model(
         xy = tracks.boxes[i, :2].astype(np.float64)
         size = (float(tracks.boxes[i, 3]), float(tracks.boxes[i, 4]))
         yaw = float(tracks.boxes[i, 6])
+        vel = tracks.velocities[i, :2].astype(np.float64)
         row = row_of.get(tid)
         if row is not None and fc.trajectories.shape[2] > 0:
             order = np.argsort(-fc.probabilities[row], kind="stable")
             trajs = fc.trajectories[row, order].astype(np.float64)
             modes = np.concatenate([np.broadcast_to(xy, (len(trajs), 1, 2)), trajs], axis=1)
-            out.append(Obstacle(tid, fc.t_origin, fc.dt, modes, True, size, yaw))
         else:
             steps = np.arange(int(ROLL_OUT_S / fc.dt) + 1)[:, None] * fc.dt
-            modes = (xy + steps * tracks.velocities[i, :2].astype(np.float64))[None]
-            out.append(Obstacle(tid, fc.t_origin, fc.dt, modes, True, size, yaw))
+            modes = (xy + steps * vel)[None]
+        out.append(Obstacle(tid, fc.t_origin, fc.dt, modes, True, size, yaw, vel))
     return out
 
 

@@ -183,7 +183,10 @@ class Route:
 class Obstacle:
     """Something the ego may hit: ``modes`` (M, T, 2) positions at ``t0 + k·dt``
     (k = 0 .. T−1, row 0 its position at ``t0``), best mode first; ``edge``: from the
-    world model (else the ego's own detection)."""
+    world model (else the ego's own detection); ``velocity``: its tracked (vx, vy) at
+    ``t0`` where a tracker estimated one (row 0 and the forecast's first waypoint can
+    come from different estimates: a reused forecast lags its track by up to the
+    divergence gate's radius, so their difference is no speed)."""
 
     track_id: int
     t0: float
@@ -192,6 +195,7 @@ class Obstacle:
     edge: bool = True
     size: tuple[float, float] = (4.6, 1.9)  # length, width
     yaw: float = 0.0  # heading where the trajectory does not move
+    velocity: np.ndarray | None = None  # (2,) tracked velocity at t0, m/s
 
     def __post_init__(self) -> None:
         m = np.asarray(self.modes, dtype=np.float64)
@@ -200,6 +204,11 @@ class Obstacle:
         if not np.isfinite(m).all() or not self.dt > 0:
             raise ConfigError("Obstacle: finite modes and a positive dt")
         object.__setattr__(self, "modes", m)
+        if self.velocity is not None:
+            v = np.asarray(self.velocity, dtype=np.float64)
+            if v.shape != (2,) or not np.isfinite(v).all():
+                raise ConfigError("Obstacle.velocity must be a finite (2,) vector")
+            object.__setattr__(self, "velocity", v)
 
     def headings(self, positions: np.ndarray) -> np.ndarray:
         """(m, n) headings along (m, n, 2) sampled positions (``yaw`` where still)."""

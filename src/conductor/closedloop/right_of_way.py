@@ -20,7 +20,13 @@ onset of yellow measure mean decelerations near 3 m/s² with upper percentiles o
 
 A vehicle is checked against a light when, at its forecast's origin, its centre lies
 on an approach lane's centre line (within half a lane), upstream of the stop line,
-and it heads along the lane. Each forecast mode that would take a movement showing
+and it heads along the lane. Its speed is its track's (the forecast's first step where
+it has none): a forecast the edge reused from an earlier update is anchored to the
+times, not to the track's new position, so its first waypoint may lag the track by up
+to the cache's divergence radius (1.3 m at 13 m/s), and the step from the track to it
+read a red-runner at 13 m/s as a car at 3–8 m/s that could still stop (LTAP/OD,
+occluded, load 12, Joint, seed 102: held at its line for 0.6 s, then an emergency stop
+in its path). Each forecast mode that would take a movement showing
 red or yellow (the connector nearest to where the mode crosses into the junction) is
 then held at the stop line from the first sample where the front would pass it; a
 mode into a green movement (a right turn beside a red through) is left as it is.
@@ -91,7 +97,10 @@ class SignalExpectation:
     def _expect(self, ob: Obstacle, lights: np.ndarray) -> Obstacle:
         path = ob.modes[0]
         p0 = path[0]
-        v = (path[1] - p0) / ob.dt if len(path) > 1 else np.zeros(2)
+        if ob.velocity is not None:
+            v = ob.velocity
+        else:
+            v = (path[1] - p0) / ob.dt if len(path) > 1 else np.zeros(2)
         speed = float(np.hypot(*v))
         heading = v / speed if speed > 0.1 else np.array([np.cos(ob.yaw), np.sin(ob.yaw)])
         half = ob.size[0] / 2.0

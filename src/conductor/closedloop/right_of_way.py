@@ -24,7 +24,7 @@ and it heads along the lane. Its speed is its track's (the forecast's first step
 it has none): a forecast the edge reused from an earlier update is anchored to the
 times, not to the track's new position, so its first waypoint may lag the track by up
 to the cache's divergence radius (1.3 m at 13 m/s), and the step from the track to it
-read a red-runner at 13 m/s as a car at 3–8 m/s that could still stop (LTAP/OD,
+read a red-runner at 13 m/s as a car at 2.7–10 m/s that could still stop (LTAP/OD,
 occluded, load 12, Joint, seed 102: held at its line for 0.6 s, then an emergency stop
 in its path). Each forecast mode that would take a movement showing
 red or yellow (the connector nearest to where the mode crosses into the junction) is

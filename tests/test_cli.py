@@ -161,9 +161,12 @@ def test_eval_tracking_prints_mota_per_sequence(capsys, tmp_path):
     assert main(["eval", "tracking", "--seconds", "1", "--seeds", "3,4", "--json", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "MOTA" in printed and "locale-a-s3" in printed
-    rows = json.loads(out.read_text())["sequences"]
+    figures = json.loads(out.read_text())
+    rows = figures["sequences"]
     assert len(rows) == 2 and all(-1.0 <= r["mota"] <= 1.0 for r in rows)
+    assert figures["tracker_gate"] == "time" and "time tracker gate" in printed
     _one_line_error(capsys, ["eval", "tracking", "--seeds", "x"], "--seeds")
+    _one_line_error(capsys, ["eval", "tracking", "--tracker-gate", "wide"], "--tracker-gate")
     _one_line_error(capsys, ["eval", "nothing"], "invalid choice: 'nothing'")
 
 

@@ -3,8 +3,8 @@ import pytest
 
 from conductor.core.clock import FakeClock
 from conductor.core.contracts import Detections
-from conductor.core.errors import TimeOrderError
-from conductor.tracking.association import convex_hull_area, giou_pairs
+from conductor.core.errors import ConfigError, TimeOrderError
+from conductor.tracking.association import convex_hull_area, gate_radii, giou_pairs
 from conductor.tracking.config import TrackerConfig
 from conductor.tracking.reference import ReferenceTracker, pair_giou
 from conductor.tracking.tracker import BatchedTracker
@@ -95,12 +95,13 @@ def test_empty_frames_and_bad_detections():
         tracker.update(np.zeros((0, 7)), 0.2)
 
 
-def test_batched_equals_reference():
+@pytest.mark.parametrize("scaling", ["time", "fixed"])
+def test_batched_equals_reference(scaling):
     rng = np.random.default_rng(4)
     n_objects = 25
     start = rng.uniform(-40, 40, (n_objects, 2))
     vel = rng.uniform(-10, 10, (n_objects, 2))
-    cfg = TrackerConfig()
+    cfg = TrackerConfig(gate_scaling=scaling)
     batched, ref = BatchedTracker(cfg, FakeClock()), ReferenceTracker(cfg)
     for k in range(40):
         pos = start + vel * k * DT + rng.normal(0, 0.2, (n_objects, 2))
@@ -179,3 +180,37 @@ def test_a_pause_longer_than_max_gap_restarts_tracking_without_overflow():
     later = tracker.update(np.array([_car(4.0, 0.0)]), 1e300)  # no overflow, a fresh start
     assert np.all(np.isfinite(tracker._s.x)) and np.all(np.isfinite(tracker._s.p))
     assert len(tracker) == 1 and int(tracker._s.ids[0]) > first_id and len(later) == 0
+
+
+def test_a_newborn_does_not_read_a_box_metres_away_as_its_velocity():
+    # A ghost box starts a track; 0.1 s later the real car's box lies 3.8 m away. The
+    # wave-1 gate (4 m at every update) lets the newborn take it: a parked car at 17 m/s.
+    frames = [[_car(0.0, 0.0)], [_car(3.8, 0.0)], [_car(3.9, 0.0)], [_car(4.0, 0.0)]]
+    fixed = _run(BatchedTracker(TrackerConfig(min_hits=1, gate_scaling="fixed")), frames)
+    assert np.hypot(*fixed[1].velocities[0, :2]) > 10.0
+    timed = _run(BatchedTracker(TrackerConfig(min_hits=1)), frames)
+    assert len(timed[1]) == 2  # the ghost's track coasts; the car gets its own
+    for out in timed[1:]:
+        assert np.all(np.hypot(out.velocities[:, 0], out.velocities[:, 1]) < 5.0)
+
+
+def test_a_fast_car_keeps_one_id_through_missed_updates_under_the_time_gate():
+    frames = [[_car(14.0 * DT * k, 0.0)] for k in range(20)]  # 14 m/s
+    frames[1] = []  # missed right after birth: 2.8 m from the birth box at 0.2 s
+    frames[8] = frames[9] = []  # and twice once its velocity is known
+    outs = _run(BatchedTracker(TrackerConfig(min_hits=3)), frames)
+    assert len({int(i) for o in outs for i in o.ids}) == 1
+    np.testing.assert_allclose(outs[-1].velocities[0, 0], 14.0, atol=1.0)
+
+
+def test_the_time_gate_grows_with_the_time_unseen_and_is_capped():
+    cfg = TrackerConfig(gate_floor=1.0, gate_speed=8.0, birth_gate_speed=20.0, gate_distance=4.0)
+    hits = np.array([1, 1, 5, 5, 5])
+    since = np.array([0.1, 0.5, 0.1, 0.2, 1.0])
+    np.testing.assert_allclose(gate_radii(cfg, hits, since), [3.0, 4.0, 1.8, 2.6, 4.0])
+    fixed = gate_radii(TrackerConfig(gate_scaling="fixed"), hits, since)
+    np.testing.assert_allclose(fixed, 4.0)
+    with pytest.raises(ConfigError):
+        TrackerConfig(gate_scaling="mahalanobis")
+    with pytest.raises(ConfigError):
+        TrackerConfig(gate_speed=float("nan"))

@@ -69,6 +69,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="tracking: what the tracker is fed: noisy ground truth, or the shipped "
         "perception on the simulated sweeps (the RSU alone, or fused with every CAV)",
     )
+    p.add_argument(
+        "--tracker-gate",
+        choices=("time", "fixed"),
+        default="time",
+        help="tracking: the tracker's centre gate: grown with the time since each track was "
+        "last matched (default), or wave 1's fixed 4 m at every update",
+    )
     add_config(p)
     add_threads(p)
     p.add_argument("--seed", type=seed_value, default=0, help="seed of the random choices")
@@ -248,6 +255,7 @@ def _tracking(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
     from conductor.perception.model import WorldFusion, weights_for
     from conductor.sim.presets import preset, world_of
     from conductor.sim.simulator import LocaleSimulator
+    from conductor.tracking.config import TrackerConfig
 
     if args.preset == "sweep":
         raise CliError("eval tracking runs on a study locale: --preset locale-a or locale-b")
@@ -269,7 +277,10 @@ def _tracking(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
                 sim = LocaleSimulator(cfg, seed)
                 source = detector_source(model, args.detections)
             result = evaluate_sequence(
-                sim.frames(args.seconds), source, on_frame=lambda: bar.advance(task)
+                sim.frames(args.seconds),
+                source,
+                config=TrackerConfig(gate_scaling=args.tracker_gate),
+                on_frame=lambda: bar.advance(task),
             )
             rows.append({"sequence": f"{args.preset}-s{seed}", **result})
     cols = ["sequence", "frames", "MOTA", "MOTP (m)", "ID switches", "IDF1", "tracks", "update ms"]
@@ -291,7 +302,10 @@ def _tracking(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
         if model is None
         else f"detections: the shipped perception, {args.detections}, {args.world} world"
     )
-    title = f"eval tracking --preset {args.preset} ({source_text}; 2 m gate)"
+    title = (
+        f"eval tracking --preset {args.preset} ({source_text}; {args.tracker_gate} tracker "
+        "gate; scored with a 2 m gate)"
+    )
     console.print(figure_table(title, cols, table))
     if args.json:
         write_json(
@@ -301,6 +315,7 @@ def _tracking(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
                 "preset": args.preset,
                 "detections": args.detections,
                 "world": args.world,
+                "tracker_gate": args.tracker_gate,
                 "sequences": rows,
             },
         )

@@ -12,6 +12,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from conductor.core.geometry import bev_corners, convex_intersection_area
+from conductor.tracking.config import TrackerConfig
 
 _BIG = 1e6
 
@@ -66,8 +67,31 @@ def giou_pairs(
     return inter / np.maximum(union, 1e-12) - (hull - union) / np.maximum(hull, 1e-12)
 
 
-def cost_matrix(track_boxes: np.ndarray, det_boxes: np.ndarray, gate_distance: float) -> np.ndarray:
-    """(M, N) cost 1 − GIoU for pairs within the centre-distance gate, else a huge cost."""
+def gate_radii(config: TrackerConfig, hits: np.ndarray, since_observed: np.ndarray) -> np.ndarray:
+    """(M,) centre-distance gate of each track, metres.
+
+    ``"fixed"``: ``gate_distance`` for every track. ``"time"``: ``gate_floor`` plus the
+    distance the prediction can be off by in the ``since_observed`` seconds since the
+    track was last matched, at ``gate_speed`` for a track with a measured velocity and
+    ``birth_gate_speed`` for one matched only once (predicted at rest), capped at
+    ``gate_distance``. A 4 m gate at 10 Hz admits a 40 m/s jump, which a newborn reads
+    as its velocity.
+    """
+    hits = np.asarray(hits)
+    if config.gate_scaling == "fixed":
+        return np.full(len(hits), config.gate_distance)
+    speed = np.where(hits <= 1, config.birth_gate_speed, config.gate_speed)
+    grown = config.gate_floor + speed * np.maximum(np.asarray(since_observed, np.float64), 0.0)
+    return np.minimum(config.gate_distance, grown)
+
+
+def cost_matrix(
+    track_boxes: np.ndarray, det_boxes: np.ndarray, gate_distance: float | np.ndarray
+) -> np.ndarray:
+    """(M, N) cost 1 − GIoU for pairs within the centre-distance gate, else a huge cost.
+
+    ``gate_distance`` is one radius for every track or an (M,) radius per track.
+    """
     m, n = len(track_boxes), len(det_boxes)
     cost = np.full((m, n), _BIG)
     if m == 0 or n == 0:
@@ -76,7 +100,8 @@ def cost_matrix(track_boxes: np.ndarray, det_boxes: np.ndarray, gate_distance: f
         track_boxes[:, None, 0] - det_boxes[None, :, 0],
         track_boxes[:, None, 1] - det_boxes[None, :, 1],
     )
-    ia, ib = np.nonzero(d <= gate_distance)
+    gate = np.broadcast_to(np.asarray(gate_distance, np.float64), (m,))
+    ia, ib = np.nonzero(d <= gate[:, None])
     cost[ia, ib] = 1.0 - giou_pairs(track_boxes, det_boxes, ia, ib)
     return cost
 

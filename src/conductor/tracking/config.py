@@ -17,7 +17,13 @@ class TrackerConfig:
 
     min_hits: int = 3
     max_age: int = 3
-    gate_distance: float = 4.0  # metres between predicted and detected centres
+    gate_distance: float = 4.0  # metres between predicted and detected centres (the cap)
+    # "time": the gate grows with the time since the track was last matched (below);
+    # "fixed": gate_distance at every update whatever the time step (wave 1's gate).
+    gate_scaling: str = "time"
+    gate_floor: float = 1.5  # m: box-centre jitter allowed at any time step (dev seeds)
+    gate_speed: float = 8.0  # m/s of velocity error a track with a measured velocity carries
+    birth_gate_speed: float = 20.0  # m/s: a track matched once has no velocity yet
     giou_threshold: float = -0.2  # AB3DMOT's threshold for cars
     meas_pos_sd: float = 0.2
     meas_yaw_sd: float = 0.06
@@ -37,5 +43,10 @@ class TrackerConfig:
             raise ConfigError("min_hits >= 1, max_age >= 0 and history_steps >= 2 required")
         if self.gate_distance <= 0:
             raise ConfigError("gate_distance must be positive")
+        if self.gate_scaling not in ("time", "fixed"):
+            raise ConfigError(f"gate_scaling must be 'time' or 'fixed', got {self.gate_scaling!r}")
+        gates = (self.gate_floor, self.gate_speed, self.birth_gate_speed)
+        if not all(0 <= g < 1e6 for g in gates):
+            raise ConfigError(f"gate_floor and the gate speeds must be in [0, 1e6), got {gates}")
         if not (0 < self.max_gap_s < 1e6):
             raise ConfigError(f"max_gap_s must be in (0, 1e6) s, got {self.max_gap_s}")

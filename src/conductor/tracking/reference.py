@@ -84,8 +84,14 @@ class ReferenceTracker:
         cost = np.full((m, n), 1e6)
         for i, trk in enumerate(self.tracks):
             tb = trk.box()
+            since = t - trk.last_observed
+            if cfg.gate_scaling == "fixed":
+                gate = cfg.gate_distance
+            else:
+                speed = cfg.birth_gate_speed if trk.hits <= 1 else cfg.gate_speed
+                gate = min(cfg.gate_distance, cfg.gate_floor + speed * max(since, 0.0))
             for j in range(n):
-                if np.hypot(tb[0] - boxes[j, 0], tb[1] - boxes[j, 1]) <= cfg.gate_distance:
+                if np.hypot(tb[0] - boxes[j, 0], tb[1] - boxes[j, 1]) <= gate:
                     cost[i, j] = 1.0 - pair_giou(tb, boxes[j])
         matched_t: set[int] = set()
         matched_d: set[int] = set()

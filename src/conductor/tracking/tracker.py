@@ -111,7 +111,8 @@ class BatchedTracker:
         if self._t is not None and len(s.ids):
             s.x, s.p = kalman.predict(s.x, s.p, t - self._t, cfg)
         self._t = t
-        cost = association.cost_matrix(self._track_boxes(), boxes, cfg.gate_distance)
+        gates = association.gate_radii(cfg, s.hits, t - s.last_observed)
+        cost = association.cost_matrix(self._track_boxes(), boxes, gates)
         matches, unmatched_t, unmatched_d = association.assign(cost, cfg.giou_threshold)
         ti, di = matches[:, 0], matches[:, 1]
         if len(matches):

@@ -95,13 +95,15 @@ def test_empty_frames_and_bad_detections():
         tracker.update(np.zeros((0, 7)), 0.2)
 
 
-@pytest.mark.parametrize("scaling", ["time", "fixed"])
-def test_batched_equals_reference(scaling):
+@pytest.mark.parametrize(
+    ("scaling", "confirm"), [("time", "hits"), ("fixed", "hits"), ("time", "streak")]
+)
+def test_batched_equals_reference(scaling, confirm):
     rng = np.random.default_rng(4)
     n_objects = 25
     start = rng.uniform(-40, 40, (n_objects, 2))
     vel = rng.uniform(-10, 10, (n_objects, 2))
-    cfg = TrackerConfig(gate_scaling=scaling)
+    cfg = TrackerConfig(gate_scaling=scaling, confirm_on=confirm)
     batched, ref = BatchedTracker(cfg, FakeClock()), ReferenceTracker(cfg)
     for k in range(40):
         pos = start + vel * k * DT + rng.normal(0, 0.2, (n_objects, 2))
@@ -214,3 +216,16 @@ def test_the_time_gate_grows_with_the_time_unseen_and_is_capped():
         TrackerConfig(gate_scaling="mahalanobis")
     with pytest.raises(ConfigError):
         TrackerConfig(gate_speed=float("nan"))
+
+
+def test_streak_confirmation_ignores_a_box_that_comes_and_goes():
+    # A ghost seen every other update: 3 hits in 5 updates confirm it by total hits only.
+    frames = [[_car(0.0, 0.0)] if k % 2 == 0 else [] for k in range(5)]
+    by_hits = _run(BatchedTracker(TrackerConfig(output_coasting=2)), frames)
+    assert len(by_hits[4]) == 1
+    by_streak = _run(BatchedTracker(TrackerConfig(output_coasting=2, confirm_on="streak")), frames)
+    assert all(len(o) == 0 for o in by_streak)
+    steady = _run(BatchedTracker(TrackerConfig(confirm_on="streak")), [[_car(0.0, 0.0)]] * 3)
+    assert len(steady[2]) == 1  # three in a row confirm it
+    with pytest.raises(ConfigError):
+        TrackerConfig(confirm_on="votes")

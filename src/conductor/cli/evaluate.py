@@ -76,6 +76,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="tracking: the tracker's centre gate: grown with the time since each track was "
         "last matched (default), or wave 1's fixed 4 m at every update",
     )
+    p.add_argument(
+        "--tracker-confirm",
+        choices=("hits", "streak"),
+        default="hits",
+        help="tracking: a track is output after 3 matches in all (default), or after 3 "
+        "consecutive ones (SORT's and AB3DMOT's hit streak)",
+    )
     add_config(p)
     add_threads(p)
     p.add_argument("--seed", type=seed_value, default=0, help="seed of the random choices")
@@ -279,7 +286,9 @@ def _tracking(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
             result = evaluate_sequence(
                 sim.frames(args.seconds),
                 source,
-                config=TrackerConfig(gate_scaling=args.tracker_gate),
+                config=TrackerConfig(
+                    gate_scaling=args.tracker_gate, confirm_on=args.tracker_confirm
+                ),
                 on_frame=lambda: bar.advance(task),
             )
             rows.append({"sequence": f"{args.preset}-s{seed}", **result})
@@ -304,7 +313,7 @@ def _tracking(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
     )
     title = (
         f"eval tracking --preset {args.preset} ({source_text}; {args.tracker_gate} tracker "
-        "gate; scored with a 2 m gate)"
+        f"gate, confirmed on {args.tracker_confirm}; scored with a 2 m gate)"
     )
     console.print(figure_table(title, cols, table))
     if args.json:
@@ -316,6 +325,7 @@ def _tracking(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
                 "detections": args.detections,
                 "world": args.world,
                 "tracker_gate": args.tracker_gate,
+                "tracker_confirm": args.tracker_confirm,
                 "sequences": rows,
             },
         )

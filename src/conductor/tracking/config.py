@@ -16,6 +16,9 @@ class TrackerConfig:
     """
 
     min_hits: int = 3
+    # "hits": confirmed after min_hits matches in all (wave 1); "streak": after min_hits
+    # consecutive matched updates, birth included (SORT's and AB3DMOT's hit_streak).
+    confirm_on: str = "hits"
     max_age: int = 3
     gate_distance: float = 4.0  # metres between predicted and detected centres (the cap)
     # "time": the gate grows with the time since the track was last matched (below);
@@ -43,6 +46,8 @@ class TrackerConfig:
             raise ConfigError("min_hits >= 1, max_age >= 0 and history_steps >= 2 required")
         if self.gate_distance <= 0:
             raise ConfigError("gate_distance must be positive")
+        if self.confirm_on not in ("hits", "streak"):
+            raise ConfigError(f"confirm_on must be 'hits' or 'streak', got {self.confirm_on!r}")
         if self.gate_scaling not in ("time", "fixed"):
             raise ConfigError(f"gate_scaling must be 'time' or 'fixed', got {self.gate_scaling!r}")
         gates = (self.gate_floor, self.gate_speed, self.birth_gate_speed)

@@ -25,6 +25,7 @@ class _Track:
         x, p = kalman.initial_state(box[None], cfg)
         self.id, self.x, self.p = tid, x[0], p[0]
         self.label, self.hits, self.age, self.misses = label, 1, 1, 0
+        self.streak = 1
         self.confirmed = cfg.min_hits <= 1
         self.last_observed = t
 
@@ -106,13 +107,16 @@ class ReferenceTracker:
                         0,
                         t,
                     )
+                    trk.streak += 1
                     matched_t.add(int(i))
                     matched_d.add(int(j))
         for i, trk in enumerate(self.tracks):
             if i not in matched_t:
                 trk.misses += 1
+                trk.streak = 0
             trk.age += 1
-            trk.confirmed = trk.confirmed or trk.hits >= cfg.min_hits
+            count = trk.streak if cfg.confirm_on == "streak" else trk.hits
+            trk.confirmed = trk.confirmed or count >= cfg.min_hits
         self.tracks = [trk for trk in self.tracks if trk.misses <= cfg.max_age]
         for j in range(n):
             if j not in matched_d:

@@ -53,6 +53,7 @@ class _State:
     p: np.ndarray = field(default_factory=lambda: np.zeros((0, kalman.DIM_X, kalman.DIM_X)))
     labels: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int8))
     hits: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
+    streak: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
     ages: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
     misses: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
     confirmed: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
@@ -120,11 +121,13 @@ class BatchedTracker:
             s.x[ti] = kalman.align_heading_with_velocity(x_new, cfg.heading_from_velocity_speed)
             s.labels[ti] = labels[di]
             s.hits[ti] += 1
+            s.streak[ti] += 1
             s.misses[ti] = 0
             s.last_observed[ti] = t
         s.misses[unmatched_t] += 1
+        s.streak[unmatched_t] = 0
         s.ages += 1
-        s.confirmed |= s.hits >= cfg.min_hits
+        s.confirmed |= (s.streak if cfg.confirm_on == "streak" else s.hits) >= cfg.min_hits
         dead = s.misses > cfg.max_age
         deaths = int(dead.sum())
         if deaths:
@@ -154,6 +157,7 @@ class BatchedTracker:
         s.p = np.concatenate([s.p, p0])
         s.labels = np.concatenate([s.labels, labels.astype(np.int8)])
         s.hits = np.concatenate([s.hits, np.ones(n, np.int32)])
+        s.streak = np.concatenate([s.streak, np.ones(n, np.int32)])
         s.ages = np.concatenate([s.ages, np.ones(n, np.int32)])
         s.misses = np.concatenate([s.misses, np.zeros(n, np.int32)])
         s.confirmed = np.concatenate([s.confirmed, np.full(n, self.config.min_hits <= 1)])

@@ -16,6 +16,7 @@ from scipy.spatial import ConvexHull
 from conductor.core.contracts import Detections, Tracks
 from conductor.core.geometry import bev_corners, convex_intersection_area, wrap_angle
 from conductor.tracking import kalman
+from conductor.tracking.association import gate_radii
 from conductor.tracking.config import TrackerConfig
 from conductor.tracking.tracker import clean_detections
 
@@ -85,12 +86,8 @@ class ReferenceTracker:
         cost = np.full((m, n), 1e6)
         for i, trk in enumerate(self.tracks):
             tb = trk.box()
-            since = t - trk.last_observed
-            if cfg.gate_scaling == "fixed":
-                gate = cfg.gate_distance
-            else:
-                speed = cfg.birth_gate_speed if trk.hits <= 1 else cfg.gate_speed
-                gate = min(cfg.gate_distance, cfg.gate_floor + speed * max(since, 0.0))
+            since = np.array([t - trk.last_observed])
+            gate = float(gate_radii(cfg, np.array([trk.hits]), since)[0])
             for j in range(n):
                 if np.hypot(tb[0] - boxes[j, 0], tb[1] - boxes[j, 1]) <= gate:
                     cost[i, j] = 1.0 - pair_giou(tb, boxes[j])

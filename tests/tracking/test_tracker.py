@@ -221,9 +221,9 @@ def test_the_time_gate_grows_with_the_time_unseen_and_is_capped():
 def test_streak_confirmation_ignores_a_box_that_comes_and_goes():
     # A ghost seen every other update: 3 hits in 5 updates confirm it by total hits only.
     frames = [[_car(0.0, 0.0)] if k % 2 == 0 else [] for k in range(5)]
-    by_hits = _run(BatchedTracker(TrackerConfig(output_coasting=2)), frames)
+    by_hits = _run(BatchedTracker(TrackerConfig(output_coasting=2, confirm_on="hits")), frames)
     assert len(by_hits[4]) == 1
-    by_streak = _run(BatchedTracker(TrackerConfig(output_coasting=2, confirm_on="streak")), frames)
+    by_streak = _run(BatchedTracker(TrackerConfig(output_coasting=2)), frames)
     assert all(len(o) == 0 for o in by_streak)
     steady = _run(BatchedTracker(TrackerConfig(confirm_on="streak")), [[_car(0.0, 0.0)]] * 3)
     assert len(steady[2]) == 1  # three in a row confirm it

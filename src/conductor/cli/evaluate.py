@@ -79,9 +79,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--tracker-confirm",
         choices=("hits", "streak"),
-        default="hits",
-        help="tracking: a track is output after 3 matches in all (default), or after 3 "
-        "consecutive ones (SORT's and AB3DMOT's hit streak)",
+        default="streak",
+        help="tracking: a track is output after 3 consecutive matches (SORT's and "
+        "AB3DMOT's hit streak; default), or after 3 matches in all (wave 1)",
     )
     add_config(p)
     add_threads(p)

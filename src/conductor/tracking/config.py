@@ -16,9 +16,9 @@ class TrackerConfig:
     """
 
     min_hits: int = 3
-    # "hits": confirmed after min_hits matches in all (wave 1); "streak": after min_hits
-    # consecutive matched updates, birth included (SORT's and AB3DMOT's hit_streak).
-    confirm_on: str = "hits"
+    # "streak": confirmed after min_hits consecutive matched updates, birth included
+    # (SORT's and AB3DMOT's hit_streak); "hits": after min_hits matches in all (wave 1).
+    confirm_on: str = "streak"
     max_age: int = 3
     gate_distance: float = 4.0  # metres between predicted and detected centres (the cap)
     # "time": the gate grows with the time since the track was last matched (below);

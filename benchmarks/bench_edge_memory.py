@@ -30,6 +30,7 @@ from conductor.core.clock import FakeClock
 from conductor.core.contracts import AgentKind, FeatureMessage
 from conductor.core.geometry import pose_matrix
 from conductor.core.provenance import write_figures
+from conductor.core.threads import set_compute_threads
 from conductor.edge.pipeline import EdgePipeline
 from conductor.eval.edge_setup import shipped_perception
 from conductor.perception import codec
@@ -135,7 +136,7 @@ def main() -> None:
     parser.add_argument("--json", type=str)
     parser.add_argument("--one", help=argparse.SUPPRESS)
     args = parser.parse_args()
-    torch.set_num_threads(1)
+    set_compute_threads(1)
     if args.one:
         n, mode = args.one.split(":")
         peak, growth = step_peak_kib(

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from conductor.core.provenance import write_figures
+from conductor.core.threads import set_compute_threads
 from conductor.eval.edge_setup import shipped_perception
 from conductor.perception.canvas import to_locale_axes
 from conductor.perception.networks import scatter
@@ -41,7 +42,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--json", help="also write the figures as JSON here")
     args = parser.parse_args()
-    torch.set_num_threads(args.threads)
+    set_compute_threads(args.threads)
     model = shipped_perception()
     grid = model.config.grid
     steps: dict[str, list[float]] = {

@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from conductor.core.provenance import write_figures
+from conductor.core.threads import set_compute_threads
 from conductor.perception import codec
 from conductor.perception.model import WorldFusion
 from conductor.sim.presets import LOCALE_A, LOCALE_B
@@ -47,7 +48,7 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=3)
     parser.add_argument("--json", type=str)
     args = parser.parse_args()
-    torch.set_num_threads(2)
+    set_compute_threads(2)
     model = WorldFusion.load()
     dense = WorldFusion(replace(model.config, fusion="dense"))
     dense.load_state_dict(model.state_dict())

@@ -49,6 +49,7 @@ import numpy as np
 
 from conductor.cli.service import ensure_store, live_controller
 from conductor.core.provenance import write_figures
+from conductor.core.threads import set_compute_threads
 from conductor.edge.pose_check import PoseVerdict
 from conductor.service.live import LiveConfig, run_live
 
@@ -460,9 +461,8 @@ def main() -> None:
     p.add_argument("--out", type=Path, default=Path("runs/bench-service"))
     p.add_argument("--json", help="also write the figures as JSON here")
     args = p.parse_args()
-    import torch
 
-    torch.set_num_threads(args.threads)  # the offline composer's edge as the live one's
+    set_compute_threads(args.threads)  # the offline composer's edge as the live one's
     ensure_store(args.recording)
     results = {}
     for name in args.scenario or SCENARIOS:

@@ -16,9 +16,9 @@ import statistics
 import time
 
 import numpy as np
-import torch
 
 from conductor.core.provenance import write_figures
+from conductor.core.threads import set_compute_threads
 from conductor.sim.ids import GROUND_ID
 from conductor.sim.lidar import LidarSensor
 from conductor.sim.presets import LOCALE_A
@@ -68,7 +68,7 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=10)
     parser.add_argument("--json", type=str)
     args = parser.parse_args()
-    torch.set_num_threads(2)
+    set_compute_threads(2)
 
     sim = LocaleSimulator(LOCALE_A, seed=0)
     frame_s, n_agents = [], []

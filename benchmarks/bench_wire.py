@@ -26,10 +26,10 @@ import time
 from collections.abc import Callable
 
 import numpy as np
-import torch
 
 from conductor.core.contracts import Forecast, PredictionSource, Tracks, WorldModel
 from conductor.core.provenance import write_figures
+from conductor.core.threads import set_compute_threads
 from conductor.edge import wire
 from conductor.eval.edge_setup import shipped_models
 from conductor.prediction import simple
@@ -136,7 +136,7 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=200)
     parser.add_argument("--json", type=str)
     args = parser.parse_args()
-    torch.set_num_threads(1)
+    set_compute_threads(1)
     rows = []
     for (m, share), (kind, make) in itertools.product(
         CASES, (("smooth", smooth_world), ("mtr", mtr_world))

@@ -16,6 +16,7 @@ import torch
 
 from conductor.control.selection import DISTANCE_GATE_M, eligible
 from conductor.control.selectors import BlindCellSelector
+from conductor.core.threads import set_compute_threads
 from conductor.eval.detection import DetectionAccumulator
 from conductor.eval.detection_eval import _selected, ground_truth
 from conductor.perception.dataset import simulated_frames, validation_runs
@@ -76,7 +77,7 @@ def main() -> None:
     p.add_argument("--world", default="ideal")
     p.add_argument("--threads", type=int, default=2)
     a = p.parse_args()
-    torch.set_num_threads(a.threads)
+    set_compute_threads(a.threads)
     model = WorldFusion.load(weights_for(a.world))
     model.eval()
     beta0 = float(model.confidence_weight)

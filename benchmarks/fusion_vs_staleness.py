@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from conductor.core.threads import set_compute_threads
 from conductor.edge.engine import EngineConfig, ReplayEngine
 from conductor.eval.edge_setup import build_pipeline, shipped_models
 from conductor.eval.experiments.cells import Scenario, encode_scenario
@@ -67,9 +68,8 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
-    import torch
 
-    torch.set_num_threads(args.threads)
+    set_compute_threads(args.threads)
     args.cache.mkdir(parents=True, exist_ok=True)
     sc = Scenario(args.preset, args.seed, int(round(args.seconds * 10)))
     frames = encode_scenario(sc, args.cache)

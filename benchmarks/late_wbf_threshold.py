@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from conductor.core.threads import set_compute_threads
 from conductor.eval.detection_eval import EvalConfig, evaluate_detection
 from conductor.perception.dataset import simulated_frames, validation_runs
 from conductor.perception.model import WorldFusion, weights_for
@@ -45,7 +46,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
-    torch.set_num_threads(args.threads)
+    set_compute_threads(args.threads)
     seeds = tuple(int(s) for s in args.seeds.split(","))
     runs = [
         r

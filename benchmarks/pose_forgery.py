@@ -27,6 +27,7 @@ from rich.console import Console
 from rich.table import Table
 
 from conductor.core.geometry import pose_matrix
+from conductor.core.threads import set_compute_threads
 from conductor.edge.pose_check import PoseCheckConfig, PoseVerdict, check_pose, objects_of
 from conductor.perception.dataset import simulated_frames, validation_runs
 from conductor.perception.model import WorldFusion, weights_for
@@ -51,7 +52,7 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--json", default=None)
     a = p.parse_args()
-    torch.set_num_threads(a.threads)
+    set_compute_threads(a.threads)
     model = WorldFusion.load(weights_for(a.world))
     grid = model.config.grid
     cfg = PoseCheckConfig()

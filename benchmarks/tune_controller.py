@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from conductor.control.controller import ControllerConfig
+from conductor.core.threads import set_compute_threads
 from conductor.eval.experiments.cells import CellSpec, Scenario, encode_scenario, run_cell
 from conductor.eval.experiments.controller_hindsight import ALL_IN_GATE, FIXED_K, best_compliant
 from conductor.eval.run_locale import summarize
@@ -82,9 +83,8 @@ def main() -> None:
     )
     args = ap.parse_args()
     previous = json.loads(args.reuse.read_text())["scenarios"] if args.reuse else {}
-    import torch
 
-    torch.set_num_threads(args.threads)
+    set_compute_threads(args.threads)
     args.cache.mkdir(parents=True, exist_ok=True)
     grid = [
         (float(w), float(r), float(m), int(a))

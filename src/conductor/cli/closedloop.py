@@ -123,7 +123,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--workers",
         type=positive_int,
         default=1,
-        help="matrix, sweep: processes (each with --threads torch threads)",
+        help="matrix, sweep: processes (each with --threads compute threads)",
     )
     p.add_argument("--out", type=Path, default=Path("runs/closedloop"), help="output folder")
     p.add_argument("--no-animation", action="store_true", help="run: skip the animated BEV (GIF)")
@@ -133,9 +133,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def closedloop(args: argparse.Namespace) -> int:
-    import torch
+    from conductor.core.threads import set_compute_threads
 
-    torch.set_num_threads(args.threads)
+    set_compute_threads(args.threads)
     if args.what == "matrix":
         return _matrix(args)
     return _sweep(args) if args.what == "sweep" else _run(args)

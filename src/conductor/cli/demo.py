@@ -49,12 +49,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def demo(args: argparse.Namespace) -> int:
-    import torch
     from rich.progress import TaskID
 
     from conductor.cli.profile import resolve_profile
     from conductor.control.cost_model import profile as load_profile
     from conductor.core.contracts import Frame
+    from conductor.core.threads import set_compute_threads
     from conductor.edge import wire
     from conductor.edge.pipeline import StepResult
     from conductor.eval.edge_setup import shipped_perception
@@ -64,7 +64,7 @@ def demo(args: argparse.Namespace) -> int:
     from conductor.sim.presets import in_world, preset, world_of
     from conductor.sim.simulator import LocaleSimulator
 
-    torch.set_num_threads(args.threads)
+    set_compute_threads(args.threads)
     if args.timing == "measured" and args.profile.startswith("paper-a10"):
         raise CliError(
             "measured edge times with the paper-a10 profile would plan for an A10's costs "

@@ -119,14 +119,13 @@ def evaluate(args: argparse.Namespace) -> int:
 
 
 def _detection(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
-    import torch
-
+    from conductor.core.threads import set_compute_threads
     from conductor.eval.detection_eval import EvalConfig, evaluate_detection
     from conductor.perception.dataset import simulated_frames, validation_runs
     from conductor.perception.model import WorldFusion, weights_for
     from conductor.sim.presets import world_of
 
-    torch.set_num_threads(args.threads)
+    set_compute_threads(args.threads)
     runs = validation_runs(args.preset, seeds, args.seconds)
     runs = [replace(r, config=apply_overrides(r.config, args.config, args.world)) for r in runs]
     model = WorldFusion.load(args.weights or weights_for(world_of(runs[0].config)))
@@ -195,8 +194,7 @@ def _detection(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
 
 
 def _robustness(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
-    import torch
-
+    from conductor.core.threads import set_compute_threads
     from conductor.eval.detection_eval import EvalConfig
     from conductor.eval.robustness import METRICS, SETTINGS, conditions, plot, robustness_sweep
     from conductor.perception.dataset import validation_runs
@@ -207,7 +205,7 @@ def _robustness(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
     delays = int_list(args.delays, "--delays")
     if any(d < 0 or d % 100 for d in delays):
         raise CliError("--delays: each must be a non-negative multiple of 100 ms (one frame)")
-    torch.set_num_threads(args.threads)
+    set_compute_threads(args.threads)
     runs = validation_runs(args.preset, seeds, args.seconds)
     runs = [replace(r, config=apply_overrides(r.config, args.config, args.world)) for r in runs]
     model = WorldFusion.load(args.weights or weights_for(world_of(runs[0].config)))
@@ -251,8 +249,7 @@ def _float_list(text: str, option: str, high: float) -> tuple[float, ...]:
 
 def _tracking(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
     """MOTA / ID switches per sequence on noisy ground truth or on the detector."""
-    import torch
-
+    from conductor.core.threads import set_compute_threads
     from conductor.eval.tracking_eval import (
         DetectionNoise,
         detector_source,
@@ -270,7 +267,7 @@ def _tracking(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
     noise = DetectionNoise()
     model = None
     if args.detections != "noisy-gt":
-        torch.set_num_threads(args.threads)
+        set_compute_threads(args.threads)
         model = WorldFusion.load(args.weights or weights_for(world_of(cfg)))
     rows: list[dict[str, Any]] = []
     with progress() as bar:
@@ -333,13 +330,12 @@ def _tracking(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
 
 
 def _prediction(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
-    import torch
-
+    from conductor.core.threads import set_compute_threads
     from conductor.eval.prediction_eval import evaluate_ground_truth, evaluate_tracker
     from conductor.prediction.data import record_log, validation_logs
     from conductor.prediction.predictor import WEIGHTS, LearnedPredictor
 
-    torch.set_num_threads(args.threads)
+    set_compute_threads(args.threads)
     runs = validation_logs(args.preset, seeds, args.seconds)
     logs = [
         record_log(apply_overrides(cfg, args.config, args.world), seed, seconds)

@@ -70,7 +70,12 @@ def add_json(parser: argparse.ArgumentParser) -> None:
 
 
 def add_threads(parser: argparse.ArgumentParser, default: int = 2) -> None:
-    parser.add_argument("--threads", type=positive_int, default=default, help="torch threads")
+    parser.add_argument(
+        "--threads",
+        type=positive_int,
+        default=default,
+        help="compute threads (torch and numpy's BLAS)",
+    )
 
 
 def add_config(parser: argparse.ArgumentParser, world_default: str | None = DEFAULT_WORLD) -> None:

@@ -36,12 +36,11 @@ def write_profile(
 ):
     """Profile this machine (on ``preset_name`` in ``world``, default the default one)
     and write the profile file; returns the profile."""
-    import torch
-
+    from conductor.core.threads import set_compute_threads
     from conductor.eval.edge_setup import profile_locale
     from conductor.sim.presets import DEFAULT_WORLD, in_world, preset
 
-    torch.set_num_threads(threads)
+    set_compute_threads(threads)
     with progress() as bar:
         task = bar.add_task("profiling edge stages", total=None)
         config = in_world(preset(preset_name), world or DEFAULT_WORLD)

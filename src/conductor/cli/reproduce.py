@@ -47,7 +47,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "seeds (default: 200; no selector was developed on 200+)",
     )
     p.add_argument("--workers", type=positive_int, default=2, help="worker processes")
-    p.add_argument("--threads", type=positive_int, default=1, help="torch threads per worker")
+    p.add_argument(
+        "--threads",
+        type=positive_int,
+        default=1,
+        help="compute threads per worker (torch and BLAS)",
+    )
     p.add_argument("--cache", type=Path, help="keep encoded scenarios here between runs")
     add_world(p)
     add_json(p)

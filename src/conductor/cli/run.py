@@ -42,9 +42,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import torch
-
     from conductor.control.cost_model import profile as load_profile
+    from conductor.core.threads import set_compute_threads
     from conductor.eval.edge_setup import shipped_perception
     from conductor.eval.run_locale import encode_locale, run_policy, write_log
     from conductor.perception.model import WorldFusion
@@ -52,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
     from conductor.sim.recording import Recording
     from conductor.sim.simulator import LocaleSimulator
 
-    torch.set_num_threads(args.threads)
+    set_compute_threads(args.threads)
     load_profile(args.profile)  # a bad profile fails before simulating
     if args.recording is not None:
         rec = Recording(args.recording)

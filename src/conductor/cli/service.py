@@ -297,9 +297,9 @@ def ensure_store(recording: Path, on_progress=None) -> None:
 
 def serve(args) -> int:
     import numpy as np
-    import torch
 
     from conductor.control.cost_model import profile as load_profile
+    from conductor.core.threads import set_compute_threads
     from conductor.eval.edge_setup import build_pipeline, shipped_models
     from conductor.service.edge_core import EdgeCore, ServiceConfig
     from conductor.service.envelope import GateConfig
@@ -309,12 +309,9 @@ def serve(args) -> int:
     stop, log = _stop(args)
     if args.keys is None and not args.insecure:
         raise CliError("serve needs --keys DIR (or --insecure to accept unsigned messages)")
-    torch.set_num_threads(args.threads)
-    from threadpoolctl import threadpool_limits
-
-    # numpy's OpenBLAS pool spins a helper thread after each small matrix product: at
-    # its default of one thread per core it took ~0.7 of a core from a 2-core edge
-    threadpool_limits(limits=args.threads, user_api="blas")
+    # torch's and numpy's BLAS pools both (OpenBLAS's spinning helpers took ~0.7 of a
+    # core from a 2-core edge at its default of one thread per core)
+    set_compute_threads(args.threads)
     load_profile(args.profile)
     keyring = Keyring.from_folder(args.keys) if args.keys else None
     config, scene_seed = _locale(args)
@@ -420,8 +417,7 @@ def contribute(args) -> int:
 
 
 def _sim_source(args):
-    import torch
-
+    from conductor.core.threads import set_compute_threads
     from conductor.eval.edge_setup import shipped_perception
     from conductor.service.sim_source import SimSource
     from conductor.sim.presets import world_of
@@ -429,7 +425,7 @@ def _sim_source(args):
 
     if args.agent < 0:
         raise CliError(f"--agent must be >= 0, got {args.agent}")
-    torch.set_num_threads(args.threads)
+    set_compute_threads(args.threads)
     config, seed = _locale(args)
     model = shipped_perception(world_of(config))
     return SimSource(LocaleSimulator(config, seed), args.agent, model, seed)

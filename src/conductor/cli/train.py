@@ -73,14 +73,13 @@ def train(args: argparse.Namespace) -> int:
 
 def train_perception(args: argparse.Namespace) -> int:
     """Record the training split, train, then choose the fusion's β."""
-    import torch
-
+    from conductor.core.threads import set_compute_threads
     from conductor.perception.dataset import FramePool, record_runs, training_runs
     from conductor.perception.model import PerceptionConfig, WorldFusion, weights_for
     from conductor.perception.training import TrainConfig
     from conductor.perception.training import train as run_training
 
-    torch.set_num_threads(args.threads)
+    set_compute_threads(args.threads)
     out = args.out or weights_for(args.world)
     sidecar = out.with_suffix(".json")
     if args.calibrate_only:
@@ -195,15 +194,14 @@ def report_training(
 
 def train_prediction(args: argparse.Namespace) -> int:
     """Log simulator traffic, fit intention points, train."""
-    import torch
-
+    from conductor.core.threads import set_compute_threads
     from conductor.prediction.data import record_log, training_logs
     from conductor.prediction.model import MTRConfig, MTRLite
     from conductor.prediction.predictor import WEIGHTS, LearnedPredictor
     from conductor.prediction.training import PredTrainConfig, intention_points
     from conductor.prediction.training import train as run_training
 
-    torch.set_num_threads(args.threads)
+    set_compute_threads(args.threads)
     runs = training_logs()
     logs = []
     with progress() as bar:

@@ -8,16 +8,18 @@ import platform
 from datetime import date
 from pathlib import Path
 
+from conductor.core.threads import compute_threads
+
 
 def provenance() -> dict[str, object]:
-    """Date, machine, CPU count and torch threads of this process."""
-    import torch
-
+    """Date, machine, CPU count, torch threads and BLAS threads of this process."""
+    threads = compute_threads()
     return {
         "date": date.today().isoformat(),
         "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
         "cpus": os.cpu_count(),
-        "torch_threads": torch.get_num_threads(),
+        "torch_threads": threads["torch"],
+        "blas_threads": threads["blas"],
     }
 
 

@@ -26,16 +26,16 @@ from contextlib import contextmanager
 from typing import Any
 
 from conductor.core.errors import ConfigError
+from conductor.core.threads import set_compute_threads
 
 WATCH_PERIOD_S = 1.0
 TERMINATED_EXIT = 128 + signal.SIGTERM
 
 
 def init_worker(threads: int, parent_pid: int | None = None) -> None:
-    """Set up one worker: ``threads`` torch threads, and (in a pool) the parent watchdog."""
-    import torch
-
-    torch.set_num_threads(threads)
+    """Set up one worker: ``threads`` compute threads (torch's and numpy's BLAS pools),
+    and (in a pool) the parent watchdog."""
+    set_compute_threads(threads)
     if parent_pid is None:  # this process runs the tasks itself
         return
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -58,7 +58,7 @@ def _terminated(signum: int, frame: Any) -> None:
 
 @contextmanager
 def process_pool(workers: int, threads: int) -> Iterator[ProcessPoolExecutor]:
-    """``workers`` spawned processes with ``threads`` torch threads each (see module)."""
+    """``workers`` spawned processes with ``threads`` compute threads each (see module)."""
     if workers < 1 or threads < 1:
         raise ConfigError("workers and threads must be >= 1")
     before = set(multiprocessing.active_children())

@@ -212,6 +212,13 @@ def test_report_writes_markdown_csv_png_and_json(results, tmp_path):
         assert (tmp_path / f"{res.name}.csv").exists()
         assert (tmp_path / f"{res.name}.png").exists()
     assert (tmp_path / "results.json").exists()
+    # the closed loop's Oracle-sweep rows name their delay in the markdown table too
+    # (its first rows, the matrix's, have no delay column)
+    table = text.split(f"## {results['closed_loop'].title}")[1]
+    header = next(line for line in table.splitlines() if line.startswith("| kind |"))
+    assert "delay_ms" in header and "planner" in header
+    sweep_rows = [line for line in table.splitlines() if line.startswith("| oracle-sweep |")]
+    assert sweep_rows and all("3000" in r or "| 0 |" in r for r in sweep_rows)
 
 
 def test_crossing_and_gap_closure_by_hand():

@@ -115,7 +115,7 @@ def reproduce(args: argparse.Namespace) -> int:
         "profile": prof.name,
         "profile hardware": prof.hardware,
         "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
-        "workers x torch threads": f"{args.workers} x {args.threads}",
+        "workers x threads (torch, BLAS)": f"{args.workers} x {args.threads}",
         "torch": torch.__version__,
         "date": time.strftime("%Y-%m-%d"),
         "minutes": round(minutes, 1),

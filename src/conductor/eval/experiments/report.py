@@ -22,10 +22,13 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
+def columns(rows: list[dict[str, Any]]) -> list[str]:
+    """Every key of ``rows``, in the order first seen (rows of different kinds differ)."""
+    return list(dict.fromkeys(k for r in rows for k in r))
+
+
 def write_csv(rows: list[dict[str, Any]], path: Path) -> None:
-    keys: list[str] = []
-    for r in rows:
-        keys += [k for k in r if k not in keys]
+    keys = columns(rows)
     with open(path, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=keys)
         w.writeheader()
@@ -61,7 +64,7 @@ def write_report(results: dict[str, ExperimentResult], out: Path, meta: dict[str
             lines.append(f"| {key} | {_fmt(value)} | {_fmt(res.paper.get(key, float('nan')))} |")
         lines.append("")
         if res.rows:
-            keys = list(res.rows[0])
+            keys = columns(res.rows)
             lines += ["| " + " | ".join(keys) + " |", "|" + " --- |" * len(keys)]
             for r in res.rows[:40]:
                 lines.append("| " + " | ".join(_fmt(r.get(k, "")) for k in keys) + " |")

@@ -165,6 +165,7 @@ def test_eval_tracking_prints_mota_per_sequence(capsys, tmp_path):
     rows = figures["sequences"]
     assert len(rows) == 2 and all(-1.0 <= r["mota"] <= 1.0 for r in rows)
     assert figures["tracker_gate"] == "time" and figures["tracker_confirm"] == "streak"
+    assert figures["tracker_lateral"] == "ellipse"
     _one_line_error(capsys, ["eval", "tracking", "--seeds", "x"], "--seeds")
     _one_line_error(capsys, ["eval", "tracking", "--tracker-gate", "wide"], "--tracker-gate")
     _one_line_error(capsys, ["eval", "nothing"], "invalid choice: 'nothing'")

@@ -4,7 +4,13 @@ import pytest
 from conductor.core.clock import FakeClock
 from conductor.core.contracts import Detections
 from conductor.core.errors import ConfigError, TimeOrderError
-from conductor.tracking.association import convex_hull_area, gate_radii, giou_pairs
+from conductor.tracking.association import (
+    convex_hull_area,
+    gate_radii,
+    giou_pairs,
+    lateral_gate_radii,
+    within_gate,
+)
 from conductor.tracking.config import TrackerConfig
 from conductor.tracking.reference import ReferenceTracker, pair_giou
 from conductor.tracking.tracker import BatchedTracker
@@ -96,14 +102,16 @@ def test_empty_frames_and_bad_detections():
 
 
 @pytest.mark.parametrize(
-    ("scaling", "confirm"), [("time", "hits"), ("fixed", "hits"), ("time", "streak")]
-)
-def test_batched_equals_reference(scaling, confirm):
+    ("scaling", "confirm", "lateral"),
+    [("time", "hits", None), ("fixed", "hits", None), ("time", "streak", None),
+     ("time", "streak", 1.0)],
+)  # fmt: skip
+def test_batched_equals_reference(scaling, confirm, lateral):
     rng = np.random.default_rng(4)
     n_objects = 25
     start = rng.uniform(-40, 40, (n_objects, 2))
     vel = rng.uniform(-10, 10, (n_objects, 2))
-    cfg = TrackerConfig(gate_scaling=scaling, confirm_on=confirm)
+    cfg = TrackerConfig(gate_scaling=scaling, confirm_on=confirm, lateral_gate_speed=lateral)
     batched, ref = BatchedTracker(cfg, FakeClock()), ReferenceTracker(cfg)
     for k in range(40):
         pos = start + vel * k * DT + rng.normal(0, 0.2, (n_objects, 2))
@@ -229,3 +237,45 @@ def test_streak_confirmation_ignores_a_box_that_comes_and_goes():
     assert len(steady[2]) == 1  # three in a row confirm it
     with pytest.raises(ConfigError):
         TrackerConfig(confirm_on="votes")
+
+
+def test_the_lateral_gate_is_an_ellipse_along_the_velocity():
+    cfg = TrackerConfig(gate_floor=1.5, gate_speed=8.0, lateral_gate_speed=2.0)
+    hits = np.array([5, 5, 1, 5])
+    since = np.full(4, 0.2)
+    vel = np.array([[0.0, -3.0], [0.0, -1.0], [0.0, -3.0], [3.0, 4.0]])  # 2nd: too slow
+    radii = gate_radii(cfg, hits, since)  # 3.1 m for the measured, 4 m for the newborn
+    lateral = lateral_gate_radii(cfg, hits, since, vel, radii)
+    np.testing.assert_allclose(lateral, [1.9, 3.1, 4.0, 1.9])
+    # 3 m along the velocity is in; 3 m across it, or 2.2 m across and 1 m along, is not
+    offsets = np.array([[0.0, -3.0], [3.0, 0.0], [2.2, -1.0]])[None].repeat(4, axis=0)
+    inside = within_gate(offsets, radii, lateral, vel)
+    np.testing.assert_array_equal(inside[0], [True, False, False])
+    np.testing.assert_array_equal(inside[1], [True, True, True])  # slow: a circle
+    np.testing.assert_array_equal(inside[2], [True, True, True])  # newborn: a circle
+    # the 4th moves along (0.6, 0.8): 3 m across it is (2.4, -1.8), 3 m along (1.8, 2.4)
+    quad = within_gate(np.array([[[2.4, -1.8], [1.8, 2.4]]]), radii[3:], lateral[3:], vel[3:])
+    np.testing.assert_array_equal(quad[0], [False, True])
+    assert (
+        lateral_gate_radii(TrackerConfig(lateral_gate_speed=None), hits, since, vel, radii) is None
+    )
+    assert lateral_gate_radii(TrackerConfig(gate_scaling="fixed"), hits, since, vel, radii) is None
+    with pytest.raises(ConfigError):
+        TrackerConfig(lateral_gate_speed=-1.0)
+
+
+def test_a_track_that_misses_an_update_does_not_jump_to_the_next_lane():
+    # A slow van (3 m/s south) seen for 1 s, then missed once while a truck's box lies
+    # 3 m to its side (the next lane) a little ahead: the circular 3.1 m gate lets the
+    # van's track take it and read a sideways velocity; the lateral gate does not.
+    south = -np.pi / 2
+    van = [[[0.0, -0.3 * k, 1.1, 5.5, 2.1, 2.2, south]] for k in range(10)]
+    truck = [[[3.0, -3.6 - 0.3 * k, 1.5, 8.0, 2.5, 3.0, south]] for k in range(2)]
+    jump = [*van, [], *truck]
+    circle = _run(BatchedTracker(TrackerConfig(lateral_gate_speed=None)), jump)
+    ellipse = _run(BatchedTracker(TrackerConfig(lateral_gate_speed=2.0)), jump)
+    van_id = int(circle[9].ids[0])
+    assert van_id in {int(i) for i in circle[-1].ids[np.abs(circle[-1].boxes[:, 0] - 3.0) < 0.5]}
+    assert np.abs(circle[-1].velocities[circle[-1].ids == van_id, 0]).max() > 2.0  # sideways
+    moved = ellipse[-1].ids[np.abs(ellipse[-1].boxes[:, 0] - 3.0) < 0.5]
+    assert van_id not in {int(i) for i in moved}

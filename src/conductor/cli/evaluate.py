@@ -83,6 +83,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="tracking: a track is output after 3 consecutive matches (SORT's and "
         "AB3DMOT's hit streak; default), or after 3 matches in all (wave 1)",
     )
+    p.add_argument(
+        "--tracker-lateral",
+        choices=("ellipse", "circle"),
+        default="ellipse",
+        help="tracking: a moving track's gate is an ellipse along its velocity that allows "
+        "TrackerConfig.lateral_gate_speed of drift across it (default), or the time gate's "
+        "circle both ways",
+    )
     add_config(p)
     add_threads(p)
     p.add_argument("--seed", type=seed_value, default=0, help="seed of the random choices")
@@ -261,6 +269,8 @@ def _tracking(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
     from conductor.sim.simulator import LocaleSimulator
     from conductor.tracking.config import TrackerConfig
 
+    default = TrackerConfig()
+
     if args.preset == "sweep":
         raise CliError("eval tracking runs on a study locale: --preset locale-a or locale-b")
     cfg = apply_overrides(preset(args.preset), args.config, args.world)
@@ -284,7 +294,11 @@ def _tracking(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
                 sim.frames(args.seconds),
                 source,
                 config=TrackerConfig(
-                    gate_scaling=args.tracker_gate, confirm_on=args.tracker_confirm
+                    gate_scaling=args.tracker_gate,
+                    confirm_on=args.tracker_confirm,
+                    lateral_gate_speed=(
+                        None if args.tracker_lateral == "circle" else default.lateral_gate_speed
+                    ),
                 ),
                 on_frame=lambda: bar.advance(task),
             )
@@ -310,7 +324,8 @@ def _tracking(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
     )
     title = (
         f"eval tracking --preset {args.preset} ({source_text}; {args.tracker_gate} tracker "
-        f"gate, confirmed on {args.tracker_confirm}; scored with a 2 m gate)"
+        f"gate, {args.tracker_lateral}, confirmed on {args.tracker_confirm}; scored with a "
+        "2 m gate)"
     )
     console.print(figure_table(title, cols, table))
     if args.json:
@@ -323,6 +338,7 @@ def _tracking(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
                 "world": args.world,
                 "tracker_gate": args.tracker_gate,
                 "tracker_confirm": args.tracker_confirm,
+                "tracker_lateral": args.tracker_lateral,
                 "sequences": rows,
             },
         )

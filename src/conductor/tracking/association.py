@@ -85,23 +85,78 @@ def gate_radii(config: TrackerConfig, hits: np.ndarray, since_observed: np.ndarr
     return np.minimum(config.gate_distance, grown)
 
 
+def lateral_gate_radii(
+    config: TrackerConfig,
+    hits: np.ndarray,
+    since_observed: np.ndarray,
+    velocities: np.ndarray,
+    radii: np.ndarray,
+) -> np.ndarray | None:
+    """(M,) cross-track radius of each track's gate, or None where every gate is a circle.
+
+    With ``lateral_gate_speed`` set (and the time gate), a track matched more than once
+    and moving at ``heading_from_velocity_speed`` or more gets ``gate_floor`` plus
+    ``lateral_gate_speed`` times the ``since_observed`` seconds across its velocity,
+    at most its radius along it (``radii``, from :func:`gate_radii`); the rest keep
+    their radius both ways.
+    """
+    if config.lateral_gate_speed is None or config.gate_scaling != "time":
+        return None
+    radii = np.asarray(radii, np.float64)
+    speed = np.hypot(velocities[:, 0], velocities[:, 1]) if len(velocities) else np.zeros(0)
+    moving = (np.asarray(hits) > 1) & (speed >= config.heading_from_velocity_speed)
+    since = np.maximum(np.asarray(since_observed, np.float64), 0.0)
+    across = config.gate_floor + config.lateral_gate_speed * since
+    return np.where(moving, np.minimum(radii, across), radii)
+
+
+def within_gate(
+    offsets: np.ndarray,
+    radii: np.ndarray,
+    lateral: np.ndarray | None = None,
+    velocities: np.ndarray | None = None,
+) -> np.ndarray:
+    """(M, N) whether detection n's centre lies in track m's gate.
+
+    ``offsets`` (M, N, 2) detection centre minus predicted track centre; ``radii`` (M,).
+    ``lateral`` None: a circle of ``radii``. Else an ellipse, ``radii`` along each
+    track's ``velocities`` (M, 2) direction and ``lateral`` across it (a track at rest
+    points along x; its two radii are then equal, see :func:`lateral_gate_radii`).
+    """
+    radii = np.asarray(radii, np.float64)
+    if lateral is None:
+        return np.hypot(offsets[..., 0], offsets[..., 1]) <= radii[:, None]
+    assert velocities is not None
+    speed = np.hypot(velocities[:, 0], velocities[:, 1])
+    safe = np.where(speed > 0, speed, 1.0)
+    ux = np.where(speed > 0, velocities[:, 0] / safe, 1.0)[:, None]
+    uy = np.where(speed > 0, velocities[:, 1] / safe, 0.0)[:, None]
+    along = offsets[..., 0] * ux + offsets[..., 1] * uy
+    across = offsets[..., 1] * ux - offsets[..., 0] * uy
+    ra = np.maximum(radii, 1e-9)[:, None]
+    rc = np.maximum(np.asarray(lateral, np.float64), 1e-9)[:, None]
+    return (along / ra) ** 2 + (across / rc) ** 2 <= 1.0
+
+
 def cost_matrix(
-    track_boxes: np.ndarray, det_boxes: np.ndarray, gate_distance: float | np.ndarray
+    track_boxes: np.ndarray,
+    det_boxes: np.ndarray,
+    gate_distance: float | np.ndarray,
+    lateral: np.ndarray | None = None,
+    velocities: np.ndarray | None = None,
 ) -> np.ndarray:
     """(M, N) cost 1 − GIoU for pairs within the centre-distance gate, else a huge cost.
 
-    ``gate_distance`` is one radius for every track or an (M,) radius per track.
+    ``gate_distance`` is one radius for every track or an (M,) radius per track;
+    ``lateral`` and ``velocities`` (M, 2) make each gate an ellipse (:func:`within_gate`).
     """
     m, n = len(track_boxes), len(det_boxes)
     cost = np.full((m, n), _BIG)
     if m == 0 or n == 0:
         return cost
-    d = np.hypot(
-        track_boxes[:, None, 0] - det_boxes[None, :, 0],
-        track_boxes[:, None, 1] - det_boxes[None, :, 1],
-    )
+    offsets = det_boxes[None, :, :2] - track_boxes[:, None, :2]
     gate = np.broadcast_to(np.asarray(gate_distance, np.float64), (m,))
-    ia, ib = np.nonzero(d <= gate[:, None])
+    ia, ib = np.nonzero(within_gate(offsets, gate, lateral, velocities))
     cost[ia, ib] = 1.0 - giou_pairs(track_boxes, det_boxes, ia, ib)
     return cost
 

@@ -27,6 +27,11 @@ class TrackerConfig:
     gate_floor: float = 1.5  # m: box-centre jitter allowed at any time step (dev seeds)
     gate_speed: float = 8.0  # m/s of velocity error a track with a measured velocity carries
     birth_gate_speed: float = 20.0  # m/s: a track matched once has no velocity yet
+    # m/s a moving track may drift across its own velocity between matches: its gate is
+    # then an ellipse, gate_floor + this × Δt across and the time gate along (a car does
+    # not jump sideways into the next lane); None: a circle. Tracks matched more than
+    # once moving at heading_from_velocity_speed or more; the time gate only.
+    lateral_gate_speed: float | None = 2.0
     giou_threshold: float = -0.2  # AB3DMOT's threshold for cars
     meas_pos_sd: float = 0.2
     meas_yaw_sd: float = 0.06
@@ -53,5 +58,8 @@ class TrackerConfig:
         gates = (self.gate_floor, self.gate_speed, self.birth_gate_speed)
         if not all(0 <= g < 1e6 for g in gates):
             raise ConfigError(f"gate_floor and the gate speeds must be in [0, 1e6), got {gates}")
+        lateral = self.lateral_gate_speed
+        if lateral is not None and not (0 <= lateral < 1e6):
+            raise ConfigError(f"lateral_gate_speed must be None or in [0, 1e6), got {lateral}")
         if not (0 < self.max_gap_s < 1e6):
             raise ConfigError(f"max_gap_s must be in (0, 1e6) s, got {self.max_gap_s}")

@@ -16,7 +16,7 @@ from scipy.spatial import ConvexHull
 from conductor.core.contracts import Detections, Tracks
 from conductor.core.geometry import bev_corners, convex_intersection_area, wrap_angle
 from conductor.tracking import kalman
-from conductor.tracking.association import gate_radii
+from conductor.tracking.association import gate_radii, lateral_gate_radii, within_gate
 from conductor.tracking.config import TrackerConfig
 from conductor.tracking.tracker import clean_detections
 
@@ -86,10 +86,16 @@ class ReferenceTracker:
         cost = np.full((m, n), 1e6)
         for i, trk in enumerate(self.tracks):
             tb = trk.box()
-            since = np.array([t - trk.last_observed])
-            gate = float(gate_radii(cfg, np.array([trk.hits]), since)[0])
+            since, hits, velocity = (
+                np.array([t - trk.last_observed]),
+                np.array([trk.hits]),
+                trk.x[None, 7:9],
+            )
+            gate = gate_radii(cfg, hits, since)
+            lateral = lateral_gate_radii(cfg, hits, since, velocity, gate)
             for j in range(n):
-                if np.hypot(tb[0] - boxes[j, 0], tb[1] - boxes[j, 1]) <= gate:
+                offset = (boxes[j, :2] - tb[:2])[None, None]
+                if within_gate(offset, gate, lateral, velocity)[0, 0]:
                     cost[i, j] = 1.0 - pair_giou(tb, boxes[j])
         matched_t: set[int] = set()
         matched_d: set[int] = set()

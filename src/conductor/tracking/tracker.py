@@ -112,8 +112,11 @@ class BatchedTracker:
         if self._t is not None and len(s.ids):
             s.x, s.p = kalman.predict(s.x, s.p, t - self._t, cfg)
         self._t = t
-        gates = association.gate_radii(cfg, s.hits, t - s.last_observed)
-        cost = association.cost_matrix(self._track_boxes(), boxes, gates)
+        since = t - s.last_observed
+        gates = association.gate_radii(cfg, s.hits, since)
+        velocities = s.x[:, 7:9]
+        lateral = association.lateral_gate_radii(cfg, s.hits, since, velocities, gates)
+        cost = association.cost_matrix(self._track_boxes(), boxes, gates, lateral, velocities)
         matches, unmatched_t, unmatched_d = association.assign(cost, cfg.giou_threshold)
         ti, di = matches[:, 0], matches[:, 1]
         if len(matches):

@@ -32,7 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--closed-loop",
         action="store_true",
         help="also run the closed loop (Figs. 7-8, Table 6, the Oracle sweep; quick: "
-        "about 19 min on 2 cores, full: an estimated day or more)",
+        "about 5 min on 2 cores, full: hours, docs/results.md)",
     )
     p.add_argument(
         "--seed",

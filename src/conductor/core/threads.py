@@ -6,7 +6,7 @@ helpers spinning for a while after each small matrix product (the LiDAR caster's
 the pillar code's many small ``@``), so a process told to use one thread took about
 two cores: a closed-loop run spent 215 s of CPU in 124 s of wall clock. Two such
 workers on a two-core machine steal each other's core; held to one BLAS thread each,
-a two-worker matrix ran 2.3x faster with the same results (``docs/benchmarks.md``,
+a two-worker matrix ran 1.97x faster with the same results (``docs/benchmarks.md``,
 "Thread budget").
 """
 

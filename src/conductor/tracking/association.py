@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from conductor.core.errors import ConductorError
 from conductor.core.geometry import bev_corners, convex_intersection_area
 from conductor.tracking.config import TrackerConfig
 
@@ -126,7 +127,8 @@ def within_gate(
     radii = np.asarray(radii, np.float64)
     if lateral is None:
         return np.hypot(offsets[..., 0], offsets[..., 1]) <= radii[:, None]
-    assert velocities is not None
+    if velocities is None:
+        raise ConductorError("an elliptical gate needs the tracks' velocities")
     speed = np.hypot(velocities[:, 0], velocities[:, 1])
     safe = np.where(speed > 0, speed, 1.0)
     ux = np.where(speed > 0, velocities[:, 0] / safe, 1.0)[:, None]

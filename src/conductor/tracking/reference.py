@@ -93,9 +93,9 @@ class ReferenceTracker:
             )
             gate = gate_radii(cfg, hits, since)
             lateral = lateral_gate_radii(cfg, hits, since, velocity, gate)
+            inside = within_gate((boxes[:, :2] - tb[:2])[None], gate, lateral, velocity)[0]
             for j in range(n):
-                offset = (boxes[j, :2] - tb[:2])[None, None]
-                if within_gate(offset, gate, lateral, velocity)[0, 0]:
+                if inside[j]:
                     cost[i, j] = 1.0 - pair_giou(tb, boxes[j])
         matched_t: set[int] = set()
         matched_d: set[int] = set()

@@ -71,3 +71,27 @@ def test_the_memo_is_bounded(scene):
         encoder.encode(sense(sim))
         sim.traffic.step()
     assert len(encoder._memo) == 3 and encoder.misses == 3 * 2
+
+
+def test_a_bf16_encoder_finds_the_boxes_the_fp32_one_finds():
+    """The closed loop's fast encoder (``--encoder-dtype bf16``) on one real sweep: the
+    same detections, centres within a few centimetres."""
+    from conductor.closedloop.sensing import shipped_encoder
+
+    scenario = ltap("clear", 1, seed=3)
+    sim, _, _ = staged(scenario, 40.0)
+    frame = sense(sim)
+    fp32 = shipped_encoder(scenario, "fp32").encode(frame)
+    bf16 = shipped_encoder(scenario, "bf16")
+    assert bf16.model.config.encoder_dtype == "bf16"
+    found = bf16.encode(frame)
+    boxes = 0
+    for a, b in zip(fp32, found, strict=True):
+        assert a.message.payload != b.message.payload  # it did run in bf16
+        ka, kb = a.detections.boxes, b.detections.boxes
+        assert len(ka) == len(kb)
+        if len(ka):
+            gap = np.linalg.norm(ka[:, None, :2] - kb[None, :, :2], axis=2).min(axis=1)
+            assert gap.max() < 0.1
+        boxes += len(ka)
+    assert boxes > 0

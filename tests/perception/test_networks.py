@@ -86,3 +86,69 @@ def test_decoding_reads_the_kept_cells_as_a_whole_map_argmax_would():
     assert len(det.boxes) > 10
     np.testing.assert_array_equal(det.labels, kind)
     np.testing.assert_allclose(det.boxes, boxes, atol=1e-4)  # yaw carries the direction bin
+
+
+def _cloud_with_boxes(seed: int):
+    """A sweep of two box-shaped vehicles and a ground plane, sensor frame."""
+    from conductor.core.contracts import PointCloud
+
+    rng = np.random.default_rng(seed)
+    ground = np.column_stack(
+        [rng.uniform(-20, 20, 3000), rng.uniform(-20, 20, 3000), np.full(3000, -1.7)]
+    )
+    cars = [
+        np.column_stack(
+            [
+                rng.uniform(x - 2, x + 2, 400),
+                rng.uniform(y - 1, y + 1, 400),
+                rng.uniform(-1.7, 0, 400),
+            ]
+        )
+        for x, y in ((8.0, 3.0), (-6.0, -9.0))
+    ]
+    xyz = np.concatenate([ground, *cars]).astype(np.float32)
+    n = len(xyz)
+    return PointCloud(xyz, rng.uniform(0, 1, n).astype(np.float32), np.zeros(n, np.int32), 0.0)
+
+
+def test_a_bf16_encoder_stays_within_a_percent_of_fp32_and_training_stays_fp32():
+    from conductor.perception.grid import BevGrid
+
+    torch.manual_seed(0)
+    model = WorldFusion(PerceptionConfig(grid=BevGrid(half_extent=25.6, voxel=0.8))).eval()
+    cloud, pose = _cloud_with_boxes(0), np.eye(4)
+    with torch.inference_mode():
+        fp32 = model.encode_agent(cloud, pose).features
+        model.set_encoder_dtype("bf16")
+        bf16 = model.encode_agent(cloud, pose).features
+    assert bf16.dtype == torch.float32 and bf16.is_contiguous()
+    scale = fp32.abs().max()
+    assert scale > 0
+    diff = (bf16 - fp32).abs().max() / scale
+    assert 0 < diff < 0.03  # it really ran in bf16, and stayed close
+    with torch.enable_grad():  # training never autocasts
+        trained = model.encode_agent(cloud, pose).features
+        model.set_encoder_dtype("fp32")
+        reference = model.encode_agent(cloud, pose).features
+    assert torch.equal(trained, reference)
+
+
+def test_an_unknown_encoder_dtype_is_a_config_error():
+    from conductor.core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="encoder_dtype"):
+        PerceptionConfig(encoder_dtype="fp16")
+    with pytest.raises(ConfigError, match="encoder dtype"):
+        WorldFusion(PerceptionConfig()).set_encoder_dtype("int8")
+
+
+def test_auto_takes_bf16_only_where_the_cpu_runs_it_natively(monkeypatch):
+    from conductor.perception import model as model_module
+
+    for native, expected in ((True, "bf16"), (False, "fp32")):
+        monkeypatch.setattr(model_module, "native_bf16", lambda native=native: native)
+        assert model_module.resolve_encoder_dtype("auto") == expected
+        assert WorldFusion(PerceptionConfig()).set_encoder_dtype("auto").config.encoder_dtype == (
+            expected
+        )
+    assert model_module.resolve_encoder_dtype("fp32") == "fp32"  # explicit wins

@@ -16,9 +16,15 @@ from typing import Any
 
 import numpy as np
 
-from conductor.cli.options import add_json, add_threads, non_negative_int, positive_int
+from conductor.cli.options import (
+    add_encoder_dtype,
+    add_json,
+    add_threads,
+    non_negative_int,
+    positive_int,
+)
 from conductor.cli.output import CliError, console, figure_table, write_json
-from conductor.closedloop.methods import METHODS
+from conductor.closedloop.methods import CLOSED_LOOP_ENCODER_DTYPE, METHODS
 from conductor.closedloop.planner import DEFAULT_PLANNER, PLANNERS
 
 
@@ -128,13 +134,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=Path("runs/closedloop"), help="output folder")
     p.add_argument("--no-animation", action="store_true", help="run: skip the animated BEV (GIF)")
     add_threads(p)
+    add_encoder_dtype(p, CLOSED_LOOP_ENCODER_DTYPE)
     add_json(p)
     p.set_defaults(handler=closedloop)
 
 
 def closedloop(args: argparse.Namespace) -> int:
     from conductor.core.threads import set_compute_threads
+    from conductor.perception.model import resolve_encoder_dtype
 
+    args.encoder_dtype = resolve_encoder_dtype(args.encoder_dtype)
     set_compute_threads(args.threads)
     if args.what == "matrix":
         return _matrix(args)
@@ -146,9 +155,11 @@ def _one(args: argparse.Namespace, delay_ms: float, seed: int, record: bool = Fa
     from conductor.closedloop.planner import planner_config
     from conductor.closedloop.runner import run
     from conductor.closedloop.scenarios import SCENARIOS
+    from conductor.closedloop.sensing import shipped_encoder
 
     scenario = SCENARIOS[args.scenario](args.visibility, args.load, seed)
-    source = make_source(args.method, scenario, delay_ms, args.oracle_seen_only)
+    encoder = None if args.method == "oracle" else shipped_encoder(scenario, args.encoder_dtype)
+    source = make_source(args.method, scenario, delay_ms, args.oracle_seen_only, encoder=encoder)
     return run(scenario, source, args.method, planner_config(args.planner), record=record)
 
 
@@ -157,6 +168,8 @@ def _run(args: argparse.Namespace) -> int:
 
     result = _one(args, args.delay_ms, args.seed, record=not args.no_animation)
     figures = {**summary(result), "delay_ms": args.delay_ms}
+    if args.method != "oracle":
+        figures["encoder_dtype"] = args.encoder_dtype
     stem = f"{args.scenario}-{args.visibility}-{args.load}-{args.method}-s{args.seed}"
     write_ticks(result, args.out / f"{stem}.csv")
     if not args.no_animation:
@@ -243,6 +256,7 @@ def _matrix(args: argparse.Namespace) -> int:
             args.delay_ms,
             args.oracle_seen_only,
             args.planner,
+            args.encoder_dtype,
         )  # fmt: skip
         for vis in args.visibilities
         for load in args.loads
@@ -289,6 +303,7 @@ def _matrix(args: argparse.Namespace) -> int:
         "loads": args.loads,
         "methods": args.methods,
         "planner": args.planner,
+        "encoder_dtype": args.encoder_dtype,
         "cells": cells,
     }
     title = f"closed-loop matrix, {args.scenario}, {len(args.seeds)} seeds per cell"

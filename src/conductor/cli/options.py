@@ -78,6 +78,21 @@ def add_threads(parser: argparse.ArgumentParser, default: int = 2) -> None:
     )
 
 
+def add_encoder_dtype(
+    parser: argparse.ArgumentParser, default: str = "fp32", where: str = ""
+) -> None:
+    from conductor.perception.model import ENCODER_DTYPES
+
+    parser.add_argument(
+        "--encoder-dtype",
+        choices=("auto", *ENCODER_DTYPES),
+        default=default,
+        help=f"{where}the contributors' backbone arithmetic: fp32, bf16 (autocast; about 2x "
+        "faster on CPUs with AVX512-BF16 or AMX, features within about 1 %% of fp32's), or "
+        "auto (bf16 where the CPU has native bf16 kernels, else fp32)",
+    )
+
+
 def add_config(parser: argparse.ArgumentParser, world_default: str | None = DEFAULT_WORLD) -> None:
     parser.add_argument(
         "--config",

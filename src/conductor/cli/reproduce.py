@@ -7,9 +7,16 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from conductor.cli.options import add_json, add_world, positive_int, seed_value
+from conductor.cli.options import (
+    add_encoder_dtype,
+    add_json,
+    add_world,
+    positive_int,
+    seed_value,
+)
 from conductor.cli.output import console, figure_table, progress, write_json
 from conductor.cli.profile import resolve_profile
+from conductor.closedloop.methods import CLOSED_LOOP_ENCODER_DTYPE
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -55,6 +62,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--cache", type=Path, help="keep encoded scenarios here between runs")
     add_world(p)
+    add_encoder_dtype(p, CLOSED_LOOP_ENCODER_DTYPE, where="closed loop: ")
     add_json(p)
     p.set_defaults(handler=reproduce)
 
@@ -70,6 +78,7 @@ def reproduce(args: argparse.Namespace) -> int:
     from conductor.eval.experiments.report import write_report
     from conductor.eval.experiments.runner import run_experiments
     from conductor.eval.experiments.size import FULL, QUICK
+    from conductor.perception.model import resolve_encoder_dtype
 
     names = [n.strip() for n in args.only.split(",")] if args.only else list(DEFAULT_EXPERIMENTS)
     if args.closed_loop and "closed_loop" not in names:
@@ -84,6 +93,7 @@ def reproduce(args: argparse.Namespace) -> int:
         seed=size.seed if args.seed is None else args.seed,
         selector_seed=size.selector_seed if args.selector_seed is None else args.selector_seed,
         world=args.world,
+        closedloop_encoder_dtype=resolve_encoder_dtype(args.encoder_dtype),
     )
     started = time.perf_counter()
     with progress() as bar:
@@ -116,6 +126,9 @@ def reproduce(args: argparse.Namespace) -> int:
         "profile hardware": prof.hardware,
         "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
         "workers x threads (torch, BLAS)": f"{args.workers} x {args.threads}",
+        **(
+            {"closed-loop encoder": size.closedloop_encoder_dtype} if "closed_loop" in names else {}
+        ),
         "torch": torch.__version__,
         "date": time.strftime("%Y-%m-%d"),
         "minutes": round(minutes, 1),

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from conductor.closedloop.methods import CLOSED_LOOP_ENCODER_DTYPE
 from conductor.closedloop.planner import DEFAULT_PLANNER
 from conductor.core.errors import ConfigError
 from conductor.core.workers import init_worker, process_pool
@@ -31,6 +32,8 @@ class Task:
     oracle_delay_ms: float = 0.0
     oracle_seen_only: bool = False
     planner: str = DEFAULT_PLANNER  # closedloop.planner.PLANNERS
+    # the contributors' backbone: fp32, bf16 or auto (perception.model.resolve_encoder_dtype)
+    encoder_dtype: str = CLOSED_LOOP_ENCODER_DTYPE
 
 
 def run_task(task: Task) -> list[dict[str, Any]]:
@@ -40,13 +43,12 @@ def run_task(task: Task) -> list[dict[str, Any]]:
     from conductor.closedloop.planner import planner_config
     from conductor.closedloop.runner import run
     from conductor.closedloop.scenarios import SCENARIOS
-    from conductor.closedloop.sensing import SweepEncoder
-    from conductor.eval.edge_setup import shipped_models
+    from conductor.closedloop.sensing import shipped_encoder
 
     scenario = SCENARIOS[task.scenario](task.visibility, task.load, task.seed)  # type: ignore[arg-type]
     encoder = None
     if any(m != "oracle" for m in task.methods):  # the Oracle needs no perception
-        encoder = SweepEncoder(shipped_models(scenario.sim, scenario.seed)[0])
+        encoder = shipped_encoder(scenario, task.encoder_dtype)
     out = []
     for method in task.methods:
         source = make_source(

@@ -21,6 +21,12 @@ METHODS = (
 )  # fmt: skip
 
 
+# The contributors' backbone in the closed loop (PerceptionConfig.encoder_dtype;
+# `--encoder-dtype`): bf16 where the CPU has native bf16 kernels, since the loop's cost is
+# the encoder (decisions/2026-12-24-bf16-encoder.md). The open-loop results keep fp32.
+CLOSED_LOOP_ENCODER_DTYPE = "auto"
+
+
 def make_source(
     method: str,
     scenario: Scenario,

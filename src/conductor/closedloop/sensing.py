@@ -22,12 +22,17 @@ from __future__ import annotations
 import hashlib
 from collections import OrderedDict
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from conductor.closedloop.methods import CLOSED_LOOP_ENCODER_DTYPE
 from conductor.core.contracts import AgentScan, Detections, FeatureMessage, Frame
 from conductor.perception.model import WorldFusion
 from conductor.sim.simulator import LocaleSimulator
+
+if TYPE_CHECKING:
+    from conductor.closedloop.scenarios import Scenario
 
 MAX_ENTRIES = 4096  # ≈ 20 KB each (message + boxes): ≈ 80 MB at most
 _NOISE_STREAM = 0x5E45
@@ -75,6 +80,17 @@ class SweepEncoder:
         while len(self._memo) > self.max_entries:
             self._memo.popitem(last=False)
         return sensed
+
+
+def shipped_encoder(
+    scenario: Scenario, encoder_dtype: str = CLOSED_LOOP_ENCODER_DTYPE
+) -> SweepEncoder:
+    """A sweep memo over the shipped perception of ``scenario``'s world, its contributor
+    backbone in ``encoder_dtype`` (fp32, bf16, or auto: ``resolve_encoder_dtype``)."""
+    from conductor.eval.edge_setup import shipped_models
+
+    model = shipped_models(scenario.sim, scenario.seed)[0]
+    return SweepEncoder(model.set_encoder_dtype(encoder_dtype))
 
 
 def _digest(scan: AgentScan) -> bytes:

@@ -10,7 +10,7 @@ one resampling) → confidence-aware attention fusion → heads → decode + rot
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -60,6 +60,22 @@ def weights_for(world: str) -> Path:
 
 
 DEFAULT_WEIGHTS = weights_for(DEFAULT_WORLD)
+ENCODER_DTYPES = ("fp32", "bf16")
+
+
+def native_bf16() -> bool:
+    """Whether this CPU runs bf16 convolutions natively (oneDNN: AVX512-BF16 or AMX)."""
+    return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+
+
+def resolve_encoder_dtype(dtype: str) -> str:
+    """``dtype``, with "auto" resolved: bf16 where this CPU has native bf16 kernels
+    (AVX512-BF16 or AMX; elsewhere bf16 is emulated and slower than fp32), else fp32."""
+    if dtype == "auto":
+        return "bf16" if native_bf16() else "fp32"
+    if dtype not in ENCODER_DTYPES:
+        raise ConfigError(f"encoder dtype must be auto, fp32 or bf16, not {dtype!r}")
+    return dtype
 
 
 @dataclass(frozen=True)
@@ -79,9 +95,20 @@ class PerceptionConfig:
     # "locale" (turned by its reported yaw). A property of the weights: ``load`` takes
     # it from the checkpoint's record (checkpoints without one are "sensor").
     canvas: str = "sensor"
+    # The contributor backbone's arithmetic at inference: "fp32", or "bf16" (autocast,
+    # channels-last activations; ≈ 2× on CPUs with AVX512-BF16 or AMX, features within
+    # ≈ 1 % of fp32's; decisions/2026-12-24-bf16-encoder.md). Not a property of the
+    # weights: set it on a loaded model with ``WorldFusion.set_encoder_dtype``. Training
+    # and everything after the backbone (heads, codec, the edge) stay fp32.
+    encoder_dtype: str = "fp32"
 
     def __post_init__(self) -> None:
         check_canvas(self.canvas)
+        if self.encoder_dtype not in ENCODER_DTYPES:
+            raise ConfigError(
+                f"PerceptionConfig.encoder_dtype must be one of {', '.join(ENCODER_DTYPES)}, "
+                f"not {self.encoder_dtype!r}"
+            )
         if self.fusion not in ("sparse", "dense"):
             raise ConfigError(
                 f"PerceptionConfig.fusion must be 'sparse' or 'dense', not {self.fusion!r}"
@@ -160,7 +187,19 @@ class WorldFusion(nn.Module):
                 scatter(pf[start : start + len(p)], torch.from_numpy(p.cells), grid.size)
             )
             start += len(p)
-        return self.backbone(torch.stack(canvases))
+        canvas = torch.stack(canvases)
+        if self.config.encoder_dtype == "bf16" and not torch.is_grad_enabled():
+            with torch.autocast("cpu", dtype=torch.bfloat16):
+                out = self.backbone(canvas.contiguous(memory_format=torch.channels_last))
+            return out.float().contiguous()
+        return self.backbone(canvas)
+
+    def set_encoder_dtype(self, dtype: str) -> WorldFusion:
+        """This model, its contributor backbone running in ``dtype`` at inference
+        (``PerceptionConfig.encoder_dtype``, or "auto": see ``resolve_encoder_dtype``;
+        ConfigError for an unknown one)."""
+        self.config = replace(self.config, encoder_dtype=resolve_encoder_dtype(dtype))
+        return self
 
     def encode_agent(self, cloud: PointCloud, pose: np.ndarray) -> AgentOutput:
         features = self.encode_batch([self.pillarize(cloud, pose)])[0]

@@ -65,7 +65,14 @@ def tasks(size: Size) -> tuple[list, list]:
 
     seeds = range(size.closedloop_seed, size.closedloop_seed + size.closedloop_seeds)
     matrix = [
-        Task(geometry, vis, load, seed, size.closedloop_methods)
+        Task(
+            geometry,
+            vis,
+            load,
+            seed,
+            size.closedloop_methods,
+            encoder_dtype=size.closedloop_encoder_dtype,
+        )  # fmt: skip
         for geometry in size.closedloop_geometries
         for vis, load in size.closedloop_cells
         for seed in seeds

@@ -126,6 +126,7 @@ def summarize(
 ) -> ExperimentResult:
     from conductor.cli.closedloop import inflection
     from conductor.closedloop.matrix import cell_figures
+    from conductor.perception.model import resolve_encoder_dtype
 
     rows: list[dict[str, Any]] = []
     summary: dict[str, float] = {}
@@ -198,7 +199,8 @@ def summarize(
             + ", ".join(size.closedloop_methods)
             + "; cells (visibility, load): "
             + ", ".join(f"{v} {n}" for v, n in size.closedloop_cells)
-            + ".",
+            + f". Contributor backbone in {resolve_encoder_dtype(size.closedloop_encoder_dtype)} "
+            "(decisions/2026-12-24-bf16-encoder.md).",
             f"Oracle sweep: clear cell, load {ORACLE_LOAD}, {size.oracle_seeds} seeds per "
             "delay; the inflection is where success falls through 0.5 (paper: Z = 300 ms). "
             "Twice: with the default planner, which reads each forecast at its age, and with "

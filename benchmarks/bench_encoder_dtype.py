@@ -19,13 +19,13 @@ Dev seeds by default (closed-loop dev set 0-9); nothing is tuned on it.
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
+from _closedloop_cell import cell_parser, seeds_of
 from conductor.closedloop.matrix import Task, run_task
 from conductor.core.provenance import write_figures
 from conductor.core.workers import process_pool
@@ -95,17 +95,10 @@ def backbone(threads: int, agents: int = 16) -> dict[str, float]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--scenario", default="ltap", choices=["ltap", "scp", "overtake"])
-    parser.add_argument("--visibility", default="occluded", choices=["occluded", "clear"])
-    parser.add_argument("--load", type=int, default=12)
+    parser = cell_parser(__doc__)
     parser.add_argument("--methods", default="late,joint", help="comma-separated")
-    parser.add_argument("--seeds", default="0,1", help="comma-separated")
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--json", help="also write the figures as JSON here")
     args = parser.parse_args()
-    seeds = [int(s) for s in args.seeds.split(",")]
+    seeds = seeds_of(args)
     methods = tuple(args.methods.split(","))
     rows: dict[str, Any] = {"backbone": backbone(args.threads)}
     arms = {}

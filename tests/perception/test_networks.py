@@ -4,9 +4,9 @@ import torch
 
 from conductor.perception import anchors as anchor_ops
 from conductor.perception.model import PerceptionConfig, WorldFusion
-from conductor.perception.networks import PillarFeatureNet
+from conductor.perception.networks import PillarFeatureNet, scatter, scatter_batch
 from conductor.perception.nms import rotated_nms
-from conductor.perception.pillars import N_FEATURES
+from conductor.perception.pillars import N_FEATURES, Pillars
 
 
 def _trained_looking_pfn(seed: int) -> PillarFeatureNet:
@@ -152,3 +152,26 @@ def test_auto_takes_bf16_only_where_the_cpu_runs_it_natively(monkeypatch):
             expected
         )
     assert model_module.resolve_encoder_dtype("fp32") == "fp32"  # explicit wins
+
+
+def test_a_channels_last_canvas_holds_each_agents_pillars_where_the_plain_one_does():
+    rng = np.random.default_rng(4)
+    size, c = 12, 5
+    pillars = [
+        Pillars(
+            np.zeros((n, 2, N_FEATURES), np.float32),
+            np.ones(n, np.int32),
+            np.sort(rng.choice(size * size, n, replace=False)).astype(np.int64),
+        )
+        for n in (7, 0, 30)
+    ]
+    pf = torch.from_numpy(rng.normal(size=(37, c)).astype(np.float32))
+    plain = scatter_batch(pf, pillars, size)
+    fast = scatter_batch(pf, pillars, size, channels_last=True)
+    assert plain.shape == fast.shape == (3, c, size, size)
+    assert torch.equal(plain, fast)
+    assert fast.is_contiguous(memory_format=torch.channels_last) and not fast.is_contiguous()
+    assert torch.equal(plain[0], scatter(pf[:7], torch.from_numpy(pillars[0].cells), size))
+    assert not plain[1].any()  # the agent without pillars
+    row, col = divmod(int(pillars[2].cells[3]), size)
+    assert torch.equal(fast[2, :, row, col], pf[7 + 3])

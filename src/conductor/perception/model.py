@@ -40,7 +40,7 @@ from conductor.perception.networks import (
     DetectionHeads,
     NetConfig,
     PillarFeatureNet,
-    scatter,
+    scatter_batch,
 )
 from conductor.perception.nms import rotated_nms
 from conductor.perception.pillars import Pillars, pillarize
@@ -180,19 +180,13 @@ class WorldFusion(nn.Module):
             if len(feats)
             else feats.new_zeros(0, self.pfn.linear.out_features)
         )
-        canvases = []
-        start = 0
-        for p in pillars:
-            canvases.append(
-                scatter(pf[start : start + len(p)], torch.from_numpy(p.cells), grid.size)
-            )
-            start += len(p)
-        canvas = torch.stack(canvases)
         if self.config.encoder_dtype == "bf16" and not torch.is_grad_enabled():
+            # scattered straight into channels-last memory, and back to fp32 NCHW in one copy
+            canvas = scatter_batch(pf, pillars, grid.size, channels_last=True)
             with torch.autocast("cpu", dtype=torch.bfloat16):
-                out = self.backbone(canvas.contiguous(memory_format=torch.channels_last))
-            return out.float().contiguous()
-        return self.backbone(canvas)
+                out = self.backbone(canvas)
+            return out.to(torch.float32, memory_format=torch.contiguous_format)
+        return self.backbone(scatter_batch(pf, pillars, grid.size))
 
     def set_encoder_dtype(self, dtype: str) -> WorldFusion:
         """This model, its contributor backbone running in ``dtype`` at inference

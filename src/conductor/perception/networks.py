@@ -7,12 +7,13 @@ the fused RSU-frame features (the edge's detections), as in Where2comm.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
 from torch import nn
 
-from conductor.perception.pillars import N_FEATURES
+from conductor.perception.pillars import N_FEATURES, Pillars
 
 
 @dataclass(frozen=True)
@@ -67,6 +68,31 @@ def scatter(pillar_features: torch.Tensor, cells: torch.Tensor, size: int) -> to
     canvas = pillar_features.new_zeros(c, size * size)
     canvas[:, cells] = pillar_features.t()
     return canvas.reshape(c, size, size)
+
+
+def scatter_batch(
+    pillar_features: torch.Tensor,
+    pillars: Sequence[Pillars],
+    size: int,
+    channels_last: bool = False,
+) -> torch.Tensor:
+    """(sum P_k, C) features of K agents' pillars, in order -> (K, C, size, size) canvases;
+    ``channels_last``: the same values in channels-last memory (a strided NCHW view of
+    (K, size, size, C)), which is what a channels-last backbone takes without a copy."""
+    if not channels_last:
+        canvases, start = [], 0
+        for p in pillars:
+            cells = torch.from_numpy(p.cells)
+            canvases.append(scatter(pillar_features[start : start + len(p)], cells, size))
+            start += len(p)
+        return torch.stack(canvases)
+    c = pillar_features.shape[1]
+    canvas = pillar_features.new_zeros(len(pillars), size * size, c)
+    start = 0
+    for k, p in enumerate(pillars):
+        canvas[k, torch.from_numpy(p.cells)] = pillar_features[start : start + len(p)]
+        start += len(p)
+    return canvas.reshape(len(pillars), size, size, c).permute(0, 3, 1, 2)
 
 
 class BevBackbone(nn.Module):

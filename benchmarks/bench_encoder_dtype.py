@@ -13,6 +13,11 @@ Two parts, both on the shipped perception:
 
     python benchmarks/bench_encoder_dtype.py [--scenario ltap] [--visibility occluded]
         [--load 12] [--methods late,joint] [--seeds 0,1] [--workers 2] [--json F]
+        [--backbone-only]
+
+The backbone part also times the bf16 branch as it was before its copies were cut
+(an NCHW canvas copied to channels-last, the output copied twice back) beside today's,
+and checks the two give identical features.
 
 Dev seeds by default (closed-loop dev set 0-9); nothing is tuned on it.
 """
@@ -55,6 +60,27 @@ def arm(pool: ProcessPoolExecutor, tasks: list[Task]) -> dict[str, Any]:
     }
 
 
+def _bf16_with_two_copies(model, pillars) -> Any:
+    """The bf16 branch as the thirty-fifth session shipped it: an NCHW canvas copied to
+    channels-last for the backbone, and its output copied twice on the way back to fp32
+    NCHW (now scattered straight into channels-last memory, one copy back)."""
+    import numpy as np
+    import torch
+
+    from conductor.perception.networks import scatter
+
+    feats = torch.from_numpy(np.concatenate([p.features for p in pillars]))
+    counts = torch.from_numpy(np.concatenate([p.counts for p in pillars]))
+    pf = model.pfn(feats, counts)
+    size, canvases, start = model.config.grid.size, [], 0
+    for p in pillars:
+        canvases.append(scatter(pf[start : start + len(p)], torch.from_numpy(p.cells), size))
+        start += len(p)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = model.backbone(torch.stack(canvases).contiguous(memory_format=torch.channels_last))
+    return out.float().contiguous()
+
+
 def backbone(threads: int, agents: int = 16) -> dict[str, float]:
     """ms per agent of the backbone in each dtype on real sweeps, and bf16's deviation."""
     import torch
@@ -82,12 +108,26 @@ def backbone(threads: int, agents: int = 16) -> dict[str, float]:
             t0 = time.perf_counter()
             maps[dtype] = [model.encode_batch([p]) for p in pillars]
             out[f"{dtype}_ms_per_agent"] = (time.perf_counter() - t0) / len(pillars) * 1e3
+        # the bf16 branch before its copies were cut, on the same sweeps, then now's again
+        model.set_encoder_dtype("bf16")
+        t0 = time.perf_counter()
+        before = [_bf16_with_two_copies(model, [p]) for p in pillars]
+        out["bf16_two_copies_ms_per_agent"] = (time.perf_counter() - t0) / len(pillars) * 1e3
+        t0 = time.perf_counter()
+        again = [model.encode_batch([p]) for p in pillars]
+        out["bf16_again_ms_per_agent"] = (time.perf_counter() - t0) / len(pillars) * 1e3
+        out["copies_cut_identical"] = all(
+            torch.equal(a, b) and torch.equal(a, c)
+            for a, b, c in zip(before, again, maps["bf16"], strict=True)
+        )
         feature, psm = 0.0, 0.0
         for a, b in zip(maps["fp32"], maps["bf16"], strict=True):
             feature = max(feature, float((a - b).abs().max() / a.abs().max()))
             pa, pb = (torch.sigmoid(model.heads(x)["cls"]) for x in (a, b))
             psm = max(psm, float((pa - pb).abs().max()))
     out["ratio"] = out["fp32_ms_per_agent"] / out["bf16_ms_per_agent"]
+    now = (out["bf16_ms_per_agent"] + out["bf16_again_ms_per_agent"]) / 2
+    out["copies_cut_ratio"] = out["bf16_two_copies_ms_per_agent"] / now
     out["max_feature_change"] = feature
     out["max_psm_change"] = psm
     out["bf16_native"] = native_bf16()
@@ -97,10 +137,17 @@ def backbone(threads: int, agents: int = 16) -> dict[str, float]:
 def main() -> None:
     parser = cell_parser(__doc__)
     parser.add_argument("--methods", default="late,joint", help="comma-separated")
+    parser.add_argument(
+        "--backbone-only", action="store_true", help="only the backbone part (seconds)"
+    )
     args = parser.parse_args()
     seeds = seeds_of(args)
     methods = tuple(args.methods.split(","))
     rows: dict[str, Any] = {"backbone": backbone(args.threads)}
+    if args.backbone_only:
+        _print(rows)
+        write_figures(args.json, rows)
+        return
     arms = {}
     for dtype in ("fp32", "bf16"):
         tasks = [
@@ -129,6 +176,11 @@ def main() -> None:
             "max_min_ttc_change_s": max(finite, default=0.0),
         }
     )
+    _print(rows)
+    write_figures(args.json, rows)
+
+
+def _print(rows: dict[str, Any]) -> None:
     for key, value in rows.items():
         if isinstance(value, dict):
             print(f"{key:>14}:")
@@ -136,7 +188,6 @@ def main() -> None:
                 print(f"{'':>16}{k}: {v:.3f}" if isinstance(v, float) else f"{'':>16}{k}: {v}")
         else:
             print(f"{key:>14}: {value:.2f}" if isinstance(value, float) else f"{key:>14}: {value}")
-    write_figures(args.json, rows)
 
 
 if __name__ == "__main__":

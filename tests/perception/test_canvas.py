@@ -4,7 +4,7 @@ import torch
 
 from conductor.core.errors import ConfigError
 from conductor.core.geometry import yaw_of
-from conductor.perception.canvas import to_locale_axes, turn_sensor
+from conductor.perception.canvas import on_lattice, to_locale_axes, turn_sensor
 from conductor.perception.grid import BevGrid
 from conductor.perception.model import PerceptionConfig, WorldFusion
 from conductor.perception.training import sensor_turns
@@ -47,6 +47,46 @@ def test_with_the_locale_canvas_a_turned_sensor_sends_the_same_map(tiny_config):
         diffs[canvas] = float((~same & occupied).sum() / occupied.sum())
     assert diffs["locale"] < 0.05
     assert diffs["sensor"] > 0.5
+
+
+@pytest.mark.parametrize("canvas", ["sensor", "locale"])
+def test_on_the_lattice_two_grids_differ_by_whole_cells_and_the_scene_stays(tiny_config, canvas):
+    """Every agent's grid on the locale's lattice: its centre on a whole output cell and
+    its axes a quarter turn of the locale's, so the edge's bilinear warp between two
+    of them puts all the weight on one tap (it moves cells, it does not blend them)."""
+    from conductor.perception.fusion import pairwise_theta
+    from conductor.perception.sparse_fusion import sampling_taps
+
+    frame = next(LocaleSimulator(tiny_config, 0).frames(0.1))
+    model = _small(canvas).set_lattice(True)
+    grid = model.config.grid
+    poses, plain = [], []
+    for scan in frame.agents:
+        msg, _ = model.message(scan.agent.agent_id, scan.agent.kind, scan.cloud, scan.agent.pose)
+        cell = msg.pose[:2, 3] / grid.out_cell
+        np.testing.assert_allclose(cell, np.round(cell), atol=1e-6)
+        quarter = yaw_of(msg.pose) / (np.pi / 2)
+        assert quarter == pytest.approx(round(quarter), abs=1e-9)
+        poses.append(msg.pose)
+        model.set_lattice(False)
+        plain.append(model.message(0, scan.agent.kind, scan.cloud, scan.agent.pose)[0].pose)
+        model.set_lattice(True)
+    cloud, pose = on_lattice(frame.agents[1].cloud, frame.agents[1].agent.pose, grid.out_cell)
+    before = frame.agents[1].cloud.xyz @ frame.agents[1].agent.pose[:3, :3].T
+    before += frame.agents[1].agent.pose[:3, 3]
+    np.testing.assert_allclose(before, cloud.xyz @ pose[:3, :3].T + pose[:3, 3], atol=1e-3)
+    side = grid.out_size
+    off_lattice = 0
+    for k in range(1, len(poses)):
+        theta = pairwise_theta(poses[k], poses[0], grid)
+        _, weights = sampling_taps(theta, side, side, np.arange(side * side))
+        assert np.allclose(weights.max(axis=1), 1.0, atol=1e-3)  # one tap takes it all
+        theta = pairwise_theta(plain[k], plain[0], grid)
+        _, weights = sampling_taps(theta, side, side, np.arange(side * side))
+        off_lattice += not np.allclose(weights.max(axis=1), 1.0, atol=1e-3)
+    assert off_lattice > 0  # without the lattice some warp blends (the test can fail)
+    with pytest.raises(ConfigError, match="cell"):
+        on_lattice(cloud, pose, 0.0)
 
 
 def test_the_canvas_travels_with_the_weights(tmp_path):

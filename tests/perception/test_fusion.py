@@ -67,8 +67,16 @@ def test_streaming_attention_equals_the_batched_one_for_any_chunking():
     assert torch.equal(expected[:, 0, 0], f[0, :, 0, 0])
 
 
-@pytest.mark.parametrize("carried,rsu_empty", [(1.0, False), (0.1, False), (0.1, True)])
-def test_edge_fusion_is_the_same_whatever_the_chunk_size_or_form(carried, rsu_empty):
+@pytest.mark.parametrize(
+    "carried,rsu_empty,sampling",
+    [
+        (1.0, False, "bilinear"),
+        (0.1, False, "bilinear"),
+        (0.1, True, "bilinear"),
+        (0.1, False, "nearest"),
+    ],
+)
+def test_edge_fusion_is_the_same_whatever_the_chunk_size_or_form(carried, rsu_empty, sampling):
     """Dense streaming at any chunk size and the sparse form (on the carried cells)
     compute training's batched fusion, for whole maps and for sparse messages, also
     when the RSU sends no cell (its empty map stays the query)."""
@@ -89,14 +97,16 @@ def test_edge_fusion_is_the_same_whatever_the_chunk_size_or_form(carried, rsu_em
         payload = codec.encode(comp, psm, codec.CodecConfig(max_cells=cells))
         decoded.append(codec.decode(payload, codec.CodecLimits(side=side, max_cells=cells)))
         assert len(decoded[-1].cells) == (0 if i == 0 and rsu_empty else cells)
-    reference = WorldFusion(PerceptionConfig(grid=grid)).eval()
+    reference = WorldFusion(PerceptionConfig(grid=grid, warp_sampling=sampling)).eval()
     with torch.no_grad():
         reference.confidence_weight.fill_(0.7)
     maps = []
     with torch.no_grad():
         forms = [("dense", 1), ("dense", 4), ("dense", 32), ("sparse", 3)]
         for form, chunk in forms:
-            model = WorldFusion(PerceptionConfig(grid=grid, fusion_chunk=chunk, fusion=form))
+            model = WorldFusion(
+                PerceptionConfig(grid=grid, fusion_chunk=chunk, fusion=form, warp_sampling=sampling)
+            )
             model.load_state_dict(reference.state_dict())
             maps.append(model.eval().fuse_decoded(decoded, poses, poses[0]))
         comp = torch.from_numpy(np.stack([d.features for d in decoded]))
@@ -112,6 +122,47 @@ def test_edge_fusion_is_the_same_whatever_the_chunk_size_or_form(carried, rsu_em
 def test_the_fusion_form_is_checked():
     with pytest.raises(ConfigError, match="fusion"):
         PerceptionConfig(fusion="fast")
+    with pytest.raises(ConfigError, match="warp_sampling"):
+        PerceptionConfig(warp_sampling="bicubic")
+
+
+@pytest.mark.parametrize("form", ["sparse", "dense"])
+def test_a_nearest_warp_moves_a_lone_cavs_cells_whole_where_bilinear_blends_them(form):
+    """A CAV off the RSU's lattice (0.4 and 0.3 of a cell, turned slightly): with
+    ``warp_sampling="nearest"`` every fused cell is one of the CAV's own decoded cells,
+    unblended; the bilinear warp mixes neighbours, so most cells are none of them."""
+    grid = BevGrid(half_extent=16.0, voxel=0.5)
+    cfg = codec.CodecConfig(max_cells=grid.out_size**2)
+    side = grid.out_size
+    rng = np.random.default_rng(2)
+    rsu_pose = pose_matrix(0.0, 0.0, 5.0, 0.0)
+    cav_pose = pose_matrix(4.4, -3.3, 1.8, 0.05)
+    found = {}
+    comp = rng.normal(size=(8, side, side)).astype(np.float32)
+    for sampling in ("bilinear", "nearest"):
+        torch.manual_seed(0)
+        model = WorldFusion(
+            PerceptionConfig(grid=grid, codec=cfg, fusion=form, warp_sampling=sampling)
+        ).eval()
+        blank = codec.encode(np.zeros_like(comp), np.zeros((2, side, side)), cfg)
+        cav = codec.encode(comp, np.full((2, side, side), 0.9, np.float32), cfg)
+        fused = model.fuse(
+            [
+                FeatureMessage(0, AgentKind.RSU, 0.0, rsu_pose, blank),
+                FeatureMessage(1001, AgentKind.CAV, 0.0, cav_pose, cav),
+            ]
+        )
+        with torch.no_grad():
+            own = model.decompressor(torch.from_numpy(model.decode(cav).features)[None])[0]
+        cells = fused.reshape(fused.shape[0], -1).t()  # (H*W, C)
+        filled = cells.abs().sum(dim=1) > 0
+        own_rows = own.reshape(own.shape[0], -1).t()
+        gap = torch.cdist(cells[filled], own_rows, compute_mode="donot_use_mm_for_euclid_dist")
+        gap = gap.min(dim=1).values
+        found[sampling] = (int(filled.sum()), float((gap < 1e-4).float().mean()))
+    assert found["nearest"][0] > 0.7 * side * side
+    assert found["nearest"][1] == 1.0
+    assert found["bilinear"][1] < 0.2
 
 
 def test_fusing_only_the_rsu_returns_its_decoded_map():

@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 import torch
 import torch.nn.functional as F
 
@@ -11,15 +12,16 @@ def _random_theta(rng):
     return np.array([[c, -s, rng.uniform(-0.6, 0.6)], [s, c, rng.uniform(-0.6, 0.6)]], np.float32)
 
 
-def test_taps_reproduce_grid_sample():
+@pytest.mark.parametrize("sampling", ["bilinear", "nearest"])
+def test_taps_reproduce_grid_sample(sampling):
     rng = np.random.default_rng(0)
     h = w = 24
     src = torch.from_numpy(rng.normal(size=(3, h, w)).astype(np.float32))
     for _ in range(5):
         theta = _random_theta(rng)
         grid = F.affine_grid(torch.from_numpy(theta)[None], [1, 3, h, w], align_corners=False)
-        expected = F.grid_sample(src[None], grid, "bilinear", "zeros", align_corners=False)[0]
-        taps, weights = sampling_taps(theta, h, w, np.arange(h * w))
+        expected = F.grid_sample(src[None], grid, sampling, "zeros", align_corners=False)[0]
+        taps, weights = sampling_taps(theta, h, w, np.arange(h * w), sampling)
         padded = np.concatenate([src.numpy().reshape(3, -1), np.zeros((3, 1))], axis=1)
         got = (padded[:, taps] * weights[None]).sum(axis=2).reshape(3, h, w)
         np.testing.assert_allclose(got, expected.numpy(), atol=1e-5)

@@ -19,7 +19,9 @@ import numpy as np
 from conductor.cli.options import (
     add_encoder_dtype,
     add_json,
+    add_lattice,
     add_threads,
+    add_warp_sampling,
     non_negative_int,
     positive_int,
 )
@@ -135,6 +137,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-animation", action="store_true", help="run: skip the animated BEV (GIF)")
     add_threads(p)
     add_encoder_dtype(p, CLOSED_LOOP_ENCODER_DTYPE)
+    add_warp_sampling(p)
+    add_lattice(p)
     add_json(p)
     p.set_defaults(handler=closedloop)
 
@@ -158,7 +162,11 @@ def _one(args: argparse.Namespace, delay_ms: float, seed: int, record: bool = Fa
     from conductor.closedloop.sensing import shipped_encoder
 
     scenario = SCENARIOS[args.scenario](args.visibility, args.load, seed)
-    encoder = None if args.method == "oracle" else shipped_encoder(scenario, args.encoder_dtype)
+    encoder = None
+    if args.method != "oracle":
+        encoder = shipped_encoder(
+            scenario, args.encoder_dtype, args.warp_sampling, args.lattice == "on"
+        )
     source = make_source(args.method, scenario, delay_ms, args.oracle_seen_only, encoder=encoder)
     return run(scenario, source, args.method, planner_config(args.planner), record=record)
 
@@ -170,6 +178,8 @@ def _run(args: argparse.Namespace) -> int:
     figures = {**summary(result), "delay_ms": args.delay_ms}
     if args.method != "oracle":
         figures["encoder_dtype"] = args.encoder_dtype
+        figures["warp_sampling"] = args.warp_sampling
+        figures["lattice"] = args.lattice
     stem = f"{args.scenario}-{args.visibility}-{args.load}-{args.method}-s{args.seed}"
     write_ticks(result, args.out / f"{stem}.csv")
     if not args.no_animation:
@@ -257,6 +267,8 @@ def _matrix(args: argparse.Namespace) -> int:
             args.oracle_seen_only,
             args.planner,
             args.encoder_dtype,
+            args.warp_sampling,
+            args.lattice == "on",
         )  # fmt: skip
         for vis in args.visibilities
         for load in args.loads
@@ -304,6 +316,8 @@ def _matrix(args: argparse.Namespace) -> int:
         "methods": args.methods,
         "planner": args.planner,
         "encoder_dtype": args.encoder_dtype,
+        "warp_sampling": args.warp_sampling,
+        "lattice": args.lattice,
         "cells": cells,
     }
     title = f"closed-loop matrix, {args.scenario}, {len(args.seeds)} seeds per cell"

@@ -13,7 +13,9 @@ from conductor.cli.options import (
     add_config,
     add_encoder_dtype,
     add_json,
+    add_lattice,
     add_threads,
+    add_warp_sampling,
     image_path,
     non_negative,
     positive_int,
@@ -95,6 +97,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_config(p)
     add_threads(p)
     add_encoder_dtype(p)
+    add_warp_sampling(p)
+    add_lattice(p)
     p.add_argument("--seed", type=seed_value, default=0, help="seed of the random choices")
     p.add_argument(
         "--pose-sigmas",
@@ -139,7 +143,8 @@ def _detection(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
     runs = validation_runs(args.preset, seeds, args.seconds)
     runs = [replace(r, config=apply_overrides(r.config, args.config, args.world)) for r in runs]
     model = WorldFusion.load(args.weights or weights_for(world_of(runs[0].config)))
-    model.set_encoder_dtype(args.encoder_dtype)
+    model.set_encoder_dtype(args.encoder_dtype).set_warp_sampling(args.warp_sampling)
+    model.set_lattice(args.lattice == "on")
     total, frames = simulated_frames(runs)
     with progress() as bar:
         task = bar.add_task("evaluating detection", total=total)
@@ -220,7 +225,8 @@ def _robustness(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
     runs = validation_runs(args.preset, seeds, args.seconds)
     runs = [replace(r, config=apply_overrides(r.config, args.config, args.world)) for r in runs]
     model = WorldFusion.load(args.weights or weights_for(world_of(runs[0].config)))
-    model.set_encoder_dtype(args.encoder_dtype)
+    model.set_encoder_dtype(args.encoder_dtype).set_warp_sampling(args.warp_sampling)
+    model.set_lattice(args.lattice == "on")
     per_run = sum(int(round(r.seconds * r.config.frame_rate)) for r in runs)
     with progress() as bar:
         task = bar.add_task("robustness", total=per_run * len(conditions(sigmas, delays)))
@@ -283,7 +289,8 @@ def _tracking(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
     if args.detections != "noisy-gt":
         set_compute_threads(args.threads)
         model = WorldFusion.load(args.weights or weights_for(world_of(cfg)))
-        model.set_encoder_dtype(args.encoder_dtype)
+        model.set_encoder_dtype(args.encoder_dtype).set_warp_sampling(args.warp_sampling)
+        model.set_lattice(args.lattice == "on")
     rows: list[dict[str, Any]] = []
     with progress() as bar:
         frames_per = int(round(args.seconds * cfg.frame_rate))

@@ -93,6 +93,30 @@ def add_encoder_dtype(
     )
 
 
+def add_warp_sampling(parser: argparse.ArgumentParser, default: str = "bilinear") -> None:
+    from conductor.perception.fusion import WARP_SAMPLINGS
+
+    parser.add_argument(
+        "--warp-sampling",
+        choices=WARP_SAMPLINGS,
+        default=default,
+        help="how the edge resamples each contributor's map on the RSU grid: bilinear (as "
+        "the shipped weights were trained; blends neighbouring cells) or nearest (each cell "
+        "arrives whole)",
+    )
+
+
+def add_lattice(parser: argparse.ArgumentParser, default: str = "off") -> None:
+    parser.add_argument(
+        "--lattice",
+        choices=("on", "off"),
+        default=default,
+        help="on: every contributor rasterises its sweep on the locale's lattice (axes a "
+        "quarter turn of the locale's, centre on a whole output cell), so the edge's warp "
+        "moves whole cells instead of blending them; off: the grid centred on the sensor",
+    )
+
+
 def add_config(parser: argparse.ArgumentParser, world_default: str | None = DEFAULT_WORLD) -> None:
     parser.add_argument(
         "--config",

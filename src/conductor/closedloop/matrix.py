@@ -34,6 +34,9 @@ class Task:
     planner: str = DEFAULT_PLANNER  # closedloop.planner.PLANNERS
     # the contributors' backbone: fp32, bf16 or auto (perception.model.resolve_encoder_dtype)
     encoder_dtype: str = CLOSED_LOOP_ENCODER_DTYPE
+    # how the edge resamples contributor maps (perception.fusion.WARP_SAMPLINGS)
+    warp_sampling: str = "bilinear"
+    lattice: bool = False  # contributors on the locale's lattice (PerceptionConfig.lattice)
 
 
 def run_task(task: Task) -> list[dict[str, Any]]:
@@ -48,7 +51,7 @@ def run_task(task: Task) -> list[dict[str, Any]]:
     scenario = SCENARIOS[task.scenario](task.visibility, task.load, task.seed)  # type: ignore[arg-type]
     encoder = None
     if any(m != "oracle" for m in task.methods):  # the Oracle needs no perception
-        encoder = shipped_encoder(scenario, task.encoder_dtype)
+        encoder = shipped_encoder(scenario, task.encoder_dtype, task.warp_sampling, task.lattice)
     out = []
     for method in task.methods:
         source = make_source(

@@ -83,14 +83,22 @@ class SweepEncoder:
 
 
 def shipped_encoder(
-    scenario: Scenario, encoder_dtype: str = CLOSED_LOOP_ENCODER_DTYPE
+    scenario: Scenario,
+    encoder_dtype: str = CLOSED_LOOP_ENCODER_DTYPE,
+    warp_sampling: str = "bilinear",
+    lattice: bool = False,
 ) -> SweepEncoder:
     """A sweep memo over the shipped perception of ``scenario``'s world, its contributor
-    backbone in ``encoder_dtype`` (fp32, bf16, or auto: ``resolve_encoder_dtype``)."""
+    backbone in ``encoder_dtype`` (fp32, bf16, or auto: ``resolve_encoder_dtype``) and its
+    edge resampling maps with ``warp_sampling`` (``PerceptionConfig.warp_sampling``; the
+    edge methods share this model), every contributor on the locale's lattice or not
+    (``PerceptionConfig.lattice``)."""
     from conductor.eval.edge_setup import shipped_models
 
     model = shipped_models(scenario.sim, scenario.seed)[0]
-    return SweepEncoder(model.set_encoder_dtype(encoder_dtype))
+    model.set_encoder_dtype(encoder_dtype).set_warp_sampling(warp_sampling)
+    model.set_lattice(lattice)
+    return SweepEncoder(model)
 
 
 def _digest(scan: AgentScan) -> bytes:

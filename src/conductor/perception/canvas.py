@@ -47,3 +47,25 @@ def to_locale_axes(cloud: PointCloud, pose: np.ndarray) -> tuple[PointCloud, np.
     (the pose the agent reports: its own error turns its grid, as it would on the road).
     Returns the turned cloud and the grid's pose, which is what the agent uplinks."""
     return turn_sensor(cloud, pose, yaw_of(pose))
+
+
+def on_lattice(cloud: PointCloud, pose: np.ndarray, cell: float) -> tuple[PointCloud, np.ndarray]:
+    """The sweep in a grid on the locale's lattice: its axes turned to the nearest
+    quarter turn of the locale's, its centre moved to the nearest multiple of ``cell``
+    metres (at most ``cell``/2 per axis, and 45° of turn). The locale-frame points stay
+    where they are. Two grids on one lattice differ by quarter turns and whole cells,
+    so the edge's warp moves whole cells instead of blending neighbours
+    (decisions/2026-12-24-grid-lattice.md). Returns the cloud and the grid's pose."""
+    if not cell > 0:
+        raise ConfigError(f"the lattice's cell must be positive, not {cell!r}")
+    yaw = yaw_of(pose)
+    quarter = np.round(yaw / (np.pi / 2)) * (np.pi / 2)
+    cloud, grid_pose = turn_sensor(cloud, pose, yaw - quarter)
+    xy = grid_pose[:2, 3]
+    off = np.array([*(xy - np.round(xy / cell) * cell), 0.0])
+    rot = grid_pose[:3, :3]
+    shift = rot.T @ off  # the same offset in the grid's own axes
+    xyz = (cloud.xyz.astype(np.float64) + shift).astype(np.float32)
+    moved = grid_pose.copy()
+    moved[:3, 3] = grid_pose[:3, 3] - off
+    return replace(cloud, xyz=xyz), moved

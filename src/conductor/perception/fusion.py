@@ -40,10 +40,17 @@ def pairwise_theta(agent_pose: np.ndarray, rsu_pose: np.ndarray, grid: BevGrid) 
     return theta
 
 
-def warp(maps: torch.Tensor, thetas: torch.Tensor) -> torch.Tensor:
+# How a contributor's map is resampled on the RSU grid: "bilinear" (the shipped
+# weights' training; blends neighbouring cells' feature vectors) or "nearest" (each RSU
+# cell takes the one contributor cell its centre falls in, so a single view's object
+# signature arrives whole; decisions/2026-12-24-grid-lattice.md).
+WARP_SAMPLINGS = ("bilinear", "nearest")
+
+
+def warp(maps: torch.Tensor, thetas: torch.Tensor, sampling: str = "bilinear") -> torch.Tensor:
     """(K, C, H, W) maps, (K, 2, 3) thetas -> maps resampled on the RSU grid."""
     grid = F.affine_grid(thetas, list(maps.shape), align_corners=False)
-    return F.grid_sample(maps, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+    return F.grid_sample(maps, grid, mode=sampling, padding_mode="zeros", align_corners=False)
 
 
 PSM_FLOOR = 1.0 / 255.0  # the codec's PSM quantum: logits stay within ±5.5

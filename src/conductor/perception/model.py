@@ -23,9 +23,10 @@ from conductor.core.errors import ConductorError, ConfigError
 from conductor.core.geometry import invert_pose, transform_boxes
 from conductor.perception import anchors as anchor_ops
 from conductor.perception import codec
-from conductor.perception.canvas import check_canvas, to_locale_axes
+from conductor.perception.canvas import check_canvas, on_lattice, to_locale_axes
 from conductor.perception.codec import CodecLimits
 from conductor.perception.fusion import (
+    WARP_SAMPLINGS,
     OnlineAttention,
     attention_fuse,
     confidence_logit,
@@ -101,9 +102,21 @@ class PerceptionConfig:
     # weights: set it on a loaded model with ``WorldFusion.set_encoder_dtype``. Training
     # and everything after the backbone (heads, codec, the edge) stay fp32.
     encoder_dtype: str = "fp32"
+    # How the edge resamples each contributor's map on the RSU grid (fusion.WARP_SAMPLINGS):
+    # "bilinear", as the shipped weights were trained, or "nearest".
+    warp_sampling: str = "bilinear"
+    # Whether each contributor rasterises on the locale's lattice of output cells (axes a
+    # quarter turn of the locale's, centre on a whole cell: perception.canvas.on_lattice),
+    # so the edge's warp moves whole cells; False: the grid centred on the sensor.
+    lattice: bool = False
 
     def __post_init__(self) -> None:
         check_canvas(self.canvas)
+        if self.warp_sampling not in WARP_SAMPLINGS:
+            raise ConfigError(
+                f"PerceptionConfig.warp_sampling must be one of {', '.join(WARP_SAMPLINGS)}, "
+                f"not {self.warp_sampling!r}"
+            )
         if self.encoder_dtype not in ENCODER_DTYPES:
             raise ConfigError(
                 f"PerceptionConfig.encoder_dtype must be one of {', '.join(ENCODER_DTYPES)}, "
@@ -195,6 +208,18 @@ class WorldFusion(nn.Module):
         self.config = replace(self.config, encoder_dtype=resolve_encoder_dtype(dtype))
         return self
 
+    def set_warp_sampling(self, sampling: str) -> WorldFusion:
+        """This model, its edge resampling contributor maps with ``sampling``
+        (``PerceptionConfig.warp_sampling``; ConfigError for an unknown one)."""
+        self.config = replace(self.config, warp_sampling=sampling)
+        return self
+
+    def set_lattice(self, lattice: bool) -> WorldFusion:
+        """This model, its contributors rasterising on the locale's lattice or not
+        (``PerceptionConfig.lattice``)."""
+        self.config = replace(self.config, lattice=bool(lattice))
+        return self
+
     def encode_agent(self, cloud: PointCloud, pose: np.ndarray) -> AgentOutput:
         features = self.encode_batch([self.pillarize(cloud, pose)])[0]
         return AgentOutput(features, self.heads(features[None]), self.compressor(features[None])[0])
@@ -210,9 +235,12 @@ class WorldFusion(nn.Module):
         """The uplink message of one contributor (and its forward pass, for late fusion).
 
         With the ``"locale"`` canvas the sweep is first turned to the locale's axes by
-        ``pose``; the message then carries the pose of that grid."""
+        ``pose``, and with ``lattice`` its grid is put on the locale's lattice; the
+        message then carries the pose of that grid."""
         if self.config.canvas == "locale":
             cloud, pose = to_locale_axes(cloud, pose)
+        if self.config.lattice:
+            cloud, pose = on_lattice(cloud, pose, self.config.grid.out_cell)
         out = self.encode_agent(cloud, pose)
         payload = codec.encode(out.compressed.numpy(), out.psm(), self.config.codec)
         return FeatureMessage(agent_id, kind, cloud.t_sense, pose, payload), out
@@ -235,7 +263,9 @@ class WorldFusion(nn.Module):
         """
         if self.config.fusion == "sparse":
             grid = self.config.grid
-            sparse = SparseFusion(self.decompressor, self.confidence_weight)
+            sparse = SparseFusion(
+                self.decompressor, self.confidence_weight, self.config.warp_sampling
+            )
             for d, pose in zip(decoded, poses, strict=True):
                 sparse.add(d, pairwise_theta(pose, rsu_pose, grid))
             return sparse.result()
@@ -275,7 +305,11 @@ class WorldFusion(nn.Module):
         """Warped features, validity and confidence bias on the RSU grid (one resampling)."""
         grid = self.config.grid
         thetas = torch.from_numpy(np.stack([pairwise_theta(p, rsu_pose, grid) for p in poses]))
-        stacked = warp(torch.cat([feats, psm[:, None], mask[:, None]], dim=1), thetas)
+        stacked = warp(
+            torch.cat([feats, psm[:, None], mask[:, None]], dim=1),
+            thetas,
+            self.config.warp_sampling,
+        )
         c = feats.shape[1]
         bias = self.confidence_weight * confidence_logit(stacked[:, c])
         return stacked[:, :c], stacked[:, c + 1] > 0.5, bias

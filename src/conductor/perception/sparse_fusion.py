@@ -80,11 +80,13 @@ def decompress_cells(decompressor: nn.Module, values: np.ndarray) -> np.ndarray:
 
 
 def sampling_taps(
-    theta: np.ndarray, h: int, w: int, at: np.ndarray
+    theta: np.ndarray, h: int, w: int, at: np.ndarray, sampling: str = "bilinear"
 ) -> tuple[np.ndarray, np.ndarray]:
     """The bilinear taps of ``affine_grid`` + ``grid_sample`` (align_corners False,
     zeros outside) at the flat output cells ``at`` of an (h, w) grid: (n, 4) flat
-    source indices (``h·w`` where a tap falls outside) and (n, 4) float32 weights."""
+    source indices (``h·w`` where a tap falls outside) and (n, 4) float32 weights.
+    ``sampling="nearest"``: the same taps, all the weight on the nearest one (the
+    source cell the sample point lies in, as ``grid_sample``'s nearest mode)."""
     t = theta.astype(np.float32)
     row, col = np.divmod(at, w)
     gx = (2.0 * col.astype(np.float32) + 1.0) / np.float32(w) - 1.0
@@ -104,6 +106,11 @@ def sampling_taps(
             taps[:, k] = np.where(inside, y * w + x, h * w)
             weights[:, k] = wx * wy
             k += 1
+    if sampling == "nearest":
+        # the tap at the rounded sample point: x0 + (fx >= 0.5), y0 + (fy >= 0.5)
+        nearest = 2 * (fy >= 0.5) + (fx >= 0.5)
+        weights = np.zeros_like(weights)
+        weights[np.arange(len(at)), nearest] = 1.0
     return taps, weights
 
 
@@ -134,7 +141,7 @@ def reachable_cells(theta: np.ndarray, h: int, w: int, cells: np.ndarray) -> np.
 
 
 def warped_rows(
-    layers: list[_Layer], decoded: Decoded, theta: np.ndarray
+    layers: list[_Layer], decoded: Decoded, theta: np.ndarray, sampling: str = "bilinear"
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One agent's message on the RSU grid, at the cells where its warped mask is
     valid: (n,) flat RSU cells, (n, C) decompressed and bilinearly sampled features,
@@ -144,7 +151,7 @@ def warped_rows(
     cells = decoded.cells
     feats = _apply(layers, decoded.values)  # (n, C)
     near = reachable_cells(theta, h, w, cells)
-    taps, weights = sampling_taps(theta, h, w, near)
+    taps, weights = sampling_taps(theta, h, w, near, sampling)
     mask = np.zeros(hw + 1, np.float32)
     mask[cells] = 1.0
     valid = (mask[taps] * weights).sum(axis=1) > 0.5
@@ -165,8 +172,11 @@ class SparseFusion:
     State is kept cell-major ((H·W, C) rows), so each agent's update reads and
     writes whole rows at its valid cells."""
 
-    def __init__(self, decompressor: nn.Module, confidence_weight: torch.Tensor) -> None:
+    def __init__(
+        self, decompressor: nn.Module, confidence_weight: torch.Tensor, sampling: str = "bilinear"
+    ) -> None:
         self.layers = _linear_layers(decompressor)
+        self.sampling = sampling
         self.beta = float(confidence_weight.detach())
         self.query: np.ndarray | None = None  # (H*W, C)
         self._max = self._den = self._acc = np.empty(0, np.float32)
@@ -176,7 +186,7 @@ class SparseFusion:
     def add(self, decoded: Decoded, theta: np.ndarray) -> None:
         """One agent: its decoded message and its (2, 3) RSU-grid -> agent-grid warp."""
         _, h, w = decoded.shape
-        at, sampled, psm = warped_rows(self.layers, decoded, theta)  # sampled: (n, C)
+        at, sampled, psm = warped_rows(self.layers, decoded, theta, self.sampling)
         if self.query is None:
             self._start(sampled.shape[1], h, w)
         assert self.query is not None

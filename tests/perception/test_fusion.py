@@ -126,6 +126,24 @@ def test_the_fusion_form_is_checked():
         PerceptionConfig(warp_sampling="bicubic")
 
 
+def _lone_cav(model, comp, cav_pose, cfg):
+    """(fused map, the CAV's own decoded map) of an empty RSU message at the origin and
+    one CAV at ``cav_pose`` that sends ``comp`` everywhere, confidently."""
+    side = model.config.grid.out_size
+    rsu_pose = pose_matrix(0.0, 0.0, 5.0, 0.0)
+    blank = codec.encode(np.zeros_like(comp), np.zeros((2, side, side)), cfg)
+    cav = codec.encode(comp, np.full((2, side, side), 0.9, np.float32), cfg)
+    fused = model.fuse(
+        [
+            FeatureMessage(0, AgentKind.RSU, 0.0, rsu_pose, blank),
+            FeatureMessage(1001, AgentKind.CAV, 0.0, cav_pose, cav),
+        ]
+    )
+    with torch.no_grad():
+        own = model.decompressor(torch.from_numpy(model.decode(cav).features)[None])[0]
+    return fused, own
+
+
 @pytest.mark.parametrize("form", ["sparse", "dense"])
 def test_a_nearest_warp_moves_a_lone_cavs_cells_whole_where_bilinear_blends_them(form):
     """A CAV off the RSU's lattice (0.4 and 0.3 of a cell, turned slightly): with
@@ -135,7 +153,6 @@ def test_a_nearest_warp_moves_a_lone_cavs_cells_whole_where_bilinear_blends_them
     cfg = codec.CodecConfig(max_cells=grid.out_size**2)
     side = grid.out_size
     rng = np.random.default_rng(2)
-    rsu_pose = pose_matrix(0.0, 0.0, 5.0, 0.0)
     cav_pose = pose_matrix(4.4, -3.3, 1.8, 0.05)
     found = {}
     comp = rng.normal(size=(8, side, side)).astype(np.float32)
@@ -144,16 +161,7 @@ def test_a_nearest_warp_moves_a_lone_cavs_cells_whole_where_bilinear_blends_them
         model = WorldFusion(
             PerceptionConfig(grid=grid, codec=cfg, fusion=form, warp_sampling=sampling)
         ).eval()
-        blank = codec.encode(np.zeros_like(comp), np.zeros((2, side, side)), cfg)
-        cav = codec.encode(comp, np.full((2, side, side), 0.9, np.float32), cfg)
-        fused = model.fuse(
-            [
-                FeatureMessage(0, AgentKind.RSU, 0.0, rsu_pose, blank),
-                FeatureMessage(1001, AgentKind.CAV, 0.0, cav_pose, cav),
-            ]
-        )
-        with torch.no_grad():
-            own = model.decompressor(torch.from_numpy(model.decode(cav).features)[None])[0]
+        fused, own = _lone_cav(model, comp, cav_pose, cfg)
         cells = fused.reshape(fused.shape[0], -1).t()  # (H*W, C)
         filled = cells.abs().sum(dim=1) > 0
         own_rows = own.reshape(own.shape[0], -1).t()
@@ -194,19 +202,9 @@ def test_a_lone_cav_fuses_to_its_decoded_map_moved_into_the_rsu_frame():
     model = WorldFusion(PerceptionConfig(grid=grid, codec=cfg)).eval()
     side, c = grid.out_size, model.config.net.compressed_channels
     rng = np.random.default_rng(1)
-    rsu_pose = pose_matrix(0.0, 0.0, 5.0, 0.0)
     cav_pose = pose_matrix(4.0, -3.0, 1.8, np.pi / 2)
-    blank = codec.encode(np.zeros((c, side, side), np.float32), np.zeros((2, side, side)), cfg)
     comp = rng.normal(size=(c, side, side)).astype(np.float32)
-    cav = codec.encode(comp, np.full((2, side, side), 0.9, np.float32), cfg)
-    fused = model.fuse(
-        [
-            FeatureMessage(0, AgentKind.RSU, 0.0, rsu_pose, blank),
-            FeatureMessage(1001, AgentKind.CAV, 0.0, cav_pose, cav),
-        ]
-    )
-    with torch.no_grad():
-        own = model.decompressor(torch.from_numpy(model.decode(cav).features)[None])[0]
+    fused, own = _lone_cav(model, comp, cav_pose, cfg)
     xs, ys = grid.out_centres()
     # RSU-frame point p is CAV-frame point R^T (p - t); R turns by a quarter.
     qx, qy = ys - (-3.0), -(xs - 4.0)

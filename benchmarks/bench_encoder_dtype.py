@@ -34,6 +34,7 @@ from _closedloop_cell import cell_parser, seeds_of
 from conductor.closedloop.matrix import Task, run_task
 from conductor.core.provenance import write_figures
 from conductor.core.workers import process_pool
+from legacy import encoder_bf16_v1  # type: ignore[import-not-found]
 
 OUTCOME = ("success", "collision", "false_brakes", "min_ttc_s")
 
@@ -58,27 +59,6 @@ def arm(pool: ProcessPoolExecutor, tasks: list[Task]) -> dict[str, Any]:
             for r in runs
         ],
     }
-
-
-def _bf16_with_two_copies(model, pillars) -> Any:
-    """The bf16 branch as the thirty-fifth session shipped it: an NCHW canvas copied to
-    channels-last for the backbone, and its output copied twice on the way back to fp32
-    NCHW (now scattered straight into channels-last memory, one copy back)."""
-    import numpy as np
-    import torch
-
-    from conductor.perception.networks import scatter
-
-    feats = torch.from_numpy(np.concatenate([p.features for p in pillars]))
-    counts = torch.from_numpy(np.concatenate([p.counts for p in pillars]))
-    pf = model.pfn(feats, counts)
-    size, canvases, start = model.config.grid.size, [], 0
-    for p in pillars:
-        canvases.append(scatter(pf[start : start + len(p)], torch.from_numpy(p.cells), size))
-        start += len(p)
-    with torch.autocast("cpu", dtype=torch.bfloat16):
-        out = model.backbone(torch.stack(canvases).contiguous(memory_format=torch.channels_last))
-    return out.float().contiguous()
 
 
 def backbone(threads: int, agents: int = 16) -> dict[str, float]:
@@ -111,7 +91,7 @@ def backbone(threads: int, agents: int = 16) -> dict[str, float]:
         # the bf16 branch before its copies were cut, on the same sweeps, then now's again
         model.set_encoder_dtype("bf16")
         t0 = time.perf_counter()
-        before = [_bf16_with_two_copies(model, [p]) for p in pillars]
+        before = [encoder_bf16_v1.encode_batch(model, [p]) for p in pillars]
         out["bf16_two_copies_ms_per_agent"] = (time.perf_counter() - t0) / len(pillars) * 1e3
         t0 = time.perf_counter()
         again = [model.encode_batch([p]) for p in pillars]

@@ -132,6 +132,12 @@ def evaluate(args: argparse.Namespace) -> int:
     return handler[args.what](args, seeds)
 
 
+def _apply_model_options(model, args: argparse.Namespace) -> None:
+    """``--encoder-dtype``, ``--warp-sampling`` and ``--lattice`` on the loaded model."""
+    model.set_encoder_dtype(args.encoder_dtype).set_warp_sampling(args.warp_sampling)
+    model.set_lattice(args.lattice == "on")
+
+
 def _detection(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
     from conductor.core.threads import set_compute_threads
     from conductor.eval.detection_eval import EvalConfig, evaluate_detection
@@ -143,8 +149,7 @@ def _detection(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
     runs = validation_runs(args.preset, seeds, args.seconds)
     runs = [replace(r, config=apply_overrides(r.config, args.config, args.world)) for r in runs]
     model = WorldFusion.load(args.weights or weights_for(world_of(runs[0].config)))
-    model.set_encoder_dtype(args.encoder_dtype).set_warp_sampling(args.warp_sampling)
-    model.set_lattice(args.lattice == "on")
+    _apply_model_options(model, args)
     total, frames = simulated_frames(runs)
     with progress() as bar:
         task = bar.add_task("evaluating detection", total=total)
@@ -225,8 +230,7 @@ def _robustness(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
     runs = validation_runs(args.preset, seeds, args.seconds)
     runs = [replace(r, config=apply_overrides(r.config, args.config, args.world)) for r in runs]
     model = WorldFusion.load(args.weights or weights_for(world_of(runs[0].config)))
-    model.set_encoder_dtype(args.encoder_dtype).set_warp_sampling(args.warp_sampling)
-    model.set_lattice(args.lattice == "on")
+    _apply_model_options(model, args)
     per_run = sum(int(round(r.seconds * r.config.frame_rate)) for r in runs)
     with progress() as bar:
         task = bar.add_task("robustness", total=per_run * len(conditions(sigmas, delays)))
@@ -289,8 +293,7 @@ def _tracking(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
     if args.detections != "noisy-gt":
         set_compute_threads(args.threads)
         model = WorldFusion.load(args.weights or weights_for(world_of(cfg)))
-        model.set_encoder_dtype(args.encoder_dtype).set_warp_sampling(args.warp_sampling)
-        model.set_lattice(args.lattice == "on")
+        _apply_model_options(model, args)
     rows: list[dict[str, Any]] = []
     with progress() as bar:
         frames_per = int(round(args.seconds * cfg.frame_rate))

@@ -282,11 +282,14 @@ def test_a_warm_start_keeps_the_whole_training_chain_on_record(tmp_path):
     ]
 
 
-def test_closedloop_run_writes_its_log_and_summary(tmp_path, capsys):
+@pytest.mark.parametrize("world", ["ideal", "realistic"])
+def test_closedloop_run_writes_its_log_and_summary(tmp_path, capsys, world):
     out = tmp_path / "cl"
     assert main(["closedloop", "run", "--load", "0", "--seed", "2", "--out", str(out),
-                 "--no-animation", "--json", str(tmp_path / "s.json")]) == 0  # fmt: skip
+                 "--no-animation", "--world", world,
+                 "--json", str(tmp_path / "s.json")]) == 0  # fmt: skip
     summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["world"] == world
     assert summary["success"] is True and summary["collision"] is False
     assert summary["threat_first_known_s"] <= summary["first_brake_s"]
     log = (out / "ltap-clear-0-oracle-s2.csv").read_text().splitlines()

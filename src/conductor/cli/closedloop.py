@@ -22,6 +22,7 @@ from conductor.cli.options import (
     add_lattice,
     add_threads,
     add_warp_sampling,
+    add_world,
     non_negative_int,
     positive_int,
 )
@@ -139,6 +140,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_encoder_dtype(p, CLOSED_LOOP_ENCODER_DTYPE)
     add_warp_sampling(p)
     add_lattice(p)
+    add_world(p, "ideal")
     add_json(p)
     p.set_defaults(handler=closedloop)
 
@@ -158,10 +160,10 @@ def _one(args: argparse.Namespace, delay_ms: float, seed: int, record: bool = Fa
     from conductor.closedloop.methods import make_source
     from conductor.closedloop.planner import planner_config
     from conductor.closedloop.runner import run
-    from conductor.closedloop.scenarios import SCENARIOS
+    from conductor.closedloop.scenarios import build
     from conductor.closedloop.sensing import shipped_encoder
 
-    scenario = SCENARIOS[args.scenario](args.visibility, args.load, seed)
+    scenario = build(args.scenario, args.visibility, args.load, seed, args.world)
     encoder = None
     if args.method != "oracle":
         encoder = shipped_encoder(
@@ -175,7 +177,7 @@ def _run(args: argparse.Namespace) -> int:
     from conductor.closedloop.metrics import summary, write_ticks
 
     result = _one(args, args.delay_ms, args.seed, record=not args.no_animation)
-    figures = {**summary(result), "delay_ms": args.delay_ms}
+    figures = {**summary(result), "delay_ms": args.delay_ms, "world": args.world}
     if args.method != "oracle":
         figures["encoder_dtype"] = args.encoder_dtype
         figures["warp_sampling"] = args.warp_sampling
@@ -209,6 +211,7 @@ def _sweep(args: argparse.Namespace) -> int:
             float(d),
             args.oracle_seen_only,
             args.planner,
+            world=args.world,
         )  # fmt: skip
         for d in args.delays
         for seed in args.seeds
@@ -230,6 +233,7 @@ def _sweep(args: argparse.Namespace) -> int:
         "seeds": args.seeds,
         "oracle_seen_only": args.oracle_seen_only,
         "planner": args.planner,
+        "world": args.world,
         "cells": cells,
         "inflection_ms": crossing,
         "paper_inflection_ms": 300.0,
@@ -269,6 +273,7 @@ def _matrix(args: argparse.Namespace) -> int:
             args.encoder_dtype,
             args.warp_sampling,
             args.lattice == "on",
+            args.world,
         )  # fmt: skip
         for vis in args.visibilities
         for load in args.loads
@@ -318,6 +323,7 @@ def _matrix(args: argparse.Namespace) -> int:
         "encoder_dtype": args.encoder_dtype,
         "warp_sampling": args.warp_sampling,
         "lattice": args.lattice,
+        "world": args.world,
         "cells": cells,
     }
     title = f"closed-loop matrix, {args.scenario}, {len(args.seeds)} seeds per cell"

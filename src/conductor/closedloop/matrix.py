@@ -37,6 +37,7 @@ class Task:
     # how the edge resamples contributor maps (perception.fusion.WARP_SAMPLINGS)
     warp_sampling: str = "bilinear"
     lattice: bool = False  # contributors on the locale's lattice (PerceptionConfig.lattice)
+    world: str = "ideal"  # the simulator's world (closedloop.scenarios.build)
 
 
 def run_task(task: Task) -> list[dict[str, Any]]:
@@ -45,10 +46,10 @@ def run_task(task: Task) -> list[dict[str, Any]]:
     from conductor.closedloop.metrics import summary
     from conductor.closedloop.planner import planner_config
     from conductor.closedloop.runner import run
-    from conductor.closedloop.scenarios import SCENARIOS
+    from conductor.closedloop.scenarios import build
     from conductor.closedloop.sensing import shipped_encoder
 
-    scenario = SCENARIOS[task.scenario](task.visibility, task.load, task.seed)  # type: ignore[arg-type]
+    scenario = build(task.scenario, task.visibility, task.load, task.seed, task.world)
     encoder = None
     if any(m != "oracle" for m in task.methods):  # the Oracle needs no perception
         encoder = shipped_encoder(scenario, task.encoder_dtype, task.warp_sampling, task.lattice)

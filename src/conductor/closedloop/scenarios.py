@@ -239,3 +239,16 @@ def overtake(visibility: Visibility, load: int, seed: int) -> Scenario:
 
 
 SCENARIOS = {"ltap": ltap, "scp": scp, "overtake": overtake}
+
+
+def build(name: str, visibility: str, load: int, seed: int, world: str = "ideal") -> Scenario:
+    """Scenario ``name``'s cell and seed in the simulator's ``world`` (``sim.presets``:
+    "ideal", or "realistic" — the Pandar64 layouts, the realistic sensor model, street
+    furniture, vehicles as parts with published sizes, gentle grades, CAV pose error and
+    unsynchronised sweeps; the scenario's own placements, sizes and signal plan stay)."""
+    from conductor.sim.presets import in_world
+
+    if name not in SCENARIOS:
+        raise ConfigError(f"unknown scenario {name!r}: one of {sorted(SCENARIOS)}")
+    scenario = SCENARIOS[name](visibility, load, seed)  # type: ignore[arg-type]
+    return replace(scenario, sim=in_world(scenario.sim, world))

@@ -95,6 +95,17 @@ def test_the_closed_loop_reports_its_matrix_and_the_oracle_sweep(results):
         assert cl.paper[f"ltap_{infix}_inflection_ms"] == 300.0
 
 
+def test_the_closed_loops_tasks_carry_its_world_and_lattice():
+    from conductor.eval.experiments.closed_loop import tasks
+
+    matrix, sweep = tasks(TINY)
+    assert {(t.world, t.lattice) for t in matrix} == {("ideal", False)}
+    matrix, sweep = tasks(replace(TINY, closedloop_world="realistic", closedloop_lattice=True))
+    assert matrix and sweep
+    assert {(t.world, t.lattice) for t in matrix} == {("realistic", True)}
+    assert {t.world for t in sweep} == {"realistic"}  # the Oracle needs no lattice
+
+
 def test_the_hindsight_reference_is_the_best_compliant_fixed_configuration():
     from conductor.eval.experiments.controller_hindsight import best_compliant
 

@@ -27,7 +27,7 @@ from conductor.cli.options import (
     positive_int,
 )
 from conductor.cli.output import CliError, console, figure_table, write_json
-from conductor.closedloop.methods import CLOSED_LOOP_ENCODER_DTYPE, METHODS
+from conductor.closedloop.methods import CLOSED_LOOP_ENCODER_DTYPE, CLOSED_LOOP_WORLD, METHODS
 from conductor.closedloop.planner import DEFAULT_PLANNER, PLANNERS
 
 
@@ -140,7 +140,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_encoder_dtype(p, CLOSED_LOOP_ENCODER_DTYPE)
     add_warp_sampling(p)
     add_lattice(p)
-    add_world(p, "ideal")
+    add_world(p, CLOSED_LOOP_WORLD)
     add_json(p)
     p.set_defaults(handler=closedloop)
 

@@ -106,12 +106,14 @@ def add_warp_sampling(parser: argparse.ArgumentParser, default: str = "bilinear"
     )
 
 
-def add_lattice(parser: argparse.ArgumentParser, default: str = "off") -> None:
+def add_lattice(
+    parser: argparse.ArgumentParser, default: str = "off", flag: str = "--lattice", where: str = ""
+) -> None:
     parser.add_argument(
-        "--lattice",
+        flag,
         choices=("on", "off"),
         default=default,
-        help="on: every contributor rasterises its sweep on the locale's lattice (axes a "
+        help=f"{where}on: every contributor rasterises its sweep on the locale's lattice (axes a "
         "quarter turn of the locale's, centre on a whole output cell), so the edge's warp "
         "moves whole cells instead of blending them; off: the grid centred on the sensor",
     )

@@ -10,13 +10,15 @@ from typing import Any
 from conductor.cli.options import (
     add_encoder_dtype,
     add_json,
+    add_lattice,
     add_world,
     positive_int,
     seed_value,
 )
 from conductor.cli.output import console, figure_table, progress, write_json
 from conductor.cli.profile import resolve_profile
-from conductor.closedloop.methods import CLOSED_LOOP_ENCODER_DTYPE
+from conductor.closedloop.methods import CLOSED_LOOP_ENCODER_DTYPE, CLOSED_LOOP_WORLD
+from conductor.sim.presets import WORLDS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -63,6 +65,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--cache", type=Path, help="keep encoded scenarios here between runs")
     add_world(p)
     add_encoder_dtype(p, CLOSED_LOOP_ENCODER_DTYPE, where="closed loop: ")
+    p.add_argument(
+        "--closedloop-world",
+        choices=WORLDS,
+        default=CLOSED_LOOP_WORLD,
+        help="the closed loop's simulated world (its scenarios' cast is the same in both; "
+        "default: %(default)s, the world its figures in docs/results.md were measured in)",
+    )
+    add_lattice(p, flag="--closedloop-lattice", where="closed loop: ")
     add_json(p)
     p.set_defaults(handler=reproduce)
 
@@ -94,6 +104,8 @@ def reproduce(args: argparse.Namespace) -> int:
         selector_seed=size.selector_seed if args.selector_seed is None else args.selector_seed,
         world=args.world,
         closedloop_encoder_dtype=resolve_encoder_dtype(args.encoder_dtype),
+        closedloop_world=args.closedloop_world,
+        closedloop_lattice=args.closedloop_lattice == "on",
     )
     started = time.perf_counter()
     with progress() as bar:
@@ -127,7 +139,13 @@ def reproduce(args: argparse.Namespace) -> int:
         "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
         "workers x threads (torch, BLAS)": f"{args.workers} x {args.threads}",
         **(
-            {"closed-loop encoder": size.closedloop_encoder_dtype} if "closed_loop" in names else {}
+            {
+                "closed-loop encoder": size.closedloop_encoder_dtype,
+                "closed-loop world": size.closedloop_world,
+                "closed-loop lattice": "on" if size.closedloop_lattice else "off",
+            }
+            if "closed_loop" in names
+            else {}
         ),
         "torch": torch.__version__,
         "date": time.strftime("%Y-%m-%d"),

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from conductor.closedloop.methods import CLOSED_LOOP_ENCODER_DTYPE
+from conductor.closedloop.methods import CLOSED_LOOP_ENCODER_DTYPE, CLOSED_LOOP_WORLD
 from conductor.closedloop.planner import DEFAULT_PLANNER
 from conductor.core.errors import ConfigError
 from conductor.core.workers import init_worker, process_pool
@@ -37,7 +37,7 @@ class Task:
     # how the edge resamples contributor maps (perception.fusion.WARP_SAMPLINGS)
     warp_sampling: str = "bilinear"
     lattice: bool = False  # contributors on the locale's lattice (PerceptionConfig.lattice)
-    world: str = "ideal"  # the simulator's world (closedloop.scenarios.build)
+    world: str = CLOSED_LOOP_WORLD  # the simulator's world (closedloop.scenarios.build)
 
 
 def run_task(task: Task) -> list[dict[str, Any]]:

@@ -25,6 +25,9 @@ METHODS = (
 # `--encoder-dtype`): bf16 where the CPU has native bf16 kernels, since the loop's cost is
 # the encoder (decisions/2026-12-24-bf16-encoder.md). The open-loop results keep fp32.
 CLOSED_LOOP_ENCODER_DTYPE = "auto"
+# The closed loop's simulated world (`closedloop.scenarios.build`; `--world`): every
+# closed-loop figure in docs/results.md so far is the ideal world's.
+CLOSED_LOOP_WORLD = "ideal"
 
 
 def make_source(

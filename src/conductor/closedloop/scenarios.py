@@ -33,6 +33,7 @@ from typing import Literal
 
 import numpy as np
 
+from conductor.closedloop.methods import CLOSED_LOOP_WORLD
 from conductor.core.errors import ConfigError
 from conductor.sim.config import GeometryConfig, SimConfig, TrafficConfig
 from conductor.sim.locale_map import LocaleMap, Turn
@@ -241,7 +242,9 @@ def overtake(visibility: Visibility, load: int, seed: int) -> Scenario:
 SCENARIOS = {"ltap": ltap, "scp": scp, "overtake": overtake}
 
 
-def build(name: str, visibility: str, load: int, seed: int, world: str = "ideal") -> Scenario:
+def build(
+    name: str, visibility: str, load: int, seed: int, world: str = CLOSED_LOOP_WORLD
+) -> Scenario:
     """Scenario ``name``'s cell and seed in the simulator's ``world`` (``sim.presets``:
     "ideal", or "realistic" — the Pandar64 layouts, the realistic sensor model, street
     furniture, vehicles as parts with published sizes, gentle grades, CAV pose error and

@@ -72,6 +72,8 @@ def tasks(size: Size) -> tuple[list, list]:
             seed,
             size.closedloop_methods,
             encoder_dtype=size.closedloop_encoder_dtype,
+            lattice=size.closedloop_lattice,
+            world=size.closedloop_world,
         )  # fmt: skip
         for geometry in size.closedloop_geometries
         for vis, load in size.closedloop_cells
@@ -79,7 +81,16 @@ def tasks(size: Size) -> tuple[list, list]:
     ]
     oracle_seeds = range(size.closedloop_seed, size.closedloop_seed + size.oracle_seeds)
     sweep = [
-        Task(geometry, "clear", ORACLE_LOAD, seed, ("oracle",), float(delay), planner=planner)
+        Task(
+            geometry,
+            "clear",
+            ORACLE_LOAD,
+            seed,
+            ("oracle",),
+            float(delay),
+            planner=planner,
+            world=size.closedloop_world,
+        )  # fmt: skip
         for planner, delays, _ in _sweeps(size)
         for geometry in size.closedloop_geometries
         for delay in delays

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from conductor.closedloop.methods import CLOSED_LOOP_ENCODER_DTYPE
+from conductor.closedloop.methods import CLOSED_LOOP_ENCODER_DTYPE, CLOSED_LOOP_WORLD
 from conductor.eval.experiments.cells import Scenario
 from conductor.sim.config import SimConfig
 from conductor.sim.presets import DEFAULT_WORLD
@@ -55,6 +55,8 @@ class Size:
     )  # fmt: skip
     # the contributors' backbone arithmetic in the closed loop (PerceptionConfig.encoder_dtype)
     closedloop_encoder_dtype: str = CLOSED_LOOP_ENCODER_DTYPE
+    closedloop_world: str = CLOSED_LOOP_WORLD  # the closed loop's world (scenarios.build)
+    closedloop_lattice: bool = False  # contributors on the locale's lattice
     oracle_seeds: int = 10
     oracle_delays_ms: tuple[int, ...] = tuple(range(0, 3001, 250))
     # the same sweep with the authors' planner reading forecasts as present (``authors-stale``)

@@ -6,8 +6,11 @@ from conductor.closedloop.matrix import Task, cell_figures, run_matrix
 from conductor.core.errors import ConfigError
 
 
-def _summary(seed, success, collision=False, false_brakes=0, speed=6.0, ttc=2.0, aoi=150.0):
+def _summary(
+    seed, success, collision=False, false_brakes=0, speed=6.0, ttc=2.0, aoi=150.0, distractor=0
+):
     return {
+        "distractor_brakes": distractor,
         "seed": seed,
         "success": success,
         "collision": collision,
@@ -24,12 +27,13 @@ def test_cell_figures_count_each_failure_mode():
     runs = [
         _summary(0, True),
         _summary(1, False, collision=True, ttc=0.0),
-        _summary(2, False, false_brakes=3),
+        _summary(2, False, false_brakes=3, distractor=2),
         _summary(3, False, speed=3.0, ttc=math.inf, aoi=None),
     ]
     fig = cell_figures(runs)
     assert fig["success"] == 0.25 and fig["runs"] == 4
     assert (fig["collisions"], fig["false_brake_runs"], fig["slow_runs"]) == (1, 1, 1)
+    assert fig["distractor_brake_runs"] == 1
     assert fig["min_ttc_median_s"] == 2.0 and fig["min_ttc_worst_s"] == 0.0
     # one near miss among conflict-free runs is the cell's worst, not its median
     calm = cell_figures([_summary(s, True, ttc=math.inf) for s in range(3)] + runs[1:2])

@@ -291,8 +291,6 @@ def test_a_brake_is_false_only_when_no_real_object_matches_what_was_braked_for()
     """A track of a real vehicle, 2.6 m off its centre and with a forecast that puts
     the conflict 3.5 m off its lane, is still a brake for something real; a phantom
     more than 2 m from every footprint is not, even "moving" through a parked car."""
-    from types import SimpleNamespace
-
     from conductor.closedloop.planner import Obstacle
     from conductor.closedloop.runner import _has_counterpart
 
@@ -303,16 +301,42 @@ def test_a_brake_is_false_only_when_no_real_object_matches_what_was_braked_for()
     boxes[2, :2] = (-43.0, -10.0)  # parked
     vel = np.zeros((3, 3), np.float32)
     vel[1, 0] = 13.0
-    objects = SimpleNamespace(ids=np.array([1, 2, 3]), boxes=boxes, velocities=vel)
     t = 5.0
     steps = np.arange(30)[:, None] * 0.1
     # the threat's track, 0.2 s old, drifting north in its forecast
     track = (-25.0 + 13.0 * steps[:, 0], -13.0 + 2.0 * steps[:, 0])
     real = Obstacle(8, t - 0.2, 0.1, np.stack(track, axis=1)[None])
     where = (-9.6, -10.5)  # 3.5 m north of where the threat will be
-    assert _has_counterpart(real, where, t, objects, ego_id=1)
+    others = boxes[1:], vel[1:, :2]  # the ego is nobody's counterpart
+    assert _has_counterpart(real, where, t, *others)
     phantom = Obstacle(9, t - 0.1, 0.1, (np.array([-50.0, -10.0]) + steps * [6.0, 0.3])[None])
-    assert not _has_counterpart(phantom, (-32.0, -9.2), t, objects, ego_id=1)
+    assert not _has_counterpart(phantom, (-32.0, -9.2), t, *others)
+    assert not _has_counterpart(real, where, t, boxes[:0], vel[:0, :2])  # nobody there
+
+
+def test_a_false_brake_on_a_cyclist_seen_as_a_car_is_told_apart_from_a_phantom():
+    from types import SimpleNamespace
+
+    from conductor.closedloop.planner import Obstacle
+    from conductor.closedloop.runner import judge_brake
+
+    boxes = np.zeros((2, 7), np.float32)
+    boxes[:, 3:6] = (4.6, 1.9, 1.5)
+    boxes[1, :2] = (-20.0, -14.0)  # the threat
+    vel = np.zeros((2, 3), np.float32)
+    objects = SimpleNamespace(ids=np.array([1, 2]), boxes=boxes, velocities=vel)
+    rider = np.array([[-18.5, -25.5, 1.0, 1.8, 0.6, 1.7, np.pi / 2]])
+    walkers = (rider, np.array([[0.0, 4.3]]))
+    steps = np.arange(30)[:, None] * 0.1
+    ghost = Obstacle(8, 1.8, 0.1, (np.array([-19.4, -26.5]) + steps * [1.6, 1.1])[None])
+    assert judge_brake(ghost, (-15.0, -22.0), 1.8, objects, 1, walkers) == (True, True)
+    far = (rider + [30.0, 0, 0, 0, 0, 0, 0], walkers[1])
+    assert judge_brake(ghost, (-15.0, -22.0), 1.8, objects, 1, far) == (True, False)
+    # a brake on the ego's own box is false even with nobody else about
+    mine = Obstacle(9, 1.8, 0.1, np.zeros((1, 30, 2)))
+    assert judge_brake(mine, (0.0, 0.0), 1.8, objects, 1, far) == (True, False)
+    real = Obstacle(10, 1.8, 0.1, (np.array([-20.0, -14.0]) + steps * [0.0, 0.0])[None])
+    assert judge_brake(real, (-20.0, -14.0), 1.8, objects, 1, walkers) == (False, False)
 
 
 def test_the_cmp_arm_fuses_the_egos_neighbours_on_its_own_canvas(scene):

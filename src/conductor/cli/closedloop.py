@@ -254,6 +254,14 @@ def _sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _failures(fig: dict[str, Any]) -> str:
+    """Collision / false-brake / slow runs; false brakes on a pedestrian or cyclist that
+    the world model held as a vehicle in brackets where there are any."""
+    riders = fig["distractor_brake_runs"]
+    false = f"{fig['false_brake_runs']}" + (f" ({riders})" if riders else "")
+    return f"{fig['collisions']}/{false}/{fig['slow_runs']}"
+
+
 def _matrix(args: argparse.Namespace) -> int:
     from conductor.closedloop.matrix import Task, cell_figures, run_matrix
     from conductor.closedloop.scenarios import SCENARIOS
@@ -308,7 +316,7 @@ def _matrix(args: argparse.Namespace) -> int:
                         str(load),
                         method,
                         f"{fig['success']:.2f}",
-                        f"{fig['collisions']}/{fig['false_brake_runs']}/{fig['slow_runs']}",
+                        _failures(fig),
                         f"{fig['min_ttc_median_s']:.2f} ({fig['min_ttc_worst_s']:.2f})",
                         "-" if aoi is None else f"{aoi:.0f}",
                     ]
@@ -332,7 +340,7 @@ def _matrix(args: argparse.Namespace) -> int:
         "load",
         "method",
         "success",
-        "coll/false-brake/slow",
+        "coll/false-brake (on riders)/slow",
         "min-TTC med (worst), s",
         "AoI p95 med (ms)",
     ]

@@ -101,6 +101,8 @@ def cell_figures(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "success": float(np.mean([r["success"] for r in runs])) if runs else float("nan"),
         "collisions": int(sum(r["collision"] for r in runs)),
         "false_brake_runs": int(sum(r["false_brakes"] > 0 for r in runs)),
+        # of those, runs that braked for a pedestrian or cyclist seen as a vehicle
+        "distractor_brake_runs": int(sum(r.get("distractor_brakes", 0) > 0 for r in runs)),
         "slow_runs": int(sum(r["mean_speed"] < SPEED_SHARE * r["reference_speed"] for r in runs)),
         # over every run: inf (no conflict on ground truth) counts, so one near miss
         # among conflict-free runs is the cell's worst, not its median

@@ -38,6 +38,7 @@ def summary(result: RunResult) -> dict[str, Any]:
         "success": bool(not result.collision and result.false_brakes == 0 and fast_enough),
         "collision": result.collision,
         "false_brakes": result.false_brakes,
+        "distractor_brakes": result.distractor_brakes,
         "mean_speed": mean_speed,
         "reference_speed": result.reference_speed,
         "min_ttc_s": float(min((t.true_ttc for t in ticks), default=np.inf)),

@@ -178,6 +178,9 @@ class RunResult:
     ego_id: int = -1
     threat_id: int = -1
     false_brakes: int = 0
+    # of those ticks, the ones whose braked-for track matches a pedestrian or cyclist
+    # (``sim.walkers``: moving distractors, not ground-truth objects; the realistic world)
+    distractor_brakes: int = 0
     reference_speed: float = float("nan")  # the ego's mean speed with no threat
     # with ``record``: what each tick looked like, for the animated BEV
     snapshots: list[Snapshot] = field(default_factory=list)
@@ -462,8 +465,10 @@ def run(
             braked_for = as_published.get(c.track_id) or next(
                 ob for ob in obstacles if ob.track_id == c.track_id
             )
-            if not _has_counterpart(braked_for, c.where, t, objects, ego.id):
-                result.false_brakes += 1
+            walkers = (sim.walkers.boxes(t), sim.walkers.velocities(t)[:, :2])
+            false, distractor = judge_brake(braked_for, c.where, t, objects, ego.id, walkers)
+            result.false_brakes += false
+            result.distractor_brakes += distractor
         hit = _collision(objects, ego.id)
         if hit >= 0:
             result.collision, result.collided_with = True, hit
@@ -601,18 +606,34 @@ def _collision(objects, ego_id: int) -> int:
 MATCH_RADIUS_M = 2.0
 
 
-def _has_counterpart(obstacle: Obstacle, where, t: float, objects, ego_id: int) -> bool:
-    """A braked-for obstacle is real when a ground-truth object matches it: the
-    obstacle where it was at its own time, or where it is now, lies within the match
-    radius of that object's footprint (ground truth taken back along its velocity to
-    the obstacle's time); or the conflict point lies within the match radius of the
-    object's footprint at some instant of its constant-velocity path over the TTC
-    window (a real object the world model placed late or early)."""
+def judge_brake(
+    braked_for: Obstacle, where, t: float, objects, ego_id: int, walkers
+) -> tuple[bool, bool]:
+    """(false, on a distractor) for a brake at ``t`` on ``braked_for`` with its conflict
+    at ``where``: false when no ground-truth object but the ego matches it
+    (``_has_counterpart``); on a distractor when it is false and one of ``walkers``
+    ((W, 7) boxes, (W, 2) velocities: pedestrians and cyclists) matches it instead."""
     others = objects.ids != ego_id
-    if not others.any():
+    truth = (objects.boxes[others], objects.velocities[others, :2])
+    if _has_counterpart(braked_for, where, t, *truth):
+        return False, False
+    return True, _has_counterpart(braked_for, where, t, *walkers)
+
+
+def _has_counterpart(
+    obstacle: Obstacle, where, t: float, boxes: np.ndarray, velocities: np.ndarray
+) -> bool:
+    """A braked-for obstacle is real when an object of ``boxes`` (M, 7) moving at
+    ``velocities`` (M, 2) at ``t`` matches it: the obstacle where it was at its own
+    time, or where it is now, lies within the match radius of that object's footprint
+    (taken back along its velocity to the obstacle's time); or the conflict point lies
+    within the match radius of the object's footprint at some instant of its
+    constant-velocity path over the TTC window (a real object the world model placed
+    late or early)."""
+    if not len(boxes):
         return False
-    boxes = objects.boxes[others].astype(float)
-    vel = objects.velocities[others, :2].astype(float)
+    boxes = np.asarray(boxes, float)
+    vel = np.asarray(velocities, float)
     times = np.array([min(obstacle.t0, t), t])
     seen = obstacle.positions(times, 1)[0]  # (2, 2): at its own time, now
     for k in range(2):

@@ -166,6 +166,7 @@ def summarize(
                         "success": fig["success"],
                         "collisions": fig["collisions"],
                         "false_brake_runs": fig["false_brake_runs"],
+                        "distractor_brake_runs": fig["distractor_brake_runs"],
                         "slow_runs": fig["slow_runs"],
                         "min_ttc_median_s": fig["min_ttc_median_s"],
                         "min_ttc_worst_s": fig["min_ttc_worst_s"],

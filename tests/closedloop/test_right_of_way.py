@@ -62,6 +62,38 @@ def test_a_car_too_close_to_stop_or_with_a_green_is_checked_as_forecast(junction
     assert rules.apply([far], float(green_t))[0] is far
 
 
+def test_a_car_that_can_no_longer_stop_is_also_checked_running_its_red(junction):
+    """Its forecast has it stopping at the line anyway (a predictor's prior): with the
+    mirror rule the planner also checks it going on at its speed, as its second mode;
+    without it, the forecast is all there is. A car that can still stop, or has a
+    green, gets no such mode."""
+    from conductor.closedloop.right_of_way import hold_at_line, stop_lines
+
+    sim, m, line, direction = junction
+    near = approaching(line, direction, 15.0, 13.0)  # would need 5.6 m/s²
+    stop_line = next(sl for sl in stop_lines(sim.locale) if m in sl.movements)
+    stops = Obstacle(
+        near.track_id, 0.0, 0.1, hold_at_line(near.modes, stop_line, 2.3), size=near.size,
+        velocity=13.0 * direction,
+    )  # fmt: skip
+    assert front_past_line(stops, line, direction) < 1e-6
+    plain = SignalExpectation(sim.locale, sim.traffic.signals, decel=4.0)
+    assert plain.apply([stops], 0.0)[0] is stops
+    rules = SignalExpectation(sim.locale, sim.traffic.signals, decel=4.0, runners=True)
+    out = rules.apply([stops], 0.0)[0]
+    assert out.modes.shape[0] == 2
+    np.testing.assert_allclose(out.modes[0], stops.modes[0])  # its best mode stays first
+    runs = Obstacle(5, 0.0, 0.1, out.modes[1:], size=near.size)
+    assert front_past_line(runs, line, direction) == pytest.approx(13.0 * 4.0 - 15.0, abs=0.05)
+    far = approaching(line, direction, 40.0, 13.0)  # can still stop: held, one mode
+    held = rules.apply([far], 0.0)[0]
+    assert held.modes.shape[0] == 1 and front_past_line(held, line, direction) < 1e-6
+    green_t = next(
+        t for t in np.arange(0.0, 200.0, 0.5) if sim.traffic.signals.state(t)[m] == Light.GREEN
+    )
+    assert rules.apply([stops], float(green_t))[0] is stops
+
+
 def test_only_cars_in_the_lane_and_heading_along_it_are_expected_to_stop(junction):
     sim, _, line, direction = junction
     rules = SignalExpectation(sim.locale, sim.traffic.signals, decel=4.0)

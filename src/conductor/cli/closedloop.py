@@ -103,7 +103,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="the ego's planner: signal-aware expects vehicles facing a red light to stop "
         "while they still can at 4 m/s²; authors checks every forecast as it is; "
         "authors-stale also reads each forecast's first point as the present (the "
-        "world model's age goes uncompensated); anticipating adds speed planning",
+        "world model's age goes uncompensated); anticipating adds speed planning; "
+        "signal-aware-cv also checks a vehicle that can no longer stop for its red going "
+        "on at its speed",
     )
     p.add_argument("--seed", type=non_negative_int, default=0, help="run: scenario seed")
     p.add_argument(

@@ -77,6 +77,9 @@ class PlannerConfig:
     # deceleration (m/s²; ``closedloop.right_of_way``); None: every forecast is checked
     # as it is (the authors' vehicle side).
     expect_stop_decel: float | None = 4.0
+    # ...and one that no longer can is also checked going on at its speed (a second
+    # mode, ``right_of_way.running_mode``), not only on forecasts that still stop it
+    expect_red_runners: bool = False
     # Speed planning: with a conflict between ``ttc_brake_s`` and the horizon, the
     # gentlest of these constant decelerations (m/s²) whose plan meets no obstacle
     # over the horizon, so the ego lets it pass instead of stopping for it at
@@ -125,7 +128,10 @@ class PlannerConfig:
 # reading each forecast's first point as the present (no re-indexing by age), the
 # planner whose position error the paper's 300 ms bound is derived from
 # (``decisions/2026-12-21-stale-forecasts.md``).
-PLANNERS = ("signal-aware", "anticipating", "authors", "authors-stale")
+# ``signal-aware-cv`` is ``signal-aware`` whose expectation has its mirror: a vehicle
+# facing red that can no longer stop at 4 m/s² is also checked running the red at its
+# speed (``PlannerConfig.expect_red_runners``).
+PLANNERS = ("signal-aware", "anticipating", "authors", "authors-stale", "signal-aware-cv")
 DEFAULT_PLANNER = PLANNERS[0]
 YIELD_DECELS = (0.5, 1.0, 1.5, 2.0)  # m/s², the anticipating planner's plans
 
@@ -134,6 +140,8 @@ def planner_config(name: str) -> PlannerConfig:
     """The configuration of one of :data:`PLANNERS`."""
     if name == "signal-aware":
         return PlannerConfig()
+    if name == "signal-aware-cv":
+        return PlannerConfig(expect_red_runners=True)
     if name == "anticipating":
         return PlannerConfig(yield_decels=YIELD_DECELS)
     if name == "authors":

@@ -79,11 +79,20 @@ PAST_LINE_M = 4.0  # how far past its line a mode is read to tell which movement
 class SignalExpectation:
     """Holds the forecasts of vehicles expected to stop at their red light."""
 
-    def __init__(self, locale: LocaleMap, signals: SignalPlan, decel: float = 4.0) -> None:
+    def __init__(
+        self,
+        locale: LocaleMap,
+        signals: SignalPlan,
+        decel: float = 4.0,
+        runners: bool = False,
+    ) -> None:
         if not decel > 0:
             raise ConfigError("the expected stopping deceleration must be positive")
         self.signals = signals
         self.decel = float(decel)
+        # the mirror of the rule: a vehicle that can no longer stop for its red is also
+        # checked running it (``running_mode``), not only on forecasts that still stop
+        self.runners = bool(runners)
         self.stop_lines = stop_lines(locale)
 
     def apply(self, obstacles: list[Obstacle], t_now: float) -> list[Obstacle]:
@@ -116,7 +125,13 @@ class SignalExpectation:
             if to_line <= 0.0:
                 return ob  # already over its line: it is in the junction
             if speed**2 / (2.0 * to_line) > self.decel:
-                return ob  # it can no longer stop: checked as forecast
+                # it can no longer stop: checked as forecast, and with ``runners`` also
+                # going on at its speed where its lane shows red or yellow
+                if self.runners and any(
+                    lights[m] in (Light.RED, Light.YELLOW) for m in line.movements
+                ):
+                    return running_mode(ob, v)
+                return ob
             red = [
                 k
                 for k, mode in enumerate(ob.modes)
@@ -129,6 +144,18 @@ class SignalExpectation:
             modes[red] = hold_at_line(ob.modes[red], line, half)
             return replace(ob, modes=modes)
         return ob
+
+
+def running_mode(ob: Obstacle, velocity: np.ndarray) -> Obstacle:
+    """``ob`` with a constant-velocity path from its position at ``velocity`` as its
+    second mode (the planner checks the top two): the vehicle keeps going where its
+    forecast may still have it stopping (a learned predictor's prior that cars stop at
+    red; LTAP/OD, realistic world, dev seed 5: the forecast moved a 13.6 m/s red-runner
+    5–6 m a second, decisions/2026-12-24-closed-loop-world.md)."""
+    steps = np.arange(ob.modes.shape[1], dtype=np.float64)[:, None] * ob.dt
+    cv = ob.modes[0, 0] + steps * np.asarray(velocity, np.float64)
+    modes = np.concatenate([ob.modes[:1], cv[None], ob.modes[1:]], axis=0)
+    return replace(ob, modes=modes)
 
 
 def hold_at_line(modes: np.ndarray, line: StopLine, half_length: float) -> np.ndarray:

@@ -390,7 +390,12 @@ def run(
     lanes = LaneKeeping(sim.locale) if planner_cfg.keep_lanes else None
     rules = None
     if planner_cfg.expect_stop_decel is not None:
-        rules = SignalExpectation(sim.locale, sim.traffic.signals, planner_cfg.expect_stop_decel)
+        rules = SignalExpectation(
+            sim.locale,
+            sim.traffic.signals,
+            planner_cfg.expect_stop_decel,
+            planner_cfg.expect_red_runners,
+        )
     result = RunResult(scenario, method, ego_id=ego.id, reference_speed=v_ref)
     if record:
         result.structures = sim.structures.copy()

@@ -366,3 +366,35 @@ def test_the_cmp_arm_fuses_the_egos_neighbours_on_its_own_canvas(scene):
         ids = world.selected_ids.tolist()
         assert ids[0] == ego_id and rsu not in ids and len(ids) == 3  # the ego + 2 CAVs
         assert arrives > world.t_represent
+
+
+def test_the_mirror_rule_checks_a_red_runner_whose_forecast_stops():
+    """Ground truth with every forecast held where the vehicle is (a predictor sure
+    that everyone stops): the signal-aware ego believes the red-runner's forecast once
+    the threat can no longer stop, so nothing ever meets its path and it collides;
+    ``signal-aware-cv`` also checks the threat going on at its tracked speed, brakes
+    and does not."""
+    from dataclasses import dataclass, replace
+
+    from conductor.closedloop.planner import planner_config
+    from conductor.closedloop.runner import FORECAST_STEPS
+
+    @dataclass
+    class Stopping:
+        period_s: float = OracleSource().period_s
+
+        def own_detections(self):
+            return None
+
+        def publish(self, sim, t, ego_id):
+            wm, at = OracleSource(0.0).publish(sim, t, ego_id)
+            held = np.repeat(wm.tracks.boxes[:, None, None, :2], FORECAST_STEPS, axis=2)
+            forecast = replace(wm.forecast, trajectories=held.astype(np.float32))
+            return replace(wm, forecast=forecast), at
+
+    scenario = ltap("clear", 4, seed=0)
+    plain = run(scenario, Stopping(), "oracle", planner_config("signal-aware"))
+    mirror = run(scenario, Stopping(), "oracle", planner_config("signal-aware-cv"))
+    assert plain.collision and plain.collided_with == plain.threat_id
+    assert not mirror.collision and any(t.brake for t in mirror.ticks)
+    assert mirror.false_brakes == 0

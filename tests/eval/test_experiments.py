@@ -84,7 +84,9 @@ def test_the_closed_loop_reports_its_matrix_and_the_oracle_sweep(results):
     sweep's success falls through 0.5 between the two delays."""
     cl = results["closed_loop"]
     assert cl.summary["ltap_clear_0_oracle_success"] == 1.0
-    for planner, infix in (("signal-aware", "oracle"), ("authors-stale", "oracle_stale")):
+    from conductor.closedloop.planner import DEFAULT_PLANNER
+
+    for planner, infix in ((DEFAULT_PLANNER, "oracle"), ("authors-stale", "oracle_stale")):
         sweep = {
             r["delay_ms"]: r["success"]
             for r in cl.rows

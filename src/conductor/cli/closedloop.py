@@ -101,11 +101,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         choices=PLANNERS,
         default=DEFAULT_PLANNER,
         help="the ego's planner: signal-aware expects vehicles facing a red light to stop "
-        "while they still can at 4 m/s²; authors checks every forecast as it is; "
+        "while they still can at 4 m/s² (the default before 2026-12-24); authors checks "
+        "every forecast as it is; "
         "authors-stale also reads each forecast's first point as the present (the "
         "world model's age goes uncompensated); anticipating adds speed planning; "
-        "signal-aware-cv also checks a vehicle that can no longer stop for its red going "
-        "on at its speed",
+        "signal-aware-cv (the default) also checks a vehicle that can no longer stop for its "
+        "red going on at its speed",
     )
     p.add_argument("--seed", type=non_negative_int, default=0, help="run: scenario seed")
     p.add_argument(

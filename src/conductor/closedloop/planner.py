@@ -122,17 +122,19 @@ class PlannerConfig:
 
 # The planners a run may use: ``authors`` is the authors' vehicle side (every forecast
 # checked as it is, brake at TTC < 2 s); ``signal-aware`` also expects vehicles facing
-# a red light to stop while they still can (``closedloop.right_of_way``; the default);
+# a red light to stop while they still can (``closedloop.right_of_way``; the default
+# until 2026-12-24, every closed-loop figure before then);
 # ``anticipating`` adds speed planning: it slows early to let a conflicting vehicle
 # pass rather than stopping for it late; ``authors-stale`` is the authors' vehicle side
 # reading each forecast's first point as the present (no re-indexing by age), the
 # planner whose position error the paper's 300 ms bound is derived from
 # (``decisions/2026-12-21-stale-forecasts.md``).
-# ``signal-aware-cv`` is ``signal-aware`` whose expectation has its mirror: a vehicle
-# facing red that can no longer stop at 4 m/s² is also checked running the red at its
-# speed (``PlannerConfig.expect_red_runners``).
+# ``signal-aware-cv`` (the default since 2026-12-24) is ``signal-aware`` whose
+# expectation has its mirror: a vehicle facing red that can no longer stop at 4 m/s² is
+# also checked running the red at its speed (``PlannerConfig.expect_red_runners``;
+# chosen on the dev seeds 0–9, decisions/2026-12-24-closed-loop-world.md).
 PLANNERS = ("signal-aware", "anticipating", "authors", "authors-stale", "signal-aware-cv")
-DEFAULT_PLANNER = PLANNERS[0]
+DEFAULT_PLANNER = "signal-aware-cv"
 YIELD_DECELS = (0.5, 1.0, 1.5, 2.0)  # m/s², the anticipating planner's plans
 
 

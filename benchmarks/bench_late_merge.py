@@ -1,4 +1,5 @@
-"""Late fusion's merge, rotated NMS against weighted box fusion, side by side in one run.
+"""Late fusion's merge, rotated NMS against weighted box fusion, and the edge's box
+refinement, side by side in one run.
 
 A synthetic junction: ``--objects`` cars on a grid of lanes (3.5 m apart, 7 m along
 a lane), ``--agents`` agents, each detecting every object with probability 0.7, with
@@ -6,7 +7,9 @@ its own box error (centre σ ``--sigma`` m, heading σ 3°, a 2 % chance of a bo
 backwards) and scores uniform on [0.3, 0.9]; each agent's list NMS'd as a detector's
 would be. Per merge and per frame: the time to merge, the merged boxes, the
 duplicates (merged boxes beyond the first within 1.5 m of one object), and the
-centre error of each object's nearest merged box.
+centre error of each object's nearest merged box. ``refine``: a fused map's list (every
+object at probability 0.9, centre σ ``--fused-sigma`` m) refined by the same agents'
+lists (``perception.box_refine``; its cost is per edge update, with every agent fused).
 
     python benchmarks/bench_late_merge.py [--frames 200] [--agents 14] [--json F]
 """
@@ -24,6 +27,7 @@ import numpy as np
 
 from conductor.core.contracts import Detections
 from conductor.perception.box_merge import MERGES, merge_boxes
+from conductor.perception.box_refine import refine_boxes
 from conductor.perception.nms import rotated_nms
 
 NMS_IOU = 0.15  # the detector's (OpenCOOD's)
@@ -37,8 +41,10 @@ def scene(rng: np.random.Generator, n_objects: int) -> np.ndarray:
     return np.column_stack([xy, np.zeros(n_objects), size, yaw]).astype(np.float32)
 
 
-def agent_view(rng: np.random.Generator, truth: np.ndarray, sigma: float) -> Detections:
-    seen = truth[rng.random(len(truth)) < 0.7].copy()
+def agent_view(
+    rng: np.random.Generator, truth: np.ndarray, sigma: float, p_seen: float = 0.7
+) -> Detections:
+    seen = truth[rng.random(len(truth)) < p_seen].copy()
     seen[:, :2] += rng.normal(0.0, sigma, (len(seen), 2))
     seen[:, 6] += rng.normal(0.0, np.radians(3.0), len(seen))
     seen[:, 6] += np.pi * (rng.random(len(seen)) < 0.02)
@@ -62,11 +68,13 @@ def main() -> None:
     p.add_argument("--agents", type=int, default=14)
     p.add_argument("--objects", type=int, default=40)
     p.add_argument("--sigma", type=float, default=0.3)
+    p.add_argument("--fused-sigma", type=float, default=0.5)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", type=Path)
     args = p.parse_args()
     rng = np.random.default_rng(args.seed)
-    stats = {m: {"ms": [], "boxes": [], "duplicates": [], "error_m": []} for m in MERGES}
+    names = (*MERGES, "fused", "refine")
+    stats = {m: {"ms": [], "boxes": [], "duplicates": [], "error_m": []} for m in names}
     for _ in range(args.frames):
         truth = scene(rng, args.objects)
         per_agent = [agent_view(rng, truth, args.sigma) for _ in range(args.agents)]
@@ -76,6 +84,16 @@ def main() -> None:
             stats[m]["ms"].append(1e3 * (time.perf_counter() - t0))
             dup, err = quality(merged, truth)
             stats[m]["boxes"].append(len(merged))
+            stats[m]["duplicates"].append(dup)
+            stats[m]["error_m"].append(err)
+        fused = agent_view(rng, truth, args.fused_sigma, 0.9)
+        t0 = time.perf_counter()
+        refined = refine_boxes(fused, per_agent)
+        stats["refine"]["ms"].append(1e3 * (time.perf_counter() - t0))
+        stats["fused"]["ms"].append(0.0)
+        for m, out in (("fused", fused), ("refine", refined)):
+            dup, err = quality(out, truth)
+            stats[m]["boxes"].append(len(out))
             stats[m]["duplicates"].append(dup)
             stats[m]["error_m"].append(err)
     rows = {
@@ -98,6 +116,8 @@ def main() -> None:
         )
     ratio = rows["wbf"]["merge_ms_p50"] / rows["nms"]["merge_ms_p50"]
     print(f"wbf / nms merge time (p50): {ratio:.2f}×")
+    refine_ratio = rows["refine"]["merge_ms_p50"] / rows["nms"]["merge_ms_p50"]
+    print(f"refine / nms merge time (p50): {refine_ratio:.2f}×")
     if args.json:
         import torch
 
@@ -108,7 +128,11 @@ def main() -> None:
             **vars(args),
             "json": str(args.json),
         }
-        args.json.write_text(json.dumps({"meta": meta, "merges": rows, "ratio_p50": ratio}))
+        args.json.write_text(
+            json.dumps(
+                {"meta": meta, "merges": rows, "ratio_p50": ratio, "refine_ratio_p50": refine_ratio}
+            )
+        )
 
 
 if __name__ == "__main__":

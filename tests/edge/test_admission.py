@@ -29,7 +29,7 @@ def _bomb(model) -> bytes:
     body = zlib.compress(bytes(limits.psm_bytes + 5_000_000), 9)
     header = codec._HEADER.pack(
         codec.MAGIC, codec.VERSION, limits.channels, limits.anchors, limits.side, limits.side,
-        0, zlib.crc32(body),
+        0, 0, zlib.crc32(body),
     )  # fmt: skip
     return header + body
 

@@ -26,8 +26,13 @@ def test_the_detector_source_fuses_what_its_setting_names(tiny_config, monkeypat
     assert len(frame.agents) >= 2
     model = WorldFusion(PerceptionConfig(grid=BevGrid(half_extent=25.6, voxel=0.8))).eval()
     fused_counts = []
-    real = model.fuse
-    monkeypatch.setattr(model, "fuse", lambda msgs: fused_counts.append(len(msgs)) or real(msgs))
+    real = model.perceive
+
+    def counted(msgs, t):
+        fused_counts.append(len(msgs))
+        return real(msgs, t)
+
+    monkeypatch.setattr(model, "perceive", counted)
     for setting in ("rsu-only", "rsu+all"):
         det, scored = detector_source(model, setting)(frame)
         assert det.t_sense == frame.t

@@ -20,9 +20,22 @@ def _maps(seed=0, c=8, a=2, h=SIDE, w=SIDE):
     return feats, psm
 
 
-def _message(header_fields: tuple, body: bytes) -> bytes:
-    """A hand-built message with a correct CRC over ``body`` (already compressed)."""
-    return codec._HEADER.pack(codec.MAGIC, codec.VERSION, *header_fields, zlib.crc32(body)) + body
+def _message(header_fields: tuple, body: bytes, boxes: int = 0) -> bytes:
+    """A hand-built message (``header_fields``: c, A, H, W, cells) of ``boxes`` boxes
+    with a correct CRC over ``body`` (already compressed)."""
+    fields = (*header_fields, boxes, zlib.crc32(body))
+    return codec._HEADER.pack(codec.MAGIC, codec.VERSION, *fields) + body
+
+
+def _boxes(n: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    out = np.zeros((n, codec.BOX_FIELDS), np.float32)
+    out[:, :2] = rng.uniform(-30, 30, (n, 2))
+    out[:, 3:6] = (4.5, 1.9, 1.6)
+    out[:, 6] = rng.uniform(-np.pi, np.pi, n)
+    out[:, 7] = rng.uniform(0.2, 1.0, n)
+    out[:, 8] = rng.integers(0, 5, n)
+    return out
 
 
 def test_round_trip_within_fp16():
@@ -109,7 +122,7 @@ def test_a_decompression_bomb_is_rejected_before_it_inflates():
     tracemalloc.stop()
     assert peak < 4 * LIMITS.max_message_bytes
     # A header claiming a huge grid is rejected by its sizes alone.
-    huge = codec._HEADER.pack(codec.MAGIC, codec.VERSION, 255, 255, 2048, 2048, 0, 0)
+    huge = codec._HEADER.pack(codec.MAGIC, codec.VERSION, 255, 255, 2048, 2048, 0, 0, 0)
     with pytest.raises(CodecError, match="grid"):
         decode(huge + zlib.compress(b""), LIMITS)
 
@@ -121,6 +134,77 @@ def test_trailing_data_after_the_stream_is_rejected():
     fields = codec._HEADER.unpack_from(msg)[2:7]
     with pytest.raises(CodecError, match="trailing"):
         decode(_message(fields, body), LIMITS)
+
+
+def test_boxes_travel_with_the_features_and_are_checked():
+    feats, psm = _maps()
+    sent = _boxes(5)
+    out = decode(encode(feats, psm, boxes=sent), LIMITS)
+    # centimetres, 1e-4 rad and 1/255 of score on the wire: 16 bytes a box
+    np.testing.assert_allclose(out.boxes[:, :6], sent[:, :6], atol=0.005 + 1e-6)
+    np.testing.assert_allclose(out.boxes[:, 6], sent[:, 6], atol=5e-5 + 1e-7)
+    np.testing.assert_allclose(out.boxes[:, 7], sent[:, 7], atol=0.5 / 255 + 1e-6)
+    np.testing.assert_array_equal(out.boxes[:, 8], sent[:, 8])
+    assert decode(encode(feats, psm), LIMITS).boxes.shape == (0, codec.BOX_FIELDS)
+    grown = len(encode(feats, psm, boxes=_boxes(100))) - len(encode(feats, psm))
+    assert 0 < grown <= 100 * codec.BOX_BYTES + 64
+    # a heading past π is sent as its equal within (-π, π]
+    turned = sent.copy()
+    turned[:, 6] += 2 * np.pi
+    again = decode(encode(feats, psm, boxes=turned), LIMITS).boxes[:, 6]
+    np.testing.assert_allclose(again, sent[:, 6], atol=1e-4)
+    # each field is checked after decoding, whatever the sender's encoder allowed
+    wire = np.frombuffer(_wire(sent), codec._BOX_WIRE).copy()
+    cases = [
+        ("xyz", (1, 0), 31_000, "beyond"),
+        ("lwh", (2, 1), 0, "size"),
+        ("lwh", (3, 2), 7_500, "size"),
+        ("yaw", (4,), 32_000, "heading"),
+        ("kind", (0,), 5, "class"),
+    ]
+    plain = zlib.decompress(encode(feats, psm)[codec._HEADER.size :])
+    n_cells = codec._HEADER.unpack_from(encode(feats, psm))[6]
+    for name, where, value, fragment in cases:
+        bad = wire.copy()
+        bad[name][where] = value
+        body = zlib.compress(plain + bad.tobytes())
+        with pytest.raises(CodecError, match=fragment):
+            decode(_message((8, 2, SIDE, SIDE, n_cells), body, len(bad)), LIMITS)
+    # more boxes than the edge accepts: rejected on the header, before inflating
+    few = CodecLimits(channels=8, anchors=2, side=SIDE, max_cells=SIDE * SIDE, max_boxes=4)
+    with pytest.raises(CodecError, match="boxes"):
+        decode(encode(feats, psm, boxes=sent), few)
+    # the encoder refuses what the wire form cannot carry
+    for col, value in ((7, 1.5), (8, 2.5), (3, 0.0), (0, 400.0), (0, np.nan)):
+        bad = sent.copy()
+        bad[0, col] = value
+        with pytest.raises(CodecError):
+            encode(feats, psm, boxes=bad)
+    with pytest.raises(CodecError, match="boxes"):
+        encode(feats, psm, boxes=sent[:, :7])
+
+
+def _wire(boxes: np.ndarray) -> bytes:
+    """The wire rows of ``boxes``, cut from a real message."""
+    feats, psm = _maps()
+    plain = zlib.decompress(encode(feats, psm, boxes=boxes)[codec._HEADER.size :])
+    return plain[len(plain) - len(boxes) * codec.BOX_BYTES :]
+
+
+def test_a_version_2_message_still_decodes_without_boxes():
+    feats, psm = _maps()
+    now = encode(feats, psm, boxes=_boxes(3))
+    fields = codec._HEADER.unpack_from(now)
+    plain = zlib.decompress(now[codec._HEADER.size :])
+    body = zlib.compress(plain[: len(plain) - 3 * codec.BOX_BYTES])
+    old = codec._HEADER_V2.pack(codec.MAGIC, 2, *fields[2:7], zlib.crc32(body)) + body
+    out = decode(old, LIMITS)
+    ref = decode(now, LIMITS)
+    np.testing.assert_array_equal(out.values, ref.values)
+    np.testing.assert_array_equal(out.psm_q, ref.psm_q)
+    assert out.boxes.shape == (0, codec.BOX_FIELDS)
+    with pytest.raises(CodecError, match="version"):
+        decode(old[:4] + bytes([1]) + old[5:], LIMITS)
 
 
 def test_the_default_limits_are_the_shipped_models_grid():
@@ -150,11 +234,11 @@ def test_a_psm_only_message_keeps_the_psm_within_half_a_step_and_no_features():
     feats, psm = _maps()
     psm[0, 0, :] = np.linspace(0, 1, SIDE)
     psm += np.random.default_rng(3).uniform(0, 0.05, psm.shape).astype(np.float32)  # sensor noise
-    full = encode(feats, psm, CodecConfig(threshold=0.05, max_cells=10_000))
+    full = encode(feats, psm, CodecConfig(threshold=0.05, max_cells=10_000), _boxes(4))
     for step in (1, 8):
         lean = codec.psm_only(full, step)
         out = decode(lean, LIMITS)
-        assert out.cells.size == 0 and not out.mask.any()
+        assert out.cells.size == 0 and not out.mask.any() and out.boxes.size == 0
         ref = decode(full, LIMITS).psm_q.astype(int)
         assert np.abs(out.psm_q.astype(int) - ref).max() <= step // 2
     assert len(codec.psm_only(full, 8)) < len(codec.psm_only(full, 1)) < len(full)

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from conductor.cli.options import (
+    add_box_refine,
     add_encoder_dtype,
     add_json,
     add_lattice,
@@ -143,6 +144,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_encoder_dtype(p, CLOSED_LOOP_ENCODER_DTYPE)
     add_warp_sampling(p)
     add_lattice(p)
+    add_box_refine(p, "edge methods: ")
     add_world(p, CLOSED_LOOP_WORLD)
     add_json(p)
     p.set_defaults(handler=closedloop)
@@ -170,7 +172,11 @@ def _one(args: argparse.Namespace, delay_ms: float, seed: int, record: bool = Fa
     encoder = None
     if args.method != "oracle":
         encoder = shipped_encoder(
-            scenario, args.encoder_dtype, args.warp_sampling, args.lattice == "on"
+            scenario,
+            args.encoder_dtype,
+            args.warp_sampling,
+            args.lattice == "on",
+            args.box_refine == "on",
         )
     source = make_source(args.method, scenario, delay_ms, args.oracle_seen_only, encoder=encoder)
     return run(scenario, source, args.method, planner_config(args.planner), record=record)
@@ -185,6 +191,7 @@ def _run(args: argparse.Namespace) -> int:
         figures["encoder_dtype"] = args.encoder_dtype
         figures["warp_sampling"] = args.warp_sampling
         figures["lattice"] = args.lattice
+        figures["box_refine"] = args.box_refine
     stem = f"{args.scenario}-{args.visibility}-{args.load}-{args.method}-s{args.seed}"
     write_ticks(result, args.out / f"{stem}.csv")
     if not args.no_animation:
@@ -284,6 +291,7 @@ def _matrix(args: argparse.Namespace) -> int:
             args.encoder_dtype,
             args.warp_sampling,
             args.lattice == "on",
+            args.box_refine == "on",
             args.world,
         )  # fmt: skip
         for vis in args.visibilities
@@ -334,6 +342,7 @@ def _matrix(args: argparse.Namespace) -> int:
         "encoder_dtype": args.encoder_dtype,
         "warp_sampling": args.warp_sampling,
         "lattice": args.lattice,
+        "box_refine": args.box_refine,
         "world": args.world,
         "cells": cells,
     }

@@ -10,6 +10,7 @@ from typing import Any
 
 from conductor.cli.options import (
     PRESETS,
+    add_box_refine,
     add_config,
     add_encoder_dtype,
     add_json,
@@ -98,6 +99,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_threads(p)
     add_encoder_dtype(p)
     add_warp_sampling(p)
+    add_box_refine(p)
     add_lattice(p)
     p.add_argument("--seed", type=seed_value, default=0, help="seed of the random choices")
     p.add_argument(
@@ -133,9 +135,10 @@ def evaluate(args: argparse.Namespace) -> int:
 
 
 def _apply_model_options(model, args: argparse.Namespace) -> None:
-    """``--encoder-dtype``, ``--warp-sampling`` and ``--lattice`` on the loaded model."""
+    """``--encoder-dtype``, ``--warp-sampling``, ``--lattice`` and ``--box-refine`` on
+    the loaded model."""
     model.set_encoder_dtype(args.encoder_dtype).set_warp_sampling(args.warp_sampling)
-    model.set_lattice(args.lattice == "on")
+    model.set_lattice(args.lattice == "on").set_box_refine(args.box_refine == "on")
 
 
 def _detection(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:

@@ -119,6 +119,20 @@ def add_lattice(
     )
 
 
+def add_box_refine(
+    parser: argparse.ArgumentParser, where: str = "", flag: str = "--box-refine"
+) -> None:
+    parser.add_argument(
+        flag,
+        choices=("on", "off"),
+        default="on",
+        help=f"{where}on: every contributor uplinks its own detections with its features and "
+        "the edge moves each fused box towards the fused contributors' boxes of the same "
+        "object (decisions/2026-12-25-box-refinement.md); off: the fused map's own boxes, "
+        "as the paper",
+    )
+
+
 def add_config(parser: argparse.ArgumentParser, world_default: str | None = DEFAULT_WORLD) -> None:
     parser.add_argument(
         "--config",

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from conductor.cli.options import (
+    add_box_refine,
     add_encoder_dtype,
     add_json,
     add_lattice,
@@ -73,6 +74,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "default: %(default)s, the world its figures in docs/results.md were measured in)",
     )
     add_lattice(p, flag="--closedloop-lattice", where="closed loop: ")
+    add_box_refine(p, flag="--closedloop-box-refine", where="closed loop, edge methods: ")
     add_json(p)
     p.set_defaults(handler=reproduce)
 
@@ -106,6 +108,7 @@ def reproduce(args: argparse.Namespace) -> int:
         closedloop_encoder_dtype=resolve_encoder_dtype(args.encoder_dtype),
         closedloop_world=args.closedloop_world,
         closedloop_lattice=args.closedloop_lattice == "on",
+        closedloop_box_refine=args.closedloop_box_refine == "on",
     )
     started = time.perf_counter()
     with progress() as bar:
@@ -143,6 +146,7 @@ def reproduce(args: argparse.Namespace) -> int:
                 "closed-loop encoder": size.closedloop_encoder_dtype,
                 "closed-loop world": size.closedloop_world,
                 "closed-loop lattice": "on" if size.closedloop_lattice else "off",
+                "closed-loop box refinement": "on" if size.closedloop_box_refine else "off",
             }
             if "closed_loop" in names
             else {}

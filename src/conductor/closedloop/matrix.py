@@ -37,6 +37,7 @@ class Task:
     # how the edge resamples contributor maps (perception.fusion.WARP_SAMPLINGS)
     warp_sampling: str = "bilinear"
     lattice: bool = False  # contributors on the locale's lattice (PerceptionConfig.lattice)
+    box_refine: bool = True  # contributors' boxes refine the edge's (WorldFusion.set_box_refine)
     world: str = CLOSED_LOOP_WORLD  # the simulator's world (closedloop.scenarios.build)
 
 
@@ -52,7 +53,9 @@ def run_task(task: Task) -> list[dict[str, Any]]:
     scenario = build(task.scenario, task.visibility, task.load, task.seed, task.world)
     encoder = None
     if any(m != "oracle" for m in task.methods):  # the Oracle needs no perception
-        encoder = shipped_encoder(scenario, task.encoder_dtype, task.warp_sampling, task.lattice)
+        encoder = shipped_encoder(
+            scenario, task.encoder_dtype, task.warp_sampling, task.lattice, task.box_refine
+        )
     out = []
     for method in task.methods:
         source = make_source(

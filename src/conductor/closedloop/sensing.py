@@ -87,17 +87,19 @@ def shipped_encoder(
     encoder_dtype: str = CLOSED_LOOP_ENCODER_DTYPE,
     warp_sampling: str = "bilinear",
     lattice: bool = False,
+    box_refine: bool = True,
 ) -> SweepEncoder:
     """A sweep memo over the shipped perception of ``scenario``'s world, its contributor
     backbone in ``encoder_dtype`` (fp32, bf16, or auto: ``resolve_encoder_dtype``) and its
     edge resampling maps with ``warp_sampling`` (``PerceptionConfig.warp_sampling``; the
     edge methods share this model), every contributor on the locale's lattice or not
-    (``PerceptionConfig.lattice``)."""
+    (``PerceptionConfig.lattice``), uplinking its own boxes for the edge's refinement or
+    not (``WorldFusion.set_box_refine``)."""
     from conductor.eval.edge_setup import shipped_models
 
     model = shipped_models(scenario.sim, scenario.seed)[0]
     model.set_encoder_dtype(encoder_dtype).set_warp_sampling(warp_sampling)
-    model.set_lattice(lattice)
+    model.set_lattice(lattice).set_box_refine(box_refine)
     return SweepEncoder(model)
 
 

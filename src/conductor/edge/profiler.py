@@ -11,7 +11,8 @@ each stage's drivers:
   the CAVs once per age limit it compares (``message_age.age_limited_orders``; 1, 4 and
   16 orders, each cut at 2, 8 or every eligible CAV's picks, as the deadline cuts them);
 * fuse (K_cav): the streaming attention fusion of the RSU and K_cav decoded CAVs;
-* detect: the detection head and NMS (a constant);
+* detect: the detection head, NMS and the box refinement (a constant; timed with
+  every contributor's boxes, the most it refines with);
 * track (M): a batched tracker update with M tracks;
 * predict (n fresh): MTR-lite on n tracks;
 * overhead: what a whole measured ``EdgePipeline.step`` spends outside those stages
@@ -164,7 +165,13 @@ def profile_stages(
         plan_x += px
         plan_y += py
         fused = model.fuse_decoded(decoded, [m.pose for m in msgs], rsu.pose)
-        det_y.append(_ms(partial(model.detect, fused, rsu.pose, rsu.t_sense)))
+        poses = [m.pose for m in msgs]
+
+        def detect(fused=fused, decoded=decoded, poses=poses, rsu=rsu) -> Detections:
+            found = model.detect(fused, rsu.pose, rsu.t_sense)
+            return model.refined(found, decoded, poses)
+
+        det_y.append(_ms(detect))
         over_y.append(_overhead_ms(step_pipe, msgs, frame.t))
         if on_step:
             on_step("fusion")

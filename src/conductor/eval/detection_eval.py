@@ -15,7 +15,10 @@ the settings then differ only in what the edge fuses:
 * ``late``: each agent detects on its own features, the edge merges the boxes in
   the locale frame with rotated NMS (the field's late fusion);
 * ``late-wbf``: the same boxes merged by weighted box fusion across agents
-  (:mod:`~conductor.perception.box_merge`).
+  (:mod:`~conductor.perception.box_merge`);
+* ``rsu+all refined`` and ``rsu+selected-K refined``: the fused map's boxes, each moved
+  towards the fused agents' own boxes of the same object
+  (:mod:`~conductor.perception.box_refine`; ``refinements`` names other variants).
 
 Ground truth: in-locale objects inside the fusion canvas with at least
 ``min_points`` returns summed over all cooperating agents (the same set for every
@@ -27,7 +30,7 @@ ratio any fusion could reach on each (1 / RSU-only recall).
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -40,8 +43,9 @@ from conductor.core.contracts import Detections, Frame
 from conductor.eval.detection import DetectionAccumulator
 from conductor.perception import codec
 from conductor.perception.box_merge import WBF_MIN_SCORE, merge_boxes
+from conductor.perception.box_refine import RefineConfig, refine_boxes
 from conductor.perception.grid import BevGrid
-from conductor.perception.model import WorldFusion
+from conductor.perception.model import WorldFusion, uplinked_boxes
 
 
 @dataclass(frozen=True)
@@ -55,6 +59,11 @@ class EvalConfig:
     delay_frames: int = 0
     # late-wbf's publish threshold on its fused (noisy-OR) scores; 0 keeps every cluster
     wbf_min_score: float = WBF_MIN_SCORE
+
+
+def refined_bases(k: int) -> tuple[str, str]:
+    """The fused settings whose boxes are also reported refined."""
+    return ("rsu+all", f"rsu+selected-{k}")
 
 
 def ground_truth(
@@ -175,12 +184,19 @@ def evaluate_detection(
     frames: Iterable[Frame],
     cfg: EvalConfig = EvalConfig(),
     on_frame: Callable[[], None] | None = None,
+    refinements: Mapping[str, RefineConfig] | None = None,
 ) -> dict[str, Any]:
-    """Metrics per setting plus message sizes, over ``frames``."""
+    """Metrics per setting plus message sizes, over ``frames``.
+
+    ``refinements``: suffix → :class:`RefineConfig`; each adds ``rsu+all <suffix>``
+    and ``rsu+selected-K <suffix>`` (default: ``refined`` at the shipped config).
+    """
     rng = np.random.default_rng(cfg.seed)
     k = cfg.random_k
+    refine = {"refined": RefineConfig()} if refinements is None else dict(refinements)
     settings = ["rsu-only", f"rsu+random-{k}", f"rsu+selected-{k}", "rsu+all"]
     settings += ["rsu+all (no codec)", "late", "late-wbf"]
+    settings += [f"{base} {suffix}" for suffix in refine for base in refined_bases(k)]
     selector = BlindCellSelector()
     grid = model.config.grid
     acc = {s: DetectionAccumulator(matched_precision=cfg.matched_precision) for s in settings}
@@ -234,6 +250,12 @@ def evaluate_detection(
         results["late-wbf"] = merge_boxes(
             per_agent, model.config.nms_iou, frame.t, "wbf", min_score=cfg.wbf_min_score
         )
+        sent = uplinked_boxes(decoded, poses)  # the boxes each message carries
+        for suffix, rcfg in refine.items():
+            for base, idx in zip(refined_bases(k), (range(len(messages)), chosen), strict=True):
+                results[f"{base} {suffix}"] = refine_boxes(
+                    results[base], [sent[i] for i in idx], rcfg
+                )
         gt_boxes, gt_occ, gt_hidden = ground_truth(frame, model, cfg.min_points)
         for name, det in results.items():
             acc[name].add(det.boxes, det.scores, gt_boxes, gt_occ, gt_hidden)

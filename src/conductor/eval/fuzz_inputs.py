@@ -26,7 +26,11 @@ def codec_seeds(limits: codec.CodecLimits, count: int = 6, seed: int = 0) -> lis
         hot = rng.integers(0, side, (20 * (k + 1), 2))
         psm[:, hot[:, 0], hot[:, 1]] = rng.uniform(0.3, 1.0, (limits.anchors, len(hot)))
         cfg = codec.CodecConfig(max_cells=limits.max_cells)
-        out.append(codec.encode(feats, psm, cfg))
+        boxes = np.zeros((3 * k, codec.BOX_FIELDS), np.float32)  # the first seed has none
+        boxes[:, :2] = rng.uniform(-40, 40, (3 * k, 2))
+        boxes[:, 3:6] = (4.5, 1.9, 1.6)
+        boxes[:, 7] = rng.uniform(0.2, 1.0, 3 * k)
+        out.append(codec.encode(feats, psm, cfg, boxes))
     return out
 
 
@@ -42,10 +46,10 @@ def codec_cases(seeds: list[bytes], rng: np.random.Generator, count: int) -> Ite
         fields = list(codec._HEADER.unpack_from(msg))
         body = zlib.decompress(msg[h:])
         strategy = STRATEGIES[k % len(STRATEGIES)]
-        if k % 3 == 0:  # a forged header field
-            i = int(rng.integers(2, 7))
+        if k % 3 == 0:  # a forged header field: c, A, H, W, cells or boxes
+            i = int(rng.integers(2, 8))
             fields[i] = int(rng.choice([0, 1, 2, 255, 256, 2**16 - 1, fields[i] + 1]))
-            fields[i] = min(fields[i], 255 if i < 4 else (2**16 - 1 if i < 6 else 2**32 - 1))
+            fields[i] = min(fields[i], 255 if i < 4 else (2**32 - 1 if i == 6 else 2**16 - 1))
         else:
             body = mutate(body, body, strategy, rng)
         packed = zlib.compress(body)

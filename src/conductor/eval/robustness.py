@@ -4,7 +4,8 @@ The protocol of the field's robustness benchmarks (V2X-ViT, CoAlign): one sweep 
 the CAVs' localization error σ (metres, with σ degrees of yaw error: 0.2 m ↔ 0.2°),
 delay 0; one over the CAVs' message age (the RSU's current, the CAVs' from that many
 milliseconds earlier), σ 0. Per condition, AP@0.3/0.5/0.7 of RSU-only, late fusion
-(the NMS and the WBF merge) and intermediate fusion of every CAV (``eval detection``'s
+(the NMS and the WBF merge) and intermediate fusion of every CAV, its boxes as the
+fused map gives them and refined by the contributors' own (``eval detection``'s
 settings), on the same held-out runs. The RSU is surveyed in every condition.
 """
 
@@ -19,7 +20,7 @@ from conductor.perception.dataset import RunSpec, simulated_frames
 from conductor.perception.model import WorldFusion
 from conductor.sim.config import LocalizationConfig
 
-SETTINGS = ("rsu-only", "late", "late-wbf", "rsu+all")
+SETTINGS = ("rsu-only", "late", "late-wbf", "rsu+all", "rsu+all refined")
 METRICS = ("ap@0.3", "ap@0.5", "ap@0.7")
 
 

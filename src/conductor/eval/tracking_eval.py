@@ -21,7 +21,6 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
 from conductor.core.contracts import Detections, Frame
 from conductor.eval.mot_metrics import MotAccumulator
@@ -91,9 +90,7 @@ def detector_source(model: WorldFusion, setting: str, min_points: int = 3) -> So
         messages = [model.message_of(scan)[0] for scan in frame.agents]
         if setting == "rsu-only":
             messages = messages[:1]
-        with torch.inference_mode():
-            fused = model.fuse(messages)
-            det = model.detect(fused, messages[0].pose, frame.t)
+        det = model.perceive(messages, frame.t)
         gt = frame.gt
         scored = (
             gt.in_locale

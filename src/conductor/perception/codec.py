@@ -6,15 +6,24 @@ over anchors, smoothed by a fixed 5×5 Gaussian (σ = 1, as Where2comm), exceeds
 threshold — at most ``max_cells`` of them, most confident first. The bytes are::
 
     header  (struct, little endian): magic b"CNDR", version, c, A, H, W, n_cells,
-                                     CRC-32 of the compressed body
+                                     n_boxes, CRC-32 of the compressed body
     body    (zlib): cell indices (uint16 or uint32), features fp16 (n_cells × c),
-                    PSM quantized to uint8 (A × H × W)
+                    PSM quantized to uint8 (A × H × W),
+                    boxes, 16 bytes each (x, y, z int16 cm; l, w, h uint16 cm;
+                    yaw int16 in 1e-4 rad; score uint8 × 255; class uint8)
+
+The boxes (version 3) are the contributor's own detections in its grid's
+ground-aligned frame, at most ``CodecLimits.max_boxes`` of them: the edge refines the
+fused map's boxes with them (``perception.box_refine``). Version 2 messages (no box
+count, no boxes) still decode, with no boxes.
 
 ``decode(message, limits)`` checks before it allocates: the message size against
 the grid's own bound, the header against the configured grid (c, A, H, W exactly,
 n_cells ≤ max_cells), the CRC before inflating, then inflates into at most the
 expected number of bytes, rejects trailing data and checks the decoded values
-(strictly increasing cell indices, finite features within ``max_abs_feature``).
+(strictly increasing cell indices, finite features within ``max_abs_feature``,
+box centres inside ``max_box_range_m``, sizes in (0, ``max_box_size_m``], headings
+within ±π, classes known; n_boxes ≤ ``max_boxes`` on the header).
 Every failure is a :class:`CodecError`. The CRC catches corruption, not forgery:
 authenticating senders is the service's job. :class:`Decoded` stays sparse (the
 sent cells and the uint8 PSM), so a decode allocates about what the message holds;
@@ -25,15 +34,26 @@ from __future__ import annotations
 
 import struct
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from conductor.core.contracts import ObjectClass
 from conductor.core.errors import ConductorError
 
 MAGIC = b"CNDR"
-VERSION = 2
-_HEADER = struct.Struct("<4sBBBHHII")
+VERSION = 3
+_HEADER = struct.Struct("<4sBBBHHIHI")
+_HEADER_V2 = struct.Struct("<4sBBBHHII")  # no box count (decoded, never written)
+BOX_FIELDS = 9  # x, y, z, l, w, h, yaw, score, class (core.contracts.ObjectClass)
+# a box on the wire: centimetres, 1e-4 rad, the score in 1/255
+_BOX_WIRE = np.dtype(
+    [("xyz", "<i2", (3,)), ("lwh", "<u2", (3,)), ("yaw", "<i2"), ("score", "u1"), ("kind", "u1")]
+)
+BOX_BYTES = _BOX_WIRE.itemsize  # 16
+_BOX_REACH_M = 327.67  # the most an int16 of centimetres holds
+MAX_BOXES = 65535
+N_CLASSES = len(ObjectClass)
 MAX_CHANNELS = 255
 MAX_SIDE = 2048
 
@@ -63,6 +83,9 @@ class CodecLimits:
     side: int = 100
     max_cells: int = 768
     max_abs_feature: float = 1.0e4
+    max_boxes: int = 200  # the detector's max_detections
+    max_box_range_m: float = 300.0  # |x|, |y|, |z| of a box centre in the sender's frame
+    max_box_size_m: float = 40.0  # a box's length, width and height
 
     def __post_init__(self) -> None:
         if not (0 < self.channels <= MAX_CHANNELS and 0 < self.anchors <= 255):
@@ -71,13 +94,24 @@ class CodecLimits:
             raise CodecError(f"invalid limits: side={self.side} max_cells={self.max_cells}")
         if not (0 < self.max_abs_feature <= 65504.0):
             raise CodecError(f"invalid limits: max_abs_feature={self.max_abs_feature}")
+        if not (0 <= self.max_boxes <= MAX_BOXES):
+            raise CodecError(f"invalid limits: max_boxes={self.max_boxes}")
+        if not (0 < self.max_box_range_m <= _BOX_REACH_M and 0 < self.max_box_size_m <= 655.35):
+            raise CodecError(
+                f"invalid limits: max_box_range_m={self.max_box_range_m} "
+                f"max_box_size_m={self.max_box_size_m}"
+            )
 
     @property
     def index_dtype(self) -> np.dtype:
         return np.dtype(np.uint16 if self.side**2 <= 65536 else np.uint32)
 
-    def body_bytes(self, cells: int) -> int:
-        return cells * (self.index_dtype.itemsize + 2 * self.channels) + self.psm_bytes
+    def body_bytes(self, cells: int, boxes: int = 0) -> int:
+        return (
+            cells * (self.index_dtype.itemsize + 2 * self.channels)
+            + self.psm_bytes
+            + boxes * BOX_BYTES
+        )
 
     @property
     def psm_bytes(self) -> int:
@@ -86,19 +120,22 @@ class CodecLimits:
     @property
     def max_message_bytes(self) -> int:
         """The largest well-formed message of this grid (longer ones are rejected)."""
-        return _HEADER.size + _deflate_bound(self.body_bytes(self.max_cells))
+        return _HEADER.size + _deflate_bound(self.body_bytes(self.max_cells, self.max_boxes))
 
 
 @dataclass(frozen=True)
 class Decoded:
     """One decoded message, sparse: ``cells`` (n,) int64 flat indices (strictly
     increasing), ``values`` (n, c) float32 features of those cells, ``psm_q``
-    (A, H, W) uint8 PSM (probability × 255). ``features``, ``mask`` and ``psm`` are
-    the dense views fusion wants (built on each access)."""
+    (A, H, W) uint8 PSM (probability × 255), ``boxes`` (m, 9) float32 the sender's own
+    detections in its grid's ground-aligned frame (x, y, z, l, w, h, yaw, score, class; none
+    from a version 2 message). ``features``, ``mask`` and ``psm`` are the dense views
+    fusion wants (built on each access)."""
 
     cells: np.ndarray
     values: np.ndarray
     psm_q: np.ndarray
+    boxes: np.ndarray = field(default_factory=lambda: np.zeros((0, BOX_FIELDS), np.float32))
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -168,10 +205,18 @@ def select_cells(psm: np.ndarray, cfg: CodecConfig) -> np.ndarray:
     return np.sort(idx)
 
 
-def encode(features: np.ndarray, psm: np.ndarray, cfg: CodecConfig = CodecConfig()) -> bytes:
-    """Bytes of one message. features: (c, H, W) float; psm: (A, H, W) in [0, 1]."""
+def encode(
+    features: np.ndarray,
+    psm: np.ndarray,
+    cfg: CodecConfig = CodecConfig(),
+    boxes: np.ndarray | None = None,
+) -> bytes:
+    """Bytes of one message. features: (c, H, W) float; psm: (A, H, W) in [0, 1];
+    boxes: (m, 9) the sender's own detections (x, y, z, l, w, h, yaw, score, class) in
+    its grid's ground-aligned frame, or None for none."""
     if features.ndim != 3 or psm.ndim != 3 or features.shape[1:] != psm.shape[1:]:
         raise CodecError(f"shapes disagree: features {features.shape}, psm {psm.shape}")
+    box_bytes = _box_bytes(boxes)
     c, h, w = features.shape
     a = psm.shape[0]
     if not (0 < c <= MAX_CHANNELS and 0 < a <= 255 and 0 < h <= MAX_SIDE and 0 < w <= MAX_SIDE):
@@ -185,9 +230,56 @@ def encode(features: np.ndarray, psm: np.ndarray, cfg: CodecConfig = CodecConfig
         raise CodecError("features overflow fp16")
     quant = np.clip(np.round(psm * 255.0), 0, 255).astype(np.uint8)
     body = zlib.compress(
-        cells.astype(index_dtype).tobytes() + values.tobytes() + quant.tobytes(), 6
+        cells.astype(index_dtype).tobytes() + values.tobytes() + quant.tobytes() + box_bytes, 6
     )
-    return _HEADER.pack(MAGIC, VERSION, c, a, h, w, len(cells), zlib.crc32(body)) + body
+    n_boxes = len(box_bytes) // BOX_BYTES
+    return _HEADER.pack(MAGIC, VERSION, c, a, h, w, len(cells), n_boxes, zlib.crc32(body)) + body
+
+
+def _box_bytes(boxes: np.ndarray | None) -> bytes:
+    """The wire form of (m, 9) float boxes (CodecError where a field does not fit it)."""
+    if boxes is None:
+        return b""
+    arr = np.asarray(boxes, dtype=np.float64)
+    if arr.ndim != 2 or arr.shape[1] != BOX_FIELDS or arr.shape[0] > MAX_BOXES:
+        raise CodecError(f"boxes must be (m ≤ {MAX_BOXES}, {BOX_FIELDS}), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise CodecError("boxes contain NaN or infinite values")
+    if np.any(np.abs(arr[:, :3]) > _BOX_REACH_M) or np.any(arr[:, 3:6] > 655.35):
+        raise CodecError("a box lies or reaches beyond what the wire form holds")
+    if np.any(arr[:, 3:6] <= 0) or np.any((arr[:, 7] < 0) | (arr[:, 7] > 1)):
+        raise CodecError("a box has a size ≤ 0 or a score outside [0, 1]")
+    kind = arr[:, 8]
+    if np.any(kind != np.round(kind)) or np.any((kind < 0) | (kind >= N_CLASSES)):
+        raise CodecError(f"a box's class is not one of 0..{N_CLASSES - 1}")
+    wire = np.zeros(len(arr), _BOX_WIRE)
+    wire["xyz"] = np.round(arr[:, :3] * 100.0)
+    wire["lwh"] = np.maximum(np.round(arr[:, 3:6] * 100.0), 1)
+    yaw = np.angle(np.exp(1j * arr[:, 6]))  # (-π, π]
+    wire["yaw"] = np.round(yaw * 1e4)
+    wire["score"] = np.round(arr[:, 7] * 255.0)
+    wire["kind"] = kind
+    return wire.tobytes()
+
+
+def _read_header(message: bytes | bytearray | memoryview) -> tuple[int, ...]:
+    """(version, c, A, H, W, n_cells, n_boxes, crc, header size) of a version 2 or 3
+    message; CodecError if it is neither."""
+    size = len(message)
+    if size < _HEADER_V2.size:
+        raise CodecError(f"truncated message: {size} bytes, header needs {_HEADER_V2.size}")
+    if bytes(message[:4]) != MAGIC:
+        raise CodecError("not a Conductor feature message (bad magic)")
+    version = message[4]
+    if version == 2:
+        _, _, c, a, h, w, n, crc = _HEADER_V2.unpack_from(message)
+        return version, c, a, h, w, n, 0, crc, _HEADER_V2.size
+    if version != VERSION:
+        raise CodecError(f"unsupported message version {version}")
+    if size < _HEADER.size:
+        raise CodecError(f"truncated message: {size} bytes, header needs {_HEADER.size}")
+    _, _, c, a, h, w, n, m, crc = _HEADER.unpack_from(message)
+    return version, c, a, h, w, n, m, crc, _HEADER.size
 
 
 def psm_only(message: bytes, step: int = 8) -> bytes:
@@ -199,25 +291,22 @@ def psm_only(message: bytes, step: int = 8) -> bytes:
     contributor encoded (CodecError if it does not parse)."""
     if not (isinstance(step, int) and 1 <= step <= 64):
         raise CodecError(f"PSM step must be an integer in [1, 64], got {step}")
-    if len(message) < _HEADER.size:
-        raise CodecError("truncated message")
-    magic, version, c, a, h, w, n, crc = _HEADER.unpack_from(message)
-    if magic != MAGIC or version != VERSION:
-        raise CodecError("not a Conductor feature message of this version")
-    body_in = memoryview(message)[_HEADER.size :]
+    _, c, a, h, w, n, m, crc, head = _read_header(message)
+    body_in = memoryview(message)[head:]
     if zlib.crc32(body_in) != crc:
         raise CodecError("message body fails its CRC-32")
     index_bytes = 2 if h * w <= 65536 else 4
     psm_bytes = a * h * w
-    expected = n * (index_bytes + 2 * c) + psm_bytes
+    features_end = n * (index_bytes + 2 * c)
+    expected = features_end + psm_bytes + m * BOX_BYTES
     body = zlib.decompressobj().decompress(body_in, expected + 1)
     if len(body) != expected:
         raise CodecError(f"message body inflates to {len(body)} bytes, expected {expected}")
-    psm = np.frombuffer(body, np.uint8, offset=expected - psm_bytes)
+    psm = np.frombuffer(body, np.uint8, count=psm_bytes, offset=features_end)
     if step > 1:
         psm = np.minimum(np.rint(psm / step) * step, 255).astype(np.uint8)
     out = zlib.compress(psm.tobytes(), 6)
-    return _HEADER.pack(MAGIC, VERSION, c, a, h, w, 0, zlib.crc32(out)) + out
+    return _HEADER.pack(MAGIC, VERSION, c, a, h, w, 0, 0, zlib.crc32(out)) + out
 
 
 def decode(message: bytes, limits: CodecLimits = CodecLimits()) -> Decoded:
@@ -231,22 +320,18 @@ def decode(message: bytes, limits: CodecLimits = CodecLimits()) -> Decoded:
         raise CodecError(
             f"message of {size} bytes exceeds the {limits.max_message_bytes}-byte limit"
         )
-    if size < _HEADER.size:
-        raise CodecError(f"truncated message: {size} bytes, header needs {_HEADER.size}")
-    magic, version, c, a, h, w, n, crc = _HEADER.unpack_from(message)
-    if magic != MAGIC:
-        raise CodecError("not a Conductor feature message (bad magic)")
-    if version != VERSION:
-        raise CodecError(f"unsupported message version {version}")
+    _, c, a, h, w, n, m, crc, head = _read_header(message)
     grid = (limits.channels, limits.anchors, limits.side, limits.side)
     if (c, a, h, w) != grid:
         raise CodecError(f"message grid c={c} A={a} H={h} W={w}, the edge's is {grid}")
     if n > limits.max_cells:
         raise CodecError(f"message sends {n} cells, the limit is {limits.max_cells}")
-    body_in = memoryview(message)[_HEADER.size :]
+    if m > limits.max_boxes:
+        raise CodecError(f"message sends {m} boxes, the limit is {limits.max_boxes}")
+    body_in = memoryview(message)[head:]
     if zlib.crc32(body_in) != crc:
         raise CodecError("message body fails its CRC-32 (corrupt or truncated)")
-    expected = limits.body_bytes(n)
+    expected = limits.body_bytes(n, m)
     try:
         inflater = zlib.decompressobj()
         body = inflater.decompress(body_in, expected + 1)
@@ -266,5 +351,29 @@ def decode(message: bytes, limits: CodecLimits = CodecLimits()) -> Decoded:
         raise CodecError("message features contain NaN or infinite values")
     if n and float(np.abs(values).max()) > limits.max_abs_feature:
         raise CodecError(f"message features exceed ±{limits.max_abs_feature:g}")
-    psm_q = np.frombuffer(body, dtype=np.uint8, offset=off + n * c * 2).reshape(a, h, w)
-    return Decoded(cells, values, psm_q)
+    psm_off = off + n * c * 2
+    psm_q = np.frombuffer(body, dtype=np.uint8, count=a * h * w, offset=psm_off).reshape(a, h, w)
+    wire = np.frombuffer(body, dtype=_BOX_WIRE, count=m, offset=psm_off + a * h * w)
+    return Decoded(cells, values, psm_q, _checked_boxes(wire, limits))
+
+
+def _checked_boxes(wire: np.ndarray, limits: CodecLimits) -> np.ndarray:
+    """(m, 9) float32 boxes from their wire form, each field checked."""
+    out = np.zeros((len(wire), BOX_FIELDS), np.float32)
+    if not len(wire):
+        return out
+    out[:, :3] = wire["xyz"] / 100.0
+    out[:, 3:6] = wire["lwh"] / 100.0
+    out[:, 6] = wire["yaw"] / 1e4
+    out[:, 7] = wire["score"] / 255.0
+    out[:, 8] = wire["kind"]
+    if float(np.abs(out[:, :3]).max()) > limits.max_box_range_m:
+        raise CodecError(f"a message box lies beyond ±{limits.max_box_range_m:g} m")
+    sizes = out[:, 3:6]
+    if float(sizes.min()) <= 0 or float(sizes.max()) > limits.max_box_size_m:
+        raise CodecError(f"a message box's size is outside (0, {limits.max_box_size_m:g}] m")
+    if float(np.abs(out[:, 6]).max()) > np.pi + 1e-3:
+        raise CodecError("a message box's heading is outside ±π")
+    if float(out[:, 8].max()) >= N_CLASSES:
+        raise CodecError(f"a message box's class is not one of 0..{N_CLASSES - 1}")
+    return out

@@ -23,6 +23,7 @@ from conductor.core.errors import ConductorError, ConfigError
 from conductor.core.geometry import invert_pose, transform_boxes
 from conductor.perception import anchors as anchor_ops
 from conductor.perception import codec
+from conductor.perception.box_refine import RefineConfig, refine_boxes
 from conductor.perception.canvas import check_canvas, on_lattice, to_locale_axes
 from conductor.perception.codec import CodecLimits
 from conductor.perception.fusion import (
@@ -109,6 +110,13 @@ class PerceptionConfig:
     # quarter turn of the locale's, centre on a whole cell: perception.canvas.on_lattice),
     # so the edge's warp moves whole cells; False: the grid centred on the sensor.
     lattice: bool = False
+    # Each contributor uplinks its own detections with its features (codec version 3),
+    # and the edge moves each fused box towards the fused contributors' boxes of the
+    # same object (perception.box_refine; decisions/2026-12-25-box-refinement.md).
+    # False / False: the fused map's own boxes, as the paper and wave 1.
+    uplink_boxes: bool = True
+    refine_boxes: bool = True
+    refine: RefineConfig = field(default_factory=RefineConfig)
 
     def __post_init__(self) -> None:
         check_canvas(self.canvas)
@@ -135,7 +143,18 @@ class PerceptionConfig:
             anchors=len(self.anchors.yaws),
             side=self.grid.out_size,
             max_cells=self.codec.max_cells,
+            max_boxes=self.max_detections,
         )
+
+
+def uplinked_boxes(decoded: list[codec.Decoded], poses: list[np.ndarray]) -> list[Detections]:
+    """Each message's own boxes in the locale frame."""
+    out = []
+    for d, pose in zip(decoded, poses, strict=True):
+        boxes = transform_boxes(ground_aligned(pose), d.boxes[:, :7]).astype(np.float32)
+        labels = d.boxes[:, 8].astype(np.int8)
+        out.append(Detections(boxes, d.boxes[:, 7].copy(), labels, 0.0))
+    return out
 
 
 def points_ground_aligned(cloud: PointCloud, pose: np.ndarray) -> np.ndarray:
@@ -220,6 +239,13 @@ class WorldFusion(nn.Module):
         self.config = replace(self.config, lattice=bool(lattice))
         return self
 
+    def set_box_refine(self, on: bool) -> WorldFusion:
+        """This model, its contributors uplinking their own boxes and its edge refining
+        the fused boxes with them, or neither (``PerceptionConfig.uplink_boxes`` and
+        ``refine_boxes``)."""
+        self.config = replace(self.config, uplink_boxes=bool(on), refine_boxes=bool(on))
+        return self
+
     def encode_agent(self, cloud: PointCloud, pose: np.ndarray) -> AgentOutput:
         features = self.encode_batch([self.pillarize(cloud, pose)])[0]
         return AgentOutput(features, self.heads(features[None]), self.compressor(features[None])[0])
@@ -242,7 +268,11 @@ class WorldFusion(nn.Module):
         if self.config.lattice:
             cloud, pose = on_lattice(cloud, pose, self.config.grid.out_cell)
         out = self.encode_agent(cloud, pose)
-        payload = codec.encode(out.compressed.numpy(), out.psm(), self.config.codec)
+        boxes = None
+        if self.config.uplink_boxes:
+            own = self.local_detections(out.heads)
+            boxes = np.column_stack([own.boxes, own.scores, own.labels.astype(np.float32)])
+        payload = codec.encode(out.compressed.numpy(), out.psm(), self.config.codec, boxes)
         return FeatureMessage(agent_id, kind, cloud.t_sense, pose, payload), out
 
     # ------------------------------------------------------------------ edge
@@ -315,6 +345,17 @@ class WorldFusion(nn.Module):
         return stacked[:, :c], stacked[:, c + 1] > 0.5, bias
 
     @torch.inference_mode()
+    def perceive(self, messages: list[FeatureMessage], t_sense: float) -> Detections:
+        """What the edge detects fusing ``messages`` (RSU first): fusion, detection and
+        the box refinement; raises CodecError on a bad payload."""
+        if not messages or messages[0].kind != AgentKind.RSU:
+            raise ConductorError("fusion needs the RSU's message first")
+        decoded = [self.decode(m.payload) for m in messages]
+        poses = [m.pose for m in messages]
+        fused = self.fuse_decoded(decoded, poses, messages[0].pose)
+        return self.refined(self.detect(fused, poses[0], t_sense), decoded, poses)
+
+    @torch.inference_mode()
     def fuse(self, messages: list[FeatureMessage]) -> torch.Tensor:
         """Decode and fuse messages (RSU first); raises CodecError on a bad payload."""
         if not messages or messages[0].kind != AgentKind.RSU:
@@ -328,9 +369,26 @@ class WorldFusion(nn.Module):
         heads = self.heads(features[None])
         return self.decode_heads(heads, frame_pose, t_sense)
 
+    def refined(
+        self, detections: Detections, decoded: list[codec.Decoded], poses: list[np.ndarray]
+    ) -> Detections:
+        """``detections`` of the map fused from ``decoded`` (sent at ``poses``), each box
+        moved towards the boxes those contributors uplinked (``config.refine``);
+        unchanged when ``config.refine_boxes`` is off or no contributor sent boxes."""
+        if not self.config.refine_boxes:
+            return detections
+        return refine_boxes(detections, uplinked_boxes(decoded, poses), self.config.refine)
+
     def decode_heads(
         self, heads: dict[str, torch.Tensor], frame_pose: np.ndarray, t_sense: float
     ) -> Detections:
+        """Boxes in the locale frame from the heads of the grid at ``frame_pose``."""
+        local = self.local_detections(heads)
+        boxes = transform_boxes(ground_aligned(frame_pose), local.boxes).astype(np.float32)
+        return Detections(boxes, local.scores, local.labels, t_sense)
+
+    def local_detections(self, heads: dict[str, torch.Tensor]) -> Detections:
+        """Boxes in the grid's ground-aligned frame (what a contributor uplinks)."""
         cfg = self.config
         scores = torch.sigmoid(heads["cls"][0]).numpy().reshape(-1)  # (A*H*W,)
         keep = np.nonzero(scores > cfg.score_threshold)[0]
@@ -345,9 +403,11 @@ class WorldFusion(nn.Module):
         kind = heads["kind"][0].reshape(a, -1, h * w)[anchor, :, cell].argmax(dim=1).numpy()
         boxes = anchor_ops.decode(reg, self._anchors.reshape(-1, 7)[keep], direction)
         kept = rotated_nms(boxes, scores[keep], cfg.nms_iou)[: cfg.max_detections]
-        boxes = transform_boxes(ground_aligned(frame_pose), boxes[kept]).astype(np.float32)
         return Detections(
-            boxes, scores[keep][kept].astype(np.float32), kind[kept].astype(np.int8), t_sense
+            boxes[kept].astype(np.float32),
+            scores[keep][kept].astype(np.float32),
+            kind[kept].astype(np.int8),
+            0.0,
         )
 
     @torch.inference_mode()

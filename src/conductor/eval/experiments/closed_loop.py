@@ -73,6 +73,7 @@ def tasks(size: Size) -> tuple[list, list]:
             size.closedloop_methods,
             encoder_dtype=size.closedloop_encoder_dtype,
             lattice=size.closedloop_lattice,
+            box_refine=size.closedloop_box_refine,
             world=size.closedloop_world,
         )  # fmt: skip
         for geometry in size.closedloop_geometries

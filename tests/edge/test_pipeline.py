@@ -300,3 +300,23 @@ def test_joint_pays_each_cavs_sense_age_and_fuses_the_young_ones(scene):
     young = {int(msgs[1].agent_id), int(msgs[2].agent_id)}
     assert 1 <= mixed.k_cav <= 2 and set(mixed.selected_ids[1:]) <= young
     assert mixed.age_ms == 0.0
+
+
+def test_the_update_refines_with_the_boxes_of_the_contributors_it_fused(scene, monkeypatch):
+    frames, messages, model, _ = scene
+    pipe = _pipeline(scene, "random")  # a subset: the refinement must see only the fused
+    calls = []
+    real = type(model).refined
+
+    def spy(self, detections, decoded, poses):
+        calls.append([p.copy() for p in poses])
+        return real(self, detections, decoded, poses)
+
+    monkeypatch.setattr(type(model), "refined", spy)
+    result = pipe.step(messages[0], now=frames[0].t + 0.05)
+    assert len(calls) == 1
+    by_id = {m.agent_id: m.pose for m in messages[0]}
+    fused = [by_id[i] for i in result.decision.selected_ids]
+    assert len(calls[0]) == len(fused)
+    for got, want in zip(calls[0], fused, strict=True):
+        np.testing.assert_array_equal(got, want)

@@ -67,3 +67,26 @@ def test_bad_sweeps_are_one_line_errors(capsys, argv, fragment):
     assert code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert fragment in err[-1]
+
+
+@pytest.mark.parametrize("uplink", [True, False])
+def test_the_refined_settings_use_the_boxes_the_messages_carry(scene, monkeypatch, uplink):
+    import copy
+
+    import torch
+
+    frames, _, model, _ = scene
+    model = copy.deepcopy(model).set_box_refine(uplink)
+    torch.nn.init.constant_(model.heads.cls.bias, 0.0)  # untrained: boxes everywhere
+    seen = []
+    real = detection_eval.refine_boxes
+
+    def spy(fused, per_agent, cfg):
+        seen.append(sum(len(d) for d in per_agent))
+        return real(fused, per_agent, cfg)
+
+    monkeypatch.setattr(detection_eval, "refine_boxes", spy)
+    out = evaluate_detection(model, frames[:1], EvalConfig(random_k=1))
+    assert {"rsu+all refined", "rsu+selected-1 refined"} <= out["settings"].keys()
+    assert len(seen) == 2  # rsu+all and rsu+selected-1, one frame
+    assert all(n > 0 for n in seen) if uplink else all(n == 0 for n in seen)

@@ -164,8 +164,8 @@ def profile_stages(
         px, py = _plan_samples(model, msgs, decoded, gate_m, plan_orders)
         plan_x += px
         plan_y += py
-        fused = model.fuse_decoded(decoded, [m.pose for m in msgs], rsu.pose)
         poses = [m.pose for m in msgs]
+        fused = model.fuse_decoded(decoded, poses, rsu.pose)
 
         def detect(fused=fused, decoded=decoded, poses=poses, rsu=rsu) -> Detections:
             found = model.detect(fused, rsu.pose, rsu.t_sense)

@@ -63,19 +63,32 @@ def merge_boxes(
         keep = rotated_nms(boxes, scores, iou)
         return Detections(boxes[keep], scores[keep], labels[keep], t_sense)
     agent = np.concatenate([np.full(len(d), k) for k, d in enumerate(per_agent)])
+    fused, evidence, kinds = wbf_clusters(boxes, scores, labels, agent, iou, gate_m, min_score)
+    return Detections(fused, evidence, kinds, t_sense)
+
+
+def wbf_clusters(
+    boxes: np.ndarray,
+    scores: np.ndarray,
+    labels: np.ndarray,
+    agent: np.ndarray,
+    iou: float,
+    gate_m: float,
+    min_score: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The WBF merge of pooled boxes (``agent``: each box's agent index): (boxes float32,
+    noisy-OR evidence float32, labels), the clusters whose evidence reaches
+    ``min_score``, highest first."""
+    if not len(boxes):
+        return np.zeros((0, 7), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int8)
     leaders, members = cluster_across_agents(boxes, scores, agent, iou, gate_m)
     evidence = np.array([1.0 - np.prod(1.0 - scores[m].astype(np.float64)) for m in members])
     keep = np.flatnonzero(evidence >= min_score)
     keep = keep[np.argsort(-evidence[keep], kind="stable")]
     if keep.size == 0:
-        return _empty(t_sense)
+        return np.zeros((0, 7), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int8)
     fused = np.stack([weighted_box(boxes[members[k]], scores[members[k]]) for k in keep])
-    return Detections(
-        fused.astype(np.float32),
-        evidence[keep].astype(np.float32),
-        labels[leaders[keep]],
-        t_sense,
-    )
+    return fused.astype(np.float32), evidence[keep].astype(np.float32), labels[leaders[keep]]
 
 
 def _empty(t_sense: float) -> Detections:

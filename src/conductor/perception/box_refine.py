@@ -42,7 +42,7 @@ import numpy as np
 from conductor.core.contracts import Detections
 from conductor.core.errors import ConfigError
 from conductor.core.geometry import bev_iou
-from conductor.perception.box_merge import WBF_GATE_M, cluster_across_agents, weighted_box
+from conductor.perception.box_merge import WBF_GATE_M, wbf_clusters, weighted_box
 
 SCORES = ("fused", "noisy-or")
 
@@ -102,9 +102,10 @@ def refine_boxes(
     if cfg.add_unmatched is not None:
         # agents' boxes near no fused box: objects the fused map does not hold
         free = ~np.isfinite(closeness).any(axis=0)
-        extra, extra_scores, extra_labels = _clusters(
-            boxes[free], scores[free], labels[free], agent[free], cfg
-        )
+        extra, extra_scores, extra_labels = wbf_clusters(
+            boxes[free], scores[free], labels[free], agent[free],
+            cfg.iou, cfg.gate_m, cfg.add_unmatched,
+        )  # fmt: skip
         if len(extra):
             out = np.concatenate([out, extra])
             out_scores = np.concatenate([out_scores, extra_scores])
@@ -154,24 +155,3 @@ def _moved(
             doubt = (1.0 - float(fused.scores[i])) * float(np.prod(1.0 - scores[members]))
             out_scores[i] = np.float32(1.0 - doubt)
     return out, out_scores
-
-
-def _clusters(
-    boxes: np.ndarray,
-    scores: np.ndarray,
-    labels: np.ndarray,
-    agent: np.ndarray,
-    cfg: RefineConfig,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """late-wbf's clusters of these agents' boxes whose evidence reaches
-    ``cfg.add_unmatched``: (boxes, scores, labels)."""
-    empty = (np.zeros((0, 7), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int8))
-    if not len(boxes) or cfg.add_unmatched is None:
-        return empty
-    leaders, members = cluster_across_agents(boxes, scores, agent, cfg.iou, cfg.gate_m)
-    evidence = np.array([1.0 - np.prod(1.0 - scores[m]) for m in members])
-    keep = np.flatnonzero(evidence >= cfg.add_unmatched)
-    if not keep.size:
-        return empty
-    merged = np.stack([weighted_box(boxes[members[k]], scores[members[k]]) for k in keep])
-    return merged.astype(np.float32), evidence[keep].astype(np.float32), labels[leaders[keep]]

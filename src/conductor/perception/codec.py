@@ -40,6 +40,7 @@ import numpy as np
 
 from conductor.core.contracts import ObjectClass
 from conductor.core.errors import ConductorError
+from conductor.core.geometry import wrap_angle
 
 MAGIC = b"CNDR"
 VERSION = 3
@@ -52,6 +53,7 @@ _BOX_WIRE = np.dtype(
 )
 BOX_BYTES = _BOX_WIRE.itemsize  # 16
 _BOX_REACH_M = 327.67  # the most an int16 of centimetres holds
+_BOX_SIZE_REACH_M = 655.35  # the most a uint16 of centimetres holds
 MAX_BOXES = 65535
 N_CLASSES = len(ObjectClass)
 MAX_CHANNELS = 255
@@ -96,7 +98,10 @@ class CodecLimits:
             raise CodecError(f"invalid limits: max_abs_feature={self.max_abs_feature}")
         if not (0 <= self.max_boxes <= MAX_BOXES):
             raise CodecError(f"invalid limits: max_boxes={self.max_boxes}")
-        if not (0 < self.max_box_range_m <= _BOX_REACH_M and 0 < self.max_box_size_m <= 655.35):
+        if not (
+            0 < self.max_box_range_m <= _BOX_REACH_M
+            and 0 < self.max_box_size_m <= _BOX_SIZE_REACH_M
+        ):
             raise CodecError(
                 f"invalid limits: max_box_range_m={self.max_box_range_m} "
                 f"max_box_size_m={self.max_box_size_m}"
@@ -245,7 +250,7 @@ def _box_bytes(boxes: np.ndarray | None) -> bytes:
         raise CodecError(f"boxes must be (m ≤ {MAX_BOXES}, {BOX_FIELDS}), got {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise CodecError("boxes contain NaN or infinite values")
-    if np.any(np.abs(arr[:, :3]) > _BOX_REACH_M) or np.any(arr[:, 3:6] > 655.35):
+    if np.any(np.abs(arr[:, :3]) > _BOX_REACH_M) or np.any(arr[:, 3:6] > _BOX_SIZE_REACH_M):
         raise CodecError("a box lies or reaches beyond what the wire form holds")
     if np.any(arr[:, 3:6] <= 0) or np.any((arr[:, 7] < 0) | (arr[:, 7] > 1)):
         raise CodecError("a box has a size ≤ 0 or a score outside [0, 1]")
@@ -255,8 +260,7 @@ def _box_bytes(boxes: np.ndarray | None) -> bytes:
     wire = np.zeros(len(arr), _BOX_WIRE)
     wire["xyz"] = np.round(arr[:, :3] * 100.0)
     wire["lwh"] = np.maximum(np.round(arr[:, 3:6] * 100.0), 1)
-    yaw = np.angle(np.exp(1j * arr[:, 6]))  # (-π, π]
-    wire["yaw"] = np.round(yaw * 1e4)
+    wire["yaw"] = np.round(wrap_angle(arr[:, 6]) * 1e4)
     wire["score"] = np.round(arr[:, 7] * 255.0)
     wire["kind"] = kind
     return wire.tobytes()

@@ -48,6 +48,19 @@ def variants(grid: str) -> dict[str, RefineConfig]:
             f"{score}/add{cut}": RefineConfig(score=score, add_unmatched=cut)
             for score, cut in itertools.product(("fused", "noisy-or"), (None, 0.49, 0.6, 0.75))
         }
+    if grid == "add-gate":  # the fifth pass: how far from every fused box an added one lies
+        return {
+            f"add0.49/g{g}": RefineConfig(add_unmatched=0.49, add_gate_m=g)
+            for g in (None, 2.5, 3.0, 4.0)
+        } | {"addNone": RefineConfig()}
+    if grid == "consensus":  # the fourth pass: added objects need ≥ n agents' boxes
+        return {
+            f"add{cut}/v{n}": RefineConfig(
+                add_unmatched=cut, add_min_views=n if cut is not None else 1, add_gate_m=None
+            )
+            for cut, n in itertools.product((None, 0.3, 0.49, 0.6), (1, 2, 3))
+            if cut is not None or n == 1
+        }
     if grid == "score":
         return {
             f"w{w:g}/{score}": RefineConfig(fused_weight=w, score=score)
@@ -66,7 +79,11 @@ def variants(grid: str) -> dict[str, RefineConfig]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--grid", choices=("weights", "match", "score", "add"), default="weights")
+    ap.add_argument(
+        "--grid",
+        choices=("weights", "match", "score", "add", "consensus", "add-gate"),
+        default="weights",
+    )
     ap.add_argument("--more", action="store_true", help="also the four further dev junctions")
     ap.add_argument("--seconds", type=float, default=2.0)
     ap.add_argument("--world", default="realistic")

@@ -44,6 +44,10 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=2.0)
     ap.add_argument("--world", default="realistic")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument(
+        "--score-region", choices=("grid", "every-box"), default="grid",
+        help="score only the boxes inside the ground truth's region (the eval's default)",
+    )  # fmt: skip
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     set_compute_threads(args.threads)
@@ -55,7 +59,9 @@ def main() -> None:
     ]
     model = WorldFusion.load(weights_for(args.world))
     _, frames = simulated_frames(runs)
-    result = evaluate_detection(model, frames, EvalConfig(wbf_min_score=0.0))
+    result = evaluate_detection(
+        model, frames, EvalConfig(wbf_min_score=0.0, crop_detections=args.score_region == "grid")
+    )
     rows = {}
     for name in SETTINGS:
         score, f1 = f1_cuts(result["pr_curves"][name]["centre"])
@@ -82,6 +88,7 @@ def main() -> None:
             "seeds": list(seeds),
             "seconds": args.seconds,
             "world": args.world,
+            "score_region": args.score_region,
         }
         args.json.write_text(json.dumps({"meta": meta, "frames": result["frames"], **rows}))
 

@@ -308,15 +308,18 @@ def test_the_update_refines_with_the_boxes_of_the_contributors_it_fused(scene, m
     calls = []
     real = type(model).refined
 
-    def spy(self, detections, decoded, poses):
-        calls.append([p.copy() for p in poses])
-        return real(self, detections, decoded, poses)
+    def spy(self, detections, decoded, poses, t_senses):
+        calls.append(([p.copy() for p in poses], list(t_senses)))
+        return real(self, detections, decoded, poses, t_senses)
 
     monkeypatch.setattr(type(model), "refined", spy)
     result = pipe.step(messages[0], now=frames[0].t + 0.05)
     assert len(calls) == 1
-    by_id = {m.agent_id: m.pose for m in messages[0]}
+    by_id = {m.agent_id: m for m in messages[0]}
     fused = [by_id[i] for i in result.decision.selected_ids]
-    assert len(calls[0]) == len(fused)
-    for got, want in zip(calls[0], fused, strict=True):
-        np.testing.assert_array_equal(got, want)
+    poses, t_senses = calls[0]
+    assert len(poses) == len(fused)
+    for got, want in zip(poses, fused, strict=True):
+        np.testing.assert_array_equal(got, want.pose)
+    # each message's own sense time: the added objects' duplicate gate grows with its age
+    assert t_senses == [m.t_sense for m in fused]

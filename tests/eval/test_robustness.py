@@ -76,17 +76,52 @@ def test_the_refined_settings_use_the_boxes_the_messages_carry(scene, monkeypatc
     import torch
 
     frames, _, model, _ = scene
-    model = copy.deepcopy(model).set_box_refine(uplink)
+    model = copy.deepcopy(model).set_box_refine("on" if uplink else "off")
     torch.nn.init.constant_(model.heads.cls.bias, 0.0)  # untrained: boxes everywhere
     seen = []
     real = detection_eval.refine_boxes
 
-    def spy(fused, per_agent, cfg):
+    def spy(fused, per_agent, cfg, ages_s):
         seen.append(sum(len(d) for d in per_agent))
-        return real(fused, per_agent, cfg)
+        return real(fused, per_agent, cfg, ages_s)
 
     monkeypatch.setattr(detection_eval, "refine_boxes", spy)
     out = evaluate_detection(model, frames[:1], EvalConfig(random_k=1))
-    assert {"rsu+all refined", "rsu+selected-1 refined"} <= out["settings"].keys()
-    assert len(seen) == 2  # rsu+all and rsu+selected-1, one frame
+    refined = {"rsu+all refined", "rsu+selected-1 refined"}
+    assert refined | {f"{name} +added" for name in refined} <= out["settings"].keys()
+    assert len(seen) == 4  # rsu+all and rsu+selected-1, each by both rules, one frame
     assert all(n > 0 for n in seen) if uplink else all(n == 0 for n in seen)
+
+
+def test_only_detections_inside_the_scored_region_count(scene, monkeypatch):
+    """An agent's box of something beyond the RSU's grid is neither a hit nor a false
+    positive: the ground truth stops at the grid, so the detections are cut there too."""
+    from conductor.core.contracts import Detections
+
+    frames, _, model, _ = scene
+    h = model.config.grid.half_extent
+    far = np.array([[h + 5.0, 0.0, 0.8, 4.5, 1.9, 1.6, 0.0], [40.0, 60.0, 0.8, 4.5, 1.9, 1.6, 0.0]])
+    real = detection_eval.merge_boxes
+
+    def beyond(per_agent, iou, t, mode, **kw):
+        out = real(per_agent, iou, t, mode, **kw)
+        boxes = np.concatenate([out.boxes, far.astype(np.float32)])
+        scores = np.concatenate([out.scores, np.full(2, 0.99, np.float32)])
+        labels = np.concatenate([out.labels, np.zeros(2, np.int8)])
+        return Detections(boxes, scores, labels, out.t_sense)
+
+    cut = evaluate_detection(model, frames[:2], EvalConfig(random_k=1))
+    uncut = evaluate_detection(model, frames[:2], EvalConfig(random_k=1, crop_detections=False))
+    monkeypatch.setattr(detection_eval, "merge_boxes", beyond)
+    cropped = evaluate_detection(model, frames[:2], EvalConfig(random_k=1))
+    every = evaluate_detection(model, frames[:2], EvalConfig(random_k=1, crop_detections=False))
+    for setting in ("late", "late-wbf"):
+        assert cropped["settings"][setting] == pytest.approx(cut["settings"][setting], nan_ok=True)
+        # uncropped, both far boxes count, each frame, as top-ranked false positives
+        n = every["settings"][setting]["detections"] - uncut["settings"][setting]["detections"]
+        assert n == 2 * 2
+    assert detection_eval.in_region(far, h, 70.0).tolist() == [False, False]
+    assert detection_eval.in_region(far[:, [1, 0, 2, 3, 4, 5, 6]] * 0.5, h, 70.0).tolist() == [
+        True,
+        True,
+    ]

@@ -13,6 +13,10 @@ def _dets(rows, scores, labels=None) -> Detections:
     return Detections(boxes, np.array(scores, np.float32), lab, 1.0)
 
 
+MATCH_ONLY = RefineConfig()  # the default: moves, adds none
+ADD = RefineConfig(add_unmatched=0.49)
+
+
 def car(x, y, yaw=0.0, length=4.5):
     return [x, y, 0.8, length, 1.9, 1.6, yaw]
 
@@ -37,12 +41,16 @@ def test_a_fused_box_moves_to_the_score_weighted_mean_of_itself_and_the_agents_b
 
 def test_boxes_no_agent_reports_are_kept_and_far_boxes_never_pull():
     fused = _dets([car(10.0, 0.0), car(-20.0, 5.0)], [0.9, 0.5])
-    far = _dets([car(10.0, 6.0), car(40.0, 0.0)], [0.9, 0.9])  # the next lane over; elsewhere
-    out = refine_boxes(fused, [far])
+    far = _dets([car(10.0, 6.0), car(40.0, 0.0)], [0.85, 0.85])  # the next lane over; elsewhere
+    out = refine_boxes(fused, [far], MATCH_ONLY)
     np.testing.assert_array_equal(out.boxes, fused.boxes)
+    # asked to add, the far boxes are new objects, published beside the fused ones unmoved
+    added = refine_boxes(fused, [far], ADD)
+    assert len(added) == 4
+    np.testing.assert_array_equal(added.boxes[np.isin(added.scores, fused.scores)], fused.boxes)
     assert len(refine_boxes(fused, [])) == 2
     empty = _dets(np.zeros((0, 7)), [])
-    assert len(refine_boxes(empty, [far])) == 0
+    assert len(refine_boxes(empty, [far], MATCH_ONLY)) == 0
 
 
 def test_each_agent_box_refines_one_fused_box_the_higher_scoring_first():
@@ -110,10 +118,29 @@ def test_confident_objects_only_the_agents_hold_are_added_when_asked():
     assert alone.scores[0] == pytest.approx(1 - 0.3 * 0.7, abs=1e-5)
 
 
+def test_an_added_object_can_be_required_to_have_several_views():
+    fused = _dets([car(10.0, 0.0)], [0.8], [0])
+    cyclist = [0.0, 20.0, 0.8, 1.8, 0.6, 1.7, 0.0]
+    # one agent alone is sure of a phantom far away; two agents see the cyclist
+    agents = [
+        _dets([cyclist, car(40.0, -6.0)], [0.5, 0.95], [4, 0]),
+        _dets([cyclist], [0.4], [4]),
+    ]
+    one_view = refine_boxes(fused, agents, RefineConfig(add_unmatched=0.49))
+    assert len(one_view) == 3  # the phantom too
+    two_views = refine_boxes(fused, agents, RefineConfig(add_unmatched=0.49, add_min_views=2))
+    assert sorted(two_views.labels.tolist()) == [0, 4]
+    np.testing.assert_allclose(two_views.boxes[two_views.labels == 4, :2], [[0.0, 20.0]])
+    # three views asked, two seen: nothing added
+    assert len(refine_boxes(fused, agents, RefineConfig(add_unmatched=0.49, add_min_views=3))) == 1
+
+
 def test_the_config_is_checked():
     bad_configs = (
         dict(fused_weight=-1.0), dict(iou=float("nan")), dict(gate_m=-0.5),
-        dict(score="max"), dict(add_unmatched=1.5),
+        dict(score="max"), dict(add_unmatched=1.5), dict(add_min_views=0),
+        dict(add_min_views=1.5), dict(add_min_views=True), dict(add_gate_m=-1.0),
+        dict(add_speed_mps=float("inf")),
     )  # fmt: skip
     for bad in bad_configs:
         with pytest.raises(ConfigError):
@@ -163,3 +190,45 @@ def test_the_edge_refines_with_the_boxes_each_message_carries(tiny_config):
     off = replace(model.config, refine_boxes=False)
     model.config = off
     np.testing.assert_array_equal(model.refined(fused, decoded, poses).boxes, fused.boxes)
+
+
+def test_the_named_rules_are_the_default_the_adding_one_and_none():
+    from conductor.perception.box_refine import refine_mode
+
+    fused = _dets([car(10.0, 0.0)], [0.8], [0])
+    cyclist = [0.0, 20.0, 0.8, 1.8, 0.6, 1.7, 0.0]
+    agents = [_dets([cyclist], [0.5], [4]), _dets([cyclist], [0.4], [4])]
+    assert len(refine_boxes(fused, agents, refine_mode("add"))) == 2
+    assert len(refine_boxes(fused, agents, refine_mode("on"))) == 1  # the default adds none
+    assert refine_mode("off") is None
+    with pytest.raises(ConfigError):
+        refine_mode("yes")
+
+
+def test_an_older_message_s_box_of_a_moving_object_is_not_a_second_object():
+    # the fused map holds a car at x = 10; an agent's message 0.4 s older saw it 5.2 m
+    # back (13 m/s): no overlap, beyond the 1.5 m gate, within the gate grown by its age
+    # (1.5 + 15 m/s × 0.4 s)
+    fused = _dets([car(10.0, 0.0)], [0.8], [0])
+    stale = [_dets([car(4.8, 0.0)], [0.9], [0])]
+    near = RefineConfig(add_unmatched=0.49, add_gate_m=None)  # the match gate, 1.5 m
+    assert len(refine_boxes(fused, stale, near)) == 2  # ages unknown: a second car
+    assert len(refine_boxes(fused, stale, near, ages_s=[0.4])) == 1
+    assert len(refine_boxes(fused, stale, near, ages_s=[-0.4])) == 1  # newer: the same
+    assert len(refine_boxes(fused, stale, near, ages_s=[0.2])) == 2  # 4.5 m reach: another
+    # a car that far off in a message as new as the map is another car
+    assert len(refine_boxes(fused, stale, near, ages_s=[0.0])) == 2
+    with pytest.raises(ConfigError):
+        refine_boxes(fused, stale, near, ages_s=[0.1, 0.2])
+
+
+def test_an_agents_box_beside_a_fused_box_is_that_object_not_a_second_one():
+    # the agents see a partly hidden car 2 m to the side of where the fused map has it:
+    # beyond the 1.5 m match (so it does not move the fused box), no overlap
+    fused = _dets([car(10.0, 0.0)], [0.3], [0])
+    beside = [_dets([car(10.0, 2.0)], [0.6]), _dets([car(10.2, 2.1)], [0.5])]
+    assert len(refine_boxes(fused, beside, ADD)) == 1  # the 3 m gate: the same car
+    assert len(refine_boxes(fused, beside, RefineConfig(add_unmatched=0.49, add_gate_m=None))) == 2
+    # a car in the next lane over (3.5 m) is another car
+    lane = [_dets([car(10.0, 3.5)], [0.6]), _dets([car(10.2, 3.6)], [0.5])]
+    assert len(refine_boxes(fused, lane, ADD)) == 2

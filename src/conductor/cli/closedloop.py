@@ -176,7 +176,7 @@ def _one(args: argparse.Namespace, delay_ms: float, seed: int, record: bool = Fa
             args.encoder_dtype,
             args.warp_sampling,
             args.lattice == "on",
-            args.box_refine == "on",
+            args.box_refine,
         )
     source = make_source(args.method, scenario, delay_ms, args.oracle_seen_only, encoder=encoder)
     return run(scenario, source, args.method, planner_config(args.planner), record=record)
@@ -291,7 +291,7 @@ def _matrix(args: argparse.Namespace) -> int:
             args.encoder_dtype,
             args.warp_sampling,
             args.lattice == "on",
-            args.box_refine == "on",
+            args.box_refine,
             args.world,
         )  # fmt: skip
         for vis in args.visibilities

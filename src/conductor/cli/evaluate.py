@@ -116,6 +116,15 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="detection: draw every setting's precision-recall curves to FILE; robustness: "
         "draw the sweeps",
     )
+    p.add_argument(
+        "--score-region",
+        choices=("grid", "every-box"),
+        default="grid",
+        help="detection, robustness: grid scores only the boxes inside the region the ground "
+        "truth covers (the RSU's grid within the locale's radius), as the field crops both "
+        "to one range; every-box also counts late fusion's boxes beyond it as false "
+        "positives (every figure before 2026-12-25; decisions/2026-12-25-eval-region.md)",
+    )
     add_json(p)
     p.set_defaults(handler=evaluate)
 
@@ -138,7 +147,12 @@ def _apply_model_options(model, args: argparse.Namespace) -> None:
     """``--encoder-dtype``, ``--warp-sampling``, ``--lattice`` and ``--box-refine`` on
     the loaded model."""
     model.set_encoder_dtype(args.encoder_dtype).set_warp_sampling(args.warp_sampling)
-    model.set_lattice(args.lattice == "on").set_box_refine(args.box_refine == "on")
+    model.set_lattice(args.lattice == "on").set_box_refine(args.box_refine)
+
+
+def _cropped(args: argparse.Namespace) -> bool:
+    """``--score-region``: whether only the boxes inside the scored region count."""
+    return bool(args.score_region == "grid")
 
 
 def _detection(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
@@ -159,7 +173,12 @@ def _detection(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
         result = evaluate_detection(
             model,
             frames,
-            EvalConfig(random_k=args.k, seed=args.seed, matched_precision=args.precision),
+            EvalConfig(
+                random_k=args.k,
+                seed=args.seed,
+                matched_precision=args.precision,
+                crop_detections=_cropped(args),
+            ),
             lambda: bar.advance(task),
         )
     p = f"{args.precision:g}"
@@ -212,7 +231,13 @@ def _detection(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
     if args.json:
         write_json(
             args.json,
-            {"command": "eval detection", "preset": args.preset, "seeds": list(seeds), **result},
+            {
+                "command": "eval detection",
+                "preset": args.preset,
+                "seeds": list(seeds),
+                "score_region": args.score_region,
+                **result,
+            },
         )
     return 0
 
@@ -237,10 +262,8 @@ def _robustness(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
     per_run = sum(int(round(r.seconds * r.config.frame_rate)) for r in runs)
     with progress() as bar:
         task = bar.add_task("robustness", total=per_run * len(conditions(sigmas, delays)))
-        rows = robustness_sweep(
-            model, runs, sigmas, delays, EvalConfig(random_k=args.k, seed=args.seed),
-            lambda: bar.advance(task),
-        )  # fmt: skip
+        cfg = EvalConfig(random_k=args.k, seed=args.seed, crop_detections=_cropped(args))
+        rows = robustness_sweep(model, runs, sigmas, delays, cfg, lambda: bar.advance(task))
     header = ["σ (m, °)", "delay ms", "frames"]
     header += [f"{s} {m.upper()}" for s in SETTINGS for m in METRICS]
     table = [
@@ -257,7 +280,7 @@ def _robustness(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
         write_json(
             args.json,
             {"command": "eval robustness", "preset": args.preset, "seeds": list(seeds),
-             "seconds": args.seconds, "rows": rows},
+             "seconds": args.seconds, "score_region": args.score_region, "rows": rows},
         )  # fmt: skip
     return 0
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from conductor.perception.box_refine import BOX_REFINES
 from conductor.sim.presets import DEFAULT_WORLD, WORLDS
 
 
@@ -124,12 +125,13 @@ def add_box_refine(
 ) -> None:
     parser.add_argument(
         flag,
-        choices=("on", "off"),
+        choices=BOX_REFINES,
         default="on",
         help=f"{where}on: every contributor uplinks its own detections with its features and "
         "the edge moves each fused box towards the fused contributors' boxes of the same "
-        "object (decisions/2026-12-25-box-refinement.md); off: the fused map's own boxes, "
-        "as the paper",
+        "object (decisions/2026-12-25-box-refinement.md); add: also publishes the objects "
+        "their boxes hold that the fused map lacks (2026-12-25-eval-region.md); off: the "
+        "fused map's own boxes, as the paper",
     )
 
 

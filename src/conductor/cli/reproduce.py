@@ -108,7 +108,7 @@ def reproduce(args: argparse.Namespace) -> int:
         closedloop_encoder_dtype=resolve_encoder_dtype(args.encoder_dtype),
         closedloop_world=args.closedloop_world,
         closedloop_lattice=args.closedloop_lattice == "on",
-        closedloop_box_refine=args.closedloop_box_refine == "on",
+        closedloop_box_refine=args.closedloop_box_refine,
     )
     started = time.perf_counter()
     with progress() as bar:
@@ -146,7 +146,7 @@ def reproduce(args: argparse.Namespace) -> int:
                 "closed-loop encoder": size.closedloop_encoder_dtype,
                 "closed-loop world": size.closedloop_world,
                 "closed-loop lattice": "on" if size.closedloop_lattice else "off",
-                "closed-loop box refinement": "on" if size.closedloop_box_refine else "off",
+                "closed-loop box refinement": size.closedloop_box_refine,
             }
             if "closed_loop" in names
             else {}

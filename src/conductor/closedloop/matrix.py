@@ -37,7 +37,7 @@ class Task:
     # how the edge resamples contributor maps (perception.fusion.WARP_SAMPLINGS)
     warp_sampling: str = "bilinear"
     lattice: bool = False  # contributors on the locale's lattice (PerceptionConfig.lattice)
-    box_refine: bool = True  # contributors' boxes refine the edge's (WorldFusion.set_box_refine)
+    box_refine: str = "on"  # contributors' boxes refine the edge's (WorldFusion.set_box_refine)
     world: str = CLOSED_LOOP_WORLD  # the simulator's world (closedloop.scenarios.build)
 
 

@@ -87,14 +87,14 @@ def shipped_encoder(
     encoder_dtype: str = CLOSED_LOOP_ENCODER_DTYPE,
     warp_sampling: str = "bilinear",
     lattice: bool = False,
-    box_refine: bool = True,
+    box_refine: str = "on",
 ) -> SweepEncoder:
     """A sweep memo over the shipped perception of ``scenario``'s world, its contributor
     backbone in ``encoder_dtype`` (fp32, bf16, or auto: ``resolve_encoder_dtype``) and its
     edge resampling maps with ``warp_sampling`` (``PerceptionConfig.warp_sampling``; the
     edge methods share this model), every contributor on the locale's lattice or not
-    (``PerceptionConfig.lattice``), uplinking its own boxes for the edge's refinement or
-    not (``WorldFusion.set_box_refine``)."""
+    (``PerceptionConfig.lattice``), uplinking its own boxes for the edge's refinement by the rule
+    ``box_refine`` names or not (``WorldFusion.set_box_refine``: on, match-only, off)."""
     from conductor.eval.edge_setup import shipped_models
 
     model = shipped_models(scenario.sim, scenario.seed)[0]

@@ -179,7 +179,10 @@ class EdgePipeline:
         age_ms = max(0.0, (accepted[0].t_sense - t_represent) * 1e3)
         detections = self.perception.detect(fused, accepted[0].pose, t_represent)
         detections = self.perception.refined(
-            detections, [decoded[i] for i in selected], [accepted[i].pose for i in selected]
+            detections,
+            [decoded[i] for i in selected],
+            [accepted[i].pose for i in selected],
+            [accepted[i].t_sense for i in selected],
         )
         timer.lap("detect")
         tracks = self.tracker.update(detections, t_represent)

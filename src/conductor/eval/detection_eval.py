@@ -18,7 +18,11 @@ the settings then differ only in what the edge fuses:
   (:mod:`~conductor.perception.box_merge`);
 * ``rsu+all refined`` and ``rsu+selected-K refined``: the fused map's boxes, each moved
   towards the fused agents' own boxes of the same object
-  (:mod:`~conductor.perception.box_refine`; ``refinements`` names other variants).
+  (:mod:`~conductor.perception.box_refine`); ``... refined +added``: also the agents'
+  objects the fused map lacks (``refinements`` names other variants).
+
+Only the detections inside the scored region count (``EvalConfig.crop_detections``):
+the RSU's grid within the locale's radius, where the ground truth is.
 
 Ground truth: in-locale objects inside the fusion canvas with at least
 ``min_points`` returns summed over all cooperating agents (the same set for every
@@ -43,9 +47,10 @@ from conductor.core.contracts import Detections, Frame
 from conductor.eval.detection import DetectionAccumulator
 from conductor.perception import codec
 from conductor.perception.box_merge import WBF_MIN_SCORE, merge_boxes
-from conductor.perception.box_refine import RefineConfig, refine_boxes
+from conductor.perception.box_refine import ADD_RULE, RefineConfig, refine_boxes
 from conductor.perception.grid import BevGrid
 from conductor.perception.model import WorldFusion, uplinked_boxes
+from conductor.sim.config import GeometryConfig
 
 
 @dataclass(frozen=True)
@@ -59,11 +64,29 @@ class EvalConfig:
     delay_frames: int = 0
     # late-wbf's publish threshold on its fused (noisy-OR) scores; 0 keeps every cluster
     wbf_min_score: float = WBF_MIN_SCORE
+    # Score only the detections inside the region the ground truth covers (the RSU's
+    # grid and the locale's radius), as the field's benchmarks crop both to one range
+    # (decisions/2026-12-25-eval-region.md). False: every box counts, so an agent's box
+    # of a real object beyond the grid is a false positive (every figure before then).
+    crop_detections: bool = True
+    locale_radius_m: float = GeometryConfig().locale_radius
+
+
+# The refinements ``eval detection`` reports: the default rule (moves the fused boxes,
+# adds none), and ``--box-refine add`` (also the agents' objects the fused map lacks).
+REFINEMENTS = {"refined": RefineConfig(), "refined +added": ADD_RULE}
 
 
 def refined_bases(k: int) -> tuple[str, str]:
     """The fused settings whose boxes are also reported refined."""
     return ("rsu+all", f"rsu+selected-{k}")
+
+
+def in_region(boxes: np.ndarray, half_extent: float, radius: float) -> np.ndarray:
+    """Which boxes' centres lie inside the evaluated region: the RSU's grid (locale
+    frame, RSU at the origin) and the locale's radius."""
+    x, y = boxes[:, 0], boxes[:, 1]
+    return (np.abs(x) < half_extent) & (np.abs(y) < half_extent) & (np.hypot(x, y) <= radius)
 
 
 def ground_truth(
@@ -193,7 +216,7 @@ def evaluate_detection(
     """
     rng = np.random.default_rng(cfg.seed)
     k = cfg.random_k
-    refine = {"refined": RefineConfig()} if refinements is None else dict(refinements)
+    refine = dict(REFINEMENTS if refinements is None else refinements)
     settings = ["rsu-only", f"rsu+random-{k}", f"rsu+selected-{k}", "rsu+all"]
     settings += ["rsu+all (no codec)", "late", "late-wbf"]
     settings += [f"{base} {suffix}" for suffix in refine for base in refined_bases(k)]
@@ -251,14 +274,19 @@ def evaluate_detection(
             per_agent, model.config.nms_iou, frame.t, "wbf", min_score=cfg.wbf_min_score
         )
         sent = uplinked_boxes(decoded, poses)  # the boxes each message carries
+        ages = [frame.t - m.t_sense for m in messages]  # the CAVs' delay, if any
         for suffix, rcfg in refine.items():
             for base, idx in zip(refined_bases(k), (range(len(messages)), chosen), strict=True):
                 results[f"{base} {suffix}"] = refine_boxes(
-                    results[base], [sent[i] for i in idx], rcfg
+                    results[base], [sent[i] for i in idx], rcfg, [ages[i] for i in idx]
                 )
         gt_boxes, gt_occ, gt_hidden = ground_truth(frame, model, cfg.min_points)
         for name, det in results.items():
-            acc[name].add(det.boxes, det.scores, gt_boxes, gt_occ, gt_hidden)
+            boxes, scores = det.boxes, det.scores
+            if cfg.crop_detections:
+                inside = in_region(boxes, grid.half_extent, cfg.locale_radius_m)
+                boxes, scores = boxes[inside], scores[inside]
+            acc[name].add(boxes, scores, gt_boxes, gt_occ, gt_hidden)
         if on_frame:
             on_frame()
     size = np.asarray(sizes, dtype=float)

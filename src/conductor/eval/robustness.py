@@ -20,7 +20,9 @@ from conductor.perception.dataset import RunSpec, simulated_frames
 from conductor.perception.model import WorldFusion
 from conductor.sim.config import LocalizationConfig
 
-SETTINGS = ("rsu-only", "late", "late-wbf", "rsu+all", "rsu+all refined")
+SETTINGS = (
+    "rsu-only", "late", "late-wbf", "rsu+all", "rsu+all refined", "rsu+all refined +added",
+)  # fmt: skip
 METRICS = ("ap@0.3", "ap@0.5", "ap@0.7")
 
 

@@ -75,15 +75,17 @@ def wbf_clusters(
     iou: float,
     gate_m: float,
     min_score: float,
+    min_views: int = 1,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The WBF merge of pooled boxes (``agent``: each box's agent index): (boxes float32,
     noisy-OR evidence float32, labels), the clusters whose evidence reaches
-    ``min_score``, highest first."""
+    ``min_score`` and that hold boxes of at least ``min_views`` agents, highest first."""
     if not len(boxes):
         return np.zeros((0, 7), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int8)
     leaders, members = cluster_across_agents(boxes, scores, agent, iou, gate_m)
     evidence = np.array([1.0 - np.prod(1.0 - scores[m].astype(np.float64)) for m in members])
-    keep = np.flatnonzero(evidence >= min_score)
+    views = np.array([m.size for m in members])  # a cluster holds one box per agent
+    keep = np.flatnonzero((evidence >= min_score) & (views >= min_views))
     keep = keep[np.argsort(-evidence[keep], kind="stable")]
     if keep.size == 0:
         return np.zeros((0, 7), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int8)

@@ -18,16 +18,21 @@ own detectors report for the same object:
   headings about the fused box's (a member reading the axis backwards turned by π
   first; :func:`~conductor.perception.box_merge.weighted_box`);
 * a fused box no agent reports keeps its own geometry and score. The refinement never
-  drops a box, and adds none unless ``add_unmatched`` asks it to: the centre-match
-  recall is the fused map's;
+  drops a box;
+* with ``add_unmatched`` (``--box-refine add``; off by default), the agents' boxes that
+  lie near no fused box are merged as late-wbf merges them, and the clusters whose
+  evidence reaches it (late-wbf's own publish cut) are published too: objects a
+  contributor's detector holds and the fused map lost;
 * its score (``score="noisy-or"``, the default) accumulates the evidence of every view,
   1 − (1 − s_fused)·∏(1 − s_member), as late-wbf's does, so the boxes that more views
   support, which are the better localised, rank first; ``"fused"`` keeps the fused
   map's score.
 
 Every choice (the fused box's weight 1, the match at IoU 0.15 or 1.5 m, no score floor
-for members, the noisy-OR score, no added boxes) was made on dev runs
-(``benchmarks/box_refine_dev.py``; decisions/2026-12-25-box-refinement.md).
+for members, the noisy-OR score, no added boxes by default) was made on dev runs
+(``benchmarks/box_refine_dev.py``; decisions/2026-12-25-box-refinement.md, and
+decisions/2026-12-25-eval-region.md for the added boxes: better detection once scored
+on the grid, but a duplicate threat track on a closed-loop dev run).
 
 The agents' boxes are each contributor's detection heads on its own features, decoded
 in the locale frame with the pose it reported: the boxes late fusion pools.
@@ -35,6 +40,7 @@ in the locale frame with the pose it reported: the boxes late fusion pools.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,9 +48,13 @@ import numpy as np
 from conductor.core.contracts import Detections
 from conductor.core.errors import ConfigError
 from conductor.core.geometry import bev_iou
-from conductor.perception.box_merge import WBF_GATE_M, wbf_clusters, weighted_box
+from conductor.perception.box_merge import WBF_GATE_M, WBF_MIN_SCORE, wbf_clusters, weighted_box
 
 SCORES = ("fused", "noisy-or")
+# ``--box-refine``: "on", the default rule (moves the fused boxes, adds none); "add",
+# also the agents' confident objects the fused map lacks, at late-wbf's publish cut;
+# "off", the fused map's own boxes, as the paper.
+BOX_REFINES = ("on", "add", "off")
 
 
 @dataclass(frozen=True)
@@ -57,31 +67,67 @@ class RefineConfig:
     # "noisy-or": a box the agents also report scores 1 − (1 − s_fused)·∏(1 − s_member),
     # so boxes more views support rank first; "fused": every box keeps the fused score
     score: str = "noisy-or"
-    # None: never add a box. A number: also publish the agents' boxes that lie near no
-    # fused box, merged as late-wbf merges them, where their noisy-OR evidence reaches
-    # it (box_merge.WBF_MIN_SCORE is late-wbf's own cut): the objects a contributor's
-    # detector holds and the fused map lost (decisions/2026-12-24-grid-lattice.md)
+    # None (the default): never add a box. A number: also publish the agents' boxes that
+    # lie near no fused box, merged as late-wbf merges them, where their noisy-OR
+    # evidence reaches it (``--box-refine add``: box_merge.WBF_MIN_SCORE, late-wbf's own
+    # cut): the objects a contributor's detector holds and the fused map lost
+    # (decisions/2026-12-24-grid-lattice.md, decisions/2026-12-25-eval-region.md)
     add_unmatched: float | None = None
+    # with add_unmatched: an added object needs boxes from this many agents (2: one
+    # agent's phantom is never published; decisions/2026-12-25-eval-region.md)
+    add_min_views: int = 1
+    # with add_unmatched: an agent's box is a new object only if it overlaps no fused box
+    # and lies farther from every one than add_gate_m plus the way a vehicle at
+    # add_speed_mps (50 km/h, the urban limit, rounded up) goes in its message's age. The
+    # agents' boxes of a partly seen vehicle scatter by more than the match gate (1.5 m),
+    # and a box of a moving object in an older message is that object, not a second one
+    # (decisions/2026-12-25-eval-region.md). None: the match gate.
+    add_gate_m: float | None = 3.0
+    add_speed_mps: float = 15.0
 
     def __post_init__(self) -> None:
         cut = self.add_unmatched
         if cut is not None and not (np.isfinite(cut) and 0 <= cut <= 1):
             raise ConfigError(f"RefineConfig.add_unmatched must be None or in [0, 1], got {cut}")
+        gate = self.add_gate_m
+        if gate is not None and not (np.isfinite(gate) and gate >= 0):
+            raise ConfigError(f"RefineConfig.add_gate_m must be None or finite ≥ 0, got {gate}")
+        if isinstance(self.add_min_views, bool) or not isinstance(self.add_min_views, int):
+            raise ConfigError(
+                f"RefineConfig.add_min_views must be an int, got {self.add_min_views!r}"
+            )
+        if self.add_min_views < 1:
+            raise ConfigError(f"RefineConfig.add_min_views must be ≥ 1, got {self.add_min_views}")
         if self.score not in SCORES:
             raise ConfigError(f"RefineConfig.score must be one of {SCORES}, not {self.score!r}")
-        for name in ("fused_weight", "iou", "gate_m", "min_member_score"):
+        for name in ("fused_weight", "iou", "gate_m", "min_member_score", "add_speed_mps"):
             value = getattr(self, name)
             if not np.isfinite(value) or value < 0:
                 raise ConfigError(f"RefineConfig.{name} must be finite and ≥ 0, got {value}")
 
 
+# ``--box-refine add``: also the agents' objects the fused map lacks, where their
+# evidence reaches late-wbf's own publish cut
+ADD_RULE = RefineConfig(add_unmatched=WBF_MIN_SCORE)
+
+
 def refine_boxes(
-    fused: Detections, per_agent: list[Detections], cfg: RefineConfig = RefineConfig()
+    fused: Detections,
+    per_agent: list[Detections],
+    cfg: RefineConfig = RefineConfig(),
+    ages_s: Sequence[float] | None = None,
 ) -> Detections:
     """``fused`` with each box moved towards the agents' boxes of the same object (and,
-    with ``cfg.add_unmatched``, the agents' confident objects it does not hold)."""
+    with ``cfg.add_unmatched``, the agents' confident objects it does not hold).
+
+    ``ages_s``: how much older (or newer) each agent's message is than ``fused``'s
+    represent time, seconds (default 0 each): the added objects' duplicate gate grows
+    with it (``RefineConfig.add_speed_mps``)."""
     if not per_agent or (not len(fused) and cfg.add_unmatched is None):
         return fused
+    ages = np.zeros(len(per_agent)) if ages_s is None else np.abs(np.asarray(ages_s, float))
+    if ages.shape != (len(per_agent),) or not np.all(np.isfinite(ages)):
+        raise ConfigError(f"refine_boxes: ages_s must be {len(per_agent)} finite numbers")
     boxes = np.concatenate([d.boxes for d in per_agent]).astype(np.float64)
     scores = np.concatenate([d.scores for d in per_agent]).astype(np.float64)
     labels = np.concatenate([d.labels for d in per_agent])
@@ -100,11 +146,14 @@ def refine_boxes(
     out, out_scores = _moved(fused, f_boxes, boxes, scores, agent, closeness, cfg)
     out_labels = fused.labels
     if cfg.add_unmatched is not None:
-        # agents' boxes near no fused box: objects the fused map does not hold
-        free = ~np.isfinite(closeness).any(axis=0)
+        # agents' boxes near no fused box, even allowing for how far the object may have
+        # moved in the message's age: objects the fused map does not hold
+        gate = cfg.gate_m if cfg.add_gate_m is None else cfg.add_gate_m
+        reach = gate + cfg.add_speed_mps * ages[agent]
+        free = ~((overlap > cfg.iou) | (dist < reach[None, :])).any(axis=0)
         extra, extra_scores, extra_labels = wbf_clusters(
             boxes[free], scores[free], labels[free], agent[free],
-            cfg.iou, cfg.gate_m, cfg.add_unmatched,
+            cfg.iou, cfg.gate_m, cfg.add_unmatched, cfg.add_min_views,
         )  # fmt: skip
         if len(extra):
             out = np.concatenate([out, extra])
@@ -155,3 +204,12 @@ def _moved(
             doubt = (1.0 - float(fused.scores[i])) * float(np.prod(1.0 - scores[members]))
             out_scores[i] = np.float32(1.0 - doubt)
     return out, out_scores
+
+
+def refine_mode(mode: str) -> RefineConfig | None:
+    """The refinement ``--box-refine`` names (:data:`BOX_REFINES`); None for "off"."""
+    if mode not in BOX_REFINES:
+        raise ConfigError(f"box refinement must be one of {', '.join(BOX_REFINES)}, not {mode!r}")
+    if mode == "off":
+        return None
+    return RefineConfig() if mode == "on" else ADD_RULE

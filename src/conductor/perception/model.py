@@ -10,6 +10,7 @@ one resampling) → confidence-aware attention fusion → heads → decode + rot
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -23,7 +24,7 @@ from conductor.core.errors import ConductorError, ConfigError
 from conductor.core.geometry import invert_pose, transform_boxes
 from conductor.perception import anchors as anchor_ops
 from conductor.perception import codec
-from conductor.perception.box_refine import RefineConfig, refine_boxes
+from conductor.perception.box_refine import RefineConfig, refine_boxes, refine_mode
 from conductor.perception.canvas import check_canvas, on_lattice, to_locale_axes
 from conductor.perception.codec import CodecLimits
 from conductor.perception.fusion import (
@@ -239,11 +240,16 @@ class WorldFusion(nn.Module):
         self.config = replace(self.config, lattice=bool(lattice))
         return self
 
-    def set_box_refine(self, on: bool) -> WorldFusion:
+    def set_box_refine(self, mode: str) -> WorldFusion:
         """This model, its contributors uplinking their own boxes and its edge refining
-        the fused boxes with them, or neither (``PerceptionConfig.uplink_boxes`` and
-        ``refine_boxes``)."""
-        self.config = replace(self.config, uplink_boxes=bool(on), refine_boxes=bool(on))
+        the fused boxes with them by the rule ``mode`` names ("on", "add"), or
+        neither ("off"; ``PerceptionConfig.uplink_boxes``, ``refine_boxes``, ``refine``;
+        ConfigError for another)."""
+        rule = refine_mode(mode)
+        on = rule is not None
+        self.config = replace(
+            self.config, uplink_boxes=on, refine_boxes=on, refine=rule or self.config.refine
+        )
         return self
 
     def encode_agent(self, cloud: PointCloud, pose: np.ndarray) -> AgentOutput:
@@ -353,7 +359,8 @@ class WorldFusion(nn.Module):
         decoded = [self.decode(m.payload) for m in messages]
         poses = [m.pose for m in messages]
         fused = self.fuse_decoded(decoded, poses, messages[0].pose)
-        return self.refined(self.detect(fused, poses[0], t_sense), decoded, poses)
+        found = self.detect(fused, poses[0], t_sense)
+        return self.refined(found, decoded, poses, [m.t_sense for m in messages])
 
     @torch.inference_mode()
     def fuse(self, messages: list[FeatureMessage]) -> torch.Tensor:
@@ -370,14 +377,21 @@ class WorldFusion(nn.Module):
         return self.decode_heads(heads, frame_pose, t_sense)
 
     def refined(
-        self, detections: Detections, decoded: list[codec.Decoded], poses: list[np.ndarray]
+        self,
+        detections: Detections,
+        decoded: list[codec.Decoded],
+        poses: list[np.ndarray],
+        t_senses: Sequence[float] | None = None,
     ) -> Detections:
-        """``detections`` of the map fused from ``decoded`` (sent at ``poses``), each box
-        moved towards the boxes those contributors uplinked (``config.refine``);
-        unchanged when ``config.refine_boxes`` is off or no contributor sent boxes."""
+        """``detections`` of the map fused from ``decoded`` (sent at ``poses``, sensed at
+        ``t_senses``; default: at ``detections.t_sense``), each box moved towards the
+        boxes those contributors uplinked (``config.refine``); unchanged when
+        ``config.refine_boxes`` is off or no contributor sent boxes."""
         if not self.config.refine_boxes:
             return detections
-        return refine_boxes(detections, uplinked_boxes(decoded, poses), self.config.refine)
+        ages = None if t_senses is None else [t - detections.t_sense for t in t_senses]
+        sent = uplinked_boxes(decoded, poses)
+        return refine_boxes(detections, sent, self.config.refine, ages)
 
     def decode_heads(
         self, heads: dict[str, torch.Tensor], frame_pose: np.ndarray, t_sense: float

@@ -57,7 +57,7 @@ class Size:
     closedloop_encoder_dtype: str = CLOSED_LOOP_ENCODER_DTYPE
     closedloop_world: str = CLOSED_LOOP_WORLD  # the closed loop's world (scenarios.build)
     closedloop_lattice: bool = False  # contributors on the locale's lattice
-    closedloop_box_refine: bool = True  # the edge methods refine boxes by the contributors'
+    closedloop_box_refine: str = "on"  # the edge methods refine boxes by the contributors'
     oracle_seeds: int = 10
     oracle_delays_ms: tuple[int, ...] = tuple(range(0, 3001, 250))
     # the same sweep with the authors' planner reading forecasts as present (``authors-stale``)

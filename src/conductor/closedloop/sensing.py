@@ -94,7 +94,7 @@ def shipped_encoder(
     edge resampling maps with ``warp_sampling`` (``PerceptionConfig.warp_sampling``; the
     edge methods share this model), every contributor on the locale's lattice or not
     (``PerceptionConfig.lattice``), uplinking its own boxes for the edge's refinement by the rule
-    ``box_refine`` names or not (``WorldFusion.set_box_refine``: on, match-only, off)."""
+    ``box_refine`` names or not (``WorldFusion.set_box_refine``: on, add, off)."""
     from conductor.eval.edge_setup import shipped_models
 
     model = shipped_models(scenario.sim, scenario.seed)[0]

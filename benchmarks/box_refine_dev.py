@@ -8,21 +8,19 @@ locale-b, and sweep junctions 60–61 (never trained on: training uses sweep 0�
 no figure reports them); the report sets are locale-b / locale-a 300–302 and sweep
 300–301 (decisions/2026-12-25-box-refinement.md).
 
-    python benchmarks/box_refine_dev.py [--grid weights|match] [--seconds 2] [--json F]
+    python benchmarks/box_refine_dev.py [--grid weights|match|score|add|consensus|add-gate] [--more]
+        [--seconds 2] [--json F]
 """
 
 from __future__ import annotations
 
 import argparse
 import itertools
-import json
-import platform
-from datetime import date
 from pathlib import Path
 
 import numpy as np
-import torch
 
+from conductor.core.provenance import write_figures
 from conductor.core.threads import set_compute_threads
 from conductor.eval.detection_eval import EvalConfig, evaluate_detection
 from conductor.perception.box_refine import RefineConfig
@@ -120,15 +118,12 @@ def main() -> None:
         print(f"{name:<30}{cells} {sum(ap5) / n:>8.3f} {sum(ap7) / n:>8.3f}{tail}")
     if args.json:
         meta = {
-            "machine": platform.processor() or platform.machine(),
-            "torch_threads": torch.get_num_threads(),
-            "date": date.today().isoformat(),
             "dev": [[p, list(s)] for p, s in sets],
             "grid": args.grid,
             "seconds": args.seconds,
             "world": args.world,
         }
-        args.json.write_text(json.dumps({"meta": meta, "settings": table}))
+        write_figures(args.json, {"meta": meta, "settings": table})
 
 
 if __name__ == "__main__":

@@ -14,14 +14,11 @@ never a seed any figure reports.
 from __future__ import annotations
 
 import argparse
-import json
-import platform
-from datetime import date
 from pathlib import Path
 
 import numpy as np
-import torch
 
+from conductor.core.provenance import write_figures
 from conductor.core.threads import set_compute_threads
 from conductor.eval.detection_eval import EvalConfig, evaluate_detection
 from conductor.perception.dataset import simulated_frames, validation_runs
@@ -81,16 +78,13 @@ def main() -> None:
         )
     if args.json:
         meta = {
-            "machine": platform.processor() or platform.machine(),
-            "torch_threads": torch.get_num_threads(),
-            "date": date.today().isoformat(),
             "presets": args.presets,
             "seeds": list(seeds),
             "seconds": args.seconds,
             "world": args.world,
             "score_region": args.score_region,
         }
-        args.json.write_text(json.dumps({"meta": meta, "frames": result["frames"], **rows}))
+        write_figures(args.json, {"meta": meta, "frames": result["frames"], **rows})
 
 
 if __name__ == "__main__":

@@ -80,15 +80,16 @@ def wbf_clusters(
     """The WBF merge of pooled boxes (``agent``: each box's agent index): (boxes float32,
     noisy-OR evidence float32, labels), the clusters whose evidence reaches
     ``min_score`` and that hold boxes of at least ``min_views`` agents, highest first."""
+    none = np.zeros((0, 7), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int8)
     if not len(boxes):
-        return np.zeros((0, 7), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int8)
+        return none
     leaders, members = cluster_across_agents(boxes, scores, agent, iou, gate_m)
     evidence = np.array([1.0 - np.prod(1.0 - scores[m].astype(np.float64)) for m in members])
     views = np.array([m.size for m in members])  # a cluster holds one box per agent
     keep = np.flatnonzero((evidence >= min_score) & (views >= min_views))
     keep = keep[np.argsort(-evidence[keep], kind="stable")]
     if keep.size == 0:
-        return np.zeros((0, 7), np.float32), np.zeros(0, np.float32), np.zeros(0, np.int8)
+        return none
     fused = np.stack([weighted_box(boxes[members[k]], scores[members[k]]) for k in keep])
     return fused.astype(np.float32), evidence[keep].astype(np.float32), labels[leaders[keep]]
 

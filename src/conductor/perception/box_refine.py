@@ -51,10 +51,6 @@ from conductor.core.geometry import bev_iou
 from conductor.perception.box_merge import WBF_GATE_M, WBF_MIN_SCORE, wbf_clusters, weighted_box
 
 SCORES = ("fused", "noisy-or")
-# ``--box-refine``: "on", the default rule (moves the fused boxes, adds none); "add",
-# also the agents' confident objects the fused map lacks, at late-wbf's publish cut;
-# "off", the fused map's own boxes, as the paper.
-BOX_REFINES = ("on", "add", "off")
 
 
 @dataclass(frozen=True)
@@ -109,6 +105,10 @@ class RefineConfig:
 # ``--box-refine add``: also the agents' objects the fused map lacks, where their
 # evidence reaches late-wbf's own publish cut
 ADD_RULE = RefineConfig(add_unmatched=WBF_MIN_SCORE)
+# ``--box-refine``: "on", the default rule (moves the fused boxes, adds none); "add";
+# "off", the fused map's own boxes, as the paper.
+RULES: dict[str, RefineConfig | None] = {"on": RefineConfig(), "add": ADD_RULE, "off": None}
+BOX_REFINES = tuple(RULES)
 
 
 def refine_boxes(
@@ -208,8 +208,6 @@ def _moved(
 
 def refine_mode(mode: str) -> RefineConfig | None:
     """The refinement ``--box-refine`` names (:data:`BOX_REFINES`); None for "off"."""
-    if mode not in BOX_REFINES:
-        raise ConfigError(f"box refinement must be one of {', '.join(BOX_REFINES)}, not {mode!r}")
-    if mode == "off":
-        return None
-    return RefineConfig() if mode == "on" else ADD_RULE
+    if mode not in RULES:
+        raise ConfigError(f"box refinement must be one of {', '.join(RULES)}, not {mode!r}")
+    return RULES[mode]

@@ -354,21 +354,22 @@ class WorldFusion(nn.Module):
     def perceive(self, messages: list[FeatureMessage], t_sense: float) -> Detections:
         """What the edge detects fusing ``messages`` (RSU first): fusion, detection and
         the box refinement; raises CodecError on a bad payload."""
-        if not messages or messages[0].kind != AgentKind.RSU:
-            raise ConductorError("fusion needs the RSU's message first")
-        decoded = [self.decode(m.payload) for m in messages]
+        decoded = self._decoded_rsu_first(messages)
         poses = [m.pose for m in messages]
-        fused = self.fuse_decoded(decoded, poses, messages[0].pose)
+        fused = self.fuse_decoded(decoded, poses, poses[0])
         found = self.detect(fused, poses[0], t_sense)
         return self.refined(found, decoded, poses, [m.t_sense for m in messages])
 
     @torch.inference_mode()
     def fuse(self, messages: list[FeatureMessage]) -> torch.Tensor:
         """Decode and fuse messages (RSU first); raises CodecError on a bad payload."""
+        decoded = self._decoded_rsu_first(messages)
+        return self.fuse_decoded(decoded, [m.pose for m in messages], messages[0].pose)
+
+    def _decoded_rsu_first(self, messages: list[FeatureMessage]) -> list[codec.Decoded]:
         if not messages or messages[0].kind != AgentKind.RSU:
             raise ConductorError("fusion needs the RSU's message first")
-        decoded = [self.decode(m.payload) for m in messages]
-        return self.fuse_decoded(decoded, [m.pose for m in messages], messages[0].pose)
+        return [self.decode(m.payload) for m in messages]
 
     @torch.inference_mode()
     def detect(self, features: torch.Tensor, frame_pose: np.ndarray, t_sense: float) -> Detections:

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from conductor.cli import main
+from conductor.closedloop.planner import PlannerConfig
 
 SMALL = """
 [traffic]
@@ -290,6 +291,7 @@ def test_closedloop_run_writes_its_log_and_summary(tmp_path, capsys, world):
                  "--json", str(tmp_path / "s.json")]) == 0  # fmt: skip
     summary = json.loads((tmp_path / "s.json").read_text())
     assert summary["world"] == world
+    assert summary["min_track_score"] == PlannerConfig.min_track_score
     assert summary["success"] is True and summary["collision"] is False
     assert summary["threat_first_known_s"] <= summary["first_brake_s"]
     log = (out / "ltap-clear-0-oracle-s2.csv").read_text().splitlines()
@@ -302,6 +304,8 @@ def test_closedloop_bad_matrix_options_are_one_line_errors(capsys):
     _one_line_error(capsys, ["closedloop", "matrix", "--methods", "late,psychic"], "psychic")
     _one_line_error(capsys, ["closedloop", "matrix", "--visibilities", "foggy"], "foggy")
     _one_line_error(capsys, ["closedloop", "matrix", "--loads", "40"], "load")
+    _one_line_error(capsys, ["closedloop", "run", "--min-track-score", "1.2"], "1.2")
+    _one_line_error(capsys, ["closedloop", "run", "--min-track-score", "high"], "high")
 
 
 def test_the_oracle_sweeps_inflection_is_where_success_falls_through_half():

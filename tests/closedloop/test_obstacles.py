@@ -33,6 +33,17 @@ def _world_model() -> WorldModel:
     return WorldModel(2.0, 2.05, tracks, forecast, 1, np.array([0, 3], np.int64))
 
 
+def test_tracks_below_the_confidence_cut_are_no_obstacles():
+    wm = _world_model()
+    fields = {f: getattr(wm.tracks, f) for f in wm.tracks.__dataclass_fields__}
+    scored = Tracks(**{**fields, "scores": np.array([0.25, 0.8], np.float32)})
+    sure = WorldModel(2.0, 2.05, scored, wm.forecast, 1, wm.selected_ids)
+    assert [ob.track_id for ob in from_world_model(sure, min_score=0.4)] == [9]
+    assert [ob.track_id for ob in from_world_model(sure)] == [4, 9]
+    # no confidence (ground truth): every track stays
+    assert [ob.track_id for ob in from_world_model(wm, min_score=0.4)] == [4, 9]
+
+
 def test_tracks_become_obstacles_best_mode_first_from_their_position():
     obs = {ob.track_id: ob for ob in from_world_model(_world_model())}
     four = obs[4]

@@ -111,8 +111,12 @@ def test_only_the_top_modes_are_checked():
 
 
 @pytest.mark.parametrize(
-    "bad", [dict(ttc_brake_s=0.0), dict(min_brake=7.0), dict(modes=0), dict(step_s=-1.0)]
-)
+    "bad",
+    [
+        dict(ttc_brake_s=0.0), dict(min_brake=7.0), dict(modes=0), dict(step_s=-1.0),
+        dict(min_track_score=1.5), dict(min_track_score=float("nan")),
+    ],
+)  # fmt: skip
 def test_bad_planner_configs_are_config_errors(bad):
     with pytest.raises(ConfigError):
         PlannerConfig(**bad)

@@ -70,6 +70,14 @@ def test_detections_and_tracks_shapes():
         last_observed=np.zeros(2),
     )
     assert tracks.labels.shape == (2,)
+    assert tracks.scores.shape == (0,)  # no confidence: unknown, not zero
+    fields = {f: getattr(tracks, f) for f in tracks.__dataclass_fields__}
+    with pytest.raises(ContractError, match="3 scores for 2 tracks"):
+        Tracks(**{**fields, "scores": np.full(3, 0.5, np.float32)})
+    with pytest.raises(ContractError, match="in \\[0, 1\\]"):
+        Tracks(**{**fields, "scores": np.array([0.5, 1.5], np.float32)})
+    with pytest.raises(ContractError, match="NaN"):
+        Tracks(**{**fields, "scores": np.array([0.5, np.nan], np.float32)})
     forecast = Forecast(
         np.arange(2, dtype=np.int64),
         np.zeros((2, 6, 50, 2), np.float32),

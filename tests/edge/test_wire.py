@@ -73,6 +73,25 @@ def test_round_trip_and_size_at_60_tracks():
     )
 
 
+def test_the_tracks_confidence_is_the_existence_probability_both_ways():
+    world = _world(m=4)
+    fields = {f: getattr(world.tracks, f) for f in world.tracks.__dataclass_fields__}
+    scores = np.array([0.2, 0.9, 0.55, 1.0], np.float32)
+    tracks = Tracks(**{**fields, "scores": scores})
+    scored = WorldModel(
+        world.t_represent, world.t_publish, tracks, world.forecast, world.k_cav,
+        world.selected_ids,
+    )  # fmt: skip
+    back = wire.deserialize(wire.serialize(scored, sequence=1))
+    np.testing.assert_allclose(back.scores, scores, atol=1e-6)
+    np.testing.assert_allclose(back.world.tracks.scores, scores, atol=1e-6)
+    # scores given to serialize win; without either every object exists
+    given = wire.deserialize(wire.serialize(scored, 2, np.full(4, 0.7, np.float32)))
+    np.testing.assert_allclose(given.world.tracks.scores, 0.7, atol=1e-6)
+    plain = wire.deserialize(wire.serialize(world, sequence=3))
+    np.testing.assert_allclose(plain.world.tracks.scores, 1.0)
+
+
 def test_single_mode_rows_come_back_padded_with_their_one_path():
     world = _world(4)
     f = world.forecast

@@ -18,9 +18,10 @@ from conductor.tracking.tracker import BatchedTracker
 DT = 0.1
 
 
-def _det(boxes):
+def _det(boxes, scores=None):
     boxes = np.asarray(boxes, np.float32).reshape(-1, 7)
-    return Detections(boxes, np.ones(len(boxes), np.float32), np.zeros(len(boxes), np.int8), 0.0)
+    scores = np.ones(len(boxes), np.float32) if scores is None else np.asarray(scores, np.float32)
+    return Detections(boxes, scores, np.zeros(len(boxes), np.int8), 0.0)
 
 
 def _car(x, y, yaw=0.0):
@@ -120,13 +121,33 @@ def test_batched_equals_reference(scaling, confirm, lateral):
         boxes = np.array([_car(x, y, h) for (x, y), h in zip(pos, yaw, strict=True)])[keep]
         fp = rng.uniform(-40, 40, (int(rng.integers(0, 3)), 2))
         boxes = np.concatenate([boxes, np.array([_car(x, y) for x, y in fp]).reshape(-1, 7)])
-        a = batched.update(_det(boxes), (k + 1) * DT)
-        b = ref.update(_det(boxes), (k + 1) * DT)
+        scores = rng.uniform(0.2, 1.0, len(boxes))
+        a = batched.update(_det(boxes, scores), (k + 1) * DT)
+        b = ref.update(_det(boxes, scores), (k + 1) * DT)
         np.testing.assert_array_equal(a.ids, b.ids)
         np.testing.assert_allclose(a.boxes, b.boxes, atol=1e-6)
         np.testing.assert_allclose(a.velocities, b.velocities, atol=1e-6)
         np.testing.assert_allclose(a.position_var, b.position_var, rtol=1e-6)
+        np.testing.assert_allclose(a.scores, b.scores, atol=1e-6)
     assert len(a) > 15
+
+
+def test_a_tracks_confidence_is_its_detections_scores_smoothed():
+    tracker = BatchedTracker(TrackerConfig(score_smoothing=0.5), FakeClock())
+    car = [_car(0.0, 0.0)]
+    for k, score in enumerate([0.9, 0.3, 0.3]):
+        out = tracker.update(_det(car, [score]), (k + 1) * DT)
+    # born at 0.9, then half of each new score: 0.6, then 0.45
+    np.testing.assert_allclose(out.scores, [0.45], atol=1e-6)
+    coasting = tracker.update(_det(np.zeros((0, 7))), 4 * DT)  # a miss keeps it
+    np.testing.assert_allclose(coasting.scores, [0.45], atol=1e-6)
+    again = tracker.update(_det(car, [1.0]), 5 * DT)
+    np.testing.assert_allclose(again.scores, [0.725], atol=1e-6)
+    # a score that is no probability never reaches a track
+    bad = tracker.update(_det([_car(30.0, 0.0), _car(60.0, 0.0)], [-0.1, 1.5]), 6 * DT)
+    assert tracker.stats.rejected_detections == 2 and len(bad) == 1
+    with pytest.raises(ConfigError):
+        TrackerConfig(score_smoothing=0.0)
 
 
 def test_history_holds_past_states():

@@ -11,6 +11,7 @@ late fusion, ego-only and the CMP-class per-AV arm. ``matrix``: every method on 
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +30,7 @@ from conductor.cli.options import (
 )
 from conductor.cli.output import CliError, console, figure_table, write_json
 from conductor.closedloop.methods import CLOSED_LOOP_ENCODER_DTYPE, CLOSED_LOOP_WORLD, METHODS
-from conductor.closedloop.planner import DEFAULT_PLANNER, PLANNERS
+from conductor.closedloop.planner import DEFAULT_PLANNER, PLANNERS, PlannerConfig
 
 
 def _ints(text: str) -> list[int]:
@@ -48,6 +49,18 @@ def _ints(text: str) -> list[int]:
     if not out or min(out) < 0 or len(out) > 1000:
         raise argparse.ArgumentTypeError("need 1..1000 non-negative integers")
     return out
+
+
+def _score_or_none(text: str) -> float | None:
+    if text.strip().lower() == "none":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a score in [0, 1] or none, not {text!r}") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"a score in [0, 1] or none, not {text!r}")
+    return value
 
 
 def _visibilities(text: str) -> list[str]:
@@ -108,6 +121,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         "world model's age goes uncompensated); anticipating adds speed planning; "
         "signal-aware-cv (the default) also checks a vehicle that can no longer stop for its "
         "red going on at its speed",
+    )
+    p.add_argument(
+        "--min-track-score",
+        type=_score_or_none,
+        default=PlannerConfig.min_track_score,
+        help="the planner leaves out world-model tracks whose confidence (their "
+        "detections' smoothed scores) is below this, in [0, 1]; none: every track",
     )
     p.add_argument("--seed", type=non_negative_int, default=0, help="run: scenario seed")
     p.add_argument(
@@ -179,14 +199,21 @@ def _one(args: argparse.Namespace, delay_ms: float, seed: int, record: bool = Fa
             args.box_refine,
         )
     source = make_source(args.method, scenario, delay_ms, args.oracle_seen_only, encoder=encoder)
-    return run(scenario, source, args.method, planner_config(args.planner), record=record)
+    planner = replace(planner_config(args.planner), min_track_score=args.min_track_score)
+    return run(scenario, source, args.method, planner, record=record)
 
 
 def _run(args: argparse.Namespace) -> int:
     from conductor.closedloop.metrics import summary, write_ticks
 
     result = _one(args, args.delay_ms, args.seed, record=not args.no_animation)
-    figures = {**summary(result), "delay_ms": args.delay_ms, "world": args.world}
+    figures = {
+        **summary(result),
+        "delay_ms": args.delay_ms,
+        "world": args.world,
+        "planner": args.planner,
+        "min_track_score": args.min_track_score,
+    }
     if args.method != "oracle":
         figures["encoder_dtype"] = args.encoder_dtype
         figures["warp_sampling"] = args.warp_sampling
@@ -222,6 +249,7 @@ def _sweep(args: argparse.Namespace) -> int:
             args.oracle_seen_only,
             args.planner,
             world=args.world,
+            min_track_score=args.min_track_score,
         )  # fmt: skip
         for d in args.delays
         for seed in args.seeds
@@ -243,6 +271,7 @@ def _sweep(args: argparse.Namespace) -> int:
         "seeds": args.seeds,
         "oracle_seen_only": args.oracle_seen_only,
         "planner": args.planner,
+        "min_track_score": args.min_track_score,
         "world": args.world,
         "cells": cells,
         "inflection_ms": crossing,
@@ -293,6 +322,7 @@ def _matrix(args: argparse.Namespace) -> int:
             args.lattice == "on",
             args.box_refine,
             args.world,
+            args.min_track_score,
         )  # fmt: skip
         for vis in args.visibilities
         for load in args.loads
@@ -339,6 +369,7 @@ def _matrix(args: argparse.Namespace) -> int:
         "loads": args.loads,
         "methods": args.methods,
         "planner": args.planner,
+        "min_track_score": args.min_track_score,
         "encoder_dtype": args.encoder_dtype,
         "warp_sampling": args.warp_sampling,
         "lattice": args.lattice,

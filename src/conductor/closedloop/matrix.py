@@ -11,13 +11,13 @@ summaries, in task order whatever the finishing order.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from conductor.closedloop.methods import CLOSED_LOOP_ENCODER_DTYPE, CLOSED_LOOP_WORLD
-from conductor.closedloop.planner import DEFAULT_PLANNER
+from conductor.closedloop.planner import DEFAULT_PLANNER, PlannerConfig
 from conductor.core.errors import ConfigError
 from conductor.core.workers import init_worker, process_pool
 
@@ -39,6 +39,8 @@ class Task:
     lattice: bool = False  # contributors on the locale's lattice (PerceptionConfig.lattice)
     box_refine: str = "on"  # contributors' boxes refine the edge's (WorldFusion.set_box_refine)
     world: str = CLOSED_LOOP_WORLD  # the simulator's world (closedloop.scenarios.build)
+    # the planner's confidence cut on world-model tracks (PlannerConfig.min_track_score)
+    min_track_score: float | None = PlannerConfig.min_track_score
 
 
 def run_task(task: Task) -> list[dict[str, Any]]:
@@ -47,6 +49,8 @@ def run_task(task: Task) -> list[dict[str, Any]]:
     from conductor.closedloop.metrics import summary
     from conductor.closedloop.planner import planner_config
     from conductor.closedloop.runner import run
+
+    planner = replace(planner_config(task.planner), min_track_score=task.min_track_score)
     from conductor.closedloop.scenarios import build
     from conductor.closedloop.sensing import shipped_encoder
 
@@ -61,7 +65,7 @@ def run_task(task: Task) -> list[dict[str, Any]]:
         source = make_source(
             method, scenario, task.oracle_delay_ms, task.oracle_seen_only, encoder=encoder
         )
-        out.append(summary(run(scenario, source, method, planner_config(task.planner))))
+        out.append(summary(run(scenario, source, method, planner)))
     return out
 
 

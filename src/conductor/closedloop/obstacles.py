@@ -46,12 +46,17 @@ def from_world_model(
     exclude: set[int] | None = None,
     self_pose: np.ndarray | None = None,
     self_size: tuple[float, float] = (4.6, 1.9),
+    min_score: float | None = None,
 ) -> list[Obstacle]:
-    """One obstacle per track of ``wm``, leaving out ``exclude`` (track ids) and the
+    """One obstacle per track of ``wm``, leaving out ``exclude`` (track ids), the
     tracks that are the ego (:func:`is_self`) at ``self_pose`` (x, y, yaw: where it was
     at the world model's represent time; an edge's tracker does not know which track
-    is the ego)."""
+    is the ego) and, with ``min_score``, the tracks whose confidence
+    (``Tracks.scores``) is below it (tracks without one stay)."""
     fc, tracks = wm.forecast, wm.tracks
+    doubtful = np.zeros(len(tracks.ids), bool)
+    if min_score is not None and len(tracks.scores) == len(tracks.ids):
+        doubtful = tracks.scores < min_score
     row_of = {int(t): i for i, t in enumerate(fc.track_ids)}
     itself = (
         np.zeros(len(tracks.ids), bool)
@@ -62,7 +67,7 @@ def from_world_model(
     for i, tid in enumerate(tracks.ids.tolist()):
         if exclude and tid in exclude:
             continue
-        if itself[i]:
+        if itself[i] or doubtful[i]:
             continue
         xy = tracks.boxes[i, :2].astype(np.float64)
         size = (float(tracks.boxes[i, 3]), float(tracks.boxes[i, 4]))

@@ -100,6 +100,12 @@ class PlannerConfig:
     # and braking for it only shortens that gap. None: checked (the authors' vehicle
     # side, which leaves out only what stays behind).
     follower_speed: float | None = 1.0
+    # A world-model track whose confidence (``Tracks.scores``: its detections' scores as
+    # its tracker smoothed them; the wire's existence probability) is below this is not
+    # an obstacle (``closedloop.obstacles.from_world_model``); None: every track is.
+    # Tracks with no confidence (the Oracle's ground truth) are always obstacles, and so
+    # are the ego's own detections.
+    min_track_score: float | None = None
 
     def __post_init__(self) -> None:
         positive = ("target_speed", "accel", "tick_s", "step_s", "horizon_s")
@@ -116,6 +122,9 @@ class PlannerConfig:
             raise ConfigError("PlannerConfig.yield_decels must lie in (0, rss_decel]")
         if self.follower_speed is not None and self.follower_speed < 0:
             raise ConfigError("PlannerConfig.follower_speed must be ≥ 0 or None")
+        score = self.min_track_score
+        if score is not None and not (np.isfinite(score) and 0 <= score <= 1):
+            raise ConfigError("PlannerConfig.min_track_score must be None or in [0, 1]")
         if self.modes < 1 or self.latch_min_ticks < 0 or self.latch_exit_growing_ticks < 1:
             raise ConfigError("PlannerConfig: modes ≥ 1, latch ticks ≥ 0, growing ticks ≥ 1")
 

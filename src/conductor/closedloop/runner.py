@@ -431,7 +431,9 @@ def run(
         obstacles = []
         if held is not None:
             here = trace.get(int(round(held.t_represent / planner_cfg.tick_s)))
-            obstacles = from_world_model(held, {ego.id}, here, _footprint(scenario))
+            obstacles = from_world_model(
+                held, {ego.id}, here, _footprint(scenario), planner_cfg.min_track_score
+            )
         obstacles = memory.recall(obstacles, t)
         # the false-brake test matches what was braked for at its true time
         as_published = {ob.track_id: ob for ob in obstacles}

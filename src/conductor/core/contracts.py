@@ -367,6 +367,9 @@ class Tracks:
     velocities: (M, 3) float32 m/s. position_var: (M,) float32, trace of the xy
     position covariance, m². ages: (M,) int32 updates since birth. hits: (M,) int32.
     last_observed: (M,) float64, scene time of the last associated detection.
+    scores: (M,) float32 in [0, 1], the track's confidence (its detections' scores,
+    smoothed by the tracker), or empty where the producer has none (ground truth, an
+    older producer): unknown, not zero.
     """
 
     ids: np.ndarray
@@ -377,6 +380,7 @@ class Tracks:
     hits: np.ndarray
     last_observed: np.ndarray
     labels: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int8))
+    scores: np.ndarray = field(default_factory=lambda: np.zeros(0, np.float32))
 
     def __post_init__(self) -> None:
         check_array(self.ids, "Tracks.ids", (None,), np.int64)
@@ -389,6 +393,13 @@ class Tracks:
         if self.labels.shape[0] == 0 and self.ids.shape[0] > 0:
             object.__setattr__(self, "labels", np.zeros(self.ids.shape[0], np.int8))
         check_array(self.labels, "Tracks.labels", (None,), np.int8)
+        check_array(self.scores, "Tracks.scores", (None,), np.float32, finite=True)
+        if len(self.scores) and len(self.scores) != len(self.ids):
+            raise ContractError(
+                f"Tracks.scores: {len(self.scores)} scores for {len(self.ids)} tracks"
+            )
+        if len(self.scores) and ((self.scores < 0).any() or (self.scores > 1).any()):
+            raise ContractError("Tracks.scores must lie in [0, 1]")
         _same_length(
             "Tracks",
             self.ids,

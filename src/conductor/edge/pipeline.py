@@ -445,7 +445,10 @@ class EdgePipeline:
         return risk_scores(pos, vel, cav_xy, cav_vel, self_cav, blind)
 
     def _track_scores(self, tracks: Tracks, detections: Detections) -> np.ndarray:
-        """Existence probability: the score of the nearest detection this update."""
+        """Existence probability: the track's own confidence where its tracker keeps one
+        (``Tracks.scores``), else the score of the nearest detection this update."""
+        if len(tracks) and len(tracks.scores) == len(tracks):
+            return tracks.scores.astype(np.float32)
         if len(tracks) == 0 or len(detections) == 0:
             return np.full(len(tracks), 0.5, np.float32)
         d = np.hypot(

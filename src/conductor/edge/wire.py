@@ -139,7 +139,8 @@ def serialize(
     scores: np.ndarray | None = None,
     fmt: WireFormat = WireFormat(),
 ) -> bytes:
-    """The bytes of one world model."""
+    """The bytes of one world model; ``scores``: each object's existence probability
+    (default: the tracks' own ``scores`` where they have them, else 1)."""
     tracks, forecast = world.tracks, world.forecast
     m = len(tracks)
     if not np.array_equal(tracks.ids, forecast.track_ids):
@@ -150,7 +151,12 @@ def serialize(
         raise WireError(f"sequence must be non-negative, got {sequence}")
     if len(world.selected_ids) != world.k_cav + 1:
         raise WireError(f"k_cav {world.k_cav} with {len(world.selected_ids)} selected ids")
-    existence = np.ones(m, np.float32) if scores is None else np.asarray(scores, np.float32)
+    if scores is not None:
+        existence = np.asarray(scores, np.float32)
+    elif m and len(tracks.scores) == m:
+        existence = tracks.scores  # the tracker's own confidence
+    else:
+        existence = np.ones(m, np.float32)
     head = world_model_pb2.WorldModel(
         version=WIRE_VERSION,
         sequence=sequence,
@@ -415,7 +421,7 @@ def deserialize(data: bytes, limits: WireLimits = WireLimits()) -> Published:
     try:
         tracks = Tracks(
             ids, boxes, velocity, variance, ages.astype(np.int32), hits.astype(np.int32),
-            last_observed, labels.astype(np.int8),
+            last_observed, labels.astype(np.int8), existence.astype(np.float32),
         )  # fmt: skip
         forecast = Forecast(ids.copy(), traj, probs, source.astype(np.int8), t_rep, dt)
         world = WorldModel(t_rep, t_pub, tracks, forecast, k_cav, selected, asked)

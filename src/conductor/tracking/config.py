@@ -45,6 +45,10 @@ class TrackerConfig:
     history_steps: int = 12  # ≥ 1.1 s at 10 Hz
     output_coasting: int = 2  # also output confirmed tracks missed up to this many updates
     max_gap_s: float = 5.0  # a longer pause between updates restarts tracking
+    # the track's confidence (Tracks.scores): its birth detection's score, then at each
+    # matched update this share of the new detection's score and the rest of its own
+    # (an exponential mean over about the last 1/share matches; a missed update keeps it)
+    score_smoothing: float = 0.5
 
     def __post_init__(self) -> None:
         if self.min_hits < 1 or self.max_age < 0 or self.history_steps < 2:
@@ -61,5 +65,7 @@ class TrackerConfig:
         lateral = self.lateral_gate_speed
         if lateral is not None and not (0 <= lateral < 1e6):
             raise ConfigError(f"lateral_gate_speed must be None or in [0, 1e6), got {lateral}")
+        if not (0 < self.score_smoothing <= 1):
+            raise ConfigError(f"score_smoothing must be in (0, 1], got {self.score_smoothing}")
         if not (0 < self.max_gap_s < 1e6):
             raise ConfigError(f"max_gap_s must be in (0, 1e6) s, got {self.max_gap_s}")

@@ -22,9 +22,12 @@ from conductor.tracking.tracker import clean_detections
 
 
 class _Track:
-    def __init__(self, tid: int, box: np.ndarray, label: int, t: float, cfg: TrackerConfig):
+    def __init__(
+        self, tid: int, box: np.ndarray, label: int, score: float, t: float, cfg: TrackerConfig
+    ):
         x, p = kalman.initial_state(box[None], cfg)
         self.id, self.x, self.p = tid, x[0], p[0]
+        self.score = score
         self.label, self.hits, self.age, self.misses = label, 1, 1, 0
         self.streak = 1
         self.confirmed = cfg.min_hits <= 1
@@ -77,7 +80,7 @@ class ReferenceTracker:
 
     def update(self, detections: Detections | np.ndarray, t: float) -> Tracks:
         cfg = self.config
-        boxes, labels, _ = clean_detections(detections)
+        boxes, labels, scores, _ = clean_detections(detections)
         if self._t is not None:
             for trk in self.tracks:
                 trk.predict(t - self._t, cfg)
@@ -111,6 +114,8 @@ class ReferenceTracker:
                         t,
                     )
                     trk.streak += 1
+                    a = cfg.score_smoothing
+                    trk.score = a * float(scores[j]) + (1.0 - a) * trk.score
                     matched_t.add(int(i))
                     matched_d.add(int(j))
         for i, trk in enumerate(self.tracks):
@@ -123,7 +128,9 @@ class ReferenceTracker:
         self.tracks = [trk for trk in self.tracks if trk.misses <= cfg.max_age]
         for j in range(n):
             if j not in matched_d:
-                self.tracks.append(_Track(self._next_id, boxes[j], int(labels[j]), t, cfg))
+                self.tracks.append(
+                    _Track(self._next_id, boxes[j], int(labels[j]), float(scores[j]), t, cfg)
+                )
                 self._next_id += 1
         return self.output()
 
@@ -142,4 +149,5 @@ class ReferenceTracker:
             hits=np.array([trk.hits for trk in out], np.int32),
             last_observed=np.array([trk.last_observed for trk in out], np.float64),
             labels=np.array([trk.label for trk in out], np.int8),
+            scores=np.clip([trk.score for trk in out], 0.0, 1.0).astype(np.float32),
         )

@@ -52,6 +52,7 @@ class _State:
     x: np.ndarray = field(default_factory=lambda: np.zeros((0, kalman.DIM_X)))
     p: np.ndarray = field(default_factory=lambda: np.zeros((0, kalman.DIM_X, kalman.DIM_X)))
     labels: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int8))
+    scores: np.ndarray = field(default_factory=lambda: np.zeros(0))  # TrackerConfig.score_smoothing
     hits: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
     streak: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
     ages: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
@@ -66,15 +67,21 @@ class _State:
             setattr(self, name, getattr(self, name)[keep])
 
 
-def clean_detections(det: Detections | np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-    """(boxes, labels, rejected): boxes with NaN/inf or non-positive sizes removed."""
+def clean_detections(
+    det: Detections | np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """(boxes, labels, scores, rejected): boxes with NaN/inf or non-positive sizes, or a
+    score that is not a number in [0, 1], removed (bare boxes score 1)."""
     if isinstance(det, Detections):
         boxes, labels = det.boxes, det.labels
+        scores = np.asarray(det.scores, np.float64)
     else:
         boxes = np.asarray(det, dtype=np.float64).reshape(-1, 7)
         labels = np.zeros(len(boxes), np.int8)
+        scores = np.ones(len(boxes))
     ok = np.all(np.isfinite(boxes), axis=1) & np.all(boxes[:, 3:6] > 0, axis=1)
-    return boxes[ok].astype(np.float64), labels[ok], int((~ok).sum())
+    ok &= np.isfinite(scores) & (scores >= 0) & (scores <= 1)
+    return boxes[ok].astype(np.float64), labels[ok], scores[ok], int((~ok).sum())
 
 
 class BatchedTracker:
@@ -103,7 +110,7 @@ class BatchedTracker:
             raise TimeOrderError(f"update time is not finite: {t}")
         if self._t is not None and t <= self._t:
             raise TimeOrderError(f"update times must increase: {t} after {self._t}")
-        boxes, labels, rejected = clean_detections(detections)
+        boxes, labels, scores, rejected = clean_detections(detections)
         if self._t is not None and t - self._t > cfg.max_gap_s:
             # Every track would have coasted out long ago: start over (ids keep counting).
             self.stats = replace(self.stats, deaths=self.stats.deaths + len(self))
@@ -123,6 +130,8 @@ class BatchedTracker:
             x_new, s.p[ti] = kalman.update(s.x[ti], s.p[ti], kalman.measurement(boxes[di]), cfg)
             s.x[ti] = kalman.align_heading_with_velocity(x_new, cfg.heading_from_velocity_speed)
             s.labels[ti] = labels[di]
+            a = cfg.score_smoothing
+            s.scores[ti] = a * scores[di] + (1.0 - a) * s.scores[ti]
             s.hits[ti] += 1
             s.streak[ti] += 1
             s.misses[ti] = 0
@@ -135,7 +144,7 @@ class BatchedTracker:
         deaths = int(dead.sum())
         if deaths:
             s.take(~dead)
-        self._birth(boxes[unmatched_d], labels[unmatched_d], t)
+        self._birth(boxes[unmatched_d], labels[unmatched_d], scores[unmatched_d], t)
         self._record_history(t)
         self.stats = TrackerStats(
             tracks=len(self),
@@ -147,7 +156,7 @@ class BatchedTracker:
         )
         return self.output()
 
-    def _birth(self, boxes: np.ndarray, labels: np.ndarray, t: float) -> None:
+    def _birth(self, boxes: np.ndarray, labels: np.ndarray, scores: np.ndarray, t: float) -> None:
         n = len(boxes)
         if n == 0:
             return
@@ -159,6 +168,7 @@ class BatchedTracker:
         s.x = np.concatenate([s.x, x0])
         s.p = np.concatenate([s.p, p0])
         s.labels = np.concatenate([s.labels, labels.astype(np.int8)])
+        s.scores = np.concatenate([s.scores, scores.astype(np.float64)])
         s.hits = np.concatenate([s.hits, np.ones(n, np.int32)])
         s.streak = np.concatenate([s.streak, np.ones(n, np.int32)])
         s.ages = np.concatenate([s.ages, np.ones(n, np.int32)])
@@ -197,6 +207,7 @@ class BatchedTracker:
             hits=s.hits[keep].astype(np.int32),
             last_observed=s.last_observed[keep].astype(np.float64),
             labels=s.labels[keep].astype(np.int8),
+            scores=np.clip(s.scores[keep], 0.0, 1.0).astype(np.float32),
         )
 
     def history(self, track_ids: np.ndarray | None = None) -> TrackHistory:

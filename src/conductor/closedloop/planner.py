@@ -102,10 +102,12 @@ class PlannerConfig:
     follower_speed: float | None = 1.0
     # A world-model track whose confidence (``Tracks.scores``: its detections' scores as
     # its tracker smoothed them; the wire's existence probability) is below this is not
-    # an obstacle (``closedloop.obstacles.from_world_model``); None: every track is.
-    # Tracks with no confidence (the Oracle's ground truth) are always obstacles, and so
-    # are the ego's own detections.
-    min_track_score: float | None = None
+    # an obstacle (``closedloop.obstacles.from_world_model``); None: every track is (the
+    # default before 2026-12-25, every closed-loop figure before then). Tracks with no
+    # confidence (the Oracle's ground truth) are always obstacles, and so are the ego's
+    # own detections. 0.4: above a phantom the fused map scored 0.20-0.30, below every
+    # threat update of the dev runs (decisions/2026-12-25-track-confidence.md).
+    min_track_score: float | None = 0.4
 
     def __post_init__(self) -> None:
         positive = ("target_speed", "accel", "tick_s", "step_s", "horizon_s")

@@ -53,6 +53,9 @@ class Recorder:
         return self.inner.own_detections()
 
     def publish(self, sim, t: float, ego_id: int):
+        if self.threat_id < 0:  # the runner spawns the threat as the scripted vehicle
+            scripted = [v.id for v in sim.traffic.vehicles if v.control == "scripted"]
+            self.threat_id = scripted[0] if scripted else -1
         out = self.inner.publish(sim, t, ego_id)
         if out is None:
             return None
@@ -93,32 +96,9 @@ def run_one(task: tuple[str, str, int, int, str, float | None]) -> dict[str, Any
     scenario = build(name, visibility, load, seed, "ideal")
     encoder = shipped_encoder(scenario, "auto", "bilinear", False, "on")
     source = Recorder(make_source(method, scenario, encoder=encoder))
-    # the threat's id: the runner adds it when it spawns; read it back from the result
     planner = replace(planner_config("signal-aware-cv"), min_track_score=cut)
-    result = run(scenario, _ThreatAware(source), method, planner)
+    result = run(scenario, source, method, planner)
     return {"task": list(task), "summary": summary(result), "rows": source.rows}
-
-
-@dataclass
-class _ThreatAware:
-    """Tells the recorder the threat's id once the threat is on the road (the runner
-    spawns it as the scenario's scripted vehicle)."""
-
-    rec: Recorder
-
-    @property
-    def period_s(self) -> float:
-        return self.rec.period_s
-
-    def own_detections(self):
-        return self.rec.own_detections()
-
-    def publish(self, sim, t: float, ego_id: int):
-        if self.rec.threat_id < 0:
-            scripted = [v.id for v in sim.traffic.vehicles if v.control == "scripted"]
-            if scripted:
-                self.rec.threat_id = scripted[0]
-        return self.rec.publish(sim, t, ego_id)
 
 
 def _ints(text: str) -> list[int]:

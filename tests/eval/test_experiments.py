@@ -84,7 +84,11 @@ def test_the_closed_loop_reports_its_matrix_and_the_oracle_sweep(results):
     sweep's success falls through 0.5 between the two delays."""
     cl = results["closed_loop"]
     assert cl.summary["ltap_clear_0_oracle_success"] == 1.0
-    from conductor.closedloop.planner import DEFAULT_PLANNER
+    from conductor.closedloop.planner import DEFAULT_PLANNER, PlannerConfig
+
+    # the report names the planner it ran and its confidence cut
+    cut = PlannerConfig().min_track_score
+    assert any(DEFAULT_PLANNER in n and f"below {cut}" in n for n in cl.notes)
 
     for planner, infix in ((DEFAULT_PLANNER, "oracle"), ("authors-stale", "oracle_stale")):
         sweep = {

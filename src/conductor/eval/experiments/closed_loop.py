@@ -138,6 +138,7 @@ def summarize(
 ) -> ExperimentResult:
     from conductor.cli.closedloop import inflection
     from conductor.closedloop.matrix import cell_figures
+    from conductor.closedloop.planner import DEFAULT_PLANNER, PlannerConfig
     from conductor.perception.model import resolve_encoder_dtype
 
     rows: list[dict[str, Any]] = []
@@ -213,7 +214,9 @@ def summarize(
             + "; cells (visibility, load): "
             + ", ".join(f"{v} {n}" for v, n in size.closedloop_cells)
             + f". Contributor backbone in {resolve_encoder_dtype(size.closedloop_encoder_dtype)} "
-            "(decisions/2026-12-24-bf16-encoder.md).",
+            "(decisions/2026-12-24-bf16-encoder.md). Planner "
+            + f"{DEFAULT_PLANNER}; it leaves out world-model tracks whose confidence is below "
+            + f"{PlannerConfig().min_track_score} (decisions/2026-12-25-track-confidence.md).",
             f"Oracle sweep: clear cell, load {ORACLE_LOAD}, {size.oracle_seeds} seeds per "
             "delay; the inflection is where success falls through 0.5 (paper: Z = 300 ms). "
             "Twice: with the default planner, which reads each forecast at its age, and with "

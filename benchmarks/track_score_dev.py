@@ -64,6 +64,8 @@ class Recorder:
             objects = sim.objects()  # the sense time: the ideal world senses on the tick
             others = objects.ids != ego_id
             centres, ids = objects.boxes[others, :2], objects.ids[others]
+            mine = objects.boxes[~others, :2]
+            ego_xy = mine[0] if len(mine) else np.full(2, np.inf)
             for xy, score in zip(tracks.boxes[:, :2], tracks.scores, strict=True):
                 near = np.hypot(*(centres - xy).T) < MATCH_M
                 if (near & (ids == self.threat_id)).any():
@@ -72,16 +74,10 @@ class Recorder:
                     kind = 1  # real
                 else:
                     kind = 0  # a phantom: within no object's match radius
-                if kind == 0 and np.hypot(*(xy - _ego_xy(sim, ego_id))) < 3.0:
+                if kind == 0 and np.hypot(*(xy - ego_xy)) < 3.0:
                     continue  # the ego itself, seen late (the planner leaves it out)
                 self.rows.append((float(out[1]), float(score), kind))
         return out
-
-
-def _ego_xy(sim, ego_id: int) -> np.ndarray:
-    objects = sim.objects()
-    row = np.flatnonzero(objects.ids == ego_id)
-    return objects.boxes[row[0], :2] if len(row) else np.full(2, np.inf)
 
 
 def run_one(task: tuple[str, str, int, int, str, float | None]) -> dict[str, Any]:

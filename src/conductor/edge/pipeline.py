@@ -201,8 +201,8 @@ class EdgePipeline:
         fused_ids = np.array(ids, np.int64)
         asked = np.array(requested, np.int64)
         world = WorldModel(t_represent, t_publish, tracks, forecast, load.k_cav, fused_ids, asked)
-        scores = self._track_scores(tracks, detections)
-        payload = wire.serialize(world, self.sequence, scores, self.wire_format)
+        # the existence probabilities are the tracks' own confidences (Tracks.scores)
+        payload = wire.serialize(world, self.sequence, None, self.wire_format)
         timer.lap("serialize")
         self.sequence += 1
         timings = timer.timings(replace(load, fresh=counts["fresh"]))
@@ -248,8 +248,7 @@ class EdgePipeline:
             forecast, counts = self._predict(tracks, t, timer.pre_prediction_ms(load), [])
             timer.lap("predict")
             world = WorldModel(t, max(float(now), t), tracks, forecast, k, ids)
-            scores = self._track_scores(tracks, detections)
-            payload = wire.serialize(world, self.sequence, scores, self.wire_format)
+            payload = wire.serialize(world, self.sequence, None, self.wire_format)
             timer.lap("serialize")
             self.sequence += 1
             ran = timer.timings(replace(load, fresh=counts["fresh"]))
@@ -443,17 +442,3 @@ class EdgePipeline:
             ok = (col >= 0) & (col < grid.out_size) & (row >= 0) & (row < grid.out_size)
             blind[ok] = self._rsu_conf[row[ok], col[ok]] < self.selector_params.rsu_blind_threshold
         return risk_scores(pos, vel, cav_xy, cav_vel, self_cav, blind)
-
-    def _track_scores(self, tracks: Tracks, detections: Detections) -> np.ndarray:
-        """Existence probability: the track's own confidence where its tracker keeps one
-        (``Tracks.scores``), else the score of the nearest detection this update."""
-        if len(tracks) and len(tracks.scores) == len(tracks):
-            return tracks.scores.astype(np.float32)
-        if len(tracks) == 0 or len(detections) == 0:
-            return np.full(len(tracks), 0.5, np.float32)
-        d = np.hypot(
-            tracks.boxes[:, None, 0] - detections.boxes[None, :, 0],
-            tracks.boxes[:, None, 1] - detections.boxes[None, :, 1],
-        )
-        nearest = d.argmin(axis=1)
-        return np.where(d.min(axis=1) < 2.0, detections.scores[nearest], 0.5).astype(np.float32)

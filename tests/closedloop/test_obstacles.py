@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -111,6 +113,8 @@ def test_a_stale_reading_puts_every_edge_vehicle_where_it_was_at_the_represent_t
     np.testing.assert_allclose(stale[9].modes, nine.modes)  # the forecast itself unchanged
     assert planner_config("authors-stale").reindex_by_age is False
     assert planner_config("authors").reindex_by_age is True
+    stale_default = planner_config("signal-aware-cv-stale")
+    assert stale_default == replace(planner_config("signal-aware-cv"), reindex_by_age=False)
 
 
 def test_a_box_overlapping_the_egos_footprint_is_the_ego_and_a_neighbour_is_not():

@@ -74,6 +74,10 @@ def test_a_planner_that_reads_forecasts_as_present_pays_the_age_in_position():
     assert any(t.brake for t in indexed.ticks) and not any(t.brake for t in stale.ticks)
     assert min(t.conflict_ttc for t in stale.ticks) == np.inf  # no conflict ever seen
     assert not any(go(name, 0.0).collision for name in ("authors", "authors-stale"))
+    # the default vehicle side with the same one change pays the age the same way
+    default, default_stale = go("signal-aware-cv", 0.3), go("signal-aware-cv-stale", 0.3)
+    assert not default.collision and default_stale.collision
+    assert not go("signal-aware-cv-stale", 0.0).collision
 
 
 @pytest.mark.parametrize("name", ["ltap", "scp", "overtake"])

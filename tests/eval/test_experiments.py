@@ -101,7 +101,7 @@ def test_the_closed_loop_reports_its_matrix_and_the_oracle_sweep(results):
         assert cl.paper[f"ltap_{infix}_inflection_ms"] == 300.0
 
 
-def test_the_closed_loops_tasks_carry_its_world_and_lattice():
+def test_the_closed_loops_tasks_carry_its_world_lattice_and_planner():
     from conductor.eval.experiments.closed_loop import tasks
 
     matrix, sweep = tasks(TINY)
@@ -110,6 +110,10 @@ def test_the_closed_loops_tasks_carry_its_world_and_lattice():
     assert matrix and sweep
     assert {(t.world, t.lattice) for t in matrix} == {("realistic", True)}
     assert {t.world for t in sweep} == {"realistic"}  # the Oracle needs no lattice
+    default_sweep_planners = {t.planner for t in sweep}
+    matrix, sweep = tasks(replace(TINY, closedloop_planner="signal-aware-cv-stale"))
+    assert {t.planner for t in matrix} == {"signal-aware-cv-stale"}
+    assert {t.planner for t in sweep} == default_sweep_planners  # each sweep keeps its own
 
 
 def test_the_hindsight_reference_is_the_best_compliant_fixed_configuration():

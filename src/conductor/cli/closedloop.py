@@ -120,7 +120,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "authors-stale also reads each forecast's first point as the present (the "
         "world model's age goes uncompensated); anticipating adds speed planning; "
         "signal-aware-cv (the default) also checks a vehicle that can no longer stop for its "
-        "red going on at its speed",
+        "red going on at its speed; signal-aware-cv-stale is the default reading each "
+        "forecast's first point as the present",
     )
     p.add_argument(
         "--min-track-score",

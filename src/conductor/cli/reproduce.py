@@ -19,6 +19,7 @@ from conductor.cli.options import (
 from conductor.cli.output import console, figure_table, progress, write_json
 from conductor.cli.profile import resolve_profile
 from conductor.closedloop.methods import CLOSED_LOOP_ENCODER_DTYPE, CLOSED_LOOP_WORLD
+from conductor.closedloop.planner import DEFAULT_PLANNER, PLANNERS
 from conductor.sim.presets import WORLDS
 
 
@@ -75,6 +76,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_lattice(p, flag="--closedloop-lattice", where="closed loop: ")
     add_box_refine(p, flag="--closedloop-box-refine", where="closed loop, edge methods: ")
+    p.add_argument(
+        "--closedloop-planner",
+        choices=PLANNERS,
+        default=DEFAULT_PLANNER,
+        help="closed loop: the ego's planner in the method matrix (the Oracle sweeps keep "
+        "theirs; default: %(default)s; signal-aware-cv-stale reads each forecast's first "
+        "point as the present, decisions/2026-12-25-stale-default-planner.md)",
+    )
     add_json(p)
     p.set_defaults(handler=reproduce)
 
@@ -109,6 +118,7 @@ def reproduce(args: argparse.Namespace) -> int:
         closedloop_world=args.closedloop_world,
         closedloop_lattice=args.closedloop_lattice == "on",
         closedloop_box_refine=args.closedloop_box_refine,
+        closedloop_planner=args.closedloop_planner,
     )
     started = time.perf_counter()
     with progress() as bar:
@@ -147,6 +157,7 @@ def reproduce(args: argparse.Namespace) -> int:
                 "closed-loop world": size.closedloop_world,
                 "closed-loop lattice": "on" if size.closedloop_lattice else "off",
                 "closed-loop box refinement": size.closedloop_box_refine,
+                "closed-loop planner": size.closedloop_planner,
             }
             if "closed_loop" in names
             else {}

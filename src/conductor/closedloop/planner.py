@@ -144,7 +144,17 @@ class PlannerConfig:
 # expectation has its mirror: a vehicle facing red that can no longer stop at 4 m/s² is
 # also checked running the red at its speed (``PlannerConfig.expect_red_runners``;
 # chosen on the dev seeds 0–9, decisions/2026-12-24-closed-loop-world.md).
-PLANNERS = ("signal-aware", "anticipating", "authors", "authors-stale", "signal-aware-cv")
+# ``signal-aware-cv-stale`` is the default reading each forecast's first point as the
+# present: the one mechanism the paper's 300 ms bound is derived from, without the
+# authors' other differences (decisions/2026-12-25-stale-default-planner.md).
+PLANNERS = (
+    "signal-aware",
+    "anticipating",
+    "authors",
+    "authors-stale",
+    "signal-aware-cv",
+    "signal-aware-cv-stale",
+)
 DEFAULT_PLANNER = "signal-aware-cv"
 YIELD_DECELS = (0.5, 1.0, 1.5, 2.0)  # m/s², the anticipating planner's plans
 
@@ -155,6 +165,8 @@ def planner_config(name: str) -> PlannerConfig:
         return PlannerConfig()
     if name == "signal-aware-cv":
         return PlannerConfig(expect_red_runners=True)
+    if name == "signal-aware-cv-stale":
+        return PlannerConfig(expect_red_runners=True, reindex_by_age=False)
     if name == "anticipating":
         return PlannerConfig(yield_decels=YIELD_DECELS)
     if name == "authors":

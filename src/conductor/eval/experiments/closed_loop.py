@@ -75,6 +75,7 @@ def tasks(size: Size) -> tuple[list, list]:
             lattice=size.closedloop_lattice,
             box_refine=size.closedloop_box_refine,
             world=size.closedloop_world,
+            planner=size.closedloop_planner,
         )  # fmt: skip
         for geometry in size.closedloop_geometries
         for vis, load in size.closedloop_cells
@@ -138,7 +139,7 @@ def summarize(
 ) -> ExperimentResult:
     from conductor.cli.closedloop import inflection
     from conductor.closedloop.matrix import cell_figures
-    from conductor.closedloop.planner import DEFAULT_PLANNER, PlannerConfig
+    from conductor.closedloop.planner import PlannerConfig, planner_config
     from conductor.perception.model import resolve_encoder_dtype
 
     rows: list[dict[str, Any]] = []
@@ -215,7 +216,13 @@ def summarize(
             + ", ".join(f"{v} {n}" for v, n in size.closedloop_cells)
             + f". Contributor backbone in {resolve_encoder_dtype(size.closedloop_encoder_dtype)} "
             "(decisions/2026-12-24-bf16-encoder.md). Planner "
-            + f"{DEFAULT_PLANNER}; it leaves out world-model tracks whose confidence is below "
+            + f"{size.closedloop_planner}"
+            + (
+                ""
+                if planner_config(size.closedloop_planner).reindex_by_age
+                else " (reads each forecast's first point as the present)"
+            )
+            + "; it leaves out world-model tracks whose confidence is below "
             + f"{PlannerConfig().min_track_score} (decisions/2026-12-25-track-confidence.md).",
             f"Oracle sweep: clear cell, load {ORACLE_LOAD}, {size.oracle_seeds} seeds per "
             "delay; the inflection is where success falls through 0.5 (paper: Z = 300 ms). "

@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 from conductor.closedloop.methods import CLOSED_LOOP_ENCODER_DTYPE, CLOSED_LOOP_WORLD
+from conductor.closedloop.planner import DEFAULT_PLANNER
 from conductor.eval.experiments.cells import Scenario
 from conductor.sim.config import SimConfig
 from conductor.sim.presets import DEFAULT_WORLD
@@ -58,6 +59,8 @@ class Size:
     closedloop_world: str = CLOSED_LOOP_WORLD  # the closed loop's world (scenarios.build)
     closedloop_lattice: bool = False  # contributors on the locale's lattice
     closedloop_box_refine: str = "on"  # the edge methods refine boxes by the contributors'
+    # the method matrix's planner (closedloop.planner.PLANNERS); the Oracle sweeps name theirs
+    closedloop_planner: str = DEFAULT_PLANNER
     oracle_seeds: int = 10
     oracle_delays_ms: tuple[int, ...] = tuple(range(0, 3001, 250))
     # the same sweep with the authors' planner reading forecasts as present (``authors-stale``)

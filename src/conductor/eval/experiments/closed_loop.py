@@ -139,7 +139,7 @@ def summarize(
 ) -> ExperimentResult:
     from conductor.cli.closedloop import inflection
     from conductor.closedloop.matrix import cell_figures
-    from conductor.closedloop.planner import PlannerConfig, planner_config
+    from conductor.closedloop.planner import planner_config
     from conductor.perception.model import resolve_encoder_dtype
 
     rows: list[dict[str, Any]] = []
@@ -201,6 +201,12 @@ def summarize(
             crossing = inflection([float(d) for d in delays], success)
             summary[f"{geometry}_{infix}_inflection_ms"] = np.nan if crossing is None else crossing
     first, last = size.closedloop_seed, size.closedloop_seed + size.closedloop_seeds - 1
+    matrix_planner = planner_config(size.closedloop_planner)
+    planner_note = size.closedloop_planner + (
+        ""
+        if matrix_planner.reindex_by_age
+        else " (reads each forecast's first point as the present)"
+    )
     return ExperimentResult(
         NAME,
         "Closed loop (Figs. 7-8, Table 6, the Oracle delay sweep)",
@@ -215,15 +221,9 @@ def summarize(
             + "; cells (visibility, load): "
             + ", ".join(f"{v} {n}" for v, n in size.closedloop_cells)
             + f". Contributor backbone in {resolve_encoder_dtype(size.closedloop_encoder_dtype)} "
-            "(decisions/2026-12-24-bf16-encoder.md). Planner "
-            + f"{size.closedloop_planner}"
-            + (
-                ""
-                if planner_config(size.closedloop_planner).reindex_by_age
-                else " (reads each forecast's first point as the present)"
-            )
-            + "; it leaves out world-model tracks whose confidence is below "
-            + f"{PlannerConfig().min_track_score} (decisions/2026-12-25-track-confidence.md).",
+            f"(decisions/2026-12-24-bf16-encoder.md). Planner {planner_note}; it leaves out "
+            f"world-model tracks whose confidence is below {matrix_planner.min_track_score} "
+            "(decisions/2026-12-25-track-confidence.md).",
             f"Oracle sweep: clear cell, load {ORACLE_LOAD}, {size.oracle_seeds} seeds per "
             "delay; the inflection is where success falls through 0.5 (paper: Z = 300 ms). "
             "Twice: with the default planner, which reads each forecast at its age, and with "

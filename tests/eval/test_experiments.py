@@ -116,6 +116,26 @@ def test_the_closed_loops_tasks_carry_its_world_lattice_and_planner():
     assert {t.planner for t in sweep} == default_sweep_planners  # each sweep keeps its own
 
 
+@pytest.mark.parametrize(
+    "change",
+    [
+        {"closedloop_planner": "sgnal-aware-cv"},
+        {"closedloop_methods": ("late", "jiont")},
+        {"closedloop_geometries": ("roundabout",)},
+        {"closedloop_cells": (("foggy", 4),)},
+        {"closedloop_cells": (("clear", -1),)},
+        {"closedloop_world": "mars"},
+        {"closedloop_box_refine": "sometimes"},
+        {"closedloop_encoder_dtype": "int8"},
+    ],
+)
+def test_a_size_naming_what_no_closed_loop_run_can_do_is_refused_when_built(change):
+    from conductor.core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="Size 'tiny'"):
+        replace(TINY, **change)
+
+
 def test_the_hindsight_reference_is_the_best_compliant_fixed_configuration():
     from conductor.eval.experiments.controller_hindsight import best_compliant
 

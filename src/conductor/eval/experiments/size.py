@@ -13,8 +13,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from conductor.closedloop.methods import CLOSED_LOOP_ENCODER_DTYPE, CLOSED_LOOP_WORLD
-from conductor.closedloop.planner import DEFAULT_PLANNER
+from conductor.closedloop.methods import CLOSED_LOOP_ENCODER_DTYPE, CLOSED_LOOP_WORLD, METHODS
+from conductor.closedloop.planner import DEFAULT_PLANNER, PLANNERS
+from conductor.core.errors import ConfigError
 from conductor.eval.experiments.cells import Scenario
 from conductor.sim.config import SimConfig
 from conductor.sim.presets import DEFAULT_WORLD
@@ -69,6 +70,34 @@ class Size:
     config_a: SimConfig | None = None
     config_b: SimConfig | None = None
     sweep_config: SimConfig | None = None
+
+    def __post_init__(self) -> None:
+        """Reject a closed-loop choice no run could make, before any run starts (the
+        CLI restricts these; a size built in code could name anything)."""
+        from conductor.closedloop.scenarios import SCENARIOS
+        from conductor.perception.box_refine import BOX_REFINES
+        from conductor.perception.model import ENCODER_DTYPES
+        from conductor.sim.presets import WORLDS
+
+        def known(what: str, values: tuple[str, ...], allowed) -> None:
+            bad = [v for v in values if v not in allowed]
+            if bad:
+                raise ConfigError(
+                    f"Size {self.name!r}: unknown {what} {', '.join(map(repr, bad))} "
+                    f"(known: {', '.join(sorted(allowed))})"
+                )
+
+        known("closed-loop geometry", self.closedloop_geometries, SCENARIOS)
+        known("closed-loop method", self.closedloop_methods, METHODS)
+        known("planner", (self.closedloop_planner,), PLANNERS)
+        known("encoder dtype", (self.closedloop_encoder_dtype,), (*ENCODER_DTYPES, "auto"))
+        known("world", (self.world, self.closedloop_world), WORLDS)
+        known("box refinement", (self.closedloop_box_refine,), BOX_REFINES)
+        known("visibility", tuple(v for v, _ in self.closedloop_cells), ("clear", "occluded"))
+        if any(load < 0 for _, load in self.closedloop_cells):
+            raise ConfigError(f"Size {self.name!r}: a closed-loop load must be >= 0")
+        if self.closedloop_seeds < 0 or self.oracle_seeds < 0:
+            raise ConfigError(f"Size {self.name!r}: seed counts must be >= 0")
 
     def locale_a(self) -> Scenario:
         return Scenario("locale-a", self.seed, self.frames_a, self.config_a, self.world)

@@ -89,6 +89,8 @@ def test_the_closed_loop_reports_its_matrix_and_the_oracle_sweep(results):
     # the report names the planner it ran and its confidence cut
     cut = PlannerConfig().min_track_score
     assert any(DEFAULT_PLANNER in n and f"below {cut}" in n for n in cl.notes)
+    matrix_rows = [r for r in cl.rows if r["kind"] == "matrix"]
+    assert matrix_rows and {r["planner"] for r in matrix_rows} == {DEFAULT_PLANNER}
 
     for planner, infix in ((DEFAULT_PLANNER, "oracle"), ("authors-stale", "oracle_stale")):
         sweep = {

@@ -166,6 +166,7 @@ def summarize(
                         "visibility": vis,
                         "load": load,
                         "method": method,
+                        "planner": size.closedloop_planner,
                         "success": fig["success"],
                         "collisions": fig["collisions"],
                         "false_brake_runs": fig["false_brake_runs"],

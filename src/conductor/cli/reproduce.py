@@ -43,7 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--closed-loop",
         action="store_true",
         help="also run the closed loop (Figs. 7-8, Table 6, the Oracle sweep; quick: "
-        "about 5 min on 2 cores, full: hours, docs/results.md)",
+        "about 7 min on 2 idle cores, full: hours, docs/results.md)",
     )
     p.add_argument(
         "--seed",

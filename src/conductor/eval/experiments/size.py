@@ -154,7 +154,8 @@ QUICK = Size(
     closedloop_methods=("late", "static", "joint"),
     oracle_seeds=4,
     oracle_delays_ms=tuple(range(0, 3001, 500)),
-    oracle_stale_delays_ms=tuple(range(0, 1201, 200)),
+    # past 1200 ms: on report seeds 100-103 LTAP/OD's stale success is still 0.5 at 1200
+    oracle_stale_delays_ms=tuple(range(0, 2001, 250)),
 )
 FULL = Size(
     "full",

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from conductor.cli.options import int_list
 from conductor.core.provenance import write_figures
 from conductor.core.workers import init_worker, process_pool
 
@@ -97,13 +98,6 @@ def run_one(task: tuple[str, str, int, int, str, float | None]) -> dict[str, Any
     return {"task": list(task), "summary": summary(result), "rows": source.rows}
 
 
-def _ints(text: str) -> list[int]:
-    if "-" in text:
-        lo, hi = text.split("-")
-        return list(range(int(lo), int(hi) + 1))
-    return [int(x) for x in text.split(",")]
-
-
 def tabulate(runs: list[dict[str, Any]]) -> dict[str, Any]:
     rows = np.array([r for run in runs for r in run["rows"]], float).reshape(-1, 3)
     score, kind = rows[:, 1], rows[:, 2].astype(int)
@@ -147,7 +141,7 @@ def main() -> None:
     ap.add_argument("--visibility", default="occluded")
     ap.add_argument("--load", type=int, default=4)
     ap.add_argument("--methods", default="static,joint")
-    ap.add_argument("--seeds", type=_ints, default=list(range(10)))
+    ap.add_argument("--seeds", type=int_list, default=list(range(10)))
     ap.add_argument("--min-track-score", default="none", help="the planner's cut, or none")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", type=Path)

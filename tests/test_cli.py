@@ -306,6 +306,17 @@ def test_closedloop_bad_matrix_options_are_one_line_errors(capsys):
     _one_line_error(capsys, ["closedloop", "matrix", "--loads", "40"], "load")
     _one_line_error(capsys, ["closedloop", "run", "--min-track-score", "1.2"], "1.2")
     _one_line_error(capsys, ["closedloop", "run", "--min-track-score", "high"], "high")
+    _one_line_error(capsys, ["closedloop", "matrix", "--seeds", "1-x"], "LO-HI")
+    _one_line_error(capsys, ["closedloop", "matrix", "--seeds", "9-0"], "1..1000")
+    _one_line_error(capsys, ["closedloop", "sweep", "--delays", "0-5000:0"], "--delays")
+
+
+def test_integer_lists_read_lists_ranges_and_stepped_ranges():
+    from conductor.cli.options import int_list
+
+    assert int_list("100-103") == [100, 101, 102, 103]
+    assert int_list("0-1000:250") == [0, 250, 500, 750, 1000]
+    assert int_list("4,12") == [4, 12]
 
 
 def test_the_oracle_sweeps_inflection_is_where_success_falls_through_half():

@@ -25,30 +25,13 @@ from conductor.cli.options import (
     add_threads,
     add_warp_sampling,
     add_world,
+    int_list,
     non_negative_int,
     positive_int,
 )
 from conductor.cli.output import CliError, console, figure_table, write_json
 from conductor.closedloop.methods import CLOSED_LOOP_ENCODER_DTYPE, CLOSED_LOOP_WORLD, METHODS
 from conductor.closedloop.planner import DEFAULT_PLANNER, PLANNERS, PlannerConfig
-
-
-def _ints(text: str) -> list[int]:
-    """``N,N,...`` or ``LO-HI`` (inclusive) or ``LO-HI:STEP``."""
-    try:
-        if "-" in text and "," not in text:
-            span, _, step = text.partition(":")
-            lo, hi = (int(x) for x in span.split("-"))
-            out = list(range(lo, hi + 1, int(step) if step else 1))
-        else:
-            out = [int(x) for x in text.split(",") if x]
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected N,N,... or LO-HI[:STEP], got {text!r}"
-        ) from None
-    if not out or min(out) < 0 or len(out) > 1000:
-        raise argparse.ArgumentTypeError("need 1..1000 non-negative integers")
-    return out
 
 
 def _score_or_none(text: str) -> float | None:
@@ -133,11 +116,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=non_negative_int, default=0, help="run: scenario seed")
     p.add_argument(
         "--delays",
-        type=_ints,
+        type=int_list,
         default=list(range(0, 2501, 250)),
         help="sweep: Oracle delays, ms (N,N,... or LO-HI:STEP)",
     )
-    p.add_argument("--seeds", type=_ints, default=list(range(10)), help="sweep: seeds")
+    p.add_argument("--seeds", type=int_list, default=list(range(10)), help="sweep: seeds")
     p.add_argument(
         "--visibilities",
         type=_visibilities,
@@ -145,7 +128,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="matrix: visibility cells (comma-separated)",
     )
     p.add_argument(
-        "--loads", type=_ints, default=[4, 12], help="matrix: load cells, CAVs (N,N,...)"
+        "--loads", type=int_list, default=[4, 12], help="matrix: load cells, CAVs (N,N,...)"
     )
     p.add_argument(
         "--methods",

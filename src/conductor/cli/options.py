@@ -26,6 +26,24 @@ def unit_interval(text: str) -> float:
     return value
 
 
+def int_list(text: str) -> list[int]:
+    """``N,N,...`` or ``LO-HI`` (inclusive) or ``LO-HI:STEP``."""
+    try:
+        if "-" in text and "," not in text:
+            span, _, step = text.partition(":")
+            lo, hi = (int(x) for x in span.split("-"))
+            out = list(range(lo, hi + 1, int(step) if step else 1))
+        else:
+            out = [int(x) for x in text.split(",") if x]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected N,N,... or LO-HI[:STEP], got {text!r}"
+        ) from None
+    if not out or min(out) < 0 or len(out) > 1000:
+        raise argparse.ArgumentTypeError("need 1..1000 non-negative integers")
+    return out
+
+
 def _int_at_least(text: str, low: int) -> int:
     try:
         value = int(text)

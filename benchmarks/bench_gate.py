@@ -15,15 +15,13 @@ its bucket, so that nobody can drain another agent's bucket).
 from __future__ import annotations
 
 import argparse
-import json
-import platform
 import time
-from datetime import date
 from pathlib import Path
 
 import numpy as np
 
 from conductor.core.contracts import AgentKind, FeatureMessage
+from conductor.core.provenance import write_figures
 from conductor.service.envelope import Gate, GateConfig, Rejected, seal
 from conductor.service.keys import SCHEMES, AgentKey, Keyring
 
@@ -104,9 +102,7 @@ def main() -> None:
         ratios = [e[c] / h[c] for c in cols]
         print(f"{label:>18} {'ratio':>12} {'':>7} {ratios[0]:7.1f}x {ratios[1]:8.1f}x "
               f"{ratios[2]:8.1f}x {ratios[3]:11.1f}x")  # fmt: skip
-    if args.json:
-        meta = {"machine": platform.processor() or platform.machine(), "date": str(date.today())}
-        args.json.write_text(json.dumps({"meta": meta, "results": results}, indent=2))
+    write_figures(args.json, {"results": results})
 
 
 if __name__ == "__main__":

@@ -17,15 +17,13 @@ lists (``perception.box_refine``; its cost is per edge update, with every agent 
 from __future__ import annotations
 
 import argparse
-import json
-import platform
 import time
-from datetime import date
 from pathlib import Path
 
 import numpy as np
 
 from conductor.core.contracts import Detections
+from conductor.core.provenance import write_figures
 from conductor.perception.box_merge import MERGES, merge_boxes
 from conductor.perception.box_refine import refine_boxes
 from conductor.perception.nms import rotated_nms
@@ -118,21 +116,15 @@ def main() -> None:
     print(f"wbf / nms merge time (p50): {ratio:.2f}×")
     refine_ratio = rows["refine"]["merge_ms_p50"] / rows["nms"]["merge_ms_p50"]
     print(f"refine / nms merge time (p50): {refine_ratio:.2f}×")
-    if args.json:
-        import torch
-
-        meta = {
-            "machine": platform.processor() or platform.machine(),
-            "torch_threads": torch.get_num_threads(),
-            "date": date.today().isoformat(),
-            **vars(args),
-            "json": str(args.json),
-        }
-        args.json.write_text(
-            json.dumps(
-                {"meta": meta, "merges": rows, "ratio_p50": ratio, "refine_ratio_p50": refine_ratio}
-            )
-        )
+    write_figures(
+        args.json,
+        {
+            "args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()},
+            "merges": rows,
+            "ratio_p50": ratio,
+            "refine_ratio_p50": refine_ratio,
+        },
+    )
 
 
 if __name__ == "__main__":

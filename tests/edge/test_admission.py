@@ -91,6 +91,52 @@ def test_hostile_messages_leave_the_honest_run_untouched(scene):
     assert honest.rejected == {}
 
 
+def test_a_box_its_senders_psm_does_not_support_is_left_out_and_nothing_else(scene):
+    """A CAV's message re-sent with a forged box 1 m from a fused detection, more
+    confident than the sender's PSM anywhere near: fused exactly as the message without
+    it, the box counted; with the check off, the forged box moves the fused boxes."""
+    import copy
+
+    from conductor.core.geometry import invert_pose, transform_boxes
+    from conductor.perception.grid import ground_aligned
+
+    frames, messages, model, predictor = scene
+    frame, msgs = frames[0], messages[0]
+    cav = msgs[1]
+    dec = model.decode(cav.payload)
+    assert len(dec.boxes) and float(dec.boxes[:, 7].max()) < 0.98
+
+    def resent(boxes):
+        payload = codec.encode(dec.features, dec.psm, model.config.codec, boxes)
+        return [msgs[0], replace(cav, payload=payload), *msgs[2:]]
+
+    kept = dec.boxes[:-1]  # room for one more box within the edge's max_boxes
+    now = frame.t + 0.1
+    a, b = _pipeline(scene), _pipeline(scene)
+    ra = a.step(resent(kept), now)
+    # beside the first fused detection, in the CAV's grid frame
+    target = transform_boxes(invert_pose(ground_aligned(cav.pose)), ra.detections.boxes[:1])
+    forged = np.zeros((1, codec.BOX_FIELDS), np.float32)
+    forged[0, :7] = target[0]
+    forged[0, 0] += 1.0
+    forged[0, 7] = 0.99
+    with_forged = resent(np.vstack([kept, forged]))
+    rb = b.step(with_forged, now)
+    assert b.admission.unsupported_boxes == 1 and a.admission.unsupported_boxes == 0
+    assert b.rejected == {}  # the message itself is fused
+    np.testing.assert_array_equal(rb.detections.boxes, ra.detections.boxes)
+    np.testing.assert_array_equal(rb.detections.scores, ra.detections.scores)
+    unchecked = copy.deepcopy(model)
+    unchecked.config = replace(model.config, box_support_m=None)
+    c = EdgePipeline(
+        unchecked, predictor, PAPER_A10, policy("static-all"), clock=FakeClock(),
+        timing="modelled",
+    )  # fmt: skip
+    rc = c.step(with_forged, now)
+    assert c.admission.unsupported_boxes == 0
+    assert not np.array_equal(rc.detections.boxes, ra.detections.boxes)
+
+
 def test_a_late_packet_never_moves_the_represent_time_backwards(scene):
     frames, messages, _, _ = scene
     pipe = _pipeline(scene)

@@ -178,10 +178,13 @@ def test_the_edge_refines_with_the_boxes_each_message_carries(tiny_config):
     blank = (np.zeros((c, side, side), np.float32), np.zeros((2, side, side), np.float32))
     cav_box = np.array([[2.0, 0.0, -1.0, 4.5, 1.9, 1.6, 0.0, 0.9, 0.0]], np.float32)
     cav_pose = pose_matrix(8.0, 3.0, 1.8, np.pi / 2)  # facing north: its +x is the locale's +y
+    seen = blank[1].copy()
+    seen[0, 16, 17] = 0.9  # the CAV's PSM where its box is (x = 2 m, y = 0 in its grid)
     decoded = [
         model.decode(codec.encode(*blank)),
-        model.decode(codec.encode(*blank, boxes=cav_box)),
+        model.decode(codec.encode(blank[0], seen, boxes=cav_box)),
     ]
+    assert len(decoded[1].boxes) == 1
     poses = [pose_matrix(0.0, 0.0, 5.0, 0.0), cav_pose]
     fused = _dets([car(8.0, 5.6, yaw=np.pi / 2)], [0.9])
     moved = model.refined(fused, decoded, poses)

@@ -1,5 +1,6 @@
 import tracemalloc
 import zlib
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -184,6 +185,37 @@ def test_boxes_travel_with_the_features_and_are_checked():
         encode(feats, psm, boxes=sent[:, :7])
 
 
+def test_a_box_its_own_psm_does_not_support_is_left_out_and_counted():
+    # cells of 1 m on the 40-cell grid (±20 m): the PSM is 0.9 on rows 10-13 × cols
+    # 20-24 (y -9.5..-6.5, x 0.5..4.5) and 0.7 at row 30, col 5 (x -14.5, y 10.5)
+    feats, psm = _maps()
+    checked = CodecLimits(
+        channels=8, anchors=2, side=SIDE, max_cells=SIDE * SIDE, cell_m=1.0, box_support_m=3.0
+    )
+    boxes = np.zeros((8, codec.BOX_FIELDS), np.float32)
+    boxes[:, 3:6] = (4.5, 1.9, 1.6)
+    boxes[:, [0, 1, 7]] = [
+        (2.5, -8.0, 0.9),  # on the blob, as confident as it: kept
+        (2.5, -8.0, 0.95),  # on the blob, more confident than any of its cells
+        (7.0, -8.0, 0.5),  # 2.5 m from the blob's edge cell: kept
+        (9.0, -8.0, 0.5),  # 4.5 m from it
+        (-14.5, 10.5, 0.7),  # on the single cell: kept
+        (-14.5, 10.5, 0.8),  # more confident than it
+        (-14.5, -10.0, 0.3),  # where the PSM is empty
+        (100.0, 0.0, 0.3),  # beyond the grid
+    ]
+    message = encode(feats, psm, CodecConfig(max_cells=SIDE * SIDE), boxes=boxes)
+    plain, out = decode(message, LIMITS), decode(message, checked)
+    assert len(plain.boxes) == 8 and plain.unsupported_boxes == 0  # unchecked limits
+    assert out.unsupported_boxes == 5
+    np.testing.assert_allclose(out.boxes, plain.boxes[[0, 2, 4]])
+    # the rest of the message decodes as sent
+    np.testing.assert_array_equal(out.psm_q, plain.psm_q)
+    np.testing.assert_array_equal(out.values, plain.values)
+    with pytest.raises(CodecError, match="box_support_m"):
+        CodecLimits(cell_m=1.0, box_support_m=float("nan"))
+
+
 def _wire(boxes: np.ndarray) -> bytes:
     """The wire rows of ``boxes``, cut from a real message."""
     feats, psm = _maps()
@@ -208,10 +240,13 @@ def test_a_version_2_message_still_decodes_without_boxes():
 
 
 def test_the_default_limits_are_the_shipped_models_grid():
-    from conductor.perception.model import PerceptionConfig
+    from conductor.perception.model import BOX_SUPPORT_M, PerceptionConfig
 
     cfg = PerceptionConfig()
-    assert cfg.codec_limits == CodecLimits()
+    # the same grid; the model's edge also checks each box against the sender's PSM
+    assert cfg.codec_limits == replace(
+        CodecLimits(), cell_m=cfg.grid.out_cell, box_support_m=BOX_SUPPORT_M
+    )
     # The largest message the encoder can make for that grid passes the size check.
     rng = np.random.default_rng(1)
     side, c = cfg.grid.out_size, cfg.net.compressed_channels

@@ -69,6 +69,7 @@ RUN_LABELS = {
     "updates": "updates",
     "skipped_cycles": "cycles with nothing to publish (no RSU message and no CAV to fuse)",
     "cycles_without_rsu": "cycles published without the RSU's message (its CAVs fused)",
+    "unsupported_boxes": "uplinked boxes left out: their sender's PSM does not support them",
     "n_agents_mean": "cooperating agents N, mean",
     "k_cav_mean": "K*_cav, mean",
     "edge_mean_ms": "edge compute, mean ms",

@@ -20,6 +20,9 @@ The edge keeps its own notion of time, the cycle clock ``now`` handed to ``step`
   honest one; a forger copying an agent's id, kind and a plausible time can so deny
   that agent a cycle, which only authenticated senders prevent);
 * ``undecodable``: its payload fails the codec's checks (size, grid, CRC, values);
+* (not a message rejection) ``unsupported_boxes`` counts the boxes of admitted messages
+  that their own PSM does not support (``codec.supported_boxes``): the decoder leaves
+  them out, and the message's features, PSM and other boxes are fused as sent;
 * ``pose_inconsistent`` (only with ``AdmissionConfig.pose_check``): a CAV chosen for
   fusion whose map, under its claimed pose, disagrees with the anchor's where both see
   the same objects (:mod:`conductor.edge.pose_check`: a shifted or turned pose
@@ -112,6 +115,8 @@ class Admission:
     # the last cycle's pose verdicts by CAV id (with ``config.pose_check``)
     pose_checks: dict[int, PoseCheck] = field(default_factory=dict)
     anchor_absent_cycles: int = 0  # admitted with a stand-in for the RSU's message
+    # boxes of admitted messages left out because their own PSM does not support them
+    unsupported_boxes: int = 0
     # the RSU's last accepted message and its decoded map (its pose and map shape)
     _anchor: tuple[FeatureMessage, codec.Decoded] | None = None
 
@@ -154,6 +159,9 @@ class Admission:
                 kept.append((m, decode(m.payload)))
             except codec.CodecError:
                 self.rejected["undecodable"] += 1
+                continue
+            # (a decode of another kind than codec.Decoded drops no boxes)
+            self.unsupported_boxes += getattr(kept[-1][1], "unsupported_boxes", 0)
         kept.sort(key=lambda md: (md[0].agent_id != cfg.rsu_id, md[0].agent_id))
         absent = not kept or kept[0][0].agent_id != cfg.rsu_id
         if absent:

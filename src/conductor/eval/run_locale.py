@@ -129,6 +129,7 @@ def run_policy(
     summary["rejected_messages"] = float(sum(pipe.rejected.values()))
     summary["skipped_cycles"] = float(counters["no_rsu_message"])
     summary["cycles_without_rsu"] = float(pipe.admission.anchor_absent_cycles)
+    summary["unsupported_boxes"] = float(pipe.admission.unsupported_boxes)
     return rows, summary
 
 

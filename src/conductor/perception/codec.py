@@ -24,7 +24,17 @@ expected number of bytes, rejects trailing data and checks the decoded values
 (strictly increasing cell indices, finite features within ``max_abs_feature``,
 box centres inside ``max_box_range_m``, sizes in (0, ``max_box_size_m``], headings
 within ±π, classes known; n_boxes ≤ ``max_boxes`` on the header).
-Every failure is a :class:`CodecError`. The CRC catches corruption, not forgery:
+Every failure is a :class:`CodecError`.
+
+With ``CodecLimits.cell_m`` and ``box_support_m`` set (the edge's model sets both), a
+box must also lie where the message's own PSM says something is: within
+``box_support_m`` of a cell whose PSM (max over anchors) is at least the box's score,
+less one quantum. An honest box passes by construction (its score is the PSM at its own
+anchor cell; measured on 8,637 boxes of six dev locales, the farthest such cell was
+2.3 m away; the default reach is 4 m). A box the PSM does not support is left out of
+``Decoded.boxes`` and counted in ``Decoded.unsupported_boxes``; the features, PSM and
+other boxes of the message still decode (``decisions/2026-12-25-box-support.md``).
+The CRC catches corruption, not forgery:
 authenticating senders is the service's job. :class:`Decoded` stays sparse (the
 sent cells and the uint8 PSM), so a decode allocates about what the message holds;
 the dense maps are built on demand, by fusion, one chunk at a time.
@@ -32,6 +42,7 @@ the dense maps are built on demand, by fusion, one chunk at a time.
 
 from __future__ import annotations
 
+import math
 import struct
 import zlib
 from dataclasses import dataclass, field
@@ -88,6 +99,11 @@ class CodecLimits:
     max_boxes: int = 200  # the detector's max_detections
     max_box_range_m: float = 300.0  # |x|, |y|, |z| of a box centre in the sender's frame
     max_box_size_m: float = 40.0  # a box's length, width and height
+    # the sender grid's PSM cell (m) and how far from PSM evidence at least as
+    # confident as a box its centre may lie; either None: boxes are not checked
+    # against the PSM
+    cell_m: float | None = None
+    box_support_m: float | None = None
 
     def __post_init__(self) -> None:
         if not (0 < self.channels <= MAX_CHANNELS and 0 < self.anchors <= 255):
@@ -106,6 +122,11 @@ class CodecLimits:
                 f"invalid limits: max_box_range_m={self.max_box_range_m} "
                 f"max_box_size_m={self.max_box_size_m}"
             )
+
+        for name in ("cell_m", "box_support_m"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise CodecError(f"invalid limits: {name}={value}")
 
     @property
     def index_dtype(self) -> np.dtype:
@@ -141,6 +162,8 @@ class Decoded:
     values: np.ndarray
     psm_q: np.ndarray
     boxes: np.ndarray = field(default_factory=lambda: np.zeros((0, BOX_FIELDS), np.float32))
+    # boxes the message sent that its own PSM does not support (left out of ``boxes``)
+    unsupported_boxes: int = 0
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -358,7 +381,37 @@ def decode(message: bytes, limits: CodecLimits = CodecLimits()) -> Decoded:
     psm_off = off + n * c * 2
     psm_q = np.frombuffer(body, dtype=np.uint8, count=a * h * w, offset=psm_off).reshape(a, h, w)
     wire = np.frombuffer(body, dtype=_BOX_WIRE, count=m, offset=psm_off + a * h * w)
-    return Decoded(cells, values, psm_q, _checked_boxes(wire, limits))
+    boxes = _checked_boxes(wire, limits)
+    if len(boxes) and limits.cell_m is not None and limits.box_support_m is not None:
+        keep = supported_boxes(boxes, psm_q, limits.cell_m, limits.box_support_m)
+        if not keep.all():
+            return Decoded(cells, values, psm_q, boxes[keep], int((~keep).sum()))
+    return Decoded(cells, values, psm_q, boxes)
+
+
+def supported_boxes(
+    boxes: np.ndarray, psm_q: np.ndarray, cell_m: float, reach_m: float
+) -> np.ndarray:
+    """(m,) bool: each (m, 9) box has, within ``reach_m`` of its centre, a cell of the
+    (A, S, S) uint8 PSM (a grid of ``cell_m`` cells centred on the sender) whose max over
+    anchors is at least the box's quantized score less one quantum."""
+    best = psm_q.max(axis=0)
+    side = best.shape[0]
+    half = side * cell_m / 2.0
+    k = int(np.ceil(reach_m / cell_m))
+    centre = -half + (np.arange(side) + 0.5) * cell_m
+    need = np.round(boxes[:, 7].astype(np.float64) * 255.0) - 1
+    out = np.zeros(len(boxes), bool)
+    for i, (x, y) in enumerate(boxes[:, :2].astype(np.float64)):
+        r0, c0 = int(np.floor((y + half) / cell_m)), int(np.floor((x + half) / cell_m))
+        rows = slice(max(r0 - k, 0), min(r0 + k + 1, side))
+        cols = slice(max(c0 - k, 0), min(c0 + k + 1, side))
+        window = best[rows, cols]
+        if not window.size:
+            continue
+        near = np.hypot(centre[cols][None, :] - x, centre[rows][:, None] - y) <= reach_m
+        out[i] = bool(np.any(window[near] >= need[i]))
+    return out
 
 
 def _checked_boxes(wire: np.ndarray, limits: CodecLimits) -> np.ndarray:

@@ -64,6 +64,10 @@ def weights_for(world: str) -> Path:
 
 DEFAULT_WEIGHTS = weights_for(DEFAULT_WORLD)
 ENCODER_DTYPES = ("fp32", "bf16")
+# how far from PSM evidence at least as confident as itself an uplinked box's centre may
+# lie (codec.CodecLimits.box_support_m): 1.7x the farthest of 8,637 honest boxes on six
+# dev locales (2.3 m), about three PSM cells (decisions/2026-12-25-box-support.md)
+BOX_SUPPORT_M = 4.0
 
 
 def native_bf16() -> bool:
@@ -118,9 +122,16 @@ class PerceptionConfig:
     uplink_boxes: bool = True
     refine_boxes: bool = True
     refine: RefineConfig = field(default_factory=RefineConfig)
+    # the edge leaves out an uplinked box whose centre lies farther than this from
+    # the sender's own PSM evidence at least as confident as the box (codec.
+    # CodecLimits.box_support_m; decisions/2026-12-25-box-support.md); None: no check
+    box_support_m: float | None = BOX_SUPPORT_M
 
     def __post_init__(self) -> None:
         check_canvas(self.canvas)
+        reach = self.box_support_m
+        if reach is not None and not (np.isfinite(reach) and reach > 0):
+            raise ConfigError(f"PerceptionConfig.box_support_m must be None or > 0, got {reach}")
         if self.warp_sampling not in WARP_SAMPLINGS:
             raise ConfigError(
                 f"PerceptionConfig.warp_sampling must be one of {', '.join(WARP_SAMPLINGS)}, "
@@ -145,6 +156,8 @@ class PerceptionConfig:
             side=self.grid.out_size,
             max_cells=self.codec.max_cells,
             max_boxes=self.max_detections,
+            cell_m=self.grid.out_cell,
+            box_support_m=self.box_support_m,
         )
 
 

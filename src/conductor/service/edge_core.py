@@ -297,6 +297,8 @@ class EdgeCore:
         out.update({f"pending.{k}": v for k, v in self.pending.dropped.items()})
         out.update({f"jitter.{k}": v for k, v in self.buffer.dropped.items()})
         out.update({f"admission.{k}": v for k, v in self.pipeline.rejected.items()})
+        if self.pipeline.admission.unsupported_boxes:  # boxes, not messages
+            out["admission.unsupported_boxes"] = self.pipeline.admission.unsupported_boxes
         return out
 
 

@@ -37,21 +37,27 @@ def make_source(
     oracle_seen_only: bool = False,
     encoder: SweepEncoder | None = None,
 ) -> WorldModelSource:
-    """``encoder``: one sweep memo shared by the runs of one scenario cell and seed."""
+    """``encoder``: one sweep memo shared by the runs of one scenario cell and seed
+    (None: a fresh one over the shipped perception with the closed loop's defaults,
+    ``sensing.shipped_encoder``)."""
     from conductor.closedloop.edge_source import EDGE_POLICIES, edge_source, late_source
     from conductor.closedloop.runner import OracleSource
+    from conductor.closedloop.sensing import shipped_encoder
 
     if method == "oracle":
         return OracleSource(delay_ms / 1e3, oracle_seen_only)
+    if method not in METHODS:
+        raise ConfigError(f"unknown closed-loop method {method!r} (known: {', '.join(METHODS)})")
+    if encoder is None:
+        encoder = shipped_encoder(scenario)
     if method in EDGE_POLICIES:
         return edge_source(method, scenario.sim, scenario.seed, encoder=encoder)
     if method in ("late", "late-paper", "late-wbf", "ego-only"):
         return late_source(method, scenario.sim, scenario.seed, encoder=encoder)
     if method == "cmp":
         from conductor.closedloop.cmp_source import CmpSource
-        from conductor.closedloop.sensing import SweepEncoder
         from conductor.eval.edge_setup import shipped_models
 
-        model, predictor = shipped_models(scenario.sim, scenario.seed)
-        return CmpSource(encoder or SweepEncoder(model), predictor, scenario.seed)
-    raise ConfigError(f"unknown closed-loop method {method!r} (known: {', '.join(METHODS)})")
+        predictor = shipped_models(scenario.sim, scenario.seed)[1]
+        return CmpSource(encoder, predictor, scenario.seed)
+    raise AssertionError(f"closed-loop method {method!r} has no source")  # METHODS checked

@@ -278,3 +278,21 @@ def test_frames_a_gate_process_passed_give_the_same_world_models(scene, setup):
     env = open_passed(seal(keys[m.agent_id], m, seq()))
     assert env.message.agent_id == m.agent_id and env.message.payload == m.payload
     np.testing.assert_array_equal(env.message.pose, m.pose)
+
+
+def test_the_service_counts_uplinked_boxes_their_senders_psm_does_not_support(scene, setup):
+    frames, messages, keys = setup
+    _, _, model, _ = scene
+    core, seq = _core(scene, keys), Seq()
+    f, ms = frames[0], messages[0]
+    cav = ms[1]
+    dec = model.decode(cav.payload)
+    forged = dec.boxes[:1].copy()
+    forged[0, 7] = 0.99  # far more confident than the untrained sender's PSM anywhere
+    payload = codec.encode(dec.features, dec.psm, model.config.codec, [*dec.boxes[:-1], *forged])
+    for m in ms:
+        msg = _shift(m, payload=payload if m is cav else None)
+        core.intake(seal(keys[m.agent_id], msg, seq()), f.t + BASE + 0.02)
+    res = core.cycle(f.t + BASE + 0.06).result
+    assert core.rejected() == {"admission.unsupported_boxes": 1}
+    assert cav.agent_id in res.decision.selected_ids  # the message itself is fused

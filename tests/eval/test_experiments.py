@@ -297,3 +297,30 @@ def test_unknown_experiment_is_a_clear_error():
 
     with pytest.raises(ConfigError, match="unknown experiment"):
         experiment("figure-99")
+
+
+def test_fig7_draws_a_bar_per_cell_and_method_with_its_min_ttc_and_the_papers_value():
+    import matplotlib.pyplot as plt
+
+    from conductor.eval.experiments.figures import _fig7
+    from conductor.eval.experiments.result import ExperimentResult
+
+    def row(vis, load, method, success, ttc):
+        return {"kind": "matrix", "geometry": "scp", "visibility": vis, "load": load,
+                "method": method, "success": success, "min_ttc_median_s": ttc}  # fmt: skip
+
+    rows = [
+        row("clear", 4, "late", 1.0, 1.8), row("clear", 4, "joint", 0.9, float("inf")),
+        row("occluded", 12, "late", 0.5, 0.7), row("occluded", 12, "joint", 0.8, 1.2),
+        {"kind": "matrix", "geometry": "ltap", "visibility": "clear", "load": 4,
+         "method": "late", "success": 0.1, "min_ttc_median_s": 9.9},
+    ]  # fmt: skip
+    res = ExperimentResult("closed_loop", "t", rows, {}, {"scp_occluded_12_joint_success": 0.9})
+    fig, ax = plt.subplots()
+    _fig7(res, ax, "scp")
+    heights = sorted(round(p.get_height(), 2) for p in ax.patches)
+    assert heights == [0.5, 0.8, 0.9, 1.0]  # this geometry's four bars only
+    assert sorted(t.get_text() for t in ax.texts) == ["0.7", "1.2", "1.8", "–"]
+    (paper,) = ax.collections  # the one value the paper states here
+    assert paper.get_segments()[0][0][1] == 0.9
+    plt.close(fig)

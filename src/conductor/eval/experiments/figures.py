@@ -10,6 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from conductor.eval.experiments.closed_loop import ORACLE_LOAD  # noqa: E402
 from conductor.eval.experiments.result import ExperimentResult  # noqa: E402
 from conductor.network.aoi import AOI_BOUND_MS  # noqa: E402
 
@@ -63,9 +64,48 @@ def _hindsight(res: ExperimentResult, ax) -> None:
     ax.legend(fontsize=7)
 
 
+def closed_loop_geometries(res: ExperimentResult) -> list[str]:
+    """The geometries of the closed-loop method matrix, in run order."""
+    return list(dict.fromkeys(r["geometry"] for r in _by(res.rows, "kind", "matrix")))
+
+
+def _fig7(res: ExperimentResult, ax, geometry: str) -> None:
+    """Fig. 7 for one geometry: success per (visibility, load) cell, a bar per method,
+    its median min-TTC (s) over the bar, the paper's success as a black bar where it
+    states one."""
+    matrix = [r for r in _by(res.rows, "kind", "matrix") if r["geometry"] == geometry]
+    cells = list(dict.fromkeys((r["visibility"], r["load"]) for r in matrix))
+    methods = list(dict.fromkeys(r["method"] for r in matrix))
+    width = 0.8 / max(len(methods), 1)
+    x = np.arange(len(cells))
+    for i, method in enumerate(methods):
+        at = x + (i - (len(methods) - 1) / 2) * width
+        got = {(r["visibility"], r["load"]): r for r in _by(matrix, "method", method)}
+        ys = [got[c]["success"] if c in got else np.nan for c in cells]
+        ax.bar(at, ys, width, label=method)
+        for xi, c, y in zip(at, cells, ys, strict=True):
+            ttc = got[c]["min_ttc_median_s"] if c in got else np.nan
+            if np.isfinite(y):
+                text = "–" if not np.isfinite(ttc) else f"{ttc:.1f}"
+                ax.text(xi, y + 0.02, text, ha="center", va="bottom", fontsize=5, rotation=90)
+            paper = res.paper.get(f"{geometry}_{c[0]}_{c[1]}_{method}_success")
+            if paper is not None:
+                ax.hlines(paper, xi - width / 2, xi + width / 2, color="k", lw=2)
+    ax.set_xticks(x, [f"{v} {n}" for v, n in cells], fontsize=7)
+    ax.set_ylim(0, 1.25)
+    ax.set_ylabel("success (min-TTC s over the bar; black: paper)")
+    ax.set_title(f"{geometry}: success per cell (Fig. 7)", fontsize=8)
+    ax.legend(fontsize=6, ncol=2)
+
+
 def _closed_loop(res: ExperimentResult, axes) -> None:
-    """Fig. 8: success against the AoI the planner saw, per cell and method (marker
-    size: load; the shaded side is past the bound); the Oracle sweep beside it."""
+    """Fig. 7 per geometry (see ``_fig7``), then Fig. 8: success against the AoI the
+    planner saw, per cell and method (marker size: load; the shaded side is past the
+    bound); the Oracle sweep last."""
+    geometries = closed_loop_geometries(res)
+    for ax, geometry in zip(axes, geometries, strict=False):
+        _fig7(res, ax, geometry)
+    axes = axes[len(geometries) :]
     matrix = _by(res.rows, "kind", "matrix")
     markers = "os^Dv<>"
     methods = list(dict.fromkeys(r["method"] for r in matrix))
@@ -82,6 +122,7 @@ def _closed_loop(res: ExperimentResult, axes) -> None:
         )
     axes[0].axvspan(AOI_BOUND_MS, max(AOI_BOUND_MS * 1.5, axes[0].get_xlim()[1]), color="r",
                     alpha=0.08)  # fmt: skip
+    axes[0].set_title("success vs the AoI the planner saw (shaded: past 300 ms)", fontsize=8)
     axes[0].set_xlabel("AoI p95 the planner saw, median over seeds (ms)")
     axes[0].set_ylabel("success")
     axes[0].set_ylim(-0.05, 1.05)
@@ -92,6 +133,7 @@ def _closed_loop(res: ExperimentResult, axes) -> None:
     ]
     _lines(axes[1], sweep, "curve", "delay_ms", "success", "Oracle delay Δ (ms)", "success")
     axes[1].axhline(0.5, color="gray", ls=":", lw=1)
+    axes[1].set_title(f"Oracle delay sweep (clear, load {ORACLE_LOAD})", fontsize=8)
     axes[1].set_ylim(-0.05, 1.05)
 
 
@@ -99,7 +141,9 @@ def plot(res: ExperimentResult, path: Path) -> Path | None:
     """Draw ``res`` to ``path``; None when it has no rows to draw."""
     if not res.rows:
         return None
-    panels = {"selector_quality": 3, "aoi": 2, "closed_loop": 2}.get(res.name, 1)
+    panels = {"selector_quality": 3, "aoi": 2}.get(res.name, 1)
+    if res.name == "closed_loop":  # Fig. 7 per geometry, Fig. 8, the Oracle sweep
+        panels = len(closed_loop_geometries(res)) + 2
     fig, axes = plt.subplots(1, panels, figsize=(5 * panels if panels > 1 else 6, 4))
     ax0 = axes[0] if panels > 1 else axes
     name = res.name

@@ -324,3 +324,54 @@ def test_fig7_draws_a_bar_per_cell_and_method_with_its_min_ttc_and_the_papers_va
     (paper,) = ax.collections  # the one value the paper states here
     assert paper.get_segments()[0][0][1] == 0.9
     plt.close(fig)
+
+
+def test_table6_is_each_geometrys_occluded_stressed_cell_and_the_pooled_cmp_row():
+    from conductor.closedloop.matrix import Task
+    from conductor.eval.experiments.closed_loop import _table6
+
+    size = replace(
+        TINY,
+        closedloop_geometries=("ltap", "scp", "overtake"),
+        closedloop_cells=(("clear", 12), ("occluded", 4), ("occluded", 12)),
+        closedloop_methods=("joint", "cmp"),
+    )
+
+    def run(method, success, ttc):
+        return {"method": method, "success": success, "collision": not success,
+                "false_brakes": 0, "mean_speed": 10.0, "reference_speed": 10.0,
+                "min_ttc_s": ttc, "aoi_p95_ms": 250.0, "threat_first_known_s": 0.5,
+                "seed": 0}  # fmt: skip
+
+    matrix, runs = [], []
+    for g in size.closedloop_geometries:
+        for vis, load in size.closedloop_cells:
+            stressed = (vis, load) == ("occluded", 12)
+            matrix.append(Task(g, vis, load, 0, size.closedloop_methods))
+            cmp_ok = stressed and g == "ltap"  # the arm succeeds in LTAP/OD's only
+            runs.append([run("joint", stressed, 2.0), run("cmp", cmp_ok, 0.4)])
+    rows = _table6(size, matrix, runs)
+    assert [(r["geometry"], r["method"]) for r in rows] == [
+        ("ltap", "joint"), ("ltap", "cmp"), ("scp", "joint"), ("scp", "cmp"),
+        ("overtake", "joint"), ("overtake", "cmp"), ("ltap+scp", "cmp"),
+    ]  # fmt: skip
+    assert all(r["load"] == 12 for r in rows)
+    assert [r["success"] for r in rows if r["method"] == "joint"] == [1.0, 1.0, 1.0]
+    pooled = rows[-1]
+    assert pooled["success"] == 0.5 and pooled["runs"] == 2 and pooled["paper_success"] == 0.48
+    assert rows[2]["paper_success"] == 0.9 and rows[2]["paper_min_ttc_s"] == 2.0
+
+
+def test_a_results_further_tables_are_printed_whole_and_kept_in_the_json(tmp_path):
+    import json
+
+    from conductor.eval.experiments.result import ExperimentResult
+
+    rows = [{"i": i} for i in range(45)]
+    res = ExperimentResult("demo", "Demo", rows, {}, tables={"Every row": rows})
+    text = write_report({"demo": res}, tmp_path, {}).read_text()
+    assert "| … 5 more rows in the CSV |" in text  # the rows themselves are cut at 40
+    table = text.split("### Every row", 1)[1]
+    assert "| 44 |" in table and "more rows" not in table
+    blob = json.loads((tmp_path / "results.json").read_text())
+    assert blob["results"]["demo"]["tables"]["Every row"][44] == {"i": 44}

@@ -46,6 +46,23 @@ PAPER: dict[str, float] = {
     "scp_occluded_12_joint_success": 0.90,
     "scp_clear_12_static_success": 0.10,
     "scp_clear_12_joint_success": 0.90,
+    "overtake_occluded_12_late_success": 0.40,
+    "overtake_occluded_12_static_success": 0.10,
+    "overtake_occluded_12_joint_success": 0.90,
+    "overtake_clear_12_static_success": 0.20,
+    "overtake_clear_12_joint_success": 1.0,
+    # Table 6's min-TTC (s) of the occluded stressed cells
+    "ltap_occluded_12_late_min_ttc_s": 1.3,
+    "ltap_occluded_12_static_min_ttc_s": 1.0,
+    "ltap_occluded_12_joint_min_ttc_s": 2.1,
+    "scp_occluded_12_late_min_ttc_s": 1.0,
+    "scp_occluded_12_static_min_ttc_s": 0.7,
+    "scp_occluded_12_joint_min_ttc_s": 2.0,
+    "overtake_occluded_12_late_min_ttc_s": 1.5,
+    "overtake_occluded_12_static_min_ttc_s": 1.0,
+    "overtake_occluded_12_joint_min_ttc_s": 2.6,
+    # Table 6's CMP-class row: 21 occluded LTAP/OD and SCP runs pooled (mean min-TTC 0.5 s)
+    "cmp_occluded_crossings_success": 0.48,
     "ltap_oracle_inflection_ms": 300.0,
     "scp_oracle_inflection_ms": 300.0,
     "ltap_oracle_stale_inflection_ms": 300.0,
@@ -110,6 +127,67 @@ def _sweeps(size: Size) -> list[tuple[str, tuple[int, ...], str]]:
         for planner, field, infix in SWEEPS
         if getattr(size, field)
     ]
+
+
+TABLE6 = "Table 6: the occluded stressed cell per geometry (paper beside)"
+CROSSINGS = ("ltap", "scp")  # the paper pools its CMP-class row over these two
+
+
+def _table6(size: Size, matrix: list, matrix_runs: list) -> list[dict[str, Any]]:
+    """Per geometry, its occluded cell with the most CAVs: each method's success and
+    median min-TTC with the paper's; then the CMP-class arm pooled over the crossing
+    geometries, as the paper's row (21 runs there)."""
+    from conductor.closedloop.matrix import cell_figures
+
+    loads = [n for v, n in size.closedloop_cells if v == "occluded"]
+    if not loads:
+        return []
+    load = max(loads)
+
+    def runs_of(geometry: str, method: str) -> list[dict[str, Any]]:
+        return [
+            r
+            for task, task_runs in zip(matrix, matrix_runs, strict=True)
+            if (task.scenario, task.visibility, task.load) == (geometry, "occluded", load)
+            for r in task_runs
+            if r["method"] == method
+        ]
+
+    rows = []
+    for geometry in size.closedloop_geometries:
+        for method in size.closedloop_methods:
+            fig = cell_figures(runs_of(geometry, method))
+            key = f"{geometry}_occluded_{load}_{method}"
+            rows.append(
+                {
+                    "geometry": geometry,
+                    "load": load,
+                    "method": method,
+                    "success": fig["success"],
+                    "paper_success": PAPER.get(f"{key}_success", np.nan),
+                    "min_ttc_median_s": fig["min_ttc_median_s"],
+                    "paper_min_ttc_s": PAPER.get(f"{key}_min_ttc_s", np.nan),
+                    "collisions": fig["collisions"],
+                    "runs": fig["runs"],
+                }
+            )
+    crossings = [g for g in size.closedloop_geometries if g in CROSSINGS]
+    if "cmp" in size.closedloop_methods and crossings:
+        fig = cell_figures([r for g in crossings for r in runs_of(g, "cmp")])
+        rows.append(
+            {
+                "geometry": "+".join(crossings),
+                "load": load,
+                "method": "cmp",
+                "success": fig["success"],
+                "paper_success": PAPER["cmp_occluded_crossings_success"],
+                "min_ttc_median_s": fig["min_ttc_median_s"],
+                "paper_min_ttc_s": np.nan,  # the paper gives a mean, 0.5 s
+                "collisions": fig["collisions"],
+                "runs": fig["runs"],
+            }
+        )
+    return rows
 
 
 def direct(
@@ -201,6 +279,9 @@ def summarize(
                 )
             crossing = inflection([float(d) for d in delays], success)
             summary[f"{geometry}_{infix}_inflection_ms"] = np.nan if crossing is None else crossing
+    table6 = _table6(size, matrix, matrix_runs)
+    if table6 and table6[-1]["method"] == "cmp" and "+" in table6[-1]["geometry"]:
+        summary["cmp_occluded_crossings_success"] = table6[-1]["success"]
     first, last = size.closedloop_seed, size.closedloop_seed + size.closedloop_seeds - 1
     matrix_planner = planner_config(size.closedloop_planner)
     planner_note = size.closedloop_planner + (
@@ -214,6 +295,7 @@ def summarize(
         rows,
         summary,
         paper={k: v for k, v in PAPER.items() if k in summary},
+        tables={TABLE6: table6} if table6 else {},
         notes=[
             f"Report seeds {first}-{last} ({size.closedloop_seeds} per cell; the planner and "
             "the scenarios were developed on seeds 0-9). Success = no collision, no false "

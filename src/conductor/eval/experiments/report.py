@@ -46,6 +46,17 @@ def _json_safe(v: Any) -> Any:
     return v
 
 
+def _table(rows: list[dict[str, Any]], most: int) -> list[str]:
+    """A Markdown table of the first ``most`` of ``rows`` (every key a column)."""
+    keys = columns(rows)
+    lines = ["| " + " | ".join(keys) + " |", "|" + " --- |" * len(keys)]
+    for r in rows[:most]:
+        lines.append("| " + " | ".join(_fmt(r.get(k, "")) for k in keys) + " |")
+    if len(rows) > most:
+        lines.append(f"| … {len(rows) - most} more rows in the CSV |")
+    return [*lines, ""]
+
+
 def write_report(results: dict[str, ExperimentResult], out: Path, meta: dict[str, Any]) -> Path:
     """``out``/report.md plus <name>.csv and <name>.png per result and results.json."""
     out.mkdir(parents=True, exist_ok=True)
@@ -64,13 +75,9 @@ def write_report(results: dict[str, ExperimentResult], out: Path, meta: dict[str
             lines.append(f"| {key} | {_fmt(value)} | {_fmt(res.paper.get(key, float('nan')))} |")
         lines.append("")
         if res.rows:
-            keys = columns(res.rows)
-            lines += ["| " + " | ".join(keys) + " |", "|" + " --- |" * len(keys)]
-            for r in res.rows[:40]:
-                lines.append("| " + " | ".join(_fmt(r.get(k, "")) for k in keys) + " |")
-            if len(res.rows) > 40:
-                lines.append(f"| … {len(res.rows) - 40} more rows in the CSV |")
-            lines.append("")
+            lines += _table(res.rows, 40)
+        for title, rows in res.tables.items():
+            lines += [f"### {title}", "", *_table(rows, len(rows))]
         lines += [f"- {n}" for n in res.notes]
         lines.append(f"- data: [{res.name}.csv]({res.name}.csv)")
         if picture is not None:
@@ -87,6 +94,7 @@ def write_report(results: dict[str, ExperimentResult], out: Path, meta: dict[str
                 "paper": r.paper,
                 "rows": r.rows,
                 "notes": r.notes,
+                "tables": r.tables,
             }
             for n, r in results.items()
         },

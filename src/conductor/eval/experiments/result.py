@@ -15,7 +15,8 @@ from conductor.network.aoi import AOI_BOUND_MS
 class ExperimentResult:
     """rows: the figure's or table's data (one dict per point, written as CSV);
     summary: headline figures; paper: the paper's value for a summary key, where
-    the paper gives one; notes: how to read it, what differs."""
+    the paper gives one; notes: how to read it, what differs; tables: further
+    tables printed whole (rows stays the CSV's and is cut at 40 in the Markdown)."""
 
     name: str
     title: str
@@ -23,6 +24,8 @@ class ExperimentResult:
     summary: dict[str, float]
     paper: dict[str, float] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    # further tables the report prints whole, by title (e.g. the paper's Table 6)
+    tables: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
 
 
 def steady(rows: list[UpdateRow], warmup: int) -> list[UpdateRow]:

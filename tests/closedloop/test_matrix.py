@@ -54,3 +54,42 @@ def test_the_matrix_returns_each_tasks_runs_in_task_order_whatever_the_workers()
     assert results == run_matrix(tasks, workers=1)
     with pytest.raises(ConfigError):
         run_matrix(tasks, workers=0)
+
+
+def test_a_cached_matrix_resumes_from_the_tasks_an_earlier_run_finished(tmp_path, monkeypatch):
+    import numpy as np
+
+    from conductor.closedloop import matrix, task_cache
+
+    ran = []
+
+    def fake(task):
+        ran.append(task.seed)
+        if task.seed == 2 and len(ran) == 3:
+            raise KeyboardInterrupt  # the first run stops at its third task
+        return [{**_summary(task.seed, True, ttc=math.inf), "method": m,
+                 "mean_speed": np.float64(6.5), "collision": np.bool_(False)}
+                for m in task.methods]  # fmt: skip
+
+    monkeypatch.setattr(matrix, "run_task", fake)
+    tasks = [Task("ltap", "clear", 4, s, ("late", "joint")) for s in range(4)]
+    with pytest.raises(KeyboardInterrupt):
+        run_matrix(tasks, cache_dir=tmp_path)
+    assert ran == [0, 1, 2] and len(list(tmp_path.glob("*.json"))) == 2
+    done = run_matrix(tasks, cache_dir=tmp_path)
+    assert ran == [0, 1, 2, 2, 3]  # only the tasks not yet finished run again
+    assert [[r["method"] for r in runs] for runs in done] == [["late", "joint"]] * 4
+    assert done[0][0]["min_ttc_s"] == math.inf and done[0][0]["mean_speed"] == 6.5
+    # every task cached: no worker pool starts, nothing runs
+    assert run_matrix(tasks, workers=2, cache_dir=tmp_path) == done and len(ran) == 5
+    # another option of the same cell and seed is another task; a damaged entry is a miss
+    other = [Task("ltap", "clear", 4, 0, ("late", "joint"), planner="authors")]
+    run_matrix(other, cache_dir=tmp_path)
+    assert ran[-1] == 0
+    task_cache.entry_path(tmp_path, tasks[1]).write_text('{"key": "x", "runs": [')
+    run_matrix(tasks[:2], cache_dir=tmp_path)
+    assert ran[-1] == 1 and ran.count(1) == 2
+    # and an entry written by other code is never read
+    monkeypatch.setattr(task_cache, "package_hash", lambda: "changed")
+    run_matrix(tasks[:1], cache_dir=tmp_path)
+    assert ran.count(0) == 3

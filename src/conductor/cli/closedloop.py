@@ -143,6 +143,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="matrix, sweep: processes (each with --threads compute threads)",
     )
     p.add_argument("--out", type=Path, default=Path("runs/closedloop"), help="output folder")
+    p.add_argument(
+        "--cache",
+        type=Path,
+        help="matrix, sweep: keep each finished (cell, seed) task's runs here and read back "
+        "the ones an earlier run of the same code and options finished, so a stopped "
+        "matrix resumes (closedloop.task_cache)",
+    )
     p.add_argument("--no-animation", action="store_true", help="run: skip the animated BEV (GIF)")
     add_threads(p)
     add_encoder_dtype(p, CLOSED_LOOP_ENCODER_DTYPE)
@@ -238,7 +245,7 @@ def _sweep(args: argparse.Namespace) -> int:
         for d in args.delays
         for seed in args.seeds
     ]
-    done = run_matrix(tasks, args.workers, args.threads)
+    done = run_matrix(tasks, args.workers, args.threads, cache_dir=args.cache)
     runs_of = {(t.oracle_delay_ms, t.seed): r[0] for t, r in zip(tasks, done, strict=True)}
     rows, cells = [], []
     for delay in args.delays:
@@ -317,7 +324,7 @@ def _matrix(args: argparse.Namespace) -> int:
         line = ", ".join(f"{r['method']} {_outcome(r)}" for r in runs)
         console.print(f"{task.visibility} load {task.load} seed {task.seed}: {line}")
 
-    results = run_matrix(tasks, args.workers, args.threads, on_done=done)
+    results = run_matrix(tasks, args.workers, args.threads, on_done=done, cache_dir=args.cache)
     cells: list[dict[str, Any]] = []
     rows = []
     for vis in args.visibilities:

@@ -64,7 +64,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=1,
         help="compute threads per worker (torch and BLAS)",
     )
-    p.add_argument("--cache", type=Path, help="keep encoded scenarios here between runs")
+    p.add_argument(
+        "--cache",
+        type=Path,
+        help="keep encoded scenarios here between runs, and the closed loop's finished "
+        "tasks under DIR/closed-loop (a stopped closed-loop section resumes)",
+    )
     add_world(p)
     add_encoder_dtype(p, CLOSED_LOOP_ENCODER_DTYPE, where="closed loop: ")
     p.add_argument(

@@ -12,10 +12,12 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from conductor.closedloop import task_cache
 from conductor.closedloop.methods import CLOSED_LOOP_ENCODER_DTYPE, CLOSED_LOOP_WORLD
 from conductor.closedloop.planner import DEFAULT_PLANNER, PlannerConfig
 from conductor.core.errors import ConfigError
@@ -74,26 +76,41 @@ def run_matrix(
     workers: int = 1,
     threads: int = 1,
     on_done: Callable[[Task, list[dict[str, Any]]], None] | None = None,
+    cache_dir: Path | None = None,
 ) -> list[list[dict[str, Any]]]:
-    """Each task's summaries, in task order (``on_done`` sees each as it finishes)."""
+    """Each task's summaries, in task order (``on_done`` sees each, in task order).
+    With ``cache_dir``, a task finished by an earlier run of the same code is read
+    back, and each task run now is kept there as it finishes (``task_cache``)."""
     if workers < 1 or threads < 1:
         raise ConfigError("workers and threads must be >= 1")
-    if workers == 1:
-        init_worker(threads)
-        results = []
-        for task in tasks:
-            results.append(run_task(task))
+    cached = [task_cache.load(cache_dir, t) if cache_dir else None for t in tasks]
+    results: list[list[dict[str, Any]]] = []
+    if workers == 1 or all(c is not None for c in cached):
+        if any(c is None for c in cached):
+            init_worker(threads)
+        for task, hit in zip(tasks, cached, strict=True):
+            results.append(hit if hit is not None else run_and_keep(task, cache_dir))
             if on_done:
                 on_done(task, results[-1])
         return results
     with process_pool(workers, threads) as pool:
-        futures = [pool.submit(run_task, t) for t in tasks]
-        results = []
-        for task, fut in zip(tasks, futures, strict=True):
-            results.append(fut.result())
+        futures = [
+            None if hit is not None else pool.submit(run_and_keep, t, cache_dir)
+            for t, hit in zip(tasks, cached, strict=True)
+        ]
+        for task, hit, fut in zip(tasks, cached, futures, strict=True):
+            results.append(fut.result() if fut is not None else hit or [])
             if on_done:
                 on_done(task, results[-1])
         return results
+
+
+def run_and_keep(task: Task, cache_dir: Path | None) -> list[dict[str, Any]]:
+    """``run_task``, its summaries kept in ``cache_dir`` (when given) once it is done."""
+    runs = run_task(task)
+    if cache_dir is not None:
+        task_cache.save(cache_dir, task, runs)
+    return runs
 
 
 def cell_figures(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:

@@ -2,7 +2,8 @@
 
 Every module has ``NAME``, ``cells(size, profile)`` (the policy runs it needs) and
 ``build(size, results, profile)`` (an :class:`ExperimentResult` from those runs);
-``closed_loop`` instead has ``direct(size, profile, workers, threads, on_progress)``:
+``closed_loop`` instead has ``direct(size, profile, workers, threads, on_progress,
+cache_dir)``:
 its runs are closed-loop simulations, not replays of encoded scenarios.
 Cells shared by several results (e.g. Joint on locale-a) run once. ``run`` does one
 experiment serially; :mod:`conductor.eval.experiments.runner` runs many on a pool.

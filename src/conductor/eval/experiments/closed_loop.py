@@ -20,6 +20,7 @@ on; the planner and the scenarios were developed on seeds 0–9):
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -196,7 +197,10 @@ def direct(
     workers: int = 1,
     threads: int = 1,
     on_progress: Callable[[str, int, int], None] | None = None,
+    cache_dir: Path | None = None,
 ) -> ExperimentResult:
+    """Every task of ``size`` (with ``cache_dir``: the closed loop's finished tasks kept
+    there and read back, ``closedloop.task_cache``) and its figures."""
     from conductor.closedloop.matrix import run_matrix
 
     matrix, sweep = tasks(size)
@@ -208,7 +212,7 @@ def direct(
         if on_progress:
             on_progress("closed loop", done[0], len(everything))
 
-    results = run_matrix(everything, workers, threads, on_done=tick)
+    results = run_matrix(everything, workers, threads, on_done=tick, cache_dir=cache_dir)
     return summarize(size, matrix, results[: len(matrix)], sweep, results[len(matrix) :])
 
 

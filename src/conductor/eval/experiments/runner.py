@@ -59,7 +59,8 @@ def run_experiments(
     built = {m.NAME: m.build(size, results, profile) for m in pooled}
     for m in modules:
         if hasattr(m, "direct"):
-            built[m.NAME] = m.direct(size, profile, workers, threads, on_progress)
+            kept = cache_dir / "closed-loop" if cache_dir is not None else None
+            built[m.NAME] = m.direct(size, profile, workers, threads, on_progress, kept)
     return {m.NAME: built[m.NAME] for m in modules}
 
 

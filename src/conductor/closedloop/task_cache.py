@@ -9,7 +9,8 @@ them instead of simulating again: a matrix or a ``reproduce`` stopped part-way
 An entry's key covers everything that decides its runs: the package version, a hash
 of every source and weights file of the package (any change of code or weights is a
 miss), and the task itself (its scenario, cell, seed, methods, Oracle delay, planner,
-world, encoder dtype, sampling, lattice, refinement and confidence cut). An entry whose
+world, encoder dtype as this CPU resolves it, sampling, lattice, refinement and
+confidence cut). An entry whose
 key differs, that is too large, or that does not parse as the expected shape is a
 miss (recomputed and overwritten), never an error, and reading one never runs code.
 Entries are written whole (a temporary file renamed into place), so a run stopped
@@ -50,7 +51,12 @@ def package_hash() -> str:
 
 
 def entry_key(task: Task) -> str:
-    parts = (FORMAT_VERSION, __version__, package_hash(), repr(task))
+    """The full key of the task's entry ("auto" dtypes as this CPU resolves them, so a
+    cache copied to another machine is not read where it would differ)."""
+    from conductor.perception.model import resolve_encoder_dtype
+
+    dtype = resolve_encoder_dtype(task.encoder_dtype)
+    parts = (FORMAT_VERSION, __version__, package_hash(), dtype, repr(task))
     return hashlib.sha1("|".join(map(str, parts)).encode()).hexdigest()
 
 

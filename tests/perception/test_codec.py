@@ -192,7 +192,7 @@ def test_a_box_its_own_psm_does_not_support_is_left_out_and_counted():
     checked = CodecLimits(
         channels=8, anchors=2, side=SIDE, max_cells=SIDE * SIDE, cell_m=1.0, box_support_m=3.0
     )
-    boxes = np.zeros((8, codec.BOX_FIELDS), np.float32)
+    boxes = np.zeros((9, codec.BOX_FIELDS), np.float32)
     boxes[:, 3:6] = (4.5, 1.9, 1.6)
     boxes[:, [0, 1, 7]] = [
         (2.5, -8.0, 0.9),  # on the blob, as confident as it: kept
@@ -203,11 +203,12 @@ def test_a_box_its_own_psm_does_not_support_is_left_out_and_counted():
         (-14.5, 10.5, 0.8),  # more confident than it
         (-14.5, -10.0, 0.3),  # where the PSM is empty
         (100.0, 0.0, 0.3),  # beyond the grid
+        (-30.0, -8.0, 0.01),  # 10 m beyond its edge, the blob's row (nothing wraps round)
     ]
     message = encode(feats, psm, CodecConfig(max_cells=SIDE * SIDE), boxes=boxes)
     plain, out = decode(message, LIMITS), decode(message, checked)
-    assert len(plain.boxes) == 8 and plain.unsupported_boxes == 0  # unchecked limits
-    assert out.unsupported_boxes == 5
+    assert len(plain.boxes) == 9 and plain.unsupported_boxes == 0  # unchecked limits
+    assert out.unsupported_boxes == 6
     np.testing.assert_allclose(out.boxes, plain.boxes[[0, 2, 4]])
     # the rest of the message decodes as sent
     np.testing.assert_array_equal(out.psm_q, plain.psm_q)

@@ -404,8 +404,8 @@ def supported_boxes(
     out = np.zeros(len(boxes), bool)
     for i, (x, y) in enumerate(boxes[:, :2].astype(np.float64)):
         r0, c0 = int(np.floor((y + half) / cell_m)), int(np.floor((x + half) / cell_m))
-        rows = slice(max(r0 - k, 0), min(r0 + k + 1, side))
-        cols = slice(max(c0 - k, 0), min(c0 + k + 1, side))
+        rows = slice(min(max(r0 - k, 0), side), min(max(r0 + k + 1, 0), side))
+        cols = slice(min(max(c0 - k, 0), side), min(max(c0 + k + 1, 0), side))
         window = best[rows, cols]
         if not window.size:
             continue

@@ -55,9 +55,29 @@ TINY = Size(
 
 
 @pytest.fixture(scope="module")
-def results(tmp_path_factory):
-    cache = tmp_path_factory.mktemp("cells")
-    return run_experiments(list(EXPERIMENTS), TINY, "paper-a10", cache, workers=1)
+def cells_cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("cells")
+
+
+@pytest.fixture(scope="module")
+def results(cells_cache):
+    return run_experiments(list(EXPERIMENTS), TINY, "paper-a10", cells_cache, workers=1)
+
+
+def test_a_rerun_reads_the_closed_loops_finished_tasks_back(results, cells_cache, monkeypatch):
+    from conductor.closedloop import matrix
+    from conductor.eval.experiments.closed_loop import tasks
+
+    kept = list((cells_cache / "closed-loop").glob("*.json"))
+    assert len(kept) == sum(map(len, tasks(TINY)))  # every matrix and sweep task
+
+    def never(task):
+        raise AssertionError(f"{task} ran again")
+
+    monkeypatch.setattr(matrix, "run_task", never)
+    again = run_experiments(["closed_loop"], TINY, "paper-a10", cells_cache, workers=1)
+    assert again["closed_loop"].summary == results["closed_loop"].summary
+    assert again["closed_loop"].rows == results["closed_loop"].rows
 
 
 def test_the_controller_studies_compare_like_with_like(results):

@@ -110,23 +110,26 @@ def _closed_loop(res: ExperimentResult, axes) -> None:
     markers = "os^Dv<>"
     methods = list(dict.fromkeys(r["method"] for r in matrix))
     loads = sorted({r["load"] for r in matrix}) or [0]
-    for i, method in enumerate(methods):
-        sel = _by(matrix, "method", method)
-        axes[0].scatter(
-            [r["aoi_p95_median_ms"] for r in sel],
-            [r["success"] for r in sel],
-            s=[30 + 60 * loads.index(r["load"]) for r in sel],
-            marker=markers[i % len(markers)],
-            label=method,
-            alpha=0.7,
-        )
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]  # Fig. 7's, by method
+    for i, method in enumerate(methods):  # colour: method; marker: geometry; size: load
+        for j, geometry in enumerate(geometries):
+            sel = [r for r in _by(matrix, "method", method) if r["geometry"] == geometry]
+            axes[0].scatter(
+                [r["aoi_p95_median_ms"] for r in sel],
+                [r["success"] for r in sel],
+                s=[30 + 60 * loads.index(r["load"]) for r in sel],
+                marker=markers[j % len(markers)],
+                color=colours[i % len(colours)],
+                label=f"{method}, {geometry}" if len(geometries) > 1 else method,
+                alpha=0.7,
+            )
     axes[0].axvspan(AOI_BOUND_MS, max(AOI_BOUND_MS * 1.5, axes[0].get_xlim()[1]), color="r",
                     alpha=0.08)  # fmt: skip
     axes[0].set_title("success vs the AoI the planner saw (shaded: past 300 ms)", fontsize=8)
     axes[0].set_xlabel("AoI p95 the planner saw, median over seeds (ms)")
     axes[0].set_ylabel("success")
     axes[0].set_ylim(-0.05, 1.05)
-    axes[0].legend(fontsize=7)
+    axes[0].legend(fontsize=5 if len(geometries) > 1 else 7, ncol=len(geometries))
     sweep = [
         {**r, "curve": f"{r['geometry']} ({r.get('planner', 'default')})"}
         for r in _by(res.rows, "kind", "oracle-sweep")

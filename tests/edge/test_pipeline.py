@@ -323,3 +323,40 @@ def test_the_update_refines_with_the_boxes_of_the_contributors_it_fused(scene, m
         np.testing.assert_array_equal(got, want.pose)
     # each message's own sense time: the added objects' duplicate gate grows with its age
     assert t_senses == [m.t_sense for m in fused]
+
+
+def test_a_range_filter_keeps_the_detections_along_and_across_the_anchors_heading():
+    from conductor.core.contracts import Detections
+    from conductor.core.geometry import pose_matrix
+    from conductor.edge.pipeline import within_range
+
+    pose = pose_matrix(10.0, 5.0, 0.0, np.pi / 2)  # the anchor at (10, 5) facing +y
+    centres = [(10.0, 100.0), (10.0, 160.0), (40.0, 5.0), (60.0, 5.0), (-20.0, -80.0)]
+    boxes = np.array([[x, y, 0.8, 4.5, 1.9, 1.6, 0.0] for x, y in centres], np.float32)
+    dets = Detections(boxes, np.full(5, 0.6, np.float32), np.zeros(5, np.int8), 1.0)
+    kept = within_range(dets, pose, (140.8, 38.4))
+    # kept: 95 m ahead; 30 m to its right; 85 m behind, 30 m to its left.
+    # dropped: 155 m ahead; 50 m to its right
+    np.testing.assert_array_equal(kept.boxes[:, :2], boxes[[0, 2, 4], :2])
+    assert kept.t_sense == 1.0 and within_range(dets, pose, (500.0, 500.0)) is dets
+
+
+def test_the_range_filter_drops_far_fused_detections_before_tracking(scene):
+    frames, messages, _, _ = scene
+    rsu = messages[0][0].pose
+    yaw = np.arctan2(rsu[1, 0], rsu[0, 0])
+
+    def frame_of(dets):
+        rel = dets.boxes[:, :2] - rsu[:2, 3]
+        along = np.cos(yaw) * rel[:, 0] + np.sin(yaw) * rel[:, 1]
+        return along, -np.sin(yaw) * rel[:, 0] + np.cos(yaw) * rel[:, 1]
+
+    a = _pipeline(scene, "static-all").step(messages[0], now=frames[0].t + 0.05)
+    reach = (float(np.median(np.abs(frame_of(a.detections)[0]))), 1e3)
+    narrow = _pipeline(scene, "static-all", detection_range_m=reach)
+    b = narrow.step(messages[0], now=frames[0].t + 0.05)
+    assert 0 < len(b.detections) < len(a.detections)
+    along, across = frame_of(b.detections)
+    assert np.all(np.abs(along) <= reach[0])
+    kept = {tuple(x) for x in b.detections.boxes.tolist()}
+    assert kept <= {tuple(x) for x in a.detections.boxes.tolist()}  # a subset, unmoved

@@ -52,11 +52,22 @@ class OnBoardTransport:
         return replace(s, serialize=0.0, downlink=0.0, deserialize=0.0, drop_penalty=0.0)
 
 
+# The authors' vehicle side keeps only the detections within ±140.8 m along and ±38.4 m
+# across the ego's heading (shared/notes/authors_code.md, "Inference"): at 14 m/s the
+# arm then sees crossing traffic ≈ 2.7 s before the conflict, the paper's figure.
+AUTHORS_EGO_RANGE_M = (140.8, 38.4)
+
+
 @dataclass
 class CmpSource:
+    """``detection_range_m``: the arm's range filter before tracking (None: its whole
+    ±64 m canvas; ``AUTHORS_EGO_RANGE_M``: the authors' vehicle side, method
+    ``cmp-range``)."""
+
     encoder: SweepEncoder
     predictor: LearnedPredictor
     seed: int
+    detection_range_m: tuple[float, float] | None = None
     period_s: float = 0.1
     published: int = 0
     _engine: ReplayEngine | None = None
@@ -105,6 +116,7 @@ class CmpSource:
                 rng=np.random.default_rng(self.seed),
                 timing="modelled",
                 admission_config=AdmissionConfig(rsu_id=ego_id, anchor_kind=AgentKind.CAV),
+                detection_range_m=self.detection_range_m,
             )
             rng = np.random.default_rng([self.seed, 0xC3B])
             self._engine = ReplayEngine(pipeline, rng, OnBoardTransport(AoIModel(), ego_id))

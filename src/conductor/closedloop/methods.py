@@ -14,10 +14,12 @@ if TYPE_CHECKING:  # the CLI imports the names without the simulator
 # oracle: ground truth (delay Δ); static/joint/joint-paper: the feature-level edge;
 # late: per-agent detection + object-level merge at the edge (late-paper: every agent
 # re-senses each 50 ms; late-wbf: weighted box fusion instead of NMS); ego-only: no
-# cooperation; cmp: the ego fuses its neighbours on its own canvas (V2V, no RSU, no edge)
+# cooperation; cmp: the ego fuses its neighbours on its own canvas (V2V, no RSU, no edge);
+# cmp-range: the same keeping only what the authors' vehicle side keeps (±140.8 m along,
+# ±38.4 m across the ego's heading: cmp_source.AUTHORS_EGO_RANGE_M)
 METHODS = (
     "oracle", "late", "late-paper", "late-wbf", "static", "joint", "joint-paper", "ego-only",
-    "cmp",
+    "cmp", "cmp-range",
 )  # fmt: skip
 
 
@@ -54,10 +56,11 @@ def make_source(
         return edge_source(method, scenario.sim, scenario.seed, encoder=encoder)
     if method in ("late", "late-paper", "late-wbf", "ego-only"):
         return late_source(method, scenario.sim, scenario.seed, encoder=encoder)
-    if method == "cmp":
-        from conductor.closedloop.cmp_source import CmpSource
+    if method in ("cmp", "cmp-range"):
+        from conductor.closedloop.cmp_source import AUTHORS_EGO_RANGE_M, CmpSource
         from conductor.eval.edge_setup import shipped_models
 
         predictor = shipped_models(scenario.sim, scenario.seed)[1]
-        return CmpSource(encoder, predictor, scenario.seed)
+        reach = AUTHORS_EGO_RANGE_M if method == "cmp-range" else None
+        return CmpSource(encoder, predictor, scenario.seed, reach)
     raise AssertionError(f"closed-loop method {method!r} has no source")  # METHODS checked

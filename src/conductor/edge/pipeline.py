@@ -90,6 +90,26 @@ class StepResult:
     detections: Detections  # the fused detections this update (before tracking)
 
 
+def within_range(
+    detections: Detections, pose: np.ndarray, reach_m: tuple[float, float]
+) -> Detections:
+    """The detections whose centre lies within (±x, ±y) m of ``pose``'s position, in the
+    frame of its heading (x along it)."""
+    if not len(detections):
+        return detections
+    yaw = float(np.arctan2(pose[1, 0], pose[0, 0]))
+    d = detections.boxes[:, :2].astype(np.float64) - pose[:2, 3]
+    c, s = np.cos(yaw), np.sin(yaw)
+    along, across = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
+    keep = (np.abs(along) <= reach_m[0]) & (np.abs(across) <= reach_m[1])
+    if keep.all():
+        return detections
+    return Detections(
+        detections.boxes[keep], detections.scores[keep], detections.labels[keep],
+        detections.t_sense,
+    )  # fmt: skip
+
+
 @dataclass
 class EdgePipeline:
     """One edge service. ``selector`` replaces the policy's built-in selector (the
@@ -111,6 +131,10 @@ class EdgePipeline:
     timing: Timing = "measured"
     wire_format: wire.WireFormat = field(default_factory=wire.WireFormat)
     slowdown: Slowdown | None = None  # a simulated co-tenant (modelled times only)
+    # keep only the fused detections within (±x, ±y) m of the anchor, in its heading's
+    # frame, before tracking: a per-vehicle canvas's range filter (the authors' vehicle
+    # side keeps ±140.8 × ±38.4 m); None: every detection (the RSU-anchored edge)
+    detection_range_m: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         self.controller = Controller(self.profile, self.controller_config)
@@ -184,6 +208,8 @@ class EdgePipeline:
             [accepted[i].pose for i in selected],
             [accepted[i].t_sense for i in selected],
         )
+        if self.detection_range_m is not None:
+            detections = within_range(detections, accepted[0].pose, self.detection_range_m)
         timer.lap("detect")
         tracks = self.tracker.update(detections, t_represent)
         timer.lap("track")

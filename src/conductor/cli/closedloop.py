@@ -85,7 +85,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "merged at the edge 50 ms after each 10 Hz sweep by rotated NMS; late-paper: "
         "every agent re-senses each 50 ms; late-wbf: weighted box fusion across agents "
         "instead of NMS), the ego alone (ego-only), or the ego fusing its "
-        "neighbours on its own canvas (cmp: V2V, no RSU)",
+        "neighbours on its own canvas (cmp: V2V, no RSU; cmp-range: keeping only what "
+        "the authors' vehicle side keeps, ±140.8 m along and ±38.4 m across its heading)",
     )
     p.add_argument("--delay-ms", type=float, default=0.0, help="run: the Oracle's delay Δ")
     p.add_argument(

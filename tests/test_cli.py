@@ -324,3 +324,18 @@ def test_the_oracle_sweeps_inflection_is_where_success_falls_through_half():
 
     assert inflection([0, 100, 200, 300], [1.0, 1.0, 0.6, 0.2]) == pytest.approx(225.0)
     assert inflection([0, 100], [1.0, 0.9]) is None
+
+
+def test_progress_lines_print_each_phase_end_and_at_most_one_line_a_minute_between():
+    from conductor.cli.output import ProgressLines
+
+    now = [0.0]
+    lines = ProgressLines(every_s=60.0, clock=lambda: now[0])
+    got = []
+    for t, done in ((0.0, 1), (30.0, 2), (61.0, 3), (90.0, 4), (95.0, 5)):
+        now[0] = t
+        got.append(lines.line("closed loop", done, 5))
+    assert got == [
+        "closed loop: 1/5 (0.0 min)", None, "closed loop: 3/5 (1.0 min)", None,
+        "closed loop: 5/5 (1.6 min)",
+    ]  # fmt: skip

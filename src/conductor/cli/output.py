@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import json
 import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +35,26 @@ def progress() -> Progress:
         console=err_console,
         transient=True,
     )
+
+
+@dataclass
+class ProgressLines:
+    """Progress as plain lines, for a run whose stderr is a file (the bar draws nothing
+    there): a line when a phase ends, and otherwise at most one per ``every_s``."""
+
+    every_s: float = 60.0
+    clock: Callable[[], float] = time.monotonic
+    _start: float | None = None
+    _last: float = float("-inf")
+
+    def line(self, label: str, done: int, total: int) -> str | None:
+        now = self.clock()
+        if self._start is None:
+            self._start = now
+        if done < total and now - self._last < self.every_s:
+            return None
+        self._last = now
+        return f"{label}: {done}/{total} ({(now - self._start) / 60:.1f} min)"
 
 
 def write_json(path: Path, payload: dict[str, Any]) -> None:

@@ -16,7 +16,14 @@ from conductor.cli.options import (
     positive_int,
     seed_value,
 )
-from conductor.cli.output import console, figure_table, progress, write_json
+from conductor.cli.output import (
+    ProgressLines,
+    console,
+    err_console,
+    figure_table,
+    progress,
+    write_json,
+)
 from conductor.cli.profile import resolve_profile
 from conductor.closedloop.methods import CLOSED_LOOP_ENCODER_DTYPE, CLOSED_LOOP_WORLD
 from conductor.closedloop.planner import DEFAULT_PLANNER, PLANNERS
@@ -95,6 +102,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def reproduce(args: argparse.Namespace) -> int:
     import platform
+    import sys
     import time
 
     import torch
@@ -126,6 +134,7 @@ def reproduce(args: argparse.Namespace) -> int:
         closedloop_planner=args.closedloop_planner,
     )
     started = time.perf_counter()
+    lines = None if err_console.is_terminal else ProgressLines()  # a log file: lines
     with progress() as bar:
         tasks: dict[str, Any] = {}
 
@@ -135,6 +144,8 @@ def reproduce(args: argparse.Namespace) -> int:
             if phase not in tasks:
                 tasks[phase] = bar.add_task(label, total=total)
             bar.update(tasks[phase], completed=done)
+            if lines is not None and (text := lines.line(label, done, total)):
+                print(text, file=sys.stderr, flush=True)
 
         results = run_experiments(
             names,

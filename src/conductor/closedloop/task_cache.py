@@ -60,22 +60,24 @@ def entry_key(task: Task) -> str:
     return hashlib.sha1("|".join(map(str, parts)).encode()).hexdigest()
 
 
-def entry_path(cache_dir: Path, task: Task) -> Path:
-    """Readable by cell and seed; the hash tells tasks of one cell and seed apart."""
+def entry_path(cache_dir: Path, task: Task, key: str | None = None) -> Path:
+    """Readable by cell and seed; the hash tells tasks of one cell and seed apart
+    (``key``: the task's ``entry_key``, when the caller has it)."""
     name = f"{task.scenario}-{task.visibility}-{task.load}-{task.seed}"
-    return Path(cache_dir) / f"{name}-{entry_key(task)[:16]}.json"
+    return Path(cache_dir) / f"{name}-{(key or entry_key(task))[:16]}.json"
 
 
 def load(cache_dir: Path, task: Task) -> list[dict[str, Any]] | None:
     """The task's cached run summaries, or None (absent, stale or unreadable)."""
-    path = entry_path(cache_dir, task)
+    key = entry_key(task)
+    path = entry_path(cache_dir, task, key)
     try:
         if not path.is_file() or path.stat().st_size > MAX_ENTRY_BYTES:
             return None
         blob = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, ValueError):
         return None
-    if not isinstance(blob, dict) or blob.get("key") != entry_key(task):
+    if not isinstance(blob, dict) or blob.get("key") != key:
         return None
     runs = blob.get("runs")
     if not isinstance(runs, list) or not all(isinstance(r, dict) for r in runs):
@@ -87,9 +89,10 @@ def load(cache_dir: Path, task: Task) -> list[dict[str, Any]] | None:
 
 def save(cache_dir: Path, task: Task, runs: list[dict[str, Any]]) -> None:
     """Write the task's run summaries as its entry (atomically)."""
-    path = entry_path(cache_dir, task)
+    key = entry_key(task)
+    path = entry_path(cache_dir, task, key)
     path.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps({"key": entry_key(task), "task": repr(task), "runs": runs}, default=_plain)
+    text = json.dumps({"key": key, "task": repr(task), "runs": runs}, default=_plain)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     tmp.write_text(text)
     os.replace(tmp, path)

@@ -130,6 +130,19 @@ def _sweeps(size: Size) -> list[tuple[str, tuple[int, ...], str]]:
     ]
 
 
+def cell_runs(
+    matrix: list, matrix_runs: list, cell: tuple[str, str, int], method: str
+) -> list[dict[str, Any]]:
+    """The runs of ``method`` in the (geometry, visibility, load) ``cell``, every seed."""
+    return [
+        r
+        for task, task_runs in zip(matrix, matrix_runs, strict=True)
+        if (task.scenario, task.visibility, task.load) == cell
+        for r in task_runs
+        if r["method"] == method
+    ]
+
+
 TABLE6 = "Table 6: the occluded stressed cell per geometry (paper beside)"
 CROSSINGS = ("ltap", "scp")  # the paper pools its CMP-class row over these two
 
@@ -146,13 +159,7 @@ def _table6(size: Size, matrix: list, matrix_runs: list) -> list[dict[str, Any]]
     load = max(loads)
 
     def runs_of(geometry: str, method: str) -> list[dict[str, Any]]:
-        return [
-            r
-            for task, task_runs in zip(matrix, matrix_runs, strict=True)
-            if (task.scenario, task.visibility, task.load) == (geometry, "occluded", load)
-            for r in task_runs
-            if r["method"] == method
-        ]
+        return cell_runs(matrix, matrix_runs, (geometry, "occluded", load), method)
 
     rows = []
     for geometry in size.closedloop_geometries:
@@ -229,14 +236,7 @@ def summarize(
     for geometry in size.closedloop_geometries:
         for vis, load in size.closedloop_cells:
             for method in size.closedloop_methods:
-                runs = [
-                    r
-                    for task, task_runs in zip(matrix, matrix_runs, strict=True)
-                    if (task.scenario, task.visibility, task.load) == (geometry, vis, load)
-                    for r in task_runs
-                    if r["method"] == method
-                ]
-                fig = cell_figures(runs)
+                fig = cell_figures(cell_runs(matrix, matrix_runs, (geometry, vis, load), method))
                 key = f"{geometry}_{vis}_{load}_{method}"
                 summary[f"{key}_success"] = fig["success"]
                 summary[f"{key}_min_ttc_s"] = fig["min_ttc_median_s"]

@@ -55,7 +55,7 @@ def main() -> None:
     for world in ("realistic", "ideal"):
         for name in LOCALES:
             cfg = in_world(sweep_locale(60) if name == "sweep-60" else preset(name), world)
-            model = shipped_models(cfg, args.seed)[0].set_box_refine("on")
+            model = shipped_models(cfg, args.seed)[0].with_options(box_refine="on")
             limits = replace(model.config.codec_limits, box_support_m=None)
             sim = LocaleSimulator(cfg, args.seed)
             side, cell = limits.side, model.config.grid.out_cell

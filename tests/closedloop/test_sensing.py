@@ -95,3 +95,25 @@ def test_a_bf16_encoder_finds_the_boxes_the_fp32_one_finds():
             assert gap.max() < 0.1
         boxes += len(ka)
     assert boxes > 0
+
+
+def test_encoders_with_other_options_keep_their_own_and_the_edge_runs_on_the_encoders_model():
+    """Options go on a view of the process's one shipped model: building a second
+    encoder never changes the first's, nor the shipped model a later user loads."""
+    from conductor.closedloop.edge_source import edge_source, late_source
+    from conductor.closedloop.sensing import shipped_encoder
+    from conductor.eval.edge_setup import shipped_models
+
+    scenario = ltap("clear", 1, seed=3)
+    shipped = shipped_models(scenario.sim, scenario.seed)[0]
+    before = shipped.config
+    fp32 = shipped_encoder(scenario, "fp32", "bilinear", False, "on")
+    bf16 = shipped_encoder(scenario, "bf16", "nearest", True, "off")
+    assert fp32.model.config.encoder_dtype == "fp32" and fp32.model.config.uplink_boxes
+    assert bf16.model.config.encoder_dtype == "bf16" and bf16.model.config.lattice
+    assert bf16.model.config.warp_sampling == "nearest" and not bf16.model.config.refine_boxes
+    assert shipped.config == before
+    edge = edge_source("joint", scenario.sim, scenario.seed, encoder=bf16)
+    assert edge.engine.pipeline.perception is bf16.model
+    late = late_source("late", scenario.sim, scenario.seed, encoder=fp32)
+    assert late.pipeline.perception is fp32.model

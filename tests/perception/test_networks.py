@@ -133,6 +133,27 @@ def test_a_bf16_encoder_stays_within_a_percent_of_fp32_and_training_stays_fp32()
     assert torch.equal(trained, reference)
 
 
+def test_a_view_with_other_options_shares_the_weights_and_leaves_the_model_as_it_was():
+    from conductor.perception.grid import BevGrid
+
+    torch.manual_seed(0)
+    model = WorldFusion(PerceptionConfig(grid=BevGrid(half_extent=25.6, voxel=0.8))).eval()
+    before = model.config
+    view = model.with_options(encoder_dtype="bf16", warp_sampling="nearest", box_refine="off")
+    assert model.config == before  # the shared model keeps its options
+    assert (view.config.encoder_dtype, view.config.warp_sampling) == ("bf16", "nearest")
+    assert not view.config.uplink_boxes and view.config.lattice == before.lattice
+    assert view.backbone is model.backbone  # the same weights, not a copy
+    assert view.confidence_weight is model.confidence_weight
+    cloud, pose = _cloud_with_boxes(1), np.eye(4)
+    with torch.inference_mode():
+        through_view = view.encode_agent(cloud, pose).features
+        plain = model.encode_agent(cloud, pose).features
+        model.set_encoder_dtype("bf16")  # the mutating setter on the model itself
+        mutated = model.encode_agent(cloud, pose).features
+    assert torch.equal(through_view, mutated) and not torch.equal(through_view, plain)
+
+
 def test_an_unknown_encoder_dtype_is_a_config_error():
     from conductor.core.errors import ConfigError
 

@@ -22,6 +22,7 @@ from conductor.edge.engine import ReplayEngine
 from conductor.edge.timer import Timing
 from conductor.network.aoi import AoIModel
 from conductor.perception.encoded import EncodedFrame
+from conductor.perception.model import WorldFusion
 from conductor.sim.simulator import LocaleSimulator
 
 # closed-loop method → the edge policy it runs (eval.edge_setup / control.policy)
@@ -69,7 +70,8 @@ def edge_source(
 ) -> EdgeSource:
     """The shipped models, the policy's pipeline and the default network model;
     ``encoder``: share one sweep memo across the methods of a cell and seed."""
-    model, pipeline = _shipped_pipeline(EDGE_POLICIES[method], sim_config, seed, timing)
+    model = encoder.model if encoder is not None else None
+    model, pipeline = _shipped_pipeline(EDGE_POLICIES[method], sim_config, seed, timing, model)
     engine = ReplayEngine(pipeline, np.random.default_rng([seed, 0xED6E]), AoIModel())
     return EdgeSource(encoder or SweepEncoder(model), engine)
 
@@ -85,7 +87,8 @@ def late_source(
     weighted box fusion) or ego-only ("ego-only"):
     the shipped models, the edge's tracker and prediction (every moving track fresh),
     the default network model."""
-    model, pipeline = _shipped_pipeline("static-all", sim_config, seed, timing)
+    model = encoder.model if encoder is not None else None
+    model, pipeline = _shipped_pipeline("static-all", sim_config, seed, timing, model)
     rng = np.random.default_rng([seed, 0x1A7E])
     return LateSource(
         encoder or SweepEncoder(model), pipeline, AoIModel(), rng,
@@ -95,9 +98,14 @@ def late_source(
     )  # fmt: skip
 
 
-def _shipped_pipeline(policy: str, sim_config, seed: int, timing: Timing):
-    """(shipped perception, an edge pipeline running ``policy`` with the shipped models)."""
+def _shipped_pipeline(
+    policy: str, sim_config, seed: int, timing: Timing, model: WorldFusion | None = None
+):
+    """(perception, an edge pipeline running ``policy`` with it and the shipped
+    predictor); ``model``: the encoder's view of the shipped perception (None: the
+    shipped model as it is)."""
     from conductor.eval.edge_setup import build_pipeline, shipped_models
 
-    model, predictor = shipped_models(sim_config, seed)
+    shipped, predictor = shipped_models(sim_config, seed)
+    model = shipped if model is None else model
     return model, build_pipeline(model, predictor, policy, seed, timing=timing)

@@ -94,13 +94,21 @@ def shipped_encoder(
     edge resampling maps with ``warp_sampling`` (``PerceptionConfig.warp_sampling``; the
     edge methods share this model), every contributor on the locale's lattice or not
     (``PerceptionConfig.lattice``), uplinking its own boxes for the edge's refinement by the rule
-    ``box_refine`` names or not (``WorldFusion.set_box_refine``: on, add, off)."""
+    ``box_refine`` names or not (``WorldFusion.set_box_refine``: on, add, off). The
+    options are set on a view of the shipped model (``WorldFusion.with_options``), never
+    on the shipped model itself: the edge methods given this encoder run their pipelines
+    on ``encoder.model``."""
     from conductor.eval.edge_setup import shipped_models
 
-    model = shipped_models(scenario.sim, scenario.seed)[0]
-    model.set_encoder_dtype(encoder_dtype).set_warp_sampling(warp_sampling)
-    model.set_lattice(lattice).set_box_refine(box_refine)
-    return SweepEncoder(model)
+    shipped = shipped_models(scenario.sim, scenario.seed)[0]
+    return SweepEncoder(
+        shipped.with_options(
+            encoder_dtype=encoder_dtype,
+            warp_sampling=warp_sampling,
+            lattice=lattice,
+            box_refine=box_refine,
+        )
+    )
 
 
 def _digest(scan: AgentScan) -> bytes:

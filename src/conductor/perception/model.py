@@ -10,6 +10,7 @@ one resampling) → confidence-aware attention fusion → heads → decode + rot
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -264,6 +265,30 @@ class WorldFusion(nn.Module):
             self.config, uplink_boxes=on, refine_boxes=on, refine=rule or self.config.refine
         )
         return self
+
+    def with_options(
+        self,
+        *,
+        encoder_dtype: str | None = None,
+        warp_sampling: str | None = None,
+        lattice: bool | None = None,
+        box_refine: str | None = None,
+    ) -> WorldFusion:
+        """A view of this model with those inference options (None: as this model has
+        it), sharing its weights and leaving this model as it was. A shipped model is
+        one object per process (``eval.edge_setup.shipped_perception``), so whoever
+        wants other options takes a view instead of calling the ``set_*`` methods on it,
+        which would change them for every later user."""
+        view = copy.copy(self)  # a new config slot; the same submodules and parameters
+        if encoder_dtype is not None:
+            view.set_encoder_dtype(encoder_dtype)
+        if warp_sampling is not None:
+            view.set_warp_sampling(warp_sampling)
+        if lattice is not None:
+            view.set_lattice(lattice)
+        if box_refine is not None:
+            view.set_box_refine(box_refine)
+        return view
 
     def encode_agent(self, cloud: PointCloud, pose: np.ndarray) -> AgentOutput:
         features = self.encode_batch([self.pillarize(cloud, pose)])[0]

@@ -47,3 +47,42 @@ def test_scatter_places_pillars_on_their_cells():
 def test_empty_cloud():
     p = pillarize(np.zeros((0, 3), np.float32), np.zeros(0, np.float32), GRID)
     assert len(p) == 0 and p.features.shape == (0, 2, 10)
+
+
+def _pillars_by_loop(xyz, inten, grid):
+    """Each cell's points in input order, at most max_points: the pillars a plain loop
+    over the cells builds (cells, counts, the kept points' x, y, z, intensity)."""
+    col = np.floor((xyz[:, 0] + grid.half_extent) / grid.voxel).astype(np.int64)
+    row = np.floor((xyz[:, 1] + grid.half_extent) / grid.voxel).astype(np.int64)
+    cells: dict[int, list[int]] = {}
+    for i in range(len(xyz)):
+        inside = 0 <= col[i] < grid.size and 0 <= row[i] < grid.size
+        if inside and grid.z_min <= xyz[i, 2] < grid.z_max:
+            cells.setdefault(int(row[i] * grid.size + col[i]), []).append(i)
+    order = sorted(cells)
+    kept = [cells[c][: grid.max_points] for c in order]
+    return order, [len(k) for k in kept], kept
+
+
+def test_pillars_keep_each_cells_first_points_in_input_order_on_small_and_large_grids():
+    """Both sort paths (cell indices in 16 bits, and a grid with more cells than that)
+    group the points as the per-cell loop does."""
+    rng = np.random.default_rng(7)
+    for grid in (
+        BevGrid(half_extent=4.0, voxel=1.0, max_points=3, stride=1),  # 64 cells
+        BevGrid(half_extent=13.0, voxel=0.1, max_points=3, stride=1),  # 67,600 cells
+    ):
+        n = 4000
+        xyz = rng.uniform(-grid.half_extent * 1.1, grid.half_extent * 1.1, (n, 3))
+        xyz[:, 2] = rng.uniform(-1.0, 5.0, n)
+        xyz[n // 2 :, :2] = xyz[: n // 2, :2].round(0)  # many points share a cell
+        xyz = xyz.astype(np.float32)
+        inten = rng.uniform(0, 1, n).astype(np.float32)
+        p = pillarize(xyz, inten, grid)
+        cells, counts, kept = _pillars_by_loop(xyz, inten, grid)
+        np.testing.assert_array_equal(p.cells, cells)
+        np.testing.assert_array_equal(p.counts, counts)
+        assert max(counts) == grid.max_points  # some cell overflowed
+        for k, idx in enumerate(kept):
+            np.testing.assert_array_equal(p.features[k, : len(idx), :3], xyz[idx])
+            np.testing.assert_array_equal(p.features[k, : len(idx), 3], inten[idx])

@@ -153,3 +153,20 @@ def test_bev_iou_matches_shapely_on_random_rotated_boxes():
     oracle = np.array([[a.intersection(b).area / a.union(b).area for b in polys] for a in polys])
     assert (oracle > 0.05).sum() > n  # the random boxes overlap often enough to test
     np.testing.assert_allclose(ours, oracle, atol=1e-6)
+
+
+def test_the_upper_iou_is_the_full_matrix_above_its_diagonal_value_for_value():
+    from conductor.core.geometry import bev_iou_upper
+
+    rng = np.random.default_rng(11)
+    n = 60  # a cluster, so many pairs overlap, plus a few far boxes
+    boxes = np.zeros((n, 7))
+    boxes[:, :2] = rng.normal(0.0, 2.0, (n, 2))
+    boxes[-5:, :2] += 50.0
+    boxes[:, 3:6] = rng.uniform([3.5, 1.6, 1.4], [5.0, 2.1, 1.8], (n, 3))
+    boxes[:, 6] = rng.uniform(-np.pi, np.pi, n)
+    upper = bev_iou_upper(boxes, chunk=37)  # pairs spread over several chunks
+    full = bev_iou(boxes, boxes)
+    assert np.array_equal(upper, np.triu(full, 1))
+    assert (upper > 0).sum() > n  # it is not the empty matrix
+    assert bev_iou_upper(np.zeros((0, 7))).shape == (0, 0)

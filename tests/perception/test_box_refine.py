@@ -170,9 +170,23 @@ def test_the_edge_refines_with_the_boxes_each_message_carries(tiny_config):
     np.testing.assert_allclose(sent[:, :6], own.boxes[:, :6], atol=0.006)  # centimetres
     np.testing.assert_allclose(sent[:, 7], own.scores, atol=0.5 / 255 + 1e-6)
     np.testing.assert_array_equal(sent[:, 8], own.labels)
+    # the contributor's own boxes in the locale frame reuse the ones decoded for the uplink
+    assert out.local is not None
+    mine = model.agent_detections(out, msg.pose, msg.t_sense)
+    again = model.decode_heads(out.heads, msg.pose, msg.t_sense)
+    for a, b in ((mine.boxes, again.boxes), (mine.scores, again.scores)):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(mine.labels, again.labels)
+    assert mine.t_sense == msg.t_sense and not np.array_equal(mine.boxes, own.boxes)
     quiet = WorldFusion(PerceptionConfig(grid=grid, uplink_boxes=False)).eval()
     quiet.load_state_dict(model.state_dict())
-    assert quiet.decode(quiet.message_of(scan)[0].payload).boxes.shape[0] == 0
+    quiet_msg, quiet_out = quiet.message_of(scan)
+    assert quiet.decode(quiet_msg.payload).boxes.shape[0] == 0
+    assert quiet_out.local is None  # nothing decoded: the boxes come from the heads
+    np.testing.assert_array_equal(
+        quiet.agent_detections(quiet_out, quiet_msg.pose, 0.0).boxes,
+        quiet.decode_heads(quiet_out.heads, quiet_msg.pose, 0.0).boxes,
+    )
     # the edge turns each message's boxes into the locale frame by the pose it came with
     side, c = grid.out_size, model.config.net.compressed_channels
     blank = (np.zeros((c, side, side), np.float32), np.zeros((2, side, side), np.float32))

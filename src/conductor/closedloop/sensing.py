@@ -74,7 +74,7 @@ class SweepEncoder:
             return found
         self.misses += 1
         message, out = self.model.message_of(scan)
-        boxes = self.model.decode_heads(out.heads, message.pose, message.t_sense)
+        boxes = self.model.agent_detections(out, message.pose, message.t_sense)
         sensed = Sensed(message, boxes)
         self._memo[key] = sensed
         while len(self._memo) > self.max_entries:

@@ -196,6 +196,16 @@ def convex_intersection_area(poly_a: np.ndarray, poly_b: np.ndarray) -> np.ndarr
 
 def bev_iou(boxes_a: np.ndarray, boxes_b: np.ndarray, chunk: int = 4096) -> np.ndarray:
     """(N, M) rotated bird's-eye-view IoU between two box sets."""
+    return _bev_iou(boxes_a, boxes_b, chunk, upper=False)
+
+
+def bev_iou_upper(boxes: np.ndarray, chunk: int = 4096) -> np.ndarray:
+    """(N, N) rotated BEV IoU of each box with every later one (i < j), 0 on and below the
+    diagonal: ``np.triu(bev_iou(boxes, boxes), 1)`` at half the pairs (what NMS reads)."""
+    return _bev_iou(boxes, boxes, chunk, upper=True)
+
+
+def _bev_iou(boxes_a: np.ndarray, boxes_b: np.ndarray, chunk: int, upper: bool) -> np.ndarray:
     check_array(boxes_a, "boxes_a", (None, BOX_DIM))
     check_array(boxes_b, "boxes_b", (None, BOX_DIM))
     n, m = boxes_a.shape[0], boxes_b.shape[0]
@@ -212,7 +222,10 @@ def bev_iou(boxes_a: np.ndarray, boxes_b: np.ndarray, chunk: int = 4096) -> np.n
     centre_d = np.hypot(
         boxes_a[:, None, 0] - boxes_b[None, :, 0], boxes_a[:, None, 1] - boxes_b[None, :, 1]
     )
-    ii, jj = np.nonzero(centre_d < radius_a[:, None] + radius_b[None, :])
+    near = centre_d < radius_a[:, None] + radius_b[None, :]
+    if upper:
+        near &= np.arange(n)[:, None] < np.arange(m)[None, :]
+    ii, jj = np.nonzero(near)
     for start in range(0, ii.size, chunk):
         i = ii[start : start + chunk]
         j = jj[start : start + chunk]

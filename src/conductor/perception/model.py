@@ -186,6 +186,9 @@ class AgentOutput:
     features: torch.Tensor  # (C, H, W)
     heads: dict[str, torch.Tensor]  # single-agent heads, batch dim of 1
     compressed: torch.Tensor  # (c, H, W)
+    # the heads' boxes in the grid's frame, once ``WorldFusion.message`` has decoded them
+    # for the uplink (``WorldFusion.agent_detections`` reuses them)
+    local: Detections | None = None
 
     def psm(self) -> np.ndarray:
         """(A, H, W) objectness probabilities."""
@@ -314,7 +317,7 @@ class WorldFusion(nn.Module):
         out = self.encode_agent(cloud, pose)
         boxes = None
         if self.config.uplink_boxes:
-            own = self.local_detections(out.heads)
+            own = out.local = self.local_detections(out.heads)
             boxes = np.column_stack([own.boxes, own.scores, own.labels.astype(np.float32)])
         payload = codec.encode(out.compressed.numpy(), out.psm(), self.config.codec, boxes)
         return FeatureMessage(agent_id, kind, cloud.t_sense, pose, payload), out
@@ -436,9 +439,17 @@ class WorldFusion(nn.Module):
         self, heads: dict[str, torch.Tensor], frame_pose: np.ndarray, t_sense: float
     ) -> Detections:
         """Boxes in the locale frame from the heads of the grid at ``frame_pose``."""
-        local = self.local_detections(heads)
-        boxes = transform_boxes(ground_aligned(frame_pose), local.boxes).astype(np.float32)
-        return Detections(boxes, local.scores, local.labels, t_sense)
+        return _to_locale(self.local_detections(heads), frame_pose, t_sense)
+
+    def agent_detections(
+        self, out: AgentOutput, frame_pose: np.ndarray, t_sense: float
+    ) -> Detections:
+        """One contributor's own boxes in the locale frame (its forward pass ``out``, its
+        grid at ``frame_pose``): what ``decode_heads`` gives, reusing the boxes
+        ``message`` already decoded for the uplink when it did."""
+        if out.local is None:
+            return self.decode_heads(out.heads, frame_pose, t_sense)
+        return _to_locale(out.local, frame_pose, t_sense)
 
     def local_detections(self, heads: dict[str, torch.Tensor]) -> Detections:
         """Boxes in the grid's ground-aligned frame (what a contributor uplinks)."""
@@ -500,3 +511,9 @@ class WorldFusion(nn.Module):
             return model.eval()
 
         return build_from(path, "perception", build)
+
+
+def _to_locale(local: Detections, frame_pose: np.ndarray, t_sense: float) -> Detections:
+    """Boxes of a grid's ground-aligned frame at ``frame_pose``, in the locale frame."""
+    boxes = transform_boxes(ground_aligned(frame_pose), local.boxes).astype(np.float32)
+    return Detections(boxes, local.scores, local.labels, t_sense)

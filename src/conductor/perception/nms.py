@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from conductor.core.geometry import bev_iou
+from conductor.core.geometry import bev_iou, bev_iou_upper
 
 
 def rotated_nms(
@@ -21,7 +21,7 @@ def rotated_nms(
         return np.zeros(0, dtype=np.int64)
     order = np.argsort(-scores, kind="stable")[:max_boxes]
     b = boxes[order]
-    upper = np.triu(bev_iou(b, b), k=1)
+    upper = bev_iou_upper(b)
     keep = np.ones(len(order), dtype=bool)
     for _ in range(len(order)):
         suppressed = (upper * keep[:, None]).max(axis=0, initial=0.0) > iou_threshold

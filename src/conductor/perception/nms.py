@@ -20,16 +20,20 @@ def rotated_nms(
     if len(boxes) == 0:
         return np.zeros(0, dtype=np.int64)
     order = np.argsort(-scores, kind="stable")[:max_boxes]
-    b = boxes[order]
-    upper = bev_iou_upper(b)
-    keep = np.ones(len(order), dtype=bool)
-    for _ in range(len(order)):
+    return order[kept_by_cluster(bev_iou_upper(boxes[order]), iou_threshold)]
+
+
+def kept_by_cluster(upper: np.ndarray, iou_threshold: float) -> np.ndarray:
+    """Which of N score-sorted boxes greedy NMS keeps, from ``upper``: their (N, N) IoUs
+    above the diagonal (0 elsewhere)."""
+    keep = np.ones(len(upper), dtype=bool)
+    for _ in range(len(upper)):
         suppressed = (upper * keep[:, None]).max(axis=0, initial=0.0) > iou_threshold
         new_keep = ~suppressed
         if np.array_equal(new_keep, keep):
             break
         keep = new_keep
-    return order[keep]
+    return keep
 
 
 def greedy_nms_reference(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.ndarray:

@@ -69,7 +69,11 @@ def binned_points(
 
 def pillarize(xyz: np.ndarray, intensity: np.ndarray, grid: BevGrid) -> Pillars:
     """Group (N, 3) ground-aligned points into pillars of ``grid``."""
-    binned = binned_points(xyz, intensity, grid)
+    return pillars_of(binned_points(xyz, intensity, grid), grid)
+
+
+def pillars_of(binned: tuple[np.ndarray, np.ndarray, np.ndarray] | None, grid: BevGrid) -> Pillars:
+    """The pillars of points already binned by :func:`binned_points`."""
     if binned is None:
         return empty_pillars(grid)
     pts, inten, cell = binned

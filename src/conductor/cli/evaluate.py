@@ -99,7 +99,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_threads(p)
     add_encoder_dtype(p)
     add_warp_sampling(p)
-    add_box_refine(p)
+    add_box_refine(
+        p,
+        note=". detection and robustness report the fused map's boxes unrefined and refined by "
+        "both rules whenever the contributors uplink boxes, so on and add give the same "
+        "tables there and off leaves the refined rows equal to the unrefined ones; tracking "
+        "runs the rule named (prediction uses no perception)",
+    )
     add_lattice(p)
     p.add_argument("--seed", type=seed_value, default=0, help="seed of the random choices")
     p.add_argument(

@@ -139,7 +139,7 @@ def add_lattice(
 
 
 def add_box_refine(
-    parser: argparse.ArgumentParser, where: str = "", flag: str = "--box-refine"
+    parser: argparse.ArgumentParser, where: str = "", flag: str = "--box-refine", note: str = ""
 ) -> None:
     parser.add_argument(
         flag,
@@ -149,7 +149,7 @@ def add_box_refine(
         "the edge moves each fused box towards the fused contributors' boxes of the same "
         "object (decisions/2026-12-25-box-refinement.md); add: also publishes the objects "
         "their boxes hold that the fused map lacks (2026-12-25-eval-region.md); off: the "
-        "fused map's own boxes, as the paper",
+        "fused map's own boxes, as the paper" + note,
     )
 
 

@@ -148,6 +148,7 @@ def test_the_closed_loops_tasks_carry_its_world_lattice_and_planner():
         {"closedloop_cells": (("clear", -1),)},
         {"closedloop_world": "mars"},
         {"closedloop_box_refine": "sometimes"},
+        {"box_refine": "sometimes"},
         {"closedloop_encoder_dtype": "int8"},
     ],
 )
@@ -156,6 +157,31 @@ def test_a_size_naming_what_no_closed_loop_run_can_do_is_refused_when_built(chan
 
     with pytest.raises(ConfigError, match="Size 'tiny'"):
         replace(TINY, **change)
+
+
+def test_the_open_loop_runs_the_refinement_its_size_names(tmp_path):
+    """``box_refine`` reaches the scenarios: with "off" the contributors uplink no boxes
+    and the edge's boxes are the fused map's own; the encodings are cached apart."""
+    from conductor.eval.edge_setup import shipped_perception
+    from conductor.eval.experiments.cells import CellSpec, encode_scenario, run_cell
+
+    sizes = {mode: replace(TINY, frames_a=2, box_refine=mode) for mode in ("on", "off")}
+    scenarios = {mode: size.locale_a() for mode, size in sizes.items()}
+    assert all(sc.box_refine == mode for mode, sc in scenarios.items())
+    assert all(s.box_refine == "off" for s in sizes["off"].sweep() + sizes["off"].locale_b())
+    assert scenarios["on"].key != scenarios["off"].key
+    frames = {mode: encode_scenario(sc, tmp_path) for mode, sc in scenarios.items()}
+    model = shipped_perception(scenarios["on"].world)
+    boxes = {
+        mode: sum(len(model.decode(m.payload).boxes) for f in fr for m in f.messages)
+        for mode, fr in frames.items()
+    }
+    assert boxes["on"] > 0 and boxes["off"] == 0
+    assert len(list(tmp_path.iterdir())) == 2  # one cached encoding each
+    assert model.config.refine_boxes  # the shipped model itself kept its options
+    for sc in scenarios.values():  # each cell replays its own cached encoding
+        assert len(run_cell(CellSpec(sc, "static-all"), tmp_path).rows) == 2
+    assert len(list(tmp_path.iterdir())) == 2
 
 
 def test_the_hindsight_reference_is_the_best_compliant_fixed_configuration():

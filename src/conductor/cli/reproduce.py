@@ -78,6 +78,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "tasks under DIR/closed-loop (a stopped closed-loop section resumes)",
     )
     add_world(p)
+    add_box_refine(p, where="open loop: ")
     add_encoder_dtype(p, CLOSED_LOOP_ENCODER_DTYPE, where="closed loop: ")
     p.add_argument(
         "--closedloop-world",
@@ -127,6 +128,7 @@ def reproduce(args: argparse.Namespace) -> int:
         seed=size.seed if args.seed is None else args.seed,
         selector_seed=size.selector_seed if args.selector_seed is None else args.selector_seed,
         world=args.world,
+        box_refine=args.box_refine,
         closedloop_encoder_dtype=resolve_encoder_dtype(args.encoder_dtype),
         closedloop_world=args.closedloop_world,
         closedloop_lattice=args.closedloop_lattice == "on",
@@ -163,6 +165,7 @@ def reproduce(args: argparse.Namespace) -> int:
         "seed": size.seed,
         "selector seed": size.selector_seed,
         "world": size.world,
+        "box refinement": size.box_refine,
         "profile": prof.name,
         "profile hardware": prof.hardware,
         "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),

@@ -17,6 +17,7 @@ import hashlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -33,6 +34,9 @@ from conductor.perception.encoded import EncodedFrame
 from conductor.sim.config import SimConfig
 from conductor.sim.presets import DEFAULT_WORLD, in_world, preset, sweep_locale, world_of
 
+if TYPE_CHECKING:
+    from conductor.perception.model import WorldFusion
+
 HORIZONS_S = (1.0, 3.0, 5.0)
 MOVING_MPS = 2.0
 
@@ -47,6 +51,9 @@ class Scenario:
     frames: int
     config: SimConfig | None = None
     world: str = DEFAULT_WORLD
+    # the contributors uplinking their own boxes and the edge refining the fused boxes by
+    # them, by the rule named (WorldFusion.set_box_refine: on, add, off = the paper's)
+    box_refine: str = "on"
 
     def sim_config(self) -> SimConfig:
         if self.config is not None:
@@ -65,7 +72,18 @@ class Scenario:
     @property
     def key(self) -> str:
         digest = hashlib.sha1(repr(self.sim_config()).encode()).hexdigest()[:10]
-        return f"{self.name}-s{self.seed}-f{self.frames}-{digest}"
+        return f"{self.name}-s{self.seed}-f{self.frames}-{digest}{self.refine_tag}"
+
+    @property
+    def refine_tag(self) -> str:
+        """What a non-default refinement adds to the scenario's cache names and keys (the
+        default adds nothing, so the encodings cached before the option stay valid)."""
+        return "" if self.box_refine == "on" else f"-refine-{self.box_refine}"
+
+    def perception(self, model: WorldFusion) -> WorldFusion:
+        """``model`` (the shipped perception) as this scenario runs it: a view with its
+        box refinement (``WorldFusion.with_options``)."""
+        return model.with_options(box_refine=self.box_refine)
 
 
 @dataclass(frozen=True)
@@ -107,14 +125,16 @@ def encode_scenario(scenario: Scenario, cache_dir: Path | None = None) -> list[E
     code version, the producing sources, the config and the weights)."""
     config = scenario.sim_config()
     key = scenario_cache.entry_key(
-        f"{config!r}|{scenario.sim_seed}|{scenario.frames}", world_of(config)
+        f"{config!r}|{scenario.sim_seed}|{scenario.frames}{scenario.refine_tag}",
+        world_of(config),
     )
     path = cache_dir / f"{scenario.key}.npz" if cache_dir is not None else None
     if path is not None and (cached := scenario_cache.load(path, key)) is not None:
         return cached
     from conductor.sim.simulator import LocaleSimulator
 
-    model = shipped_perception(world_of(config))  # the encoder only: no predictor needed
+    # the encoder only (no predictor needed), uplinking boxes or not as the scenario says
+    model = scenario.perception(shipped_perception(world_of(config)))
     sim = LocaleSimulator(config, scenario.sim_seed)
     frames = encode_locale(model, sim.frames(scenario.frames / sim.config.frame_rate))
     if path is not None:
@@ -148,7 +168,8 @@ def run_cell(
     scenario = spec.scenario
     if frames is None:
         frames = encode_scenario(scenario, cache_dir)
-    model, predictor = shipped_models(scenario.sim_config(), scenario.sim_seed)
+    shipped, predictor = shipped_models(scenario.sim_config(), scenario.sim_seed)
+    model = scenario.perception(shipped)  # the edge refines by the scenario's rule
     seed = scenario.seed * 7919 + spec.repeat
     pipe = build_pipeline(
         model,

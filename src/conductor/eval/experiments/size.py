@@ -42,6 +42,9 @@ class Size:
     controller_sweep: int = 1  # sweep locales in the hindsight comparison
     slowdown_at: int = 20  # the co-tenant study: the update the 1.5x slowdown starts at
     world: str = DEFAULT_WORLD  # the simulated world of the study locales and the sweep
+    # the open loop's contributors uplink their own boxes and its edge refines the fused
+    # boxes by them, by this rule (WorldFusion.set_box_refine; "off": the paper's boxes)
+    box_refine: str = "on"
     # the closed loop (issue #21): report seeds from closedloop_seed (dev seeds: 0-9)
     closedloop_seed: int = 100
     closedloop_seeds: int = 10
@@ -92,7 +95,7 @@ class Size:
         known("planner", (self.closedloop_planner,), PLANNERS)
         known("encoder dtype", (self.closedloop_encoder_dtype,), (*ENCODER_DTYPES, "auto"))
         known("world", (self.world, self.closedloop_world), WORLDS)
-        known("box refinement", (self.closedloop_box_refine,), BOX_REFINES)
+        known("box refinement", (self.box_refine, self.closedloop_box_refine), BOX_REFINES)
         known("visibility", tuple(v for v, _ in self.closedloop_cells), ("clear", "occluded"))
         if any(load < 0 for _, load in self.closedloop_cells):
             raise ConfigError(f"Size {self.name!r}: a closed-loop load must be >= 0")
@@ -100,14 +103,23 @@ class Size:
             raise ConfigError(f"Size {self.name!r}: seed counts must be >= 0")
 
     def locale_a(self) -> Scenario:
-        return Scenario("locale-a", self.seed, self.frames_a, self.config_a, self.world)
+        return Scenario(
+            "locale-a", self.seed, self.frames_a, self.config_a, self.world, self.box_refine
+        )
 
     def locale_b(self) -> list[Scenario]:
         """Locale-b at ``selector_seeds`` consecutive held-out traffic seeds from
         ``selector_seed`` (each seed parks and routes a different set of vehicles
         behind the same buildings)."""
         return [
-            Scenario("locale-b", self.selector_seed + i, self.frames_b, self.config_b, self.world)
+            Scenario(
+                "locale-b",
+                self.selector_seed + i,
+                self.frames_b,
+                self.config_b,
+                self.world,
+                self.box_refine,
+            )
             for i in range(self.selector_seeds)
         ]
 
@@ -118,9 +130,9 @@ class Size:
         out = [replace(self.locale_a(), frames=f)]
         if self.config_a is not None:  # tests: the tiny locale alone
             return out
-        out.append(Scenario("locale-b", self.seed, f, None, self.world))
+        out.append(Scenario("locale-b", self.seed, f, None, self.world, self.box_refine))
         out += [
-            Scenario(f"sweep-{i}", self.seed, f, world=self.world)
+            Scenario(f"sweep-{i}", self.seed, f, world=self.world, box_refine=self.box_refine)
             for i in range(self.controller_sweep)
         ]
         return out
@@ -128,11 +140,23 @@ class Size:
     def sweep(self) -> list[Scenario]:
         if self.sweep_config is not None:
             return [
-                Scenario(f"tiny-sweep-{i}", self.seed + i, self.sweep_frames, self.sweep_config)
+                Scenario(
+                    f"tiny-sweep-{i}",
+                    self.seed + i,
+                    self.sweep_frames,
+                    self.sweep_config,
+                    box_refine=self.box_refine,
+                )
                 for i in range(self.sweep_locales)
             ]
         return [
-            Scenario(f"sweep-{i}", self.seed, self.sweep_frames, world=self.world)
+            Scenario(
+                f"sweep-{i}",
+                self.seed,
+                self.sweep_frames,
+                world=self.world,
+                box_refine=self.box_refine,
+            )
             for i in range(self.sweep_locales)
         ]
 

@@ -76,8 +76,10 @@ def test_a_cached_matrix_resumes_from_the_tasks_an_earlier_run_finished(tmp_path
     with pytest.raises(KeyboardInterrupt):
         run_matrix(tasks, cache_dir=tmp_path)
     assert ran == [0, 1, 2] and len(list(tmp_path.glob("*.json"))) == 2
-    done = run_matrix(tasks, cache_dir=tmp_path)
+    heard: list[int] = []
+    done = run_matrix(tasks, cache_dir=tmp_path, on_cached=heard.append)
     assert ran == [0, 1, 2, 2, 3]  # only the tasks not yet finished run again
+    assert heard == [2]  # the two the first run finished were read back
     assert [[r["method"] for r in runs] for runs in done] == [["late", "joint"]] * 4
     assert done[0][0]["min_ttc_s"] == math.inf and done[0][0]["mean_speed"] == 6.5
     # every task cached: no worker pool starts, nothing runs

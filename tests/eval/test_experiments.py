@@ -75,7 +75,12 @@ def test_a_rerun_reads_the_closed_loops_finished_tasks_back(results, cells_cache
         raise AssertionError(f"{task} ran again")
 
     monkeypatch.setattr(matrix, "run_task", never)
-    again = run_experiments(["closed_loop"], TINY, "paper-a10", cells_cache, workers=1)
+    heard: list[tuple[str, int, int]] = []
+    again = run_experiments(
+        ["closed_loop"], TINY, "paper-a10", cells_cache, workers=1,
+        on_progress=lambda *p: heard.append(p),
+    )  # fmt: skip
+    assert ("closed loop, read from the cache", len(kept), len(kept)) in heard
     assert again["closed_loop"].summary == results["closed_loop"].summary
     assert again["closed_loop"].rows == results["closed_loop"].rows
 

@@ -77,13 +77,17 @@ def run_matrix(
     threads: int = 1,
     on_done: Callable[[Task, list[dict[str, Any]]], None] | None = None,
     cache_dir: Path | None = None,
+    on_cached: Callable[[int], None] | None = None,
 ) -> list[list[dict[str, Any]]]:
     """Each task's summaries, in task order (``on_done`` sees each, in task order).
     With ``cache_dir``, a task finished by an earlier run of the same code is read
-    back, and each task run now is kept there as it finishes (``task_cache``)."""
+    back, and each task run now is kept there as it finishes (``task_cache``);
+    ``on_cached`` hears once, before any task runs, how many were read back."""
     if workers < 1 or threads < 1:
         raise ConfigError("workers and threads must be >= 1")
     cached = [task_cache.load(cache_dir, t) if cache_dir else None for t in tasks]
+    if on_cached:
+        on_cached(sum(c is not None for c in cached))
     results: list[list[dict[str, Any]]] = []
     if workers == 1 or all(c is not None for c in cached):
         if any(c is None for c in cached):

@@ -219,7 +219,13 @@ def direct(
         if on_progress:
             on_progress("closed loop", done[0], len(everything))
 
-    results = run_matrix(everything, workers, threads, on_done=tick, cache_dir=cache_dir)
+    def cached(hits: int) -> None:  # a resumed section says how much it resumes from
+        if on_progress and cache_dir is not None:
+            on_progress("closed loop, read from the cache", hits, len(everything))
+
+    results = run_matrix(
+        everything, workers, threads, on_done=tick, cache_dir=cache_dir, on_cached=cached
+    )
     return summarize(size, matrix, results[: len(matrix)], sweep, results[len(matrix) :])
 
 

@@ -339,3 +339,25 @@ def test_progress_lines_print_each_phase_end_and_at_most_one_line_a_minute_betwe
         "closed loop: 1/5 (0.0 min)", None, "closed loop: 3/5 (1.0 min)", None,
         "closed loop: 5/5 (1.6 min)",
     ]  # fmt: skip
+
+
+def test_eval_crops_detections_at_the_radius_its_runs_score_within():
+    """``--config`` can widen the locale; the detection crop follows it, and runs of
+    different radii are refused rather than scored against one of them."""
+    from dataclasses import replace
+
+    from conductor.cli.evaluate import _locale_radius
+    from conductor.cli.output import CliError
+    from conductor.perception.dataset import validation_runs
+
+    runs = validation_runs("sweep", (0, 1), 1.0)
+    assert _locale_radius(runs) == runs[0].config.geometry.locale_radius
+    wide = [
+        replace(
+            r, config=replace(r.config, geometry=replace(r.config.geometry, locale_radius=95.0))
+        )
+        for r in runs
+    ]
+    assert _locale_radius(wide) == 95.0
+    with pytest.raises(CliError, match="different radii"):
+        _locale_radius([runs[0], wide[1]])

@@ -156,6 +156,15 @@ def _apply_model_options(model, args: argparse.Namespace) -> None:
     model.set_lattice(args.lattice == "on").set_box_refine(args.box_refine)
 
 
+def _locale_radius(runs) -> float:
+    """The locale radius the runs' ground truth scores within (``--config`` can change
+    it), so that ``--score-region grid`` crops the detections at the same one."""
+    radii = {r.config.geometry.locale_radius for r in runs}
+    if len(radii) != 1:
+        raise CliError(f"the runs' locales have different radii ({sorted(radii)}): one at a time")
+    return radii.pop()
+
+
 def _cropped(args: argparse.Namespace) -> bool:
     """``--score-region``: whether only the boxes inside the scored region count."""
     return bool(args.score_region == "grid")
@@ -184,6 +193,7 @@ def _detection(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
                 seed=args.seed,
                 matched_precision=args.precision,
                 crop_detections=_cropped(args),
+                locale_radius_m=_locale_radius(runs),
             ),
             lambda: bar.advance(task),
         )
@@ -268,7 +278,12 @@ def _robustness(args: argparse.Namespace, seeds: tuple[int, ...]) -> int:
     per_run = sum(int(round(r.seconds * r.config.frame_rate)) for r in runs)
     with progress() as bar:
         task = bar.add_task("robustness", total=per_run * len(conditions(sigmas, delays)))
-        cfg = EvalConfig(random_k=args.k, seed=args.seed, crop_detections=_cropped(args))
+        cfg = EvalConfig(
+            random_k=args.k,
+            seed=args.seed,
+            crop_detections=_cropped(args),
+            locale_radius_m=_locale_radius(runs),
+        )
         rows = robustness_sweep(model, runs, sigmas, delays, cfg, lambda: bar.advance(task))
     header = ["σ (m, °)", "delay ms", "frames"]
     header += [f"{s} {m.upper()}" for s in SETTINGS for m in METRICS]
